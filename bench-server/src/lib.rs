@@ -1,0 +1,32 @@
+//! The bench's orchestration library: scenarios, offline runs, traces and their metrics.
+//!
+//! `bench-server` is the only crate of the workspace that knows about files, processes and
+//! clocks. This library holds what its commands are made of, so that integration tests drive the
+//! same code as the command line:
+//!
+//! - [`scenario`]: what the driver does (pedal, wheel torque, brake, grade), from TOML or CSV;
+//! - [`offline`]: a deterministic single-process simulation of a scenario;
+//! - [`trace`]: CSV tables, bit-exact round trips and the trace SHA-256;
+//! - [`metrics`]: the paper's drivability metrics (kick, jerk, initial bump, response time) and
+//!   validation metrics (|a|rms, |v|rel, dominant frequencies), for any trace.
+//!
+//! ```
+//! use bench_server::offline::{run, ControllerKind, Drive, RunSpec};
+//! use bench_server::scenario::Scenario;
+//! use plant::{Mode, Params};
+//!
+//! let spec = RunSpec {
+//!     params: Params::default(),
+//!     mode: Mode::CsSeries,
+//!     scenario: Scenario::default_scenario(),
+//!     drive: Drive::Scenario(ControllerKind::Off),
+//! };
+//! let r = run(&spec).unwrap();
+//! let kick = r.tip_in.unwrap().kick_mps2.unwrap();
+//! assert!(kick > 1.0, "the uncontrolled tip-in shuffles: kick {kick}");
+//! ```
+
+pub mod metrics;
+pub mod offline;
+pub mod scenario;
+pub mod trace;

@@ -1,0 +1,558 @@
+//! `bench-server`: runs, records and evaluates the HEV drivability bench.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use anyhow::{Context, Result, anyhow, bail};
+use clap::{Parser, Subcommand, ValueEnum};
+use serde_json::{Value, json};
+
+use bench_server::metrics::{self, MetricsConfig, Tip, TipMetrics};
+use bench_server::offline::{self, ControllerKind, DT_S, Drive, RunSpec};
+use bench_server::scenario::{DEFAULT_SCENARIO_TOML, Pwl, Scenario, Signal};
+use bench_server::trace::Table;
+use plant::params::DEFAULT_PARAMS_TOML;
+use plant::{LinearModel, Mode, Params, Topology};
+
+#[derive(Parser)]
+#[command(
+    name = "bench-server",
+    version,
+    about = "HEV drivability HIL bench (Jauch et al. 2018)"
+)]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum ModeArg {
+    #[value(name = "cs-series")]
+    CsSeries,
+    #[value(name = "cd")]
+    Cd,
+    #[value(name = "cs-parallel")]
+    CsParallel,
+}
+
+impl From<ModeArg> for Mode {
+    fn from(m: ModeArg) -> Mode {
+        match m {
+            ModeArg::CsSeries => Mode::CsSeries,
+            ModeArg::Cd => Mode::ChargeDepleting,
+            ModeArg::CsParallel => Mode::CsParallel,
+        }
+    }
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum OnOff {
+    On,
+    Off,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum TipArg {
+    In,
+    Out,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Simulate a scenario offline (single process, deterministic) and report its drivability.
+    Simulate {
+        /// Operating mode (default: the parameter file's `mode`).
+        #[arg(long, value_enum)]
+        mode: Option<ModeArg>,
+        /// Drivability controller in the loop.
+        #[arg(long, value_enum, default_value = "off")]
+        controller: OnOff,
+        /// Scenario TOML (default: embedded tip-in at 1 s, tip-out at 6 s, end at 9 s).
+        #[arg(long)]
+        scenario: Option<PathBuf>,
+        /// Parameter TOML (default: embedded Malibu-class PHEV).
+        #[arg(long)]
+        params: Option<PathBuf>,
+        /// Output directory for trace.csv and report.json.
+        #[arg(long, default_value = "out")]
+        out: PathBuf,
+        /// Print the report as JSON instead of a table.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Drivability metrics of any trace (columns t_s, accel_mps2).
+    Metrics {
+        /// Trace CSV.
+        #[arg(long)]
+        trace: PathBuf,
+        /// Time of the input (tip-in or tip-out), s.
+        #[arg(long)]
+        t0: f64,
+        /// End of the evaluation window, s (default: end of trace).
+        #[arg(long)]
+        t_end: Option<f64>,
+        /// Which tip.
+        #[arg(long, value_enum, default_value = "in")]
+        tip: TipArg,
+        /// Smallest oscillation that counts, m/s^2.
+        #[arg(long, default_value_t = MetricsConfig::default().prominence_mps2)]
+        prominence: f64,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Validate the model against a measured trace: |a|rms (eq. 15), |v|rel (eq. 16), frequencies.
+    Validate {
+        /// Measured trace: t_s, accel_mps2, optional speed_mps, and torque columns
+        /// (torque_ice_nm, torque_fem_nm, torque_rem_nm; optional brake_torque_nm, grade_pct) when
+        /// --simulated is not given.
+        #[arg(long)]
+        measured: PathBuf,
+        /// Simulated trace to compare (default: simulate the model driven by the measured torques).
+        #[arg(long)]
+        simulated: Option<PathBuf>,
+        /// Operating mode of the simulation (default: the parameter file's `mode`).
+        #[arg(long, value_enum)]
+        mode: Option<ModeArg>,
+        /// Parameter TOML for the simulation.
+        #[arg(long)]
+        params: Option<PathBuf>,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// The linear model (A, B, C, D) and its oscillating modes.
+    Model {
+        /// Operating mode (default: the parameter file's `mode`).
+        #[arg(long, value_enum)]
+        mode: Option<ModeArg>,
+        /// Parameter TOML.
+        #[arg(long)]
+        params: Option<PathBuf>,
+        /// Print JSON (matrices, modes, topology).
+        #[arg(long)]
+        json: bool,
+    },
+    /// Print an embedded default file to start editing from.
+    Defaults {
+        /// Which file.
+        #[arg(value_enum)]
+        what: DefaultsArg,
+    },
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum DefaultsArg {
+    Params,
+    Scenario,
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match dispatch(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn dispatch(cli: Cli) -> Result<()> {
+    match cli.cmd {
+        Cmd::Simulate {
+            mode,
+            controller,
+            scenario,
+            params,
+            out,
+            json,
+        } => simulate(
+            mode,
+            controller,
+            scenario.as_deref(),
+            params.as_deref(),
+            &out,
+            json,
+        ),
+        Cmd::Metrics {
+            trace,
+            t0,
+            t_end,
+            tip,
+            prominence,
+            json,
+        } => metrics_cmd(&trace, t0, t_end, tip, prominence, json),
+        Cmd::Validate {
+            measured,
+            simulated,
+            mode,
+            params,
+            json,
+        } => validate_cmd(
+            &measured,
+            simulated.as_deref(),
+            mode,
+            params.as_deref(),
+            json,
+        ),
+        Cmd::Model { mode, params, json } => model_cmd(mode, params.as_deref(), json),
+        Cmd::Defaults { what } => {
+            print!(
+                "{}",
+                match what {
+                    DefaultsArg::Params => DEFAULT_PARAMS_TOML,
+                    DefaultsArg::Scenario => DEFAULT_SCENARIO_TOML,
+                }
+            );
+            Ok(())
+        }
+    }
+}
+
+fn load_params(path: Option<&Path>) -> Result<Params> {
+    match path {
+        None => Ok(Params::default()),
+        Some(p) => {
+            let text = std::fs::read_to_string(p)
+                .with_context(|| format!("reading parameter file {}", p.display()))?;
+            Params::from_toml_str(&text).with_context(|| format!("parameter file {}", p.display()))
+        }
+    }
+}
+
+fn load_scenario(path: Option<&Path>) -> Result<Scenario> {
+    match path {
+        None => Ok(Scenario::default_scenario()),
+        Some(p) => {
+            let text = std::fs::read_to_string(p)
+                .with_context(|| format!("reading scenario file {}", p.display()))?;
+            Scenario::from_toml_str(&text, p.parent())
+                .with_context(|| format!("scenario file {}", p.display()))
+        }
+    }
+}
+
+fn tip_json(m: &Option<TipMetrics>) -> Value {
+    match m {
+        None => Value::Null,
+        Some(m) => serde_json::to_value(m).expect("plain struct"),
+    }
+}
+
+fn fmt_opt(v: Option<f64>, prec: usize) -> String {
+    v.map_or_else(|| "-".to_string(), |x| format!("{x:.prec$}"))
+}
+
+fn print_tip_table(rows: &[(&str, &Option<TipMetrics>)]) {
+    println!(
+        "{:<9} {:>10} {:>10} {:>9} {:>15}",
+        "", "kick m/s2", "jerk m/s2", "bump deg", "response time s"
+    );
+    for (name, m) in rows {
+        match m {
+            Some(m) => println!(
+                "{:<9} {:>10} {:>10} {:>9} {:>15}",
+                name,
+                fmt_opt(m.kick_mps2, 3),
+                fmt_opt(m.jerk_mps2, 3),
+                fmt_opt(m.bump_deg, 2),
+                fmt_opt(m.response_time_s, 3)
+            ),
+            None => println!("{name:<9} (no such event in the scenario)"),
+        }
+    }
+}
+
+fn simulate(
+    mode: Option<ModeArg>,
+    controller: OnOff,
+    scenario: Option<&Path>,
+    params: Option<&Path>,
+    out: &Path,
+    json: bool,
+) -> Result<()> {
+    if controller == OnOff::On {
+        bail!(
+            "--controller on: the drivability controller is not built yet (issue 3); use --controller off"
+        );
+    }
+    let params = load_params(params)?;
+    let mode = mode.map(Mode::from).unwrap_or(params.mode);
+    let scenario = load_scenario(scenario)?;
+    let spec = RunSpec {
+        params,
+        mode,
+        scenario,
+        drive: Drive::Scenario(ControllerKind::Off),
+    };
+    let run = offline::run(&spec).context("building the plant")?;
+    std::fs::create_dir_all(out)
+        .with_context(|| format!("creating output directory {}", out.display()))?;
+    let trace_path = out.join("trace.csv");
+    std::fs::write(&trace_path, &run.csv)
+        .with_context(|| format!("writing {}", trace_path.display()))?;
+    let report = json!({
+        "command": "simulate",
+        "mode": mode.as_str(),
+        "controller": "off",
+        "scenario": spec.scenario.name,
+        "dt_s": DT_S,
+        "steps": run.steps,
+        "substepped_steps": run.substepped_steps,
+        "tip_in": tip_json(&run.tip_in),
+        "tip_out": tip_json(&run.tip_out),
+        "trace_sha256": run.trace_sha256,
+        "trace_csv": trace_path.display().to_string(),
+    });
+    let report_path = out.join("report.json");
+    std::fs::write(&report_path, serde_json::to_string_pretty(&report)? + "\n")
+        .with_context(|| format!("writing {}", report_path.display()))?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        println!(
+            "simulate: mode {mode}, controller off, scenario {:?}, {} steps of {} ms",
+            spec.scenario.name,
+            run.steps,
+            DT_S * 1e3
+        );
+        print_tip_table(&[("tip-in", &run.tip_in), ("tip-out", &run.tip_out)]);
+        println!(
+            "trace   {} (sha256 {})",
+            trace_path.display(),
+            run.trace_sha256
+        );
+        println!("report  {}", report_path.display());
+    }
+    Ok(())
+}
+
+fn read_table(path: &Path) -> Result<Table> {
+    Table::read_path(path).map_err(|e| anyhow!(e))
+}
+
+fn metrics_cmd(
+    path: &Path,
+    t0: f64,
+    t_end: Option<f64>,
+    tip: TipArg,
+    prominence: f64,
+    json: bool,
+) -> Result<()> {
+    if !(prominence.is_finite() && prominence > 0.0) {
+        bail!("--prominence must be > 0 (got {prominence})");
+    }
+    let table = read_table(path)?;
+    let t = table.column("t_s")?;
+    let a = table.column("accel_mps2")?;
+    table.check_time_axis("t_s")?;
+    if t.len() < 3 {
+        bail!(
+            "{}: too short: {} rows, need at least 3",
+            path.display(),
+            t.len()
+        );
+    }
+    let t_end = t_end.unwrap_or(t[t.len() - 1] + 1e-9);
+    let cfg = MetricsConfig {
+        prominence_mps2: prominence,
+        ..Default::default()
+    };
+    let (tip, key) = match tip {
+        TipArg::In => (Tip::In, "tip_in"),
+        TipArg::Out => (Tip::Out, "tip_out"),
+    };
+    let m = metrics::tip_metrics(t, a, t0, t_end, tip, &cfg)
+        .map_err(|e| anyhow!("{}: {e}", path.display()))?;
+    if json {
+        let mut obj = serde_json::Map::new();
+        obj.insert(key.to_string(), serde_json::to_value(&m)?);
+        obj.insert("trace".into(), json!(path.display().to_string()));
+        println!("{}", serde_json::to_string_pretty(&Value::Object(obj))?);
+    } else {
+        let name = if key == "tip_in" { "tip-in" } else { "tip-out" };
+        print_tip_table(&[(name, &Some(m))]);
+    }
+    Ok(())
+}
+
+/// Drives the model with the machine torques of a measured trace and returns the simulated trace.
+fn simulate_measured(measured: &Table, params: Params, mode: Mode) -> Result<Table> {
+    let t = measured.column("t_s")?;
+    let cols = ["torque_ice_nm", "torque_fem_nm", "torque_rem_nm"];
+    if !cols.iter().any(|c| measured.has(c)) {
+        bail!(
+            "{}: no torque column to drive the model (expected any of {}); or pass --simulated",
+            measured.source,
+            cols.join(", ")
+        );
+    }
+    let t_first = t[0];
+    let steps = ((t[t.len() - 1] - t_first) / DT_S).round() as usize;
+    let mut torques = Vec::with_capacity(steps + 1);
+    for k in 0..=steps {
+        let tk = t_first + k as f64 * DT_S;
+        // Zero-order hold: the last measured torque at or before t_k.
+        let i = t.partition_point(|&ti| ti <= tk + 1e-12).saturating_sub(1);
+        let mut q = [0.0; 3];
+        for (s, c) in cols.iter().enumerate() {
+            if let Ok(col) = measured.column(c) {
+                q[s] = col[i];
+            }
+        }
+        torques.push(q);
+    }
+    let mut signals: [Pwl; 4] = Default::default();
+    for sig in [Signal::BrakeTorqueNm, Signal::GradePct] {
+        if let Ok(col) = measured.column(sig.as_str()) {
+            signals[sig as usize] = Pwl {
+                points: t
+                    .iter()
+                    .map(|ti| ti - t_first)
+                    .zip(col.iter().copied())
+                    .collect(),
+            };
+        }
+    }
+    let scenario = Scenario {
+        name: format!("driven by {}", measured.source),
+        duration_s: steps as f64 * DT_S,
+        initial_speed_mps: measured
+            .column("speed_mps")
+            .map(|v| v[0].max(0.0))
+            .unwrap_or(0.0),
+        signals,
+        uses_wheel_torque: false,
+        drive_events: Vec::new(),
+    };
+    let run = offline::run(&RunSpec {
+        params,
+        mode,
+        scenario,
+        drive: Drive::MachineTorques(torques),
+    })?;
+    let mut trace = run.trace;
+    for v in &mut trace.cols[0] {
+        *v += t_first;
+    }
+    trace.source = "simulation".into();
+    Ok(trace)
+}
+
+fn validate_cmd(
+    measured: &Path,
+    simulated: Option<&Path>,
+    mode: Option<ModeArg>,
+    params: Option<&Path>,
+    json: bool,
+) -> Result<()> {
+    let meas = read_table(measured)?;
+    meas.check_time_axis("t_s")?;
+    let sim = match simulated {
+        Some(p) => {
+            let s = read_table(p)?;
+            s.check_time_axis("t_s")?;
+            s
+        }
+        None => {
+            let params = load_params(params)?;
+            let mode = mode.map(Mode::from).unwrap_or(params.mode);
+            simulate_measured(&meas, params, mode)?
+        }
+    };
+    let v_meas = meas.column("speed_mps").ok();
+    let v_sim = sim.column("speed_mps").ok();
+    let r = metrics::validate(
+        meas.column("t_s")?,
+        meas.column("accel_mps2")?,
+        v_meas,
+        sim.column("t_s")?,
+        sim.column("accel_mps2")?,
+        v_sim,
+    )
+    .map_err(|e| anyhow!(e))?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&r)?);
+    } else {
+        println!(
+            "|a|rms {:.4} m/s2 (limit {})   |v|rel {} % (limit {})   {}",
+            r.a_rms_mps2,
+            metrics::A_RMS_LIMIT_MPS2,
+            fmt_opt(r.v_rel_pct, 3),
+            metrics::V_REL_LIMIT_PCT,
+            if r.valid { "VALID" } else { "NOT VALID" }
+        );
+        println!(
+            "dominant frequency: measured {} Hz, simulated {} Hz (peaks {:?} / {:?})",
+            fmt_opt(r.measured_freq_hz, 2),
+            fmt_opt(r.simulated_freq_hz, 2),
+            r.measured_peaks_hz,
+            r.simulated_peaks_hz
+        );
+    }
+    Ok(())
+}
+
+fn matrix_json(m: &plant::nalgebra::DMatrix<f64>) -> Value {
+    Value::Array(
+        (0..m.nrows())
+            .map(|i| Value::Array((0..m.ncols()).map(|j| json!(m[(i, j)])).collect()))
+            .collect(),
+    )
+}
+
+fn model_cmd(mode: Option<ModeArg>, params: Option<&Path>, json: bool) -> Result<()> {
+    let params = load_params(params)?;
+    let mode = mode.map(Mode::from).unwrap_or(params.mode);
+    let lin = LinearModel::new(&params, mode);
+    let modes = lin.oscillating_modes();
+    let real = lin.real_poles();
+    if json {
+        let topo = Topology::new(&params, mode);
+        let out = json!({
+            "mode": mode.as_str(),
+            "states": lin.states,
+            "inputs": lin.inputs.iter().map(|s| format!("torque_{}_nm", s.as_str())).collect::<Vec<_>>(),
+            "outputs": lin.outputs,
+            "A": matrix_json(&lin.a),
+            "B": matrix_json(&lin.b),
+            "C": matrix_json(&lin.c),
+            "D": matrix_json(&lin.d),
+            "b_req": lin.b_req.iter().copied().collect::<Vec<_>>(),
+            "modes": modes,
+            "real_poles_per_s": real,
+            "topology": topo,
+        });
+        println!("{}", serde_json::to_string_pretty(&out)?);
+    } else {
+        println!(
+            "linear model, mode {mode}: {} DOF, {} states, inputs {:?}",
+            mode.dof(),
+            lin.a.nrows(),
+            lin.inputs.iter().map(|s| s.as_str()).collect::<Vec<_>>()
+        );
+        println!("{:>10} {:>14} {:>10}", "freq Hz", "damped f Hz", "zeta");
+        for m in &modes {
+            println!(
+                "{:>10.3} {:>14.3} {:>10.4}",
+                m.freq_hz, m.damped_freq_hz, m.damping_ratio
+            );
+        }
+        println!(
+            "real poles (1/s): {}",
+            real.iter()
+                .map(|r| format!("{r:.4e}"))
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+        if let Some(g) = lin.gn(0.1) {
+            println!(
+                "Gn at 0.1 Hz: {:.4e} (m/s2)/Nm at the wheels (vehicle alone, 1/(r m): {:.4e})",
+                g.norm(),
+                1.0 / (params.tyre_radius_m * params.mass_kg)
+            );
+        }
+    }
+    Ok(())
+}

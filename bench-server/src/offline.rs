@@ -1,0 +1,204 @@
+//! Offline, single-process simulation of a scenario: the reference every other way of running the
+//! bench (lockstep HIL, ECU-in-the-loop) is compared against, bit for bit.
+
+use plant::{MachineTorques, Mode, Params, Plant, PlantInput, Source};
+
+use crate::metrics::{MetricsConfig, Tip, TipMetrics, tip_metrics};
+use crate::scenario::{Scenario, Signal};
+use crate::trace::{Table, sha256_hex};
+
+/// The bench's fixed step: 1 kHz.
+pub const DT_S: f64 = 0.001;
+
+/// Who turns the driver's input into machine torques.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ControllerKind {
+    /// Uncontrolled: pedal map to wheel torque, split by mode, straight to the machines.
+    Off,
+}
+
+/// What drives the machines of an offline run.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Drive {
+    /// The scenario through the uncontrolled input path.
+    Scenario(ControllerKind),
+    /// Recorded machine torques (Nm, ICE/FEM/REM) per step, e.g. from a measured trace.
+    MachineTorques(Vec<[f64; 3]>),
+}
+
+/// Options of an offline run.
+#[derive(Debug, Clone)]
+pub struct RunSpec {
+    /// Vehicle.
+    pub params: Params,
+    /// Operating mode.
+    pub mode: Mode,
+    /// Driver inputs.
+    pub scenario: Scenario,
+    /// Machine drive.
+    pub drive: Drive,
+}
+
+/// A finished run.
+#[derive(Debug, Clone)]
+pub struct Run {
+    /// The 1 kHz trace.
+    pub trace: Table,
+    /// The trace as CSV, exactly as written to `trace.csv`.
+    pub csv: String,
+    /// SHA-256 of `csv`.
+    pub trace_sha256: String,
+    /// Steps integrated.
+    pub steps: u64,
+    /// Steps that took the sub-stepped path (backlash events).
+    pub substepped_steps: u64,
+    /// Tip-in metrics, if the scenario has a tip-in.
+    pub tip_in: Option<TipMetrics>,
+    /// Tip-out metrics, if the scenario has a tip-out.
+    pub tip_out: Option<TipMetrics>,
+}
+
+/// Trace column names for a plant: inputs, requests, applied torques, outputs, twists.
+pub fn trace_columns(plant: &Plant) -> Vec<String> {
+    let mut c: Vec<String> = [
+        "t_s",
+        "pedal_pct",
+        "wheel_torque_req_nm",
+        "brake_torque_nm",
+        "grade_pct",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    for s in Source::ALL {
+        c.push(format!("torque_req_{}_nm", s.as_str()));
+    }
+    for s in Source::ALL {
+        c.push(format!("torque_{}_nm", s.as_str()));
+    }
+    c.push("accel_mps2".into());
+    c.push("speed_mps".into());
+    for s in Source::ALL {
+        c.push(format!("speed_{}_rad_s", s.as_str()));
+    }
+    for sp in &plant.topology().springs {
+        c.push(format!("twist_{}_rad", sp.name));
+    }
+    c
+}
+
+/// Wheel torque requested at 100 % pedal by the uncontrolled input path, Nm.
+pub fn full_pedal_wheel_torque_nm(params: &Params) -> f64 {
+    params.full_pedal_wheel_torque_nm
+}
+
+/// Runs a scenario offline.
+pub fn run(spec: &RunSpec) -> Result<Run, plant::ModelError> {
+    let mut plant = Plant::new(&spec.params, spec.mode, DT_S)?;
+    plant.set_initial_speed(spec.scenario.initial_speed_mps);
+    // `round` keeps t = k dt on the grid for durations like 9.0 that are not exact in binary.
+    let steps = (spec.scenario.duration_s / DT_S).round() as u64;
+    let cols = trace_columns(&plant);
+    let n_springs = plant.topology().springs.len();
+    let mut trace = Table::with_columns(&cols, steps as usize + 1);
+    let full_pedal = full_pedal_wheel_torque_nm(&spec.params);
+    let mut row = vec![0.0; cols.len()];
+    // One row per step k (t = k dt): the sample measured at k and the input applied over [k, k+1).
+    for k in 0..=steps {
+        let t = k as f64 * DT_S;
+        let sc = &spec.scenario;
+        let pedal = sc.at(Signal::PedalPct, t);
+        let brake = sc.at(Signal::BrakeTorqueNm, t);
+        let grade_pct = sc.at(Signal::GradePct, t);
+        let (wheel_req, request) = match &spec.drive {
+            Drive::Scenario(ControllerKind::Off) => {
+                let w = if sc.uses_wheel_torque {
+                    sc.at(Signal::WheelTorqueNm, t)
+                } else {
+                    pedal / 100.0 * full_pedal
+                };
+                (w, plant.topology().split_wheel_torque(w))
+            }
+            Drive::MachineTorques(tq) => {
+                let i = (k as usize).min(tq.len().saturating_sub(1));
+                let m = MachineTorques::from_array(tq.get(i).copied().unwrap_or([0.0; 3]));
+                (f64::NAN, m)
+            }
+        };
+        let y = plant.measure();
+        let input = PlantInput {
+            torque_request: request,
+            brake_torque_nm: brake,
+            grade_rad: (grade_pct / 100.0).atan(),
+        };
+        // The last row records the final sample; no step follows it.
+        let applied = if k < steps {
+            plant.step(&input)
+        } else {
+            limits_preview(&plant, &input)
+        };
+        let req = request.to_array();
+        let app = applied.to_array();
+        let mut j = 0;
+        let mut put = |v: f64| {
+            row[j] = v;
+            j += 1;
+        };
+        put(t);
+        put(pedal);
+        put(if wheel_req.is_nan() { 0.0 } else { wheel_req });
+        put(brake);
+        put(grade_pct);
+        for v in req {
+            put(v);
+        }
+        for v in app {
+            put(v);
+        }
+        put(y.accel_mps2);
+        put(y.speed_mps);
+        for v in y.machine_speed_rad_s {
+            put(v);
+        }
+        for v in &y.twist_rad[..n_springs] {
+            put(*v);
+        }
+        for (c, v) in trace.cols.iter_mut().zip(&row) {
+            c.push(*v);
+        }
+    }
+    let csv = trace.to_csv();
+    let trace_sha256 = sha256_hex(csv.as_bytes());
+    let (tin, tout) = spec.scenario.tip_windows();
+    let cfg = MetricsConfig::default();
+    let t = trace.column("t_s").expect("own column").to_vec();
+    let a = trace.column("accel_mps2").expect("own column").to_vec();
+    let metric = |w: Option<(f64, f64)>, tip: Tip| {
+        w.and_then(|(t0, t1)| tip_metrics(&t, &a, t0, t1, tip, &cfg).ok())
+    };
+    Ok(Run {
+        tip_in: metric(tin, Tip::In),
+        tip_out: metric(tout, Tip::Out),
+        csv,
+        trace_sha256,
+        steps,
+        substepped_steps: plant.substepped_steps(),
+        trace,
+    })
+}
+
+/// The torques the plant would apply for `input` now, without stepping (for the last trace row).
+fn limits_preview(plant: &Plant, input: &PlantInput) -> MachineTorques {
+    let topo = plant.topology();
+    let n = topo.n();
+    let x = plant.state();
+    let req = input.torque_request.to_array();
+    let mut out = [0.0; 3];
+    for s in 0..3 {
+        if let Some(node) = topo.source_node[s] {
+            out[s] = topo.limits[s].apply(req[s], x[n + node]);
+        }
+    }
+    MachineTorques::from_array(out)
+}

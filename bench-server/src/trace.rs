@@ -1,0 +1,211 @@
+//! Traces as column tables, read from and written to CSV.
+//!
+//! The CSV dialect is the plainest one: a header row of column names, comma-separated finite
+//! numbers, no quoting; blank lines and lines starting with `#` are skipped. Numbers are written
+//! with Rust's shortest round-trip formatting, so a written trace reads back bit for bit and its
+//! SHA-256 identifies the run.
+
+use std::path::Path;
+
+use sha2::{Digest, Sha256};
+
+/// A CSV that cannot be used; the message names the file, line and column.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{0}")]
+pub struct TableError(pub String);
+
+/// Named numeric columns of equal length.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Table {
+    /// Where the table came from (for messages).
+    pub source: String,
+    /// Column names.
+    pub names: Vec<String>,
+    /// Column data, one vector per name.
+    pub cols: Vec<Vec<f64>>,
+}
+
+impl Table {
+    /// An empty table with these columns, each with room for `capacity` rows.
+    pub fn with_columns(names: &[String], capacity: usize) -> Table {
+        Table {
+            source: String::new(),
+            names: names.to_vec(),
+            cols: names.iter().map(|_| Vec::with_capacity(capacity)).collect(),
+        }
+    }
+
+    /// Reads a CSV file.
+    pub fn read_path(path: &Path) -> Result<Table, TableError> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| TableError(format!("cannot read {}: {e}", path.display())))?;
+        Table::parse(&text, &path.display().to_string())
+    }
+
+    /// Parses CSV text; `source` names it in messages.
+    pub fn parse(text: &str, source: &str) -> Result<Table, TableError> {
+        let mut lines = text
+            .lines()
+            .enumerate()
+            .filter(|(_, l)| !l.trim().is_empty() && !l.trim_start().starts_with('#'));
+        let (_, header) = lines
+            .next()
+            .ok_or_else(|| TableError(format!("{source}: empty file (no header row)")))?;
+        let names: Vec<String> = header.split(',').map(|s| s.trim().to_string()).collect();
+        for (i, n) in names.iter().enumerate() {
+            if n.is_empty() {
+                return Err(TableError(format!(
+                    "{source}: line 1: column {} has no name",
+                    i + 1
+                )));
+            }
+            if names[..i].contains(n) {
+                return Err(TableError(format!(
+                    "{source}: line 1: duplicate column `{n}`"
+                )));
+            }
+        }
+        let mut cols: Vec<Vec<f64>> = names.iter().map(|_| Vec::new()).collect();
+        for (lineno, line) in lines {
+            let cells: Vec<&str> = line.split(',').collect();
+            if cells.len() != names.len() {
+                return Err(TableError(format!(
+                    "{source}: line {}: {} fields, the header has {}",
+                    lineno + 1,
+                    cells.len(),
+                    names.len()
+                )));
+            }
+            for (j, cell) in cells.iter().enumerate() {
+                let cell = cell.trim();
+                let v: f64 = cell.parse().map_err(|_| {
+                    TableError(format!(
+                        "{source}: line {}: column `{}`: not a number: `{cell}`",
+                        lineno + 1,
+                        names[j]
+                    ))
+                })?;
+                if !v.is_finite() {
+                    return Err(TableError(format!(
+                        "{source}: line {}: column `{}`: not finite: `{cell}`",
+                        lineno + 1,
+                        names[j]
+                    )));
+                }
+                cols[j].push(v);
+            }
+        }
+        Ok(Table {
+            source: source.to_string(),
+            names,
+            cols,
+        })
+    }
+
+    /// Number of rows.
+    pub fn rows(&self) -> usize {
+        self.cols.first().map_or(0, Vec::len)
+    }
+
+    /// A column by name.
+    pub fn column(&self, name: &str) -> Result<&[f64], TableError> {
+        self.names
+            .iter()
+            .position(|n| n == name)
+            .map(|i| self.cols[i].as_slice())
+            .ok_or_else(|| {
+                TableError(format!(
+                    "{}: missing column `{name}` (columns: {})",
+                    self.source,
+                    self.names.join(", ")
+                ))
+            })
+    }
+
+    /// Whether the table has a column.
+    pub fn has(&self, name: &str) -> bool {
+        self.names.iter().any(|n| n == name)
+    }
+
+    /// Checks that column `name` strictly increases; the message names the first offending line
+    /// (assuming no skipped lines between data rows).
+    pub fn check_time_axis(&self, name: &str) -> Result<(), TableError> {
+        let t = self.column(name)?;
+        for (i, w) in t.windows(2).enumerate() {
+            if w[1] <= w[0] {
+                return Err(TableError(format!(
+                    "{}: data row {}: `{name}` goes backwards or repeats ({} after {})",
+                    self.source,
+                    i + 2,
+                    w[1],
+                    w[0]
+                )));
+            }
+        }
+        Ok(())
+    }
+
+    /// The table as CSV text.
+    pub fn to_csv(&self) -> String {
+        use std::fmt::Write;
+        let mut s = String::with_capacity(self.rows() * self.names.len() * 12 + 256);
+        s.push_str(&self.names.join(","));
+        s.push('\n');
+        for r in 0..self.rows() {
+            for (j, c) in self.cols.iter().enumerate() {
+                if j > 0 {
+                    s.push(',');
+                }
+                write!(s, "{}", c[r]).expect("writing to a String");
+            }
+            s.push('\n');
+        }
+        s
+    }
+}
+
+/// Hex SHA-256 of bytes.
+pub fn sha256_hex(bytes: &[u8]) -> String {
+    let d = Sha256::digest(bytes);
+    d.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn round_trip_is_bit_exact() {
+        let mut t = Table::with_columns(&["t_s".into(), "x".into()], 3);
+        t.cols[0].extend([0.0, 0.001, 0.002]);
+        t.cols[1].extend([0.1 + 0.2, -1e-300, 12345.678901234567]);
+        let back = Table::parse(&t.to_csv(), "mem").unwrap();
+        for (a, b) in t.cols[1].iter().zip(&back.cols[1]) {
+            assert_eq!(a.to_bits(), b.to_bits());
+        }
+    }
+
+    #[test]
+    fn errors_name_line_and_column() {
+        let e = Table::parse("t_s,accel_mps2\n0,1\n0.1,NaN\n", "f.csv").unwrap_err();
+        assert!(e.0.contains("line 3") && e.0.contains("accel_mps2"), "{e}");
+        let e = Table::parse("t_s,accel_mps2\n0,abc\n", "f.csv").unwrap_err();
+        assert!(e.0.contains("line 2") && e.0.contains("abc"), "{e}");
+        let e = Table::parse("t_s,accel_mps2\n0,1,2\n", "f.csv").unwrap_err();
+        assert!(e.0.contains("3 fields"), "{e}");
+        let t = Table::parse("t_s\n0\n", "f.csv").unwrap();
+        assert!(
+            t.column("accel_mps2")
+                .unwrap_err()
+                .0
+                .contains("missing column `accel_mps2`")
+        );
+        let t = Table::parse("t_s\n0\n0.2\n0.1\n", "f.csv").unwrap();
+        assert!(
+            t.check_time_axis("t_s")
+                .unwrap_err()
+                .0
+                .contains("backwards")
+        );
+    }
+}

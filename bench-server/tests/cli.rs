@@ -1,0 +1,287 @@
+//! The command line, as a user runs it: outputs, exit codes and error messages.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use serde_json::Value;
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_bench-server"))
+}
+
+fn scratch(name: &str) -> PathBuf {
+    let d = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(name);
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn run_ok(cmd: &mut Command) -> String {
+    let out = cmd.output().unwrap();
+    assert!(
+        out.status.success(),
+        "command failed: {}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8(out.stdout).unwrap()
+}
+
+fn run_err(cmd: &mut Command) -> String {
+    let out: Output = cmd.output().unwrap();
+    assert!(
+        !out.status.success(),
+        "command should fail: {}",
+        String::from_utf8_lossy(&out.stdout)
+    );
+    String::from_utf8(out.stderr).unwrap()
+}
+
+fn simulate(dir: &Path, extra: &[&str]) -> Value {
+    let s = run_ok(
+        bin()
+            .args(["simulate", "--json", "--out"])
+            .arg(dir)
+            .args(extra),
+    );
+    serde_json::from_str(&s).unwrap()
+}
+
+#[test]
+fn simulate_reports_metrics_and_a_reproducible_trace_across_processes() {
+    let d1 = scratch("sim1");
+    let d2 = scratch("sim2");
+    let r1 = simulate(&d1, &["--mode", "cd"]);
+    let r2 = simulate(&d2, &["--mode", "cd"]);
+    for tip in ["tip_in", "tip_out"] {
+        for key in ["kick_mps2", "jerk_mps2", "bump_deg", "response_time_s"] {
+            assert!(
+                r1[tip][key].as_f64().is_some(),
+                "{tip}.{key} missing in {r1}"
+            );
+        }
+    }
+    let sha = r1["trace_sha256"].as_str().unwrap();
+    assert_eq!(sha.len(), 64);
+    assert_eq!(
+        sha,
+        r2["trace_sha256"].as_str().unwrap(),
+        "two processes differ"
+    );
+    // The hash is the hash of the file written.
+    let bytes = std::fs::read(d1.join("trace.csv")).unwrap();
+    assert_eq!(bench_server::trace::sha256_hex(&bytes), sha);
+    let report: Value =
+        serde_json::from_str(&std::fs::read_to_string(d1.join("report.json")).unwrap()).unwrap();
+    assert_eq!(report["trace_sha256"], r1["trace_sha256"]);
+    // And it equals an in-process run of the same scenario.
+    let inproc = bench_server::offline::run(&bench_server::offline::RunSpec {
+        params: plant::Params::default(),
+        mode: plant::Mode::ChargeDepleting,
+        scenario: bench_server::scenario::Scenario::default_scenario(),
+        drive: bench_server::offline::Drive::Scenario(bench_server::offline::ControllerKind::Off),
+    })
+    .unwrap();
+    assert_eq!(inproc.trace_sha256, sha);
+    // Another mode gives another trace.
+    let r3 = simulate(&scratch("sim3"), &["--mode", "cs-series"]);
+    assert_ne!(r3["trace_sha256"], r1["trace_sha256"]);
+}
+
+#[test]
+fn metrics_of_the_written_trace_equal_the_simulate_report() {
+    let d = scratch("metrics");
+    let r = simulate(&d, &[]);
+    let trace = d.join("trace.csv");
+    let m: Value = serde_json::from_str(&run_ok(
+        bin()
+            .args(["metrics", "--json", "--t0", "1", "--t-end", "6", "--trace"])
+            .arg(&trace),
+    ))
+    .unwrap();
+    assert_eq!(m["tip_in"], r["tip_in"]);
+    let m: Value = serde_json::from_str(&run_ok(
+        bin()
+            .args(["metrics", "--json", "--tip", "out", "--t0", "6", "--trace"])
+            .arg(&trace),
+    ))
+    .unwrap();
+    assert_eq!(m["tip_out"]["kick_mps2"], r["tip_out"]["kick_mps2"]);
+    let table = run_ok(
+        bin()
+            .args(["metrics", "--t0", "1", "--t-end", "6", "--trace"])
+            .arg(&trace),
+    );
+    assert!(
+        table.contains("tip-in") && table.contains("kick"),
+        "{table}"
+    );
+}
+
+#[test]
+fn metrics_errors_name_the_problem() {
+    let d = scratch("metrics-errors");
+    let f = d.join("t.csv");
+    std::fs::write(&f, "t_s,speed_mps\n0,0\n0.1,0\n0.2,0\n").unwrap();
+    let e = run_err(bin().args(["metrics", "--t0", "0", "--trace"]).arg(&f));
+    assert!(e.contains("missing column `accel_mps2`"), "{e}");
+    std::fs::write(&f, "t_s,accel_mps2\n0,0\n0.1,nan\n0.2,0\n").unwrap();
+    let e = run_err(bin().args(["metrics", "--t0", "0", "--trace"]).arg(&f));
+    assert!(e.contains("line 3") && e.contains("accel_mps2"), "{e}");
+    std::fs::write(&f, "t_s,accel_mps2\n0,0\n0.2,1\n0.1,0\n").unwrap();
+    let e = run_err(bin().args(["metrics", "--t0", "0", "--trace"]).arg(&f));
+    assert!(e.contains("backwards"), "{e}");
+    std::fs::write(&f, "t_s,accel_mps2\n0,0\n0.1,1\n").unwrap();
+    let e = run_err(bin().args(["metrics", "--t0", "0", "--trace"]).arg(&f));
+    assert!(e.contains("too short"), "{e}");
+    let e = run_err(bin().args(["metrics", "--t0", "0", "--trace", "/nonexistent/x.csv"]));
+    assert!(e.contains("/nonexistent/x.csv"), "{e}");
+}
+
+#[test]
+fn validate_own_trace_is_exact_and_a_changed_model_is_detected() {
+    let d = scratch("validate");
+    simulate(&d, &[]);
+    let trace = d.join("trace.csv");
+    // Driven by its own applied torques, the model reproduces its trace.
+    let v: Value = serde_json::from_str(&run_ok(
+        bin().args(["validate", "--json", "--measured"]).arg(&trace),
+    ))
+    .unwrap();
+    assert!(v["a_rms_mps2"].as_f64().unwrap() < 1e-9, "{v}");
+    assert!(v["v_rel_pct"].as_f64().unwrap() < 1e-6, "{v}");
+    assert_eq!(v["valid"], Value::Bool(true));
+    let f = v["measured_freq_hz"].as_f64().unwrap();
+    assert!((9.0..12.5).contains(&f), "dominant frequency {f}");
+    // A softer rear half-shaft moves the frequency and raises |a|rms.
+    let params = plant::params::DEFAULT_PARAMS_TOML.replacen(
+        "stiffness_nm_per_rad = 9500.0",
+        "stiffness_nm_per_rad = 4000.0",
+        1,
+    );
+    let pf = d.join("soft.toml");
+    std::fs::write(&pf, params).unwrap();
+    let v2: Value = serde_json::from_str(&run_ok(
+        bin()
+            .args(["validate", "--json", "--measured"])
+            .arg(&trace)
+            .arg("--params")
+            .arg(&pf),
+    ))
+    .unwrap();
+    assert!(v2["a_rms_mps2"].as_f64().unwrap() > 0.05, "{v2}");
+    assert!(v2["simulated_freq_hz"].as_f64().unwrap() < f - 1.0, "{v2}");
+    // --simulated compares two files directly.
+    let d2 = scratch("validate-other");
+    simulate(&d2, &["--mode", "cd"]);
+    let v3: Value = serde_json::from_str(&run_ok(
+        bin()
+            .args(["validate", "--json", "--measured"])
+            .arg(&trace)
+            .arg("--simulated")
+            .arg(d2.join("trace.csv")),
+    ))
+    .unwrap();
+    assert!(v3["a_rms_mps2"].as_f64().unwrap() > 0.01, "{v3}");
+    // Without torque columns and without --simulated there is nothing to drive the model.
+    let f = d.join("no-torque.csv");
+    std::fs::write(&f, "t_s,accel_mps2\n0,0\n0.1,1\n0.2,1\n0.3,1\n").unwrap();
+    let e = run_err(bin().args(["validate", "--measured"]).arg(&f));
+    assert!(e.contains("no torque column"), "{e}");
+}
+
+#[test]
+fn model_json_has_matrices_and_modes() {
+    for (mode, n) in [("cs-series", 3), ("cd", 6), ("cs-parallel", 7)] {
+        let v: Value =
+            serde_json::from_str(&run_ok(bin().args(["model", "--json", "--mode", mode]))).unwrap();
+        let a = v["A"].as_array().unwrap();
+        assert_eq!(a.len(), 2 * n);
+        assert!(a.iter().all(|r| r.as_array().unwrap().len() == 2 * n));
+        assert_eq!(v["B"].as_array().unwrap().len(), 2 * n);
+        assert_eq!(v["C"].as_array().unwrap().len(), 2);
+        assert_eq!(v["D"].as_array().unwrap().len(), 2);
+        let modes = v["modes"].as_array().unwrap();
+        assert!(!modes.is_empty());
+        for m in modes {
+            assert!(m["freq_hz"].as_f64().unwrap() > 0.0);
+            assert!(m["damping_ratio"].as_f64().unwrap() > 0.0);
+        }
+    }
+    let text = run_ok(bin().args(["model", "--mode", "cs-parallel"]));
+    assert!(text.contains("freq Hz"), "{text}");
+}
+
+#[test]
+fn bad_files_and_flags_fail_with_a_clear_message() {
+    let d = scratch("bad");
+    let p = d.join("p.toml");
+    std::fs::write(
+        &p,
+        plant::params::DEFAULT_PARAMS_TOML.replacen("mass_kg = 1900.0", "mass_kg = -3", 1),
+    )
+    .unwrap();
+    let e = run_err(
+        bin()
+            .args(["simulate", "--out"])
+            .arg(&d)
+            .arg("--params")
+            .arg(&p),
+    );
+    assert!(e.contains("p.toml") && e.contains("vehicle.mass_kg"), "{e}");
+    let s = d.join("s.toml");
+    std::fs::write(
+        &s,
+        "duration_s = 2\n[[event]]\nt_s = 1\nsignal = \"pedal_pct\"\nvalue = 50\nramp = 1\n",
+    )
+    .unwrap();
+    let e = run_err(
+        bin()
+            .args(["simulate", "--out"])
+            .arg(&d)
+            .arg("--scenario")
+            .arg(&s),
+    );
+    assert!(e.contains("s.toml") && e.contains("ramp"), "{e}");
+    let e = run_err(bin().args(["simulate", "--scenario", "/nonexistent/s.toml"]));
+    assert!(e.contains("/nonexistent/s.toml"), "{e}");
+    let e = run_err(bin().args(["simulate", "--mode", "eco"]));
+    assert!(e.contains("eco"), "{e}");
+    let e = run_err(
+        bin()
+            .args(["simulate", "--controller", "on", "--out"])
+            .arg(&d),
+    );
+    assert!(e.contains("controller"), "{e}");
+}
+
+#[test]
+fn scenario_csv_and_defaults_round_trip() {
+    let d = scratch("csv-scenario");
+    std::fs::write(
+        d.join("in.csv"),
+        "t_s,wheel_torque_nm\n0,0\n0.5,0\n0.5001,1500\n1.5,1500\n1.5001,0\n",
+    )
+    .unwrap();
+    std::fs::write(
+        d.join("s.toml"),
+        "name = \"csv\"\nduration_s = 2.5\ninput_csv = \"in.csv\"\n",
+    )
+    .unwrap();
+    let r: Value = serde_json::from_str(&run_ok(
+        bin()
+            .args(["simulate", "--json", "--out"])
+            .arg(&d)
+            .arg("--scenario")
+            .arg(d.join("s.toml")),
+    ))
+    .unwrap();
+    let t0 = r["tip_in"]["t0_s"].as_f64().unwrap();
+    assert!((t0 - 0.5).abs() < 1e-9, "{r}");
+    assert!(r["tip_in"]["kick_mps2"].as_f64().unwrap() > 0.5);
+    // The printed defaults are valid files.
+    let params = run_ok(bin().args(["defaults", "params"]));
+    plant::Params::from_toml_str(&params).unwrap();
+    let sc = run_ok(bin().args(["defaults", "scenario"]));
+    bench_server::scenario::Scenario::from_toml_str(&sc, None).unwrap();
+}

@@ -1,0 +1,563 @@
+//! The fixed-step nonlinear plant.
+//!
+//! # Integration scheme
+//!
+//! The driveline is stiff: the FEM shaft of Table 1 (191 490 Nm/rad on a 0.037 kg m^2 rotor, with
+//! 6684 Nm s/rad of damping) gives a real eigenvalue near -4e5 1/s, so explicit RK4 at the bench's
+//! 1 ms step would need sub-steps below 7 us. Between backlash events, however, the model is
+//! *linear* in the state except for slow terms (aerodynamic drag, rolling resistance, regularised
+//! Coulomb friction, all varying on the time scale of the vehicle speed). The plant therefore uses
+//! an exponential (ZOH-exact) integrator on the piecewise-linear part:
+//!
+//! ```text
+//! x[k+1] = Phi_c x[k] + Gamma_c f(x[k], u[k]),   Phi_c = e^(A_c h),  Gamma_c = int_0^h e^(A_c s) ds E
+//! ```
+//!
+//! where `c` is the backlash contact configuration (each lumped axle lash in contact or open),
+//! `A_c` the spring-damper dynamics of that configuration and `f` the generalised torques held over
+//! the step: machine torques (ZOH, exactly as a 1 kHz controller applies them), the backlash offsets
+//! `-c alpha sign(x)` of the shafts in contact, Coulomb friction and road loads. The scheme is exact
+//! for the linear part (any stiffness, L-stable), so the only errors are the holding of the slow
+//! terms over 1 ms and the timing of contact changes. For the latter, a step whose configuration
+//! changes (or whose linear twist predictor crosses a lash boundary) is redone with `SUBSTEPS`
+//! sub-steps of `h / SUBSTEPS`, each with its own precomputed transition. All transitions are
+//! computed once, in [`Plant::new`], by the matrix exponential of the augmented matrix
+//! `[[A_c h, E h], [0, 0]]`; `step` only does fixed-size matrix-vector products.
+//!
+//! The accuracy is verified against a tight-tolerance reference (scipy `solve_ivp`, Radau with
+//! event location at rtol 1e-10) in `tests/`.
+//!
+//! # Example
+//!
+//! ```
+//! use plant::{Mode, Params, Plant, PlantInput, MachineTorques};
+//!
+//! let params = Params::default();
+//! let mut plant = Plant::new(&params, Mode::CsSeries, 0.001).unwrap();
+//! let input = PlantInput { torque_request: MachineTorques { rem_nm: 150.0, ..Default::default() },
+//!                          ..Default::default() };
+//! for _ in 0..1000 {
+//!     plant.step(&input);
+//! }
+//! let y = plant.measure();
+//! assert!(y.speed_mps > 0.5 && y.accel_mps2 > 0.5);
+//! ```
+
+use crate::error::ModelError;
+use crate::mode::Mode;
+use crate::model::{
+    Limit, MAX_BACKLASH, MAX_NODES, MAX_SPRINGS, MAX_STATES, MachineTorques, RoadLoad, Topology,
+    sat_sign,
+};
+use crate::params::Params;
+
+/// Sub-steps of a step in which a backlash contact changes.
+pub const SUBSTEPS: usize = 50;
+
+/// What the plant is asked to do over one step (held constant over it: zero-order hold).
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct PlantInput {
+    /// Requested torque per machine, Nm at the machine shaft; the plant clamps it to the machine's
+    /// limits at its current speed (sources not connected in the mode are ignored).
+    pub torque_request: MachineTorques,
+    /// Total service brake torque at the wheels, Nm (>= 0; acts against the motion, eq. 6).
+    pub brake_torque_nm: f64,
+    /// Road grade, rad (positive uphill, eq. 7).
+    pub grade_rad: f64,
+}
+
+/// A measurement of the plant at step `k` (time `k * dt`), taken before the input of step `k` is
+/// applied: it depends on the state and on the input held over the previous step.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct Sample {
+    /// Step index.
+    pub k: u64,
+    /// Longitudinal vehicle acceleration, m/s^2.
+    pub accel_mps2: f64,
+    /// Vehicle speed, m/s.
+    pub speed_mps: f64,
+    /// Torque each machine applied over the previous step, Nm (after limits).
+    pub applied: MachineTorques,
+    /// Speed of each machine (ICE, FEM, REM), rad/s; 0 when not connected.
+    pub machine_speed_rad_s: [f64; 3],
+    /// Twist of each spring in [`Topology::springs`] order, rad (b side); unused slots are 0.
+    pub twist_rad: [f64; MAX_SPRINGS],
+}
+
+#[derive(Clone, Copy)]
+struct SpringK {
+    a: usize,
+    b: usize,
+    inv_ratio: f64,
+    c: f64,
+    d: f64,
+    alpha: f64,
+}
+
+#[derive(Clone)]
+struct Transition {
+    phi: [[f64; MAX_STATES]; MAX_STATES],
+    gamma: [[f64; MAX_NODES]; MAX_STATES],
+}
+
+/// The nonlinear driveline model of one operating mode, advanced by fixed steps.
+///
+/// Construction allocates and precomputes everything; [`Plant::step`] and [`Plant::measure`]
+/// never allocate, lock or read a clock, and the same inputs give bit-identical states.
+#[derive(Clone)]
+pub struct Plant {
+    topo: Topology,
+    n: usize,
+    dt: f64,
+    inertia: [f64; MAX_NODES],
+    viscous: [f64; MAX_NODES],
+    coulomb: [f64; MAX_NODES],
+    coulomb_eps: [f64; MAX_NODES],
+    springs: [SpringK; MAX_SPRINGS],
+    n_springs: usize,
+    backlash: [usize; MAX_BACKLASH],
+    n_backlash: usize,
+    source_node: [Option<usize>; 3],
+    limits: [Limit; 3],
+    body: usize,
+    radius: f64,
+    road: RoadLoad,
+    full: Box<[Transition]>,
+    sub: Box<[Transition]>,
+    x: [f64; MAX_STATES],
+    applied: [f64; 3],
+    brake_nm: f64,
+    grade_rad: f64,
+    k: u64,
+    substepped: u64,
+    rejected_inputs: u64,
+}
+
+impl Plant {
+    /// Builds the plant of `mode` with step `dt_s`, at rest.
+    pub fn new(params: &Params, mode: Mode, dt_s: f64) -> Result<Plant, ModelError> {
+        Plant::from_topology(Topology::new(params, mode), dt_s)
+    }
+
+    /// Builds the plant from an explicit topology (for studies that edit the structure).
+    pub fn from_topology(topo: Topology, dt_s: f64) -> Result<Plant, ModelError> {
+        if !(dt_s.is_finite() && dt_s > 0.0) {
+            return Err(ModelError::BadStep(dt_s));
+        }
+        let n = topo.n();
+        assert!(n <= MAX_NODES && topo.springs.len() <= MAX_SPRINGS);
+        let mut inertia = [1.0; MAX_NODES];
+        let mut viscous = [0.0; MAX_NODES];
+        let mut coulomb = [0.0; MAX_NODES];
+        let mut coulomb_eps = [1.0; MAX_NODES];
+        for (i, nd) in topo.nodes.iter().enumerate() {
+            inertia[i] = nd.inertia_kgm2;
+            viscous[i] = nd.viscous_nm_s_per_rad;
+            coulomb[i] = nd.coulomb_nm;
+            coulomb_eps[i] = nd.coulomb_speed_rad_s;
+        }
+        let zero = SpringK {
+            a: 0,
+            b: 0,
+            inv_ratio: 0.0,
+            c: 0.0,
+            d: 0.0,
+            alpha: 0.0,
+        };
+        let mut springs = [zero; MAX_SPRINGS];
+        let mut backlash = [0; MAX_BACKLASH];
+        let mut n_backlash = 0;
+        let mut always_on = 0u32;
+        for (s, sp) in topo.springs.iter().enumerate() {
+            springs[s] = SpringK {
+                a: sp.a,
+                b: sp.b,
+                inv_ratio: 1.0 / sp.ratio,
+                c: sp.stiffness_nm_per_rad,
+                d: sp.damping_nm_s_per_rad,
+                alpha: sp.backlash_half_rad,
+            };
+            if sp.backlash_half_rad > 0.0 {
+                assert!(n_backlash < MAX_BACKLASH, "at most one lash per axle");
+                backlash[n_backlash] = s;
+                n_backlash += 1;
+            } else {
+                always_on |= 1 << s;
+            }
+        }
+        let mut full = Vec::new();
+        let mut sub = Vec::new();
+        for cfg in 0..(1usize << n_backlash) {
+            let mut mask = always_on;
+            for (j, &s) in backlash[..n_backlash].iter().enumerate() {
+                if cfg & (1 << j) != 0 {
+                    mask |= 1 << s;
+                }
+            }
+            full.push(transition(&topo, mask, dt_s)?);
+            sub.push(transition(&topo, mask, dt_s / SUBSTEPS as f64)?);
+        }
+        Ok(Plant {
+            n,
+            dt: dt_s,
+            inertia,
+            viscous,
+            coulomb,
+            coulomb_eps,
+            springs,
+            n_springs: topo.springs.len(),
+            backlash,
+            n_backlash,
+            source_node: topo.source_node,
+            limits: topo.limits.clone(),
+            body: topo.body,
+            radius: topo.tyre_radius_m,
+            road: topo.road,
+            full: full.into_boxed_slice(),
+            sub: sub.into_boxed_slice(),
+            x: [0.0; MAX_STATES],
+            applied: [0.0; 3],
+            brake_nm: 0.0,
+            grade_rad: 0.0,
+            k: 0,
+            substepped: 0,
+            rejected_inputs: 0,
+            topo,
+        })
+    }
+
+    /// The structure and parameters this plant integrates.
+    pub fn topology(&self) -> &Topology {
+        &self.topo
+    }
+
+    /// Operating mode.
+    pub fn mode(&self) -> Mode {
+        self.topo.mode
+    }
+
+    /// Step size, s.
+    pub fn dt_s(&self) -> f64 {
+        self.dt
+    }
+
+    /// Current step index.
+    pub fn k(&self) -> u64 {
+        self.k
+    }
+
+    /// Current state: angles `x[..n]` (rad) then speeds `x[n..2n]` (rad/s).
+    pub fn state(&self) -> &[f64] {
+        &self.x[..2 * self.n]
+    }
+
+    /// Steps that needed sub-stepping because a backlash contact changed.
+    pub fn substepped_steps(&self) -> u64 {
+        self.substepped
+    }
+
+    /// Inputs that were not finite and were replaced by zero.
+    pub fn rejected_inputs(&self) -> u64 {
+        self.rejected_inputs
+    }
+
+    /// Resets to rest at step 0, keeping the precomputed transitions.
+    pub fn reset(&mut self) {
+        self.x = [0.0; MAX_STATES];
+        self.applied = [0.0; 3];
+        self.brake_nm = 0.0;
+        self.grade_rad = 0.0;
+        self.k = 0;
+        self.substepped = 0;
+        self.rejected_inputs = 0;
+    }
+
+    /// Sets every node rolling with the vehicle at `speed_mps` with untwisted shafts (lashes centred).
+    pub fn set_initial_speed(&mut self, speed_mps: f64) {
+        let n = self.n;
+        let mut w = [f64::NAN; MAX_NODES];
+        w[self.body] = speed_mps / self.radius;
+        // Propagate through the springs: w_a = i w_b at zero twist rate.
+        for _ in 0..n {
+            for s in &self.springs[..self.n_springs] {
+                if w[s.b].is_finite() && !w[s.a].is_finite() {
+                    w[s.a] = w[s.b] / s.inv_ratio;
+                } else if w[s.a].is_finite() && !w[s.b].is_finite() {
+                    w[s.b] = w[s.a] * s.inv_ratio;
+                }
+            }
+        }
+        for i in 0..n {
+            self.x[n + i] = if w[i].is_finite() { w[i] } else { 0.0 };
+        }
+    }
+
+    /// Replaces the state (angles then speeds). Panics if `x.len() != 2 n`.
+    pub fn set_state(&mut self, x: &[f64]) {
+        self.x[..2 * self.n].copy_from_slice(x);
+    }
+
+    fn clean(&mut self, v: f64) -> f64 {
+        if v.is_finite() {
+            v
+        } else {
+            self.rejected_inputs += 1;
+            0.0
+        }
+    }
+
+    /// Advances one step of `dt` with `input` held constant. Machine torques are clamped to
+    /// their limits at the speed at the start of the step; non-finite inputs count as rejected
+    /// and are replaced by zero. Returns the torques applied.
+    pub fn step(&mut self, input: &PlantInput) -> MachineTorques {
+        let req = input.torque_request.to_array();
+        for s in 0..3 {
+            let t = self.clean(req[s]);
+            self.applied[s] = match self.source_node[s] {
+                Some(node) => self.limits[s].apply(t, self.x[self.n + node]),
+                None => 0.0,
+            };
+        }
+        self.brake_nm = self.clean(input.brake_torque_nm).max(0.0);
+        self.grade_rad = self.clean(input.grade_rad);
+
+        let x0 = self.x;
+        let mut f = [0.0; MAX_NODES];
+        self.held_torques(&x0, true, &mut f);
+        let cfg0 = self.contact(&x0);
+        let mut x1 = [0.0; MAX_STATES];
+        apply(&self.full[config_index(&cfg0)], self.n, &x0, &f, &mut x1);
+        if contact_eq(&cfg0, &self.contact(&x1)) && !self.may_cross(&x0, &x1) {
+            self.x = x1;
+        } else {
+            self.substepped += 1;
+            let mut x = x0;
+            for _ in 0..SUBSTEPS {
+                self.held_torques(&x, true, &mut f);
+                let cfg = self.contact(&x);
+                apply(&self.sub[config_index(&cfg)], self.n, &x, &f, &mut x1);
+                x = x1;
+            }
+            self.x = x;
+        }
+        self.k += 1;
+        MachineTorques::from_array(self.applied)
+    }
+
+    /// The measurement at the current step (see [`Sample`]).
+    pub fn measure(&self) -> Sample {
+        let n = self.n;
+        let mut xdot = [0.0; MAX_STATES];
+        self.derivatives(&self.x, &mut xdot);
+        let mut speeds = [0.0; 3];
+        for (s, node) in self.source_node.iter().enumerate() {
+            if let Some(node) = node {
+                speeds[s] = self.x[n + node];
+            }
+        }
+        let mut twist = [0.0; MAX_SPRINGS];
+        for (s, sp) in self.springs[..self.n_springs].iter().enumerate() {
+            twist[s] = self.x[sp.a] * sp.inv_ratio - self.x[sp.b];
+        }
+        Sample {
+            k: self.k,
+            accel_mps2: xdot[n + self.body] * self.radius,
+            speed_mps: self.x[n + self.body] * self.radius,
+            applied: MachineTorques::from_array(self.applied),
+            machine_speed_rad_s: speeds,
+            twist_rad: twist,
+        }
+    }
+
+    /// The continuous nonlinear model `x' = f(x, u)` (eqs. 1-7 with backlash, friction and road
+    /// loads) at state `x` with the currently held input. `x` and `xdot` hold `2 n` values.
+    pub fn derivatives(&self, x: &[f64], xdot: &mut [f64]) {
+        let n = self.n;
+        let mut tau = [0.0; MAX_NODES];
+        self.held_torques(x, false, &mut tau);
+        for i in 0..n {
+            tau[i] -= self.viscous[i] * x[n + i];
+        }
+        for s in &self.springs[..self.n_springs] {
+            let tw = x[s.a] * s.inv_ratio - x[s.b];
+            let rate = x[n + s.a] * s.inv_ratio - x[n + s.b];
+            let t = if s.alpha > 0.0 {
+                match lash_state(tw, rate, s) {
+                    0 => 0.0,
+                    _ => s.c * (tw - s.alpha * tw.signum()) + s.d * rate,
+                }
+            } else {
+                s.c * tw + s.d * rate
+            };
+            tau[s.b] += t;
+            tau[s.a] -= t * s.inv_ratio;
+        }
+        for i in 0..n {
+            xdot[i] = x[n + i];
+            xdot[n + i] = tau[i] / self.inertia[i];
+        }
+    }
+
+    /// Generalised torques other than the linear spring, damper and viscous terms: machines,
+    /// Coulomb friction, road loads and brakes, and (with `offsets`) the backlash offsets
+    /// `-c alpha sign(x)` of the lashes in contact.
+    fn held_torques(&self, x: &[f64], offsets: bool, f: &mut [f64; MAX_NODES]) {
+        let n = self.n;
+        for i in 0..n {
+            f[i] = -self.coulomb[i] * sat_sign(x[n + i], self.coulomb_eps[i]);
+        }
+        for (s, node) in self.source_node.iter().enumerate() {
+            if let Some(node) = node {
+                f[*node] += self.applied[s];
+            }
+        }
+        let v = x[n + self.body] * self.radius;
+        f[self.body] += self
+            .road
+            .body_torque_nm(v, self.radius, self.brake_nm, self.grade_rad);
+        if offsets {
+            for &s in &self.backlash[..self.n_backlash] {
+                let sp = &self.springs[s];
+                let tw = x[sp.a] * sp.inv_ratio - x[sp.b];
+                let rate = x[n + sp.a] * sp.inv_ratio - x[n + sp.b];
+                if lash_state(tw, rate, sp) != 0 {
+                    let off = -sp.c * sp.alpha * tw.signum();
+                    f[sp.b] += off;
+                    f[sp.a] -= off * sp.inv_ratio;
+                }
+            }
+        }
+    }
+
+    /// Contact state of each lash: -1 (coast side), 0 (in the gap), +1 (drive side).
+    fn contact(&self, x: &[f64]) -> [i8; MAX_BACKLASH] {
+        let mut c = [0i8; MAX_BACKLASH];
+        for (j, &s) in self.backlash[..self.n_backlash].iter().enumerate() {
+            let sp = &self.springs[s];
+            let n = self.n;
+            c[j] = lash_state(
+                x[sp.a] * sp.inv_ratio - x[sp.b],
+                x[n + sp.a] * sp.inv_ratio - x[n + sp.b],
+                sp,
+            );
+        }
+        c
+    }
+
+    /// Whether a lash may have changed state inside the step although its end states agree: the
+    /// linear twist predictors from both ends of the step cross a boundary.
+    fn may_cross(&self, x0: &[f64], x1: &[f64]) -> bool {
+        let n = self.n;
+        self.backlash[..self.n_backlash].iter().any(|&s| {
+            let sp = &self.springs[s];
+            let tw = |x: &[f64]| x[sp.a] * sp.inv_ratio - x[sp.b];
+            let rate = |x: &[f64]| x[n + sp.a] * sp.inv_ratio - x[n + sp.b];
+            let (t0, t1) = (tw(x0), tw(x1));
+            gap_side(t0 + rate(x0) * self.dt, sp.alpha) != gap_side(t0, sp.alpha)
+                || gap_side(t1 - rate(x1) * self.dt, sp.alpha) != gap_side(t1, sp.alpha)
+        })
+    }
+}
+
+/// Contact state of a lash: +1 drive side, -1 coast side, 0 open. A contact transmits no
+/// tension: beyond the gap but with `c (x - alpha sign x) + d x'` of the opposite sign (the damper
+/// pulling while the flanks separate), the lash counts as open.
+#[inline]
+fn lash_state(twist: f64, rate: f64, s: &SpringK) -> i8 {
+    if twist >= s.alpha {
+        if s.c * (twist - s.alpha) + s.d * rate > 0.0 {
+            1
+        } else {
+            0
+        }
+    } else if twist <= -s.alpha {
+        if s.c * (twist + s.alpha) + s.d * rate < 0.0 {
+            -1
+        } else {
+            0
+        }
+    } else {
+        0
+    }
+}
+
+/// Which side of the gap boundaries a twist lies on (for the crossing predictor).
+#[inline]
+fn gap_side(twist: f64, alpha: f64) -> i8 {
+    if twist >= alpha {
+        1
+    } else if twist <= -alpha {
+        -1
+    } else {
+        0
+    }
+}
+
+#[inline]
+fn config_index(c: &[i8; MAX_BACKLASH]) -> usize {
+    let mut idx = 0;
+    for (j, s) in c.iter().enumerate() {
+        if *s != 0 {
+            idx |= 1 << j;
+        }
+    }
+    idx
+}
+
+#[inline]
+fn contact_eq(a: &[i8; MAX_BACKLASH], b: &[i8; MAX_BACKLASH]) -> bool {
+    a == b
+}
+
+/// `out = Phi x + Gamma f` over the active `2n` states.
+#[inline]
+fn apply(
+    t: &Transition,
+    n: usize,
+    x: &[f64; MAX_STATES],
+    f: &[f64; MAX_NODES],
+    out: &mut [f64; MAX_STATES],
+) {
+    let ns = 2 * n;
+    for r in 0..ns {
+        let phi = &t.phi[r];
+        let gam = &t.gamma[r];
+        let mut acc = 0.0;
+        for c in 0..ns {
+            acc += phi[c] * x[c];
+        }
+        for j in 0..n {
+            acc += gam[j] * f[j];
+        }
+        out[r] = acc;
+    }
+}
+
+/// Exact ZOH transition of `x' = A x + E f` over `h` for the springs in `mask`.
+fn transition(topo: &Topology, mask: u32, h: f64) -> Result<Transition, ModelError> {
+    let n = topo.n();
+    let a = topo.a_matrix(mask);
+    let e = topo.e_matrix();
+    let m = 3 * n;
+    let mut aug = nalgebra::DMatrix::<f64>::zeros(m, m);
+    aug.view_mut((0, 0), (2 * n, 2 * n)).copy_from(&(a * h));
+    aug.view_mut((0, 2 * n), (2 * n, n)).copy_from(&(e * h));
+    let ex = aug.exp();
+    let mut t = Transition {
+        phi: [[0.0; MAX_STATES]; MAX_STATES],
+        gamma: [[0.0; MAX_NODES]; MAX_STATES],
+    };
+    for r in 0..2 * n {
+        for c in 0..2 * n {
+            t.phi[r][c] = ex[(r, c)];
+        }
+        for j in 0..n {
+            t.gamma[r][j] = ex[(r, 2 * n + j)];
+        }
+    }
+    if ex.iter().all(|v| v.is_finite()) {
+        Ok(t)
+    } else {
+        Err(ModelError::Discretisation(h))
+    }
+}

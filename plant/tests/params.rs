@@ -1,0 +1,97 @@
+//! Parameter files: defaults, the paper's formulas, and errors that name the key.
+
+use plant::params::{DEFAULT_PARAMS_TOML, disc_inertia_kgm2, shaft_stiffness_nm_per_rad};
+use plant::{Mode, Params, ParamsError};
+
+fn with(replace: &str, by: &str) -> Result<Params, ParamsError> {
+    assert!(
+        DEFAULT_PARAMS_TOML.contains(replace),
+        "test edits a line that exists: {replace}"
+    );
+    Params::from_toml_str(&DEFAULT_PARAMS_TOML.replacen(replace, by, 1))
+}
+
+fn message(r: Result<Params, ParamsError>) -> String {
+    r.expect_err("must be rejected").to_string()
+}
+
+#[test]
+fn default_uses_table_1_through_eq_14_and_eq_13() {
+    let p = Params::default();
+    assert_eq!(p.mode, Mode::CsSeries);
+    assert!((p.fem_shaft.stiffness_nm_per_rad - 191_490.0).abs() < 10.0);
+    assert!((p.clutch_shaft.stiffness_nm_per_rad - 15_400.0).abs() < 5.0);
+    assert_eq!(p.fem_shaft.damping_nm_s_per_rad, 6684.0);
+    assert_eq!(p.clutch_shaft.damping_nm_s_per_rad, 538.0);
+    assert_eq!(p.fem.rotor_inertia_kgm2, disc_inertia_kgm2(13.0, 0.075));
+    assert_eq!(
+        shaft_stiffness_nm_per_rad(0.04, 0.105, 80e9),
+        p.fem_shaft.stiffness_nm_per_rad
+    );
+    assert!((p.mass_kg - 1900.0).abs() < 1.0 && (p.tyre_radius_m - 0.32).abs() < 0.01);
+    assert_eq!(p.fem.peak_power_w, 80_000.0);
+    assert_eq!(p.rem.peak_power_w, 80_000.0);
+}
+
+#[test]
+fn errors_name_the_offending_key() {
+    let m = message(with(
+        "stiffness_nm_per_rad = 9500.0",
+        "stiffness_nm_per_rad = -9500.0",
+    ));
+    assert!(
+        m.contains("rear.half_shaft.stiffness_nm_per_rad must be > 0"),
+        "{m}"
+    );
+    let m = message(with("inertia_kgm2 = 0.14", "inertia_kgm2 = 0.0"));
+    assert!(m.contains("ice.inertia_kgm2 must be > 0"), "{m}");
+    let m = message(with("mode = \"cs-series\"", "mode = \"eco\""));
+    assert!(m.contains("mode: unknown mode \"eco\""), "{m}");
+    let m = message(with("gear = 1 ", "gear = 9 "));
+    assert!(m.contains("front.gear must be within 1..=6"), "{m}");
+    let m = message(with("parallel_ice_share = 0.4", "parallel_ice_share = 0.5"));
+    assert!(m.contains("must be 1"), "{m}");
+    let m = message(with(
+        "mass_kg = 13.0, radius_m = 0.075 }",
+        "mass_kg = -13.0, radius_m = 0.075 }",
+    ));
+    assert!(m.contains("fem.rotor_inertia_kgm2.mass_kg"), "{m}");
+    let m = message(with(
+        "[rear.tyre]\nstiffness_nm_per_rad",
+        "[rear.tyre]\nbacklash_rad = 0.1\nstiffness_nm_per_rad",
+    ));
+    assert!(m.contains("rear.tyre.backlash_rad"), "{m}");
+}
+
+#[test]
+fn several_errors_are_reported_together() {
+    let text = DEFAULT_PARAMS_TOML
+        .replacen("mass_kg = 1900.0", "mass_kg = -1.0", 1)
+        .replacen("tyre_radius_m = 0.32", "tyre_radius_m = 0.0", 1);
+    let m = message(Params::from_toml_str(&text));
+    assert!(
+        m.contains("vehicle.mass_kg") && m.contains("vehicle.tyre_radius_m"),
+        "{m}"
+    );
+}
+
+#[test]
+fn unknown_keys_and_syntax_errors_name_line_and_key() {
+    let m = message(with(
+        "mass_kg = 1900.0",
+        "mass_kg = 1900.0\nmass_lb = 4200.0",
+    ));
+    assert!(m.contains("mass_lb") && m.contains("line"), "{m}");
+    let m = message(with("drag_coefficient = 0.30", "drag_coefficient = = 0.30"));
+    assert!(m.contains("line"), "{m}");
+    let m = message(with(
+        "length_m = 0.11",
+        "stiffness_nm_per_rad = 1.0\nlength_m = 0.11",
+    ));
+    assert!(
+        m.contains("front.clutch_shaft: give either stiffness_nm_per_rad or"),
+        "{m}"
+    );
+    let m = message(Params::from_toml_str("mode = \"cd\"\n"));
+    assert!(m.contains("missing field"), "{m}");
+}

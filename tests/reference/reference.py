@@ -1,0 +1,193 @@
+#!/usr/bin/env python3
+"""Tight-tolerance reference solution of the bench's driveline model, independent of the Rust code.
+
+It reads the model *structure* (`bench-server model --json`: nodes, springs, ratios, backlash,
+road-load constants) and a trace written by the plant (the machine torques it applied, brakes and
+grade per 1 ms step), rebuilds the nonlinear equations (paper eqs. 1-7, backlash as a dead zone)
+here in numpy, and integrates them with scipy's `solve_ivp` (Radau, rtol 1e-10, atol 1e-12)
+with event location at every backlash contact change, restarting the integrator at each event
+and at each change of the held inputs. It writes the acceleration and speed at the trace's sample
+times, as the plant measures them (before the input of that step is applied).
+
+usage: reference.py MODEL.json TRACE.csv OUT.csv
+"""
+
+import json
+import math
+import sys
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+G = 9.80665
+# Length of the event-free step taken past each switch, s.
+NUDGE_S = 1e-9
+
+
+def sat(x, eps):
+    return min(1.0, max(-1.0, x / eps))
+
+
+class Model:
+    def __init__(self, topo):
+        self.nodes = topo["nodes"]
+        self.springs = topo["springs"]
+        self.n = len(self.nodes)
+        self.body = topo["body"]
+        self.src = topo["source_node"]
+        self.r = topo["tyre_radius_m"]
+        road = topo["road"]
+        self.mass = road["mass_kg"]
+        self.drag = road["drag_n_s2_per_m2"]
+        self.roll = road["rolling_coefficient"]
+        self.vs = road["standstill_speed_mps"]
+        self.J = np.array([nd["inertia_kgm2"] for nd in self.nodes])
+        self.lash = [s for s in self.springs if s["backlash_half_rad"] > 0.0]
+
+    def twist(self, y, s):
+        return y[s["a"]] / s["ratio"] - y[s["b"]]
+
+    def rhs(self, t, y, u):
+        n = self.n
+        torques, brake, grade = u
+        tau = np.zeros(n)
+        for i, nd in enumerate(self.nodes):
+            w = y[n + i]
+            tau[i] -= nd["viscous_nm_s_per_rad"] * w
+            tau[i] -= nd["coulomb_nm"] * sat(w, nd["coulomb_speed_rad_s"])
+        for s_idx, node in enumerate(self.src):
+            if node is not None:
+                tau[node] += torques[s_idx]
+        v = y[n + self.body] * self.r
+        sgn = sat(v, self.vs)
+        f_res = self.drag * v * abs(v) + self.roll * self.mass * G * math.cos(grade) * sgn \
+            + self.mass * G * math.sin(grade)
+        tau[self.body] += -f_res * self.r - max(brake, 0.0) * sgn
+        for s in self.springs:
+            x = self.twist(y, s)
+            xd = y[n + s["a"]] / s["ratio"] - y[n + s["b"]]
+            al = s["backlash_half_rad"]
+            c, dmp = s["stiffness_nm_per_rad"], s["damping_nm_s_per_rad"]
+            if al == 0.0:
+                T = c * x + dmp * xd
+            elif x >= al:
+                # A contact pushes, it never pulls: open while the damper would pull.
+                T = max(0.0, c * (x - al) + dmp * xd)
+            elif x <= -al:
+                T = min(0.0, c * (x + al) + dmp * xd)
+            else:
+                T = 0.0
+            tau[s["b"]] += T
+            tau[s["a"]] -= T / s["ratio"]
+        return np.concatenate([y[n:], tau / self.J])
+
+    def accel(self, y, u):
+        return self.rhs(0.0, y, u)[self.n + self.body] * self.r
+
+    def events(self):
+        # Every place the right-hand side switches: a twist reaching a gap boundary, or the
+        # contact torque of a flank passing through zero.
+        evs = []
+        for s in self.lash:
+            for sign in (1.0, -1.0):
+                evs.append(self._boundary(s, sign))
+                evs.append(self._release(s, sign))
+        return evs
+
+    def _boundary(self, s, sign):
+        def ev(t, y, u):  # solve_ivp passes `args` to events too
+            return self.twist(y, s) - sign * s["backlash_half_rad"]
+        ev.terminal = True
+        return ev
+
+    def _release(self, s, sign):
+        n = self.n
+        def ev(t, y, u):
+            x = self.twist(y, s)
+            xd = y[n + s["a"]] / s["ratio"] - y[n + s["b"]]
+            return s["stiffness_nm_per_rad"] * (x - sign * s["backlash_half_rad"]) + s["damping_nm_s_per_rad"] * xd
+        ev.terminal = True
+        return ev
+
+
+def main():
+    model_json, trace_csv, out_csv = sys.argv[1:4]
+    with open(model_json) as f:
+        topo = json.load(f)["topology"]
+    m = Model(topo)
+    d = np.genfromtxt(trace_csv, delimiter=",", names=True)
+    t = d["t_s"]
+    tq = np.stack([d["torque_ice_nm"], d["torque_fem_nm"], d["torque_rem_nm"]], axis=1)
+    brake = d["brake_torque_nm"]
+    grade = np.arctan(d["grade_pct"] / 100.0)
+    n = m.n
+    y = np.zeros(2 * n)
+    # Initial speed from the trace's first sample, all shafts untwisted (as Plant::set_initial_speed).
+    v0 = d["speed_mps"][0]
+    if v0 != 0.0:
+        w = [None] * n
+        w[m.body] = v0 / m.r
+        for _ in range(n):
+            for s in m.springs:
+                if w[s["b"]] is not None and w[s["a"]] is None:
+                    w[s["a"]] = w[s["b"]] * s["ratio"]
+                elif w[s["a"]] is not None and w[s["b"]] is None:
+                    w[s["b"]] = w[s["a"]] / s["ratio"]
+        y[n:] = [wi or 0.0 for wi in w]
+    K = len(t)
+    acc = np.zeros(K)
+    spd = np.zeros(K)
+    u_prev = (np.zeros(3), 0.0, 0.0)
+    acc[0] = m.accel(y, u_prev)
+    spd[0] = y[n + m.body] * m.r
+    k = 0
+    events = 0
+    while k < K - 1:
+        # A chunk of steps with identical held inputs.
+        j = k + 1
+        while j < K - 1 and np.array_equal(tq[j], tq[k]) and brake[j] == brake[k] and grade[j] == grade[k]:
+            j += 1
+        u = (tq[k], brake[k], grade[k])
+        t_start, t_end = t[k], t[j]
+        grid = t[k + 1 : j + 1]
+        pos = 0
+        tc = t_start
+        while True:
+            sol = solve_ivp(m.rhs, (tc, t_end), y, method="Radau", rtol=1e-10, atol=1e-12,
+                            args=(u,), events=m.events(), dense_output=True)
+            if not sol.success:
+                raise SystemExit(f"solve_ivp failed at t = {tc}: {sol.message}")
+            t_stop = sol.t[-1]
+            while pos < len(grid) and grid[pos] <= t_stop:
+                yy = sol.sol(grid[pos])
+                acc[k + 1 + pos] = m.accel(yy, u)
+                spd[k + 1 + pos] = yy[n + m.body] * m.r
+                pos += 1
+            y = sol.y[:, -1].copy()
+            if sol.status == 1 and t_stop < t_end:
+                events += 1
+                # Event location leaves the state within rounding of the switch, possibly on the
+                # old side. Step just past it with one explicit Euler step of NUDGE_S (local error
+                # O(NUDGE_S^2)), so the next segment starts on the new side and its event
+                # functions do not fire at once.
+                t_next = min(t_stop + NUDGE_S, t_end)
+                y = y + (t_next - t_stop) * m.rhs(t_stop, y, u)
+                while pos < len(grid) and grid[pos] <= t_next:
+                    acc[k + 1 + pos] = m.accel(y, u)
+                    spd[k + 1 + pos] = y[n + m.body] * m.r
+                    pos += 1
+                tc = t_next
+                if tc >= t_end:
+                    break
+                continue
+            break
+        k = j
+    with open(out_csv, "w") as f:
+        f.write("t_s,accel_mps2,speed_mps\n")
+        for i in range(K):
+            f.write(f"{float(t[i])!r},{float(acc[i])!r},{float(spd[i])!r}\n")
+    print(f"reference: {K} samples, {events} backlash events", file=sys.stderr)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,73 @@
+//! A counting global allocator shows that the plant's step and measurement allocate nothing.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+
+use plant::{Mode, Params, Plant, PlantInput};
+
+struct Counting;
+
+thread_local! {
+    static COUNT: Cell<u64> = const { Cell::new(0) };
+}
+
+// SAFETY-free: forwarding to the system allocator is the only thing done; counting uses a
+// thread-local so other test threads do not disturb the count.
+#[allow(unsafe_code)]
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        COUNT.with(|c| c.set(c.get() + 1));
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        COUNT.with(|c| c.set(c.get() + 1));
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+fn allocations() -> u64 {
+    COUNT.with(|c| c.get())
+}
+
+#[test]
+fn step_and_measure_do_not_allocate() {
+    let params = Params::default();
+    for mode in Mode::ALL {
+        let mut plant = Plant::new(&params, mode, 0.001).unwrap();
+        let tip_in = PlantInput {
+            torque_request: plant.topology().split_wheel_torque(2000.0),
+            brake_torque_nm: 0.0,
+            grade_rad: 0.03,
+        };
+        let tip_out = PlantInput::default();
+        let before = allocations();
+        let mut acc = 0.0;
+        // Tip-in, tip-out and a bad (NaN) input: plain steps and sub-stepped lash crossings.
+        for k in 0..4000 {
+            let mut u = if k < 2000 { tip_in } else { tip_out };
+            if k == 3000 {
+                u.torque_request.rem_nm = f64::NAN;
+            }
+            plant.step(&u);
+            acc += plant.measure().accel_mps2;
+        }
+        let after = allocations();
+        assert_eq!(after - before, 0, "{mode}: step allocated");
+        assert!(
+            plant.substepped_steps() > 0,
+            "{mode}: the lash path was not exercised"
+        );
+        assert_eq!(plant.rejected_inputs(), 1);
+        assert!(acc.is_finite());
+    }
+    // The counter works: building a plant allocates.
+    let before = allocations();
+    let _p = Plant::new(&params, Mode::CsSeries, 0.001).unwrap();
+    assert!(allocations() > before);
+}

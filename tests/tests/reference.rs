@@ -1,0 +1,187 @@
+//! The fixed-step integrator against independent references:
+//! - scipy `solve_ivp` (Radau, rtol 1e-10, event location at every lash switch) rebuilding the
+//!   equations from the model structure (`tests/reference/reference.py`);
+//! - classical RK4 at a 2 us step on the plant's continuous right-hand side, in Rust.
+//!
+//! Targets (issue 2): on a tip-in the maximum acceleration error stays below 1 % of the step's
+//! steady acceleration, and over a whole tip-in/tip-out run the RMS error stays below 1 % of it,
+//! in every mode.
+
+use std::process::Command;
+
+use bench_server::offline::{ControllerKind, DT_S, Drive, RunSpec, run};
+use bench_server::scenario::Scenario;
+use bench_server::trace::Table;
+use hil_tests::{reference_python, scratch_dir, workspace_root};
+use plant::{Mode, Params, Plant, PlantInput, Topology};
+
+struct Errors {
+    steady: f64,
+    tip_in_max: f64,
+    run_max: f64,
+    run_rms: f64,
+}
+
+fn errors(t: &[f64], a: &[f64], reference: &[f64], tip_in: (f64, f64), t_end: f64) -> Errors {
+    let steady_window: Vec<f64> = t
+        .iter()
+        .zip(a)
+        .filter(|(ti, _)| **ti >= tip_in.1 - 0.5 && **ti < tip_in.1)
+        .map(|(_, ai)| *ai)
+        .collect();
+    let steady = steady_window.iter().sum::<f64>() / steady_window.len() as f64;
+    let mut tip_in_max: f64 = 0.0;
+    let mut run_max: f64 = 0.0;
+    let mut sq = 0.0;
+    let mut count = 0;
+    for i in 0..t.len() {
+        if t[i] > t_end {
+            break;
+        }
+        let e = (a[i] - reference[i]).abs();
+        if t[i] >= tip_in.0 && t[i] < tip_in.1 {
+            tip_in_max = tip_in_max.max(e);
+        }
+        run_max = run_max.max(e);
+        sq += e * e;
+        count += 1;
+    }
+    Errors {
+        steady,
+        tip_in_max,
+        run_max,
+        run_rms: (sq / count as f64).sqrt(),
+    }
+}
+
+#[test]
+fn integrator_matches_scipy_radau_reference_in_every_mode() {
+    let Some(py) = reference_python() else { return };
+    let script = workspace_root().join("tests/reference/reference.py");
+    for mode in Mode::ALL {
+        let params = Params::default();
+        let scenario = Scenario::default_scenario();
+        let r = run(&RunSpec {
+            params: params.clone(),
+            mode,
+            scenario: scenario.clone(),
+            drive: Drive::Scenario(ControllerKind::Off),
+        })
+        .unwrap();
+        let dir = scratch_dir(&format!("reference-{mode}"));
+        let model = serde_json::json!({ "topology": Topology::new(&params, mode) });
+        std::fs::write(dir.join("model.json"), model.to_string()).unwrap();
+        std::fs::write(dir.join("trace.csv"), &r.csv).unwrap();
+        let out = dir.join("reference.csv");
+        let status = Command::new(&py)
+            .arg(&script)
+            .arg(dir.join("model.json"))
+            .arg(dir.join("trace.csv"))
+            .arg(&out)
+            .status()
+            .expect("run reference.py");
+        assert!(status.success(), "{mode}: reference.py failed");
+        let reference = Table::read_path(&out).unwrap();
+        let t = r.trace.column("t_s").unwrap();
+        let a = r.trace.column("accel_mps2").unwrap();
+        let a_ref = reference.column("accel_mps2").unwrap();
+        assert_eq!(t.len(), a_ref.len());
+        let tip_in = scenario.tip_windows().0.unwrap();
+        let e = errors(t, a, a_ref, tip_in, scenario.duration_s);
+        eprintln!(
+            "{mode}: steady {:.4} m/s2; tip-in max error {:.2e} ({:.3} %); run max {:.2e} ({:.3} %), rms {:.2e} ({:.4} %)",
+            e.steady,
+            e.tip_in_max,
+            100.0 * e.tip_in_max / e.steady,
+            e.run_max,
+            100.0 * e.run_max / e.steady,
+            e.run_rms,
+            100.0 * e.run_rms / e.steady
+        );
+        assert!(
+            e.steady > 1.0,
+            "{mode}: the tip-in did not accelerate the vehicle"
+        );
+        assert!(
+            e.tip_in_max < 0.01 * e.steady,
+            "{mode}: tip-in max error too large"
+        );
+        assert!(
+            e.run_rms < 0.01 * e.steady,
+            "{mode}: run RMS error too large"
+        );
+        // Speeds agree too (the integral of the acceleration).
+        let v = r.trace.column("speed_mps").unwrap();
+        let v_ref = reference.column("speed_mps").unwrap();
+        let v_err = v
+            .iter()
+            .zip(v_ref)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0, f64::max);
+        assert!(v_err < 1e-3, "{mode}: speed error {v_err}");
+    }
+}
+
+/// RK4 at 2 us on `Plant::derivatives`, holding the same inputs the plant applied.
+#[test]
+fn integrator_matches_fine_rk4_on_a_tip_in_and_out() {
+    let params = Params::default();
+    for mode in [Mode::CsSeries, Mode::ChargeDepleting] {
+        let mut plant = Plant::new(&params, mode, DT_S).unwrap();
+        let mut probe = plant.clone(); // evaluates derivatives with the same held input
+        let ns = plant.state().len();
+        let mut x = vec![0.0; ns];
+        let sub = 500; // 2 us
+        let h = DT_S / sub as f64;
+        let (mut k1, mut k2, mut k3, mut k4) =
+            (vec![0.0; ns], vec![0.0; ns], vec![0.0; ns], vec![0.0; ns]);
+        let mut tmp = vec![0.0; ns];
+        let mut max_err: f64 = 0.0;
+        let mut steady = 0.0;
+        for k in 0..1600 {
+            let wheel = if (200..1100).contains(&k) {
+                1400.0
+            } else {
+                0.0
+            };
+            let u = PlantInput {
+                torque_request: plant.topology().split_wheel_torque(wheel),
+                ..Default::default()
+            };
+            // Same held input in the probe: step it once from the reference state.
+            probe.set_state(&x);
+            probe.step(&u);
+            plant.step(&u);
+            for _ in 0..sub {
+                probe.derivatives(&x, &mut k1);
+                for i in 0..ns {
+                    tmp[i] = x[i] + 0.5 * h * k1[i];
+                }
+                probe.derivatives(&tmp, &mut k2);
+                for i in 0..ns {
+                    tmp[i] = x[i] + 0.5 * h * k2[i];
+                }
+                probe.derivatives(&tmp, &mut k3);
+                for i in 0..ns {
+                    tmp[i] = x[i] + h * k3[i];
+                }
+                probe.derivatives(&tmp, &mut k4);
+                for i in 0..ns {
+                    x[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
+                }
+            }
+            probe.set_state(&x);
+            let a_ref = probe.measure().accel_mps2;
+            let a = plant.measure().accel_mps2;
+            max_err = max_err.max((a - a_ref).abs());
+            if k == 1090 {
+                steady = a_ref;
+            }
+        }
+        eprintln!(
+            "{mode}: RK4 2 us reference: max accel error {max_err:.2e} m/s2, steady {steady:.3}"
+        );
+        assert!(steady > 1.0);
+        assert!(max_err < 0.01 * steady, "{mode}: {max_err}");
+    }
+}

@@ -65,8 +65,11 @@ enum Cmd {
         #[arg(long, value_enum)]
         mode: Option<ModeArg>,
         /// Drivability controller in the loop.
-        #[arg(long, value_enum, default_value = "off")]
+        #[arg(long, value_enum, default_value = "on")]
         controller: OnOff,
+        /// Controller TOML (default: embedded; `bench-server defaults controller`).
+        #[arg(long)]
+        controller_config: Option<PathBuf>,
         /// Scenario TOML (default: embedded tip-in at 1 s, tip-out at 6 s, end at 9 s).
         #[arg(long)]
         scenario: Option<PathBuf>,
@@ -133,6 +136,33 @@ enum Cmd {
         #[arg(long)]
         json: bool,
     },
+    /// Uncontrolled vs controlled per mode: kick, jerk, bump, response time, targets of issue 3.
+    Compare {
+        /// One mode (default: all three).
+        #[arg(long, value_enum)]
+        mode: Option<ModeArg>,
+        /// Also run the robustness grid: stiffness, damping, inertia, mass each at -x, 0, +x.
+        #[arg(long)]
+        robustness: bool,
+        /// Spread of the robustness grid (fraction).
+        #[arg(long, default_value_t = 0.2)]
+        spread: f64,
+        /// Controller TOML.
+        #[arg(long)]
+        controller_config: Option<PathBuf>,
+        /// Scenario TOML.
+        #[arg(long)]
+        scenario: Option<PathBuf>,
+        /// Parameter TOML.
+        #[arg(long)]
+        params: Option<PathBuf>,
+        /// Output directory for compare.json and the traces.
+        #[arg(long, default_value = "out/compare")]
+        out: PathBuf,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
     /// Print an embedded default file to start editing from.
     Defaults {
         /// Which file.
@@ -145,6 +175,7 @@ enum Cmd {
 enum DefaultsArg {
     Params,
     Scenario,
+    Controller,
 }
 
 fn main() -> ExitCode {
@@ -163,6 +194,7 @@ fn dispatch(cli: Cli) -> Result<()> {
         Cmd::Simulate {
             mode,
             controller,
+            controller_config,
             scenario,
             params,
             out,
@@ -170,6 +202,7 @@ fn dispatch(cli: Cli) -> Result<()> {
         } => simulate(
             mode,
             controller,
+            controller_config.as_deref(),
             scenario.as_deref(),
             params.as_deref(),
             &out,
@@ -197,12 +230,32 @@ fn dispatch(cli: Cli) -> Result<()> {
             json,
         ),
         Cmd::Model { mode, params, json } => model_cmd(mode, params.as_deref(), json),
+        Cmd::Compare {
+            mode,
+            robustness,
+            spread,
+            controller_config,
+            scenario,
+            params,
+            out,
+            json,
+        } => compare_cmd(
+            mode,
+            robustness,
+            spread,
+            controller_config.as_deref(),
+            scenario.as_deref(),
+            params.as_deref(),
+            &out,
+            json,
+        ),
         Cmd::Defaults { what } => {
             print!(
                 "{}",
                 match what {
                     DefaultsArg::Params => DEFAULT_PARAMS_TOML,
                     DefaultsArg::Scenario => DEFAULT_SCENARIO_TOML,
+                    DefaultsArg::Controller => controller::DEFAULT_CONTROLLER_TOML,
                 }
             );
             Ok(())
@@ -217,6 +270,18 @@ fn load_params(path: Option<&Path>) -> Result<Params> {
             let text = std::fs::read_to_string(p)
                 .with_context(|| format!("reading parameter file {}", p.display()))?;
             Params::from_toml_str(&text).with_context(|| format!("parameter file {}", p.display()))
+        }
+    }
+}
+
+fn load_controller(path: Option<&Path>) -> Result<controller::ControllerConfig> {
+    match path {
+        None => Ok(controller::ControllerConfig::default()),
+        Some(p) => {
+            let text = std::fs::read_to_string(p)
+                .with_context(|| format!("reading controller file {}", p.display()))?;
+            controller::ControllerConfig::from_toml_str(&text)
+                .with_context(|| format!("controller file {}", p.display()))
         }
     }
 }
@@ -267,26 +332,41 @@ fn print_tip_table(rows: &[(&str, &Option<TipMetrics>)]) {
 fn simulate(
     mode: Option<ModeArg>,
     controller: OnOff,
+    controller_cfg: Option<&Path>,
     scenario: Option<&Path>,
     params: Option<&Path>,
     out: &Path,
     json: bool,
 ) -> Result<()> {
-    if controller == OnOff::On {
-        bail!(
-            "--controller on: the drivability controller is not built yet (issue 3); use --controller off"
-        );
-    }
     let params = load_params(params)?;
     let mode = mode.map(Mode::from).unwrap_or(params.mode);
     let scenario = load_scenario(scenario)?;
     let spec = RunSpec {
-        params,
+        params: params.clone(),
         mode,
-        scenario,
-        drive: Drive::Scenario(ControllerKind::Off),
+        scenario: scenario.clone(),
+        drive: Drive::Scenario(match controller {
+            OnOff::Off => ControllerKind::Off,
+            OnOff::On => {
+                if scenario.uses_wheel_torque {
+                    bail!(
+                        "the scenario requests wheel torque directly (wheel_torque_nm), which bypasses the \
+                         controller's pedal map: use --controller off, or pedal_pct events"
+                    );
+                }
+                let cfg = load_controller(controller_cfg)?;
+                // Design once here so a bad file is reported with its name.
+                controller::Controller::new(&params, mode, &cfg, DT_S).with_context(|| {
+                    match controller_cfg {
+                        Some(p) => format!("controller file {}", p.display()),
+                        None => "embedded controller defaults".to_string(),
+                    }
+                })?;
+                ControllerKind::On(Box::new(cfg))
+            }
+        }),
     };
-    let run = offline::run(&spec).context("building the plant")?;
+    let run = offline::run(&spec).context("building the plant and controller")?;
     std::fs::create_dir_all(out)
         .with_context(|| format!("creating output directory {}", out.display()))?;
     let trace_path = out.join("trace.csv");
@@ -295,7 +375,7 @@ fn simulate(
     let report = json!({
         "command": "simulate",
         "mode": mode.as_str(),
-        "controller": "off",
+        "controller": if controller == OnOff::On { "on" } else { "off" },
         "scenario": spec.scenario.name,
         "dt_s": DT_S,
         "steps": run.steps,
@@ -312,7 +392,8 @@ fn simulate(
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {
         println!(
-            "simulate: mode {mode}, controller off, scenario {:?}, {} steps of {} ms",
+            "simulate: mode {mode}, controller {}, scenario {:?}, {} steps of {} ms",
+            if controller == OnOff::On { "on" } else { "off" },
             spec.scenario.name,
             run.steps,
             DT_S * 1e3
@@ -554,5 +635,118 @@ fn model_cmd(mode: Option<ModeArg>, params: Option<&Path>, json: bool) -> Result
             );
         }
     }
+    Ok(())
+}
+
+#[allow(clippy::too_many_arguments)]
+fn compare_cmd(
+    mode: Option<ModeArg>,
+    robust: bool,
+    spread: f64,
+    controller_cfg: Option<&Path>,
+    scenario: Option<&Path>,
+    params: Option<&Path>,
+    out: &Path,
+    json: bool,
+) -> Result<()> {
+    use bench_server::compare;
+    if !(spread.is_finite() && spread > 0.0 && spread < 0.9) {
+        bail!("--spread must be within (0, 0.9) (got {spread})");
+    }
+    let params = load_params(params)?;
+    let scenario = load_scenario(scenario)?;
+    let cfg = load_controller(controller_cfg)?;
+    let modes: Vec<Mode> = match mode {
+        Some(m) => vec![m.into()],
+        None => Mode::ALL.to_vec(),
+    };
+    std::fs::create_dir_all(out)
+        .with_context(|| format!("creating output directory {}", out.display()))?;
+    let mut results = Vec::new();
+    let mut robust_results = Vec::new();
+    for &m in &modes {
+        let c = compare::compare_mode(&params, m, &scenario, &cfg)
+            .with_context(|| format!("mode {m}"))?;
+        let (off, on) = compare::run_pair(&params, m, &scenario, &cfg)?;
+        for (name, r) in [("off", &off), ("on", &on)] {
+            let p = out.join(format!("trace-{m}-{name}.csv"));
+            std::fs::write(&p, &r.csv).with_context(|| format!("writing {}", p.display()))?;
+        }
+        results.push(c);
+        if robust {
+            robust_results.push(
+                compare::robustness(&params, m, &scenario, &cfg, spread)
+                    .with_context(|| format!("robustness, mode {m}"))?,
+            );
+        }
+    }
+    let all_pass = results.iter().all(|c| c.targets.iter().all(|t| t.pass))
+        && robust_results.iter().all(|r| r.pass);
+    let report = json!({
+        "command": "compare",
+        "modes": results,
+        "robustness": if robust { json!(robust_results) } else { Value::Null },
+        "all_targets_met": all_pass,
+    });
+    let path = out.join("compare.json");
+    std::fs::write(&path, serde_json::to_string_pretty(&report)? + "\n")
+        .with_context(|| format!("writing {}", path.display()))?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+        return Ok(());
+    }
+    let f = |v: Option<f64>, p: usize| fmt_opt(v, p);
+    println!(
+        "{:<12} {:<8} {:>10} {:>10} {:>9} {:>11}",
+        "mode", "tip-in", "kick m/s2", "jerk m/s2", "bump deg", "response s"
+    );
+    for c in &results {
+        for (name, m) in [("off", &c.off_tip_in), ("on", &c.on_tip_in)] {
+            let g = |f: fn(&TipMetrics) -> Option<f64>| m.as_ref().and_then(f);
+            println!(
+                "{:<12} {:<8} {:>10} {:>10} {:>9} {:>11}",
+                c.mode.as_str(),
+                name,
+                f(g(|m| m.kick_mps2), 3),
+                f(g(|m| m.jerk_mps2), 3),
+                f(g(|m| m.bump_deg), 2),
+                f(g(|m| m.response_time_s), 3)
+            );
+        }
+        println!(
+            "{:<12} {:<8} {:>9}x {:>9}x {:>+9.2} {:>+11.3}   peak torque {:.0} % of limit",
+            "",
+            "ratio",
+            f(c.kick_ratio, 1),
+            f(c.jerk_ratio, 1),
+            c.bump_delta_deg.unwrap_or(f64::NAN),
+            c.response_delta_s.unwrap_or(f64::NAN),
+            100.0 * c.peak_torque_fraction
+        );
+        for t in &c.targets {
+            println!(
+                "{:<21} {:<26} {:>10} (limit {})  {}",
+                "",
+                t.name,
+                f(t.value, 3),
+                t.limit,
+                if t.pass { "PASS" } else { "FAIL" }
+            );
+        }
+    }
+    for r in &robust_results {
+        println!(
+            "robustness {:<12} {} cases, all stable: {}, worst kick / nominal uncontrolled kick {:.3} (< 0.25) at {:?}, worst jerk ratio {:.2} (>= 4) at {:?}  {}",
+            r.mode.as_str(),
+            r.cases,
+            r.all_stable,
+            r.worst_kick_vs_nominal_uncontrolled,
+            r.worst_kick_case.factors,
+            r.worst_jerk_ratio,
+            r.worst_jerk_case.factors,
+            if r.pass { "PASS" } else { "FAIL" }
+        );
+    }
+    println!("report {}", path.display());
     Ok(())
 }

@@ -1,6 +1,7 @@
 //! Offline, single-process simulation of a scenario: the reference every other way of running the
 //! bench (lockstep HIL, ECU-in-the-loop) is compared against, bit for bit.
 
+use controller::{Controller, ControllerInput};
 use plant::{MachineTorques, Mode, Params, Plant, PlantInput, Source};
 
 use crate::metrics::{MetricsConfig, Tip, TipMetrics, tip_metrics};
@@ -11,15 +12,16 @@ use crate::trace::{Table, sha256_hex};
 pub const DT_S: f64 = 0.001;
 
 /// Who turns the driver's input into machine torques.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
-#[serde(rename_all = "snake_case")]
+#[derive(Debug, Clone)]
 pub enum ControllerKind {
     /// Uncontrolled: pedal map to wheel torque, split by mode, straight to the machines.
     Off,
+    /// The drivability controller with this configuration.
+    On(Box<controller::ControllerConfig>),
 }
 
 /// What drives the machines of an offline run.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone)]
 pub enum Drive {
     /// The scenario through the uncontrolled input path.
     Scenario(ControllerKind),
@@ -85,6 +87,7 @@ pub fn trace_columns(plant: &Plant) -> Vec<String> {
     for sp in &plant.topology().springs {
         c.push(format!("twist_{}_rad", sp.name));
     }
+    c.extend(CONTROLLER_COLUMNS.iter().map(|s| s.to_string()));
     c
 }
 
@@ -93,9 +96,59 @@ pub fn full_pedal_wheel_torque_nm(params: &Params) -> f64 {
     params.full_pedal_wheel_torque_nm
 }
 
+/// Why an offline run could not start.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum RunError {
+    /// The plant could not be built.
+    #[error(transparent)]
+    Model(#[from] plant::ModelError),
+    /// The controller could not be designed.
+    #[error(transparent)]
+    Design(#[from] controller::DesignError),
+}
+
+/// Controller columns of the trace.
+pub const CONTROLLER_COLUMNS: [&str; 7] = [
+    "accel_desired_mps2",
+    "accel_ref_mps2",
+    "u_ff_nm",
+    "u_dob_nm",
+    "u_pd_nm",
+    "u_total_nm",
+    "u_applied_nm",
+];
+
 /// Runs a scenario offline.
-pub fn run(spec: &RunSpec) -> Result<Run, plant::ModelError> {
+pub fn run(spec: &RunSpec) -> Result<Run, RunError> {
+    run_inner(spec, &spec.params)
+}
+
+/// Runs the controlled scenario on a plant of `plant_params` with the controller designed on
+/// `design_params` (robustness studies).
+pub fn run_with_design(
+    plant_params: &Params,
+    design_params: &Params,
+    mode: Mode,
+    scenario: &Scenario,
+    cfg: &controller::ControllerConfig,
+) -> Result<Run, RunError> {
+    let spec = RunSpec {
+        params: plant_params.clone(),
+        mode,
+        scenario: scenario.clone(),
+        drive: Drive::Scenario(ControllerKind::On(Box::new(cfg.clone()))),
+    };
+    run_inner(&spec, design_params)
+}
+
+fn run_inner(spec: &RunSpec, design_params: &Params) -> Result<Run, RunError> {
     let mut plant = Plant::new(&spec.params, spec.mode, DT_S)?;
+    let mut ctl = match &spec.drive {
+        Drive::Scenario(ControllerKind::On(cfg)) => {
+            Some(Controller::new(design_params, spec.mode, cfg, DT_S)?)
+        }
+        _ => None,
+    };
     plant.set_initial_speed(spec.scenario.initial_speed_mps);
     // `round` keeps t = k dt on the grid for durations like 9.0 that are not exact in binary.
     let steps = (spec.scenario.duration_s / DT_S).round() as u64;
@@ -111,8 +164,29 @@ pub fn run(spec: &RunSpec) -> Result<Run, plant::ModelError> {
         let pedal = sc.at(Signal::PedalPct, t);
         let brake = sc.at(Signal::BrakeTorqueNm, t);
         let grade_pct = sc.at(Signal::GradePct, t);
-        let (wheel_req, request) = match &spec.drive {
-            Drive::Scenario(ControllerKind::Off) => {
+        let y = plant.measure();
+        let mut parts = [0.0; CONTROLLER_COLUMNS.len()];
+        let (wheel_req, request) = match (&spec.drive, ctl.as_mut()) {
+            (Drive::Scenario(ControllerKind::On(_)), Some(c)) => {
+                let o = c.step(&ControllerInput {
+                    k,
+                    pedal_pct: pedal,
+                    accel_mps2: y.accel_mps2,
+                    speed_mps: y.speed_mps,
+                    machine_speed_rad_s: y.machine_speed_rad_s,
+                });
+                parts = [
+                    o.accel_desired_mps2,
+                    o.accel_ref_mps2,
+                    o.u_ff_nm,
+                    o.u_dob_nm,
+                    o.u_pd_nm,
+                    o.u_total_nm,
+                    o.u_applied_nm,
+                ];
+                (o.u_total_nm, o.torque)
+            }
+            (Drive::Scenario(_), _) => {
                 let w = if sc.uses_wheel_torque {
                     sc.at(Signal::WheelTorqueNm, t)
                 } else {
@@ -120,13 +194,12 @@ pub fn run(spec: &RunSpec) -> Result<Run, plant::ModelError> {
                 };
                 (w, plant.topology().split_wheel_torque(w))
             }
-            Drive::MachineTorques(tq) => {
+            (Drive::MachineTorques(tq), _) => {
                 let i = (k as usize).min(tq.len().saturating_sub(1));
                 let m = MachineTorques::from_array(tq.get(i).copied().unwrap_or([0.0; 3]));
                 (f64::NAN, m)
             }
         };
-        let y = plant.measure();
         let input = PlantInput {
             torque_request: request,
             brake_torque_nm: brake,
@@ -163,6 +236,9 @@ pub fn run(spec: &RunSpec) -> Result<Run, plant::ModelError> {
         }
         for v in &y.twist_rad[..n_springs] {
             put(*v);
+        }
+        for v in parts {
+            put(v);
         }
         for (c, v) in trace.cols.iter_mut().zip(&row) {
             c.push(*v);

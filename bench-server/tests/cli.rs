@@ -51,8 +51,9 @@ fn simulate(dir: &Path, extra: &[&str]) -> Value {
 fn simulate_reports_metrics_and_a_reproducible_trace_across_processes() {
     let d1 = scratch("sim1");
     let d2 = scratch("sim2");
-    let r1 = simulate(&d1, &["--mode", "cd"]);
-    let r2 = simulate(&d2, &["--mode", "cd"]);
+    let r1 = simulate(&d1, &["--mode", "cd", "--controller", "off"]);
+    let r2 = simulate(&d2, &["--mode", "cd", "--controller", "off"]);
+    assert_eq!(r1["controller"], "off");
     for tip in ["tip_in", "tip_out"] {
         for key in ["kick_mps2", "jerk_mps2", "bump_deg", "response_time_s"] {
             assert!(
@@ -141,7 +142,7 @@ fn metrics_errors_name_the_problem() {
 #[test]
 fn validate_own_trace_is_exact_and_a_changed_model_is_detected() {
     let d = scratch("validate");
-    simulate(&d, &[]);
+    simulate(&d, &["--controller", "off"]);
     let trace = d.join("trace.csv");
     // Driven by its own applied torques, the model reproduces its trace.
     let v: Value = serde_json::from_str(&run_ok(
@@ -247,12 +248,20 @@ fn bad_files_and_flags_fail_with_a_clear_message() {
     assert!(e.contains("/nonexistent/s.toml"), "{e}");
     let e = run_err(bin().args(["simulate", "--mode", "eco"]));
     assert!(e.contains("eco"), "{e}");
+    let c = d.join("c.toml");
+    std::fs::write(
+        &c,
+        controller::DEFAULT_CONTROLLER_TOML.replacen("q_order = 2", "q_order = 1", 1),
+    )
+    .unwrap();
     let e = run_err(
         bin()
-            .args(["simulate", "--controller", "on", "--out"])
-            .arg(&d),
+            .args(["simulate", "--out"])
+            .arg(&d)
+            .arg("--controller-config")
+            .arg(&c),
     );
-    assert!(e.contains("controller"), "{e}");
+    assert!(e.contains("c.toml") && e.contains("relative degree"), "{e}");
 }
 
 #[test]
@@ -268,9 +277,17 @@ fn scenario_csv_and_defaults_round_trip() {
         "name = \"csv\"\nduration_s = 2.5\ninput_csv = \"in.csv\"\n",
     )
     .unwrap();
+    let e = run_err(
+        bin()
+            .args(["simulate", "--out"])
+            .arg(&d)
+            .arg("--scenario")
+            .arg(d.join("s.toml")),
+    );
+    assert!(e.contains("--controller off"), "{e}");
     let r: Value = serde_json::from_str(&run_ok(
         bin()
-            .args(["simulate", "--json", "--out"])
+            .args(["simulate", "--controller", "off", "--json", "--out"])
             .arg(&d)
             .arg("--scenario")
             .arg(d.join("s.toml")),
@@ -284,4 +301,24 @@ fn scenario_csv_and_defaults_round_trip() {
     plant::Params::from_toml_str(&params).unwrap();
     let sc = run_ok(bin().args(["defaults", "scenario"]));
     bench_server::scenario::Scenario::from_toml_str(&sc, None).unwrap();
+}
+
+#[test]
+fn compare_prints_both_sides_and_writes_json() {
+    let d = scratch("compare");
+    let v: Value = serde_json::from_str(&run_ok(
+        bin()
+            .args(["compare", "--json", "--mode", "cs-series", "--out"])
+            .arg(&d),
+    ))
+    .unwrap();
+    let m = &v["modes"][0];
+    assert_eq!(m["mode"], "cs-series");
+    let off = m["off_tip_in"]["kick_mps2"].as_f64().unwrap();
+    let on = m["on_tip_in"]["kick_mps2"].as_f64().unwrap();
+    assert!(off > 10.0 * on, "kick off {off} on {on}");
+    assert!(d.join("compare.json").exists() && d.join("trace-cs-series-on.csv").exists());
+    let on_sim = simulate(&scratch("compare-sim"), &["--mode", "cs-series"]);
+    assert_eq!(on_sim["controller"], "on");
+    assert_eq!(on_sim["tip_in"]["kick_mps2"].as_f64().unwrap(), on);
 }

@@ -1,9 +1,27 @@
-//! Drivability controller of Jauch et al. (2018), §6: pedal map, input-shaping feedforward
-//! `Q / Gn`, disturbance observer and PD feedback.
+//! Drivability controller of Jauch et al. (2018), §6: pedal map, reference shaping,
+//! input-shaping feedforward `Q / Gn` (eq. 17), disturbance observer (eqs. 19-22) and PD feedback,
+//! as a deterministic discrete-time controller at the bench's 1 kHz step.
 //!
-//! This crate is a pure library (no I/O, no clocks). It currently holds the public types the rest
-//! of the bench programs against; the controller design arrives with issue 3 and uses
-//! [`plant::LinearModel`] at design time.
+//! A pure library: no I/O, no clocks. The design ([`Controller::new`]) uses the plant's linear
+//! model ([`plant::LinearModel`]); [`Controller::step`] is allocation-free.
+//!
+//! ```
+//! use controller::{Controller, ControllerConfig, ControllerInput};
+//! use plant::{Mode, Params};
+//!
+//! let params = Params::default();
+//! let mut ctl = Controller::new(&params, Mode::CsSeries, &ControllerConfig::default(), 0.001)?;
+//! let out = ctl.step(&ControllerInput { k: 0, pedal_pct: 40.0, ..Default::default() });
+//! assert!(out.torque.rem_nm > 0.0 && out.torque.rem_nm <= params.rem.peak_torque_nm);
+//! # Ok::<(), controller::DesignError>(())
+//! ```
+
+pub mod control;
+pub mod design;
+pub mod filter;
+
+pub use control::{Controller, ControllerConfig, DEFAULT_CONTROLLER_TOML, PedalMap};
+pub use design::{DesignError, GnDesign};
 
 /// What the controller reads at step `k`.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
@@ -16,13 +34,29 @@ pub struct ControllerInput {
     pub accel_mps2: f64,
     /// Measured vehicle speed, m/s.
     pub speed_mps: f64,
+    /// Machine speeds (ICE, FEM, REM), rad/s, for the torque limits.
+    pub machine_speed_rad_s: [f64; 3],
 }
 
-/// What the controller commands for step `k`.
+/// What the controller commands for step `k`, with its parts (Fig. 17-18 of the paper).
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct ControllerOutput {
     /// Step index this command answers.
     pub k: u64,
-    /// Torque request per machine, Nm.
+    /// Torque request per machine, Nm, within each machine's limit.
     pub torque: plant::MachineTorques,
+    /// Desired acceleration from the pedal map, m/s^2.
+    pub accel_desired_mps2: f64,
+    /// Shaped reference, m/s^2.
+    pub accel_ref_mps2: f64,
+    /// Feedforward `u_d`, Nm at the wheels.
+    pub u_ff_nm: f64,
+    /// Disturbance observer `u_comp`, Nm at the wheels.
+    pub u_dob_nm: f64,
+    /// PD `u_pd`, Nm at the wheels.
+    pub u_pd_nm: f64,
+    /// Sum before the limits, Nm at the wheels.
+    pub u_total_nm: f64,
+    /// Sum after the limits, Nm at the wheels.
+    pub u_applied_nm: f64,
 }

@@ -153,7 +153,7 @@ impl LinearModel {
     }
 
     /// Frequency response of output `output` (0: acceleration, 1: speed) to the input vector
-    /// `bu` (2n, e.g. `B b_req` or a column of `B`) at `freq_hz`: `C (j w I - A)^-1 bu + D u`,
+    /// `bu` (2n, e.g. `B b_req` or a column of `B`) at `freq_hz`: `C (j w I - A)^-1 bu + du`,
     /// with `du` the matching feed-through. Returns `None` at a pole.
     pub fn response(
         &self,
@@ -162,14 +162,21 @@ impl LinearModel {
         du: f64,
         freq_hz: f64,
     ) -> Option<Complex<f64>> {
-        let ns = self.a.nrows();
         let w = 2.0 * std::f64::consts::PI * freq_hz;
+        self.transfer(output, bu, du, Complex::new(0.0, w))
+    }
+
+    /// The transfer function `C (s I - A)^-1 bu + du` at complex `s`; `None` at a pole.
+    pub fn transfer(
+        &self,
+        output: usize,
+        bu: &DVector<f64>,
+        du: f64,
+        s: Complex<f64>,
+    ) -> Option<Complex<f64>> {
+        let ns = self.a.nrows();
         let m = DMatrix::<Complex<f64>>::from_fn(ns, ns, |i, j| {
-            let diag = if i == j {
-                Complex::new(0.0, w)
-            } else {
-                Complex::new(0.0, 0.0)
-            };
+            let diag = if i == j { s } else { Complex::new(0.0, 0.0) };
             diag - Complex::new(self.a[(i, j)], 0.0)
         });
         let rhs = DVector::<Complex<f64>>::from_fn(ns, |i, _| Complex::new(bu[i], 0.0));

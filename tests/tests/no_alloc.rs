@@ -66,6 +66,37 @@ fn step_and_measure_do_not_allocate() {
         assert_eq!(plant.rejected_inputs(), 1);
         assert!(acc.is_finite());
     }
+    // The controller's step too, through its lash-crossing transients.
+    for mode in Mode::ALL {
+        let mut plant = Plant::new(&params, mode, 0.001).unwrap();
+        let mut ctl = controller::Controller::new(
+            &params,
+            mode,
+            &controller::ControllerConfig::default(),
+            0.001,
+        )
+        .unwrap();
+        let before = allocations();
+        for k in 0..3000u64 {
+            let y = plant.measure();
+            let o = ctl.step(&controller::ControllerInput {
+                k,
+                pedal_pct: if (500..2000).contains(&k) { 60.0 } else { 0.0 },
+                accel_mps2: y.accel_mps2,
+                speed_mps: y.speed_mps,
+                machine_speed_rad_s: y.machine_speed_rad_s,
+            });
+            plant.step(&PlantInput {
+                torque_request: o.torque,
+                ..Default::default()
+            });
+        }
+        assert_eq!(
+            allocations() - before,
+            0,
+            "{mode}: controller step allocated"
+        );
+    }
     // The counter works: building a plant allocates.
     let before = allocations();
     let _p = Plant::new(&params, Mode::CsSeries, 0.001).unwrap();

@@ -1,0 +1,340 @@
+//! Controlled against uncontrolled, side by side: the numbers behind issue 3's targets, and the
+//! robustness grid (plant parameters off by +-20 % while the controller stays designed on the
+//! nominal vehicle).
+
+use controller::ControllerConfig;
+use plant::{Mode, Params};
+
+use crate::metrics::TipMetrics;
+use crate::offline::{ControllerKind, Drive, Run, RunError, RunSpec, run};
+use crate::scenario::Scenario;
+
+/// One mode's comparison.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct ModeComparison {
+    /// Mode.
+    pub mode: Mode,
+    /// Uncontrolled tip-in.
+    pub off_tip_in: Option<TipMetrics>,
+    /// Controlled tip-in.
+    pub on_tip_in: Option<TipMetrics>,
+    /// Uncontrolled tip-out.
+    pub off_tip_out: Option<TipMetrics>,
+    /// Controlled tip-out.
+    pub on_tip_out: Option<TipMetrics>,
+    /// Tip-in kick off / on.
+    pub kick_ratio: Option<f64>,
+    /// Tip-in jerk off / on.
+    pub jerk_ratio: Option<f64>,
+    /// Tip-in response time on - off, s.
+    pub response_delta_s: Option<f64>,
+    /// Tip-in bump on - off, deg.
+    pub bump_delta_deg: Option<f64>,
+    /// Largest machine torque magnitude relative to its peak limit over the controlled run (<= 1).
+    pub peak_torque_fraction: f64,
+    /// Targets of issue 3 for this mode, each with whether it is met.
+    pub targets: Vec<Target>,
+}
+
+/// A target and its verdict.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Target {
+    /// What.
+    pub name: String,
+    /// Measured value.
+    pub value: Option<f64>,
+    /// Limit.
+    pub limit: f64,
+    /// Met.
+    pub pass: bool,
+}
+
+fn ratio(a: Option<f64>, b: Option<f64>) -> Option<f64> {
+    match (a, b) {
+        (Some(a), Some(b)) if b > 0.0 => Some(a / b),
+        // No oscillation left at all: as good as it gets.
+        (Some(_), None) => Some(f64::INFINITY),
+        _ => None,
+    }
+}
+
+fn diff(a: Option<f64>, b: Option<f64>) -> Option<f64> {
+    Some(a? - b?)
+}
+
+/// Runs one mode uncontrolled and controlled.
+pub fn run_pair(
+    params: &Params,
+    mode: Mode,
+    scenario: &Scenario,
+    cfg: &ControllerConfig,
+) -> Result<(Run, Run), RunError> {
+    let mk = |drive| RunSpec {
+        params: params.clone(),
+        mode,
+        scenario: scenario.clone(),
+        drive,
+    };
+    let off = run(&mk(Drive::Scenario(ControllerKind::Off)))?;
+    let on = run(&mk(Drive::Scenario(ControllerKind::On(Box::new(
+        cfg.clone(),
+    )))))?;
+    Ok((off, on))
+}
+
+fn peak_fraction(r: &Run, params: &Params) -> f64 {
+    let col = |n: &str| r.trace.column(n).expect("own column").to_vec();
+    let mut worst: f64 = 0.0;
+    for (name, limit) in [
+        ("torque_fem_nm", params.fem.peak_torque_nm),
+        ("torque_rem_nm", params.rem.peak_torque_nm),
+        (
+            "torque_ice_nm",
+            params
+                .ice
+                .map_max_torque_nm
+                .iter()
+                .copied()
+                .fold(0.0, f64::max),
+        ),
+    ] {
+        for v in col(name) {
+            worst = worst.max(v.abs() / limit);
+        }
+    }
+    worst
+}
+
+/// Compares one mode on the nominal vehicle.
+pub fn compare_mode(
+    params: &Params,
+    mode: Mode,
+    scenario: &Scenario,
+    cfg: &ControllerConfig,
+) -> Result<ModeComparison, RunError> {
+    let (off, on) = run_pair(params, mode, scenario, cfg)?;
+    let g = |m: &Option<TipMetrics>, f: fn(&TipMetrics) -> Option<f64>| m.as_ref().and_then(f);
+    let kick_ratio = ratio(
+        g(&off.tip_in, |m| m.kick_mps2),
+        g(&on.tip_in, |m| m.kick_mps2),
+    );
+    let jerk_ratio = ratio(
+        g(&off.tip_in, |m| m.jerk_mps2),
+        g(&on.tip_in, |m| m.jerk_mps2),
+    );
+    let response_delta_s = diff(
+        g(&on.tip_in, |m| m.response_time_s),
+        g(&off.tip_in, |m| m.response_time_s),
+    );
+    let bump_delta_deg = diff(
+        g(&on.tip_in, |m| m.bump_deg),
+        g(&off.tip_in, |m| m.bump_deg),
+    );
+    let peak = peak_fraction(&on, params);
+    let mut targets = Vec::new();
+    let mut t = |name: &str, value: Option<f64>, limit: f64, pass: fn(f64, f64) -> bool| {
+        targets.push(Target {
+            name: name.to_string(),
+            value,
+            limit,
+            pass: value.is_some_and(|v| pass(v, limit)),
+        });
+    };
+    let ge = |v: f64, l: f64| v >= l;
+    let le = |v: f64, l: f64| v <= l;
+    match mode {
+        Mode::CsSeries | Mode::ChargeDepleting => {
+            t("kick_ratio >=", kick_ratio, 10.0, ge);
+            t("jerk_ratio >=", jerk_ratio, 5.0, ge);
+            t("response_delta_s <=", response_delta_s, 0.02, le);
+            t("bump_loss_deg <=", bump_delta_deg.map(|d| -d), 2.0, le);
+        }
+        Mode::CsParallel => t("kick_ratio >=", kick_ratio, 5.0, ge),
+    }
+    t("peak_torque_fraction <=", Some(peak), 1.0 + 1e-12, le);
+    Ok(ModeComparison {
+        mode,
+        off_tip_in: off.tip_in,
+        on_tip_in: on.tip_in,
+        off_tip_out: off.tip_out,
+        on_tip_out: on.tip_out,
+        kick_ratio,
+        jerk_ratio,
+        response_delta_s,
+        bump_delta_deg,
+        peak_torque_fraction: peak,
+        targets,
+    })
+}
+
+/// Scales the plant: every shaft and tyre stiffness by `ks`, every damping by `kd`, every rotating
+/// inertia by `kj`, the vehicle mass by `km`.
+pub fn perturb(p: &Params, ks: f64, kd: f64, kj: f64, km: f64) -> Params {
+    let mut q = p.clone();
+    for s in [
+        &mut q.clutch_shaft,
+        &mut q.fem_shaft,
+        &mut q.front_half_shaft,
+        &mut q.front_tyre,
+        &mut q.rear_half_shaft,
+        &mut q.rear_tyre,
+    ] {
+        s.stiffness_nm_per_rad *= ks;
+        s.damping_nm_s_per_rad *= kd;
+    }
+    q.ice.inertia_kgm2 *= kj;
+    q.fem.rotor_inertia_kgm2 *= kj;
+    q.rem.rotor_inertia_kgm2 *= kj;
+    q.input_inertia_kgm2 *= kj;
+    q.front_wheels_inertia_kgm2 *= kj;
+    q.rear_wheels_inertia_kgm2 *= kj;
+    q.mass_kg *= km;
+    q
+}
+
+/// One cell of the robustness grid.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct RobustCase {
+    /// Factors (stiffness, damping, inertia, mass).
+    pub factors: [f64; 4],
+    /// Controlled tip-in kick, m/s^2 (0 when no oscillation is left).
+    pub kick_mps2: f64,
+    /// Controlled kick / nominal uncontrolled kick.
+    pub kick_vs_nominal_uncontrolled: f64,
+    /// Uncontrolled jerk of the same perturbed plant / controlled jerk.
+    pub jerk_ratio: f64,
+    /// The controlled run settled: bounded and within 0.05 m/s^2 of its reference at the end of
+    /// the tip-in window, with no growing oscillation.
+    pub stable: bool,
+}
+
+/// The worst cases over the grid of one mode.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Robustness {
+    /// Mode.
+    pub mode: Mode,
+    /// Cases run.
+    pub cases: usize,
+    /// Every case stable.
+    pub all_stable: bool,
+    /// Factors of the cases that did not settle.
+    pub unsettled: Vec<[f64; 4]>,
+    /// Largest controlled kick over nominal uncontrolled kick (target < 0.25).
+    pub worst_kick_vs_nominal_uncontrolled: f64,
+    /// Smallest jerk ratio (target >= 4).
+    pub worst_jerk_ratio: f64,
+    /// The case with the largest kick.
+    pub worst_kick_case: RobustCase,
+    /// The case with the smallest jerk ratio.
+    pub worst_jerk_case: RobustCase,
+    /// Both targets met and all stable.
+    pub pass: bool,
+}
+
+/// Stability of a (nonlinear, saturating) closed-loop run, judged on its trace: bounded, and the
+/// acceleration's peak-to-peak over the last 0.5 s of the tip-in window is small (< 0.1 m/s^2)
+/// and not larger than 0.5 s earlier: no sustained or growing oscillation. (A steady offset from
+/// a saturated machine is not instability.)
+fn settled(r: &Run, window: (f64, f64)) -> bool {
+    let t = r.trace.column("t_s").expect("own");
+    let a = r.trace.column("accel_mps2").expect("own");
+    let p2p = |lo: f64, hi: f64| {
+        let v: Vec<f64> = t
+            .iter()
+            .zip(a)
+            .filter(|(ti, _)| **ti >= lo && **ti < hi)
+            .map(|(_, x)| *x)
+            .collect();
+        v.iter().copied().fold(f64::MIN, f64::max) - v.iter().copied().fold(f64::MAX, f64::min)
+    };
+    let end = window.1;
+    let late = p2p(end - 0.5, end);
+    let earlier = p2p(end - 1.0, end - 0.5);
+    a.iter().all(|v| v.is_finite() && v.abs() < 50.0) && late < 0.1 && late <= earlier + 0.01
+}
+
+/// Runs the +-`spread` grid (3 levels per factor) on one mode.
+pub fn robustness(
+    params: &Params,
+    mode: Mode,
+    scenario: &Scenario,
+    cfg: &ControllerConfig,
+    spread: f64,
+) -> Result<Robustness, RunError> {
+    let (off_nominal, _) = run_pair(params, mode, scenario, cfg)?;
+    let nominal_kick = off_nominal
+        .tip_in
+        .as_ref()
+        .and_then(|m| m.kick_mps2)
+        .unwrap_or(f64::NAN);
+    let window = scenario
+        .tip_windows()
+        .0
+        .unwrap_or((0.0, scenario.duration_s));
+    let levels = [1.0 - spread, 1.0, 1.0 + spread];
+    let mut cases = Vec::new();
+    for &ks in &levels {
+        for &kd in &levels {
+            for &kj in &levels {
+                for &km in &levels {
+                    let p = perturb(params, ks, kd, kj, km);
+                    let off = run(&RunSpec {
+                        params: p.clone(),
+                        mode,
+                        scenario: scenario.clone(),
+                        drive: Drive::Scenario(ControllerKind::Off),
+                    })?;
+                    // The controller is designed on the nominal vehicle: build it from `params`
+                    // by running the controlled case with a plant of `p`.
+                    let on = crate::offline::run_with_design(&p, params, mode, scenario, cfg)?;
+                    let kick = on.tip_in.as_ref().and_then(|m| m.kick_mps2).unwrap_or(0.0);
+                    let jerk_on = on.tip_in.as_ref().and_then(|m| m.jerk_mps2).unwrap_or(0.0);
+                    let jerk_off = off.tip_in.as_ref().and_then(|m| m.jerk_mps2).unwrap_or(0.0);
+                    cases.push(RobustCase {
+                        factors: [ks, kd, kj, km],
+                        kick_mps2: kick,
+                        kick_vs_nominal_uncontrolled: kick / nominal_kick,
+                        jerk_ratio: if jerk_on > 0.0 {
+                            jerk_off / jerk_on
+                        } else {
+                            f64::INFINITY
+                        },
+                        stable: settled(&on, window),
+                    });
+                }
+            }
+        }
+    }
+    let worst_kick = cases
+        .iter()
+        .max_by(|a, b| {
+            a.kick_vs_nominal_uncontrolled
+                .total_cmp(&b.kick_vs_nominal_uncontrolled)
+        })
+        .expect("non-empty")
+        .clone();
+    let worst_jerk = cases
+        .iter()
+        .min_by(|a, b| a.jerk_ratio.total_cmp(&b.jerk_ratio))
+        .expect("non-empty")
+        .clone();
+    let all_stable = cases.iter().all(|c| c.stable);
+    let unsettled = cases
+        .iter()
+        .filter(|c| !c.stable)
+        .map(|c| c.factors)
+        .collect();
+    Ok(Robustness {
+        mode,
+        cases: cases.len(),
+        all_stable,
+        unsettled,
+        worst_kick_vs_nominal_uncontrolled: worst_kick.kick_vs_nominal_uncontrolled,
+        worst_jerk_ratio: worst_jerk.jerk_ratio,
+        pass: all_stable
+            && worst_kick.kick_vs_nominal_uncontrolled < 0.25
+            && worst_jerk.jerk_ratio >= 4.0,
+        worst_kick_case: worst_kick,
+        worst_jerk_case: worst_jerk,
+    })
+}

@@ -1,0 +1,590 @@
+//! The discrete-time drivability controller (paper §6, Fig. 16) and its configuration.
+//!
+//! Per step `k` (1 kHz), with `a` the measured acceleration and `u` wheel torques (Nm at the
+//! wheels, positive forward):
+//!
+//! ```text
+//! a_d    = pedal_map(pedal, v)                          desired acceleration (2-D table)
+//! a_ref  = S[a_d]                                       shaping: critically damped 2nd order, f_s
+//! u_ff   = (Q/Gn)[a_ref]                                input-shaping feedforward, eq. (17)
+//! u_dob  = Q[u_applied(k-1)] - (Q/Gn)[a]                disturbance observer, eq. (22)
+//! u_pd   = kp e + kd D[e],  e = Q[a_ref] - a            PD on the model-following error
+//! u      = u_ff + u_dob + u_pd  -> split by mode, clamped to each machine's limit -> u_applied
+//! ```
+//!
+//! - `Gn` is the plant's linear model reduced for inversion ([`crate::design`]); `Q` a Bessel
+//!   low-pass (default 2nd order, 69 Hz as in the paper). All filters are realised by Tustin with
+//!   prewarping at the dominant driveline mode ([`crate::filter`]).
+//! - The DOB is fed the torque actually applied (after the limits) of the previous step, the one
+//!   the measured acceleration responds to: it is its own anti-windup, and no state of the
+//!   controller integrates (the PD has no integral), so saturation cannot wind anything up.
+//! - The PD acts on `Q[a_ref] - a`, the error to the response the regulated plant `Gn` should
+//!   give, not on `a_ref - a`, which would fight the lag of `Q` that the feedforward already accounts for.
+//! - Shaping cost: a critically damped reference at `f_s` reaches 25 % of a step after
+//!   `0.96 / (2 pi f_s)` s (19 ms at 8 Hz).
+//! - Split: series all to the REM; charge depleting `k` to the REM, `1 - k` to the FEM;
+//!   charge-sustaining parallel `b = (b_ice, b_fem, b_rem)` from the parameter file, held
+//!   constant while no machine saturates; torque a saturated machine cannot deliver is moved to
+//!   the others in proportion to their remaining headroom (so `b(t)` varies only at the limits).
+//!   The torque sent never exceeds any machine's limit at its current speed.
+
+use serde::Deserialize;
+
+use plant::model::{Limit, interp_clamped};
+use plant::{LinearModel, MachineTorques, Mode, Params, Topology};
+
+use crate::design::{DesignError, GnDesign, gn_design};
+use crate::filter::{Cascade, Zpk, bessel_lowpass};
+use crate::{ControllerInput, ControllerOutput};
+
+/// The embedded default configuration.
+pub const DEFAULT_CONTROLLER_TOML: &str = r#"# Drivability controller (Jauch et al. 2018, §6). Every part can be switched off for ablation.
+[feedforward]
+enabled = true
+q_order = 2            # Bessel low-pass Q: order >= relative degree of Gn
+q_cutoff_hz = 69.0     # the paper's choice
+
+[shaping]
+enabled = true
+freq_hz = 8.0          # critically damped 2nd-order reference model
+
+[dob]
+enabled = true
+desired_damping = 0.7  # Gn_des: Gn with its oscillating poles damped to at least this ratio
+q_cutoff_hz = 100.0    # the DOB's own Bessel Q (same order as the feedforward's)
+
+[pd]
+enabled = true
+kp_nm_per_mps2 = 150.0
+kd_nm_s_per_mps2 = 2.0
+derivative_filter_hz = 40.0
+
+[design]
+prewarp_hz = 0.0       # 0: the dominant driveline mode of Gn
+fast_limit_hz = 500.0  # poles and zeros of Gn above this are removed before inversion
+"#;
+
+/// Feedforward section.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FeedforwardSpec {
+    /// Q/Gn on (off: the static inverse 1/Gn(0)).
+    pub enabled: bool,
+    /// Order of the Bessel Q.
+    pub q_order: usize,
+    /// Cutoff of Q, Hz.
+    pub q_cutoff_hz: f64,
+}
+
+/// Shaping section.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ShapingSpec {
+    /// Shape the reference (off: a_ref = a_d).
+    pub enabled: bool,
+    /// Reference model frequency, Hz.
+    pub freq_hz: f64,
+}
+
+/// Disturbance observer section.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DobSpec {
+    /// DOB on.
+    pub enabled: bool,
+    /// Damping ratio of the desired dynamics `Gn_des` (0 keeps Gn as it is).
+    pub desired_damping: f64,
+    /// Cutoff of the DOB's Q, Hz: below the feedforward's, so that the unmodelled lash impacts
+    /// (in the gap the torque reaches nothing) do not make the observer chatter.
+    pub q_cutoff_hz: f64,
+}
+
+/// PD section.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PdSpec {
+    /// PD on.
+    pub enabled: bool,
+    /// Proportional gain, Nm per m/s^2.
+    pub kp_nm_per_mps2: f64,
+    /// Derivative gain, Nm per m/s^3.
+    pub kd_nm_s_per_mps2: f64,
+    /// Derivative filter cutoff, Hz.
+    pub derivative_filter_hz: f64,
+}
+
+/// Design section.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DesignSpec {
+    /// Tustin prewarp frequency, Hz (0: dominant mode).
+    pub prewarp_hz: f64,
+    /// Roots of Gn above this are removed before inversion, Hz.
+    pub fast_limit_hz: f64,
+}
+
+/// An explicit pedal map: `accel_mps2[i][j]` at `pedal_pct[i]`, `speed_mps[j]`.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct PedalMapSpec {
+    /// Breakpoints, %, increasing.
+    pub pedal_pct: Vec<f64>,
+    /// Breakpoints, m/s, increasing.
+    pub speed_mps: Vec<f64>,
+    /// Desired acceleration, m/s^2, one row per pedal breakpoint.
+    pub accel_mps2: Vec<Vec<f64>>,
+}
+
+/// The controller file.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ControllerConfig {
+    /// Feedforward.
+    pub feedforward: FeedforwardSpec,
+    /// Shaping.
+    pub shaping: ShapingSpec,
+    /// DOB.
+    pub dob: DobSpec,
+    /// PD.
+    pub pd: PdSpec,
+    /// Design.
+    pub design: DesignSpec,
+    /// Pedal map (default: derived from the vehicle, see [`PedalMap::derived`]).
+    pub pedal_map: Option<PedalMapSpec>,
+}
+
+impl Default for ControllerConfig {
+    fn default() -> Self {
+        ControllerConfig::from_toml_str(DEFAULT_CONTROLLER_TOML).expect("embedded default is valid")
+    }
+}
+
+impl ControllerConfig {
+    /// Parses a controller file (values are checked by [`Controller::new`]).
+    pub fn from_toml_str(text: &str) -> Result<ControllerConfig, DesignError> {
+        toml::from_str(text).map_err(|e| DesignError::Config(e.to_string()))
+    }
+}
+
+/// Pedal position and speed to desired acceleration: bilinear interpolation in a 2-D table,
+/// clamped at its edges.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PedalMap {
+    /// The table.
+    pub spec: PedalMapSpec,
+}
+
+fn check_axis(name: &str, v: &[f64]) -> Result<(), DesignError> {
+    if v.len() < 2
+        || v.windows(2)
+            .any(|w| w[1].partial_cmp(&w[0]) != Some(std::cmp::Ordering::Greater))
+    {
+        return Err(DesignError::Config(format!(
+            "pedal_map.{name} must have >= 2 strictly increasing values"
+        )));
+    }
+    Ok(())
+}
+
+impl PedalMap {
+    /// Validates an explicit table.
+    pub fn new(spec: PedalMapSpec) -> Result<PedalMap, DesignError> {
+        check_axis("pedal_pct", &spec.pedal_pct)?;
+        check_axis("speed_mps", &spec.speed_mps)?;
+        if spec.accel_mps2.len() != spec.pedal_pct.len()
+            || spec
+                .accel_mps2
+                .iter()
+                .any(|r| r.len() != spec.speed_mps.len())
+        {
+            return Err(DesignError::Config(format!(
+                "pedal_map.accel_mps2 must be {} rows of {} values",
+                spec.pedal_pct.len(),
+                spec.speed_mps.len()
+            )));
+        }
+        if spec.accel_mps2.iter().flatten().any(|v| !v.is_finite()) {
+            return Err(DesignError::Config(
+                "pedal_map.accel_mps2 must be finite".into(),
+            ));
+        }
+        Ok(PedalMap { spec })
+    }
+
+    /// The default map: the steady acceleration the *uncontrolled* vehicle settles to with the
+    /// same pedal and speed (pedal x `full_pedal_wheel_torque_nm`, limited by the machines,
+    /// minus drag and rolling resistance, times `Gn(0)`), so that controlled and uncontrolled runs
+    /// of one pedal step aim at the same acceleration and differ only in how they get there.
+    pub fn derived(params: &Params, topo: &Topology, gn_dc: f64) -> PedalMap {
+        let pedal: Vec<f64> = (0..=10).map(|i| 10.0 * i as f64).collect();
+        let speed: Vec<f64> = vec![0.0, 2.0, 5.0, 10.0, 15.0, 20.0, 25.0, 30.0, 40.0, 50.0];
+        let r = topo.tyre_radius_m;
+        let accel = pedal
+            .iter()
+            .map(|p| {
+                speed
+                    .iter()
+                    .map(|&v| {
+                        let avail: f64 = (0..3)
+                            .filter_map(|s| {
+                                topo.source_node[s].map(|_| {
+                                    let w = v / r * topo.wheel_ratio[s];
+                                    topo.limits[s].bounds(w).1 * topo.wheel_ratio[s]
+                                })
+                            })
+                            .sum();
+                        let t = (p / 100.0 * params.full_pedal_wheel_torque_nm).min(avail);
+                        let load = topo.road.body_torque_nm(v, r, 0.0, 0.0);
+                        gn_dc * (t + load)
+                    })
+                    .collect()
+            })
+            .collect();
+        PedalMap {
+            spec: PedalMapSpec {
+                pedal_pct: pedal,
+                speed_mps: speed,
+                accel_mps2: accel,
+            },
+        }
+    }
+
+    /// Desired acceleration, m/s^2.
+    pub fn accel(&self, pedal_pct: f64, speed_mps: f64) -> f64 {
+        let s = &self.spec;
+        let p = pedal_pct.clamp(s.pedal_pct[0], s.pedal_pct[s.pedal_pct.len() - 1]);
+        let mut i = 0;
+        while i + 2 < s.pedal_pct.len() && s.pedal_pct[i + 1] < p {
+            i += 1;
+        }
+        let f = ((p - s.pedal_pct[i]) / (s.pedal_pct[i + 1] - s.pedal_pct[i])).clamp(0.0, 1.0);
+        let lo = interp_clamped(&s.speed_mps, &s.accel_mps2[i], speed_mps);
+        let hi = interp_clamped(&s.speed_mps, &s.accel_mps2[i + 1], speed_mps);
+        lo + f * (hi - lo)
+    }
+}
+
+/// The desired dynamics `Gn_des`: `Gn` with every oscillating pole pair damped to at least
+/// `zeta` at the same natural frequency (so the DC gain and the zeros stay). The DOB regulates the
+/// plant to it and the feedforward inverts it; a disturbance the feedforward cannot know about
+/// (a lash impact, a grade step) then excites well-damped dynamics instead of the driveline's
+/// lightly damped shuffle.
+pub fn desired_dynamics(gn: &Zpk, zeta: f64) -> Zpk {
+    let mut d = gn.clone();
+    for p in &mut d.poles {
+        let wn = p.norm();
+        if p.im != 0.0 && -p.re / wn < zeta {
+            let wd = wn * (1.0 - zeta * zeta).sqrt();
+            *p = plant::nalgebra::Complex::new(-zeta * wn, wd * p.im.signum());
+        }
+    }
+    d
+}
+
+/// The designed controller of one mode. [`Controller::step`] neither allocates nor locks.
+#[derive(Debug, Clone)]
+pub struct Controller {
+    mode: Mode,
+    dt: f64,
+    cfg: ControllerConfig,
+    gn: GnDesign,
+    gn_dc: f64,
+    pedal: PedalMap,
+    shaper: Cascade,
+    ff: Cascade,
+    ref_q: Cascade,
+    dob_q: Cascade,
+    dob_f: Cascade,
+    deriv: Cascade,
+    prewarp_hz: f64,
+    split: [f64; 3],
+    connected: [bool; 3],
+    wheel_ratio: [f64; 3],
+    limits: [Limit; 3],
+    u_applied_prev: f64,
+}
+
+fn positive(key: &str, v: f64) -> Result<f64, DesignError> {
+    if v.is_finite() && v > 0.0 {
+        Ok(v)
+    } else {
+        Err(DesignError::Config(format!("{key} must be > 0 (got {v})")))
+    }
+}
+
+impl Controller {
+    /// Designs the controller for `mode` of the vehicle `params` at step `dt_s`.
+    pub fn new(
+        params: &Params,
+        mode: Mode,
+        cfg: &ControllerConfig,
+        dt_s: f64,
+    ) -> Result<Controller, DesignError> {
+        positive("feedforward.q_cutoff_hz", cfg.feedforward.q_cutoff_hz)?;
+        positive("shaping.freq_hz", cfg.shaping.freq_hz)?;
+        positive("pd.derivative_filter_hz", cfg.pd.derivative_filter_hz)?;
+        positive("design.fast_limit_hz", cfg.design.fast_limit_hz)?;
+        if !(cfg.design.prewarp_hz.is_finite() && cfg.design.prewarp_hz >= 0.0) {
+            return Err(DesignError::Config(format!(
+                "design.prewarp_hz must be >= 0 (got {})",
+                cfg.design.prewarp_hz
+            )));
+        }
+        for (k, v) in [
+            ("pd.kp_nm_per_mps2", cfg.pd.kp_nm_per_mps2),
+            ("pd.kd_nm_s_per_mps2", cfg.pd.kd_nm_s_per_mps2),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(DesignError::Config(format!("{k} must be >= 0 (got {v})")));
+            }
+        }
+        if !(1..=10).contains(&cfg.feedforward.q_order) {
+            return Err(DesignError::Config(format!(
+                "feedforward.q_order must be within 1..=10 (got {})",
+                cfg.feedforward.q_order
+            )));
+        }
+        let nyquist = 0.5 / dt_s;
+        if cfg.feedforward.q_cutoff_hz >= nyquist || cfg.design.prewarp_hz >= nyquist {
+            return Err(DesignError::Config(format!(
+                "filter frequencies must be below the Nyquist frequency {nyquist} Hz"
+            )));
+        }
+        let design_params = params.linearised();
+        let lin = LinearModel::new(&design_params, mode);
+        let gn = gn_design(&lin, 2.0 * std::f64::consts::PI * cfg.design.fast_limit_hz)?;
+        let rel = gn.reduced.relative_degree().max(0) as usize;
+        if cfg.feedforward.q_order < rel {
+            return Err(DesignError::QOrderTooLow {
+                order: cfg.feedforward.q_order,
+                relative_degree: rel,
+            });
+        }
+        let gn_dc = gn.reduced.eval(plant::nalgebra::Complex::new(0.0, 0.0)).re;
+        let prewarp_hz = if cfg.design.prewarp_hz > 0.0 {
+            cfg.design.prewarp_hz
+        } else {
+            gn.dominant_hz
+        };
+        let zeta = cfg.dob.desired_damping;
+        if !(zeta.is_finite() && (0.0..=1.0).contains(&zeta)) {
+            return Err(DesignError::Config(format!(
+                "dob.desired_damping must be within [0, 1] (got {zeta})"
+            )));
+        }
+        let desired = desired_dynamics(&gn.reduced, zeta);
+        let q = bessel_lowpass(cfg.feedforward.q_order, cfg.feedforward.q_cutoff_hz);
+        let inv = q.mul(&desired.inv());
+        positive("dob.q_cutoff_hz", cfg.dob.q_cutoff_hz)?;
+        let q_dob = bessel_lowpass(cfg.feedforward.q_order, cfg.dob.q_cutoff_hz);
+        let inv_dob = q_dob.mul(&desired.inv());
+        let realise = |z: &Zpk| {
+            Cascade::tustin(z, dt_s, prewarp_hz).map_err(|e| DesignError::Config(e.to_string()))
+        };
+        let ws = 2.0 * std::f64::consts::PI * cfg.shaping.freq_hz;
+        let shaper = realise(&Zpk {
+            zeros: vec![],
+            poles: vec![plant::nalgebra::Complex::new(-ws, 0.0); 2],
+            gain: ws * ws,
+        })?;
+        let wd = 2.0 * std::f64::consts::PI * cfg.pd.derivative_filter_hz;
+        let deriv = realise(&Zpk {
+            zeros: vec![plant::nalgebra::Complex::new(0.0, 0.0)],
+            poles: vec![plant::nalgebra::Complex::new(-wd, 0.0)],
+            gain: wd,
+        })?;
+        let topo = Topology::new(params, mode);
+        let pedal = match &cfg.pedal_map {
+            Some(spec) => PedalMap::new(spec.clone())?,
+            None => PedalMap::derived(params, &topo, gn_dc),
+        };
+        let mut connected = [false; 3];
+        for s in 0..3 {
+            connected[s] = topo.source_node[s].is_some();
+        }
+        Ok(Controller {
+            mode,
+            dt: dt_s,
+            cfg: cfg.clone(),
+            gn_dc,
+            pedal,
+            ff: realise(&inv)?,
+            dob_f: realise(&inv_dob)?,
+            ref_q: realise(&q)?,
+            dob_q: realise(&q_dob)?,
+            shaper,
+            deriv,
+            prewarp_hz,
+            split: topo.split,
+            connected,
+            wheel_ratio: topo.wheel_ratio,
+            limits: topo.limits.clone(),
+            u_applied_prev: 0.0,
+            gn,
+        })
+    }
+
+    /// The design model.
+    pub fn gn(&self) -> &GnDesign {
+        &self.gn
+    }
+
+    /// Tustin prewarp frequency used, Hz.
+    pub fn prewarp_hz(&self) -> f64 {
+        self.prewarp_hz
+    }
+
+    /// Operating mode.
+    pub fn mode(&self) -> Mode {
+        self.mode
+    }
+
+    /// Step, s.
+    pub fn dt_s(&self) -> f64 {
+        self.dt
+    }
+
+    /// The pedal map in use.
+    pub fn pedal_map(&self) -> &PedalMap {
+        &self.pedal
+    }
+
+    /// `Gn(0)`: steady acceleration per Nm at the wheels, (m/s^2)/Nm.
+    pub fn gn_dc(&self) -> f64 {
+        self.gn_dc
+    }
+
+    /// The feedforward filter `Q/Gn` as realised (for analysis).
+    pub fn feedforward_filter(&self) -> &Cascade {
+        &self.ff
+    }
+
+    /// The `Q` filter as realised (for analysis).
+    pub fn q_filter(&self) -> &Cascade {
+        &self.ref_q
+    }
+
+    /// Clears all filter states (at rest).
+    pub fn reset(&mut self) {
+        for c in [
+            &mut self.shaper,
+            &mut self.ff,
+            &mut self.ref_q,
+            &mut self.dob_q,
+            &mut self.dob_f,
+            &mut self.deriv,
+        ] {
+            c.reset();
+        }
+        self.u_applied_prev = 0.0;
+    }
+
+    /// Splits a wheel-torque request by the mode's shares and clamps each machine to its limit at
+    /// its speed, moving what a saturated machine cannot deliver to the others with headroom.
+    /// Returns machine torques (Nm at the machines) and the wheel torque they add up to.
+    pub fn allocate(
+        &self,
+        u_wheel_nm: f64,
+        machine_speed_rad_s: &[f64; 3],
+    ) -> (MachineTorques, f64) {
+        let mut lo = [0.0; 3];
+        let mut hi = [0.0; 3];
+        let mut t = [0.0; 3];
+        for s in 0..3 {
+            if self.connected[s] {
+                let (l, h) = self.limits[s].bounds(machine_speed_rad_s[s]);
+                lo[s] = l * self.wheel_ratio[s];
+                hi[s] = h * self.wheel_ratio[s];
+                t[s] = (self.split[s] * u_wheel_nm).clamp(lo[s], hi[s]);
+            }
+        }
+        let residual = u_wheel_nm - (t[0] + t[1] + t[2]);
+        if residual != 0.0 {
+            let mut head = [0.0; 3];
+            for s in 0..3 {
+                if self.connected[s] {
+                    head[s] = if residual > 0.0 {
+                        hi[s] - t[s]
+                    } else {
+                        lo[s] - t[s]
+                    };
+                }
+            }
+            let total = head[0] + head[1] + head[2];
+            if total != 0.0 {
+                let f = (residual / total).clamp(0.0, 1.0);
+                for s in 0..3 {
+                    t[s] = (t[s] + f * head[s]).clamp(lo[s], hi[s]);
+                }
+            }
+        }
+        let mut m = [0.0; 3];
+        for s in 0..3 {
+            if self.connected[s] {
+                m[s] = t[s] / self.wheel_ratio[s];
+            }
+        }
+        (MachineTorques::from_array(m), t[0] + t[1] + t[2])
+    }
+
+    /// One control step. Non-finite measurements are treated as the last good value would be:
+    /// the feedback parts are skipped for that step (the command stays finite).
+    pub fn step(&mut self, inp: &ControllerInput) -> ControllerOutput {
+        let pedal = if inp.pedal_pct.is_finite() {
+            inp.pedal_pct
+        } else {
+            0.0
+        };
+        let speed = if inp.speed_mps.is_finite() {
+            inp.speed_mps.max(0.0)
+        } else {
+            0.0
+        };
+        let meas_ok = inp.accel_mps2.is_finite();
+        let a = if meas_ok { inp.accel_mps2 } else { 0.0 };
+        let a_d = self.pedal.accel(pedal, speed);
+        let a_ref = if self.cfg.shaping.enabled {
+            self.shaper.process(a_d)
+        } else {
+            a_d
+        };
+        let u_ff = if self.cfg.feedforward.enabled {
+            self.ff.process(a_ref)
+        } else {
+            a_ref / self.gn_dc
+        };
+        let a_model = self.ref_q.process(a_ref);
+        let u_dob = if self.cfg.dob.enabled && meas_ok {
+            self.dob_q.process(self.u_applied_prev) - self.dob_f.process(a)
+        } else {
+            0.0
+        };
+        let u_pd = if self.cfg.pd.enabled && meas_ok {
+            let e = a_model - a;
+            self.cfg.pd.kp_nm_per_mps2 * e + self.cfg.pd.kd_nm_s_per_mps2 * self.deriv.process(e)
+        } else {
+            0.0
+        };
+        let u = u_ff + u_dob + u_pd;
+        let u = if u.is_finite() { u } else { 0.0 };
+        let mut speeds = inp.machine_speed_rad_s;
+        for w in &mut speeds {
+            if !w.is_finite() {
+                *w = 0.0;
+            }
+        }
+        let (torque, applied) = self.allocate(u, &speeds);
+        self.u_applied_prev = applied;
+        ControllerOutput {
+            k: inp.k,
+            torque,
+            accel_desired_mps2: a_d,
+            accel_ref_mps2: a_ref,
+            u_ff_nm: u_ff,
+            u_dob_nm: u_dob,
+            u_pd_nm: u_pd,
+            u_total_nm: u,
+            u_applied_nm: applied,
+        }
+    }
+}

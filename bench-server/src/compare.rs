@@ -338,3 +338,98 @@ pub fn robustness(
         worst_jerk_case: worst_jerk,
     })
 }
+
+/// Writes the comparison figure of one mode (like the paper's Figs. 17-18): tip-in and tip-out
+/// acceleration (reference, uncontrolled, controlled), the controller's torque components and the
+/// machine torques of the controlled run.
+pub fn write_figure(
+    path: &std::path::Path,
+    mode: Mode,
+    scenario: &Scenario,
+    off: &Run,
+    on: &Run,
+) -> std::io::Result<()> {
+    use crate::plot::{PALETTE, Panel, Series, render};
+    let (tin, tout) = scenario.tip_windows();
+    let window = |w: Option<(f64, f64)>| w.map(|(t0, t1)| (t0 - 0.05, (t0 + 0.6).min(t1)));
+    let cut = |r: &Run, col: &str, w: (f64, f64)| -> (Vec<f64>, Vec<f64>) {
+        let t = r.trace.column("t_s").expect("own column");
+        let v = r.trace.column(col).expect("own column");
+        t.iter()
+            .zip(v)
+            .filter(|(ti, _)| **ti >= w.0 && **ti <= w.1)
+            .map(|(a, b)| (*a, *b))
+            .unzip()
+    };
+    let series = |r: &Run, col: &str, w, label: &str, color, dashed| {
+        let (x, y) = cut(r, col, w);
+        Series {
+            label: label.to_string(),
+            x,
+            y,
+            color,
+            dashed,
+        }
+    };
+    let mut panels = Vec::new();
+    for (name, w) in [("tip-in", window(tin)), ("tip-out", window(tout))] {
+        let Some(w) = w else { continue };
+        panels.push(Panel {
+            title: format!("{name}: vehicle acceleration (m/s2)"),
+            series: vec![
+                series(on, "accel_ref_mps2", w, "reference", PALETTE[5], true),
+                series(off, "accel_mps2", w, "uncontrolled", PALETTE[1], false),
+                series(on, "accel_mps2", w, "controlled", PALETTE[0], false),
+            ],
+        });
+    }
+    if let Some(w) = window(tin) {
+        panels.push(Panel {
+            title: "tip-in, controlled: torque components at the wheels (Nm)".into(),
+            series: vec![
+                series(on, "u_ff_nm", w, "u_d (Q/Gn)", PALETTE[0], false),
+                series(on, "u_dob_nm", w, "u_comp (DOB)", PALETTE[3], false),
+                series(on, "u_pd_nm", w, "u_pd", PALETTE[2], false),
+                series(on, "u_damp_nm", w, "u_damp", PALETTE[4], false),
+                series(on, "u_applied_nm", w, "applied", PALETTE[5], true),
+            ],
+        });
+        let mut machines = Vec::new();
+        for (i, m) in ["ice", "fem", "rem"].iter().enumerate() {
+            let col = format!("torque_{m}_nm");
+            let s = series(
+                on,
+                &col,
+                w,
+                &format!("{} controlled", m.to_uppercase()),
+                PALETTE[i],
+                false,
+            );
+            if s.y.iter().any(|v| *v != 0.0) {
+                machines.push(s);
+            }
+            let s = series(
+                off,
+                &col,
+                w,
+                &format!("{} uncontrolled", m.to_uppercase()),
+                PALETTE[i],
+                true,
+            );
+            if s.y.iter().any(|v| *v != 0.0) {
+                machines.push(s);
+            }
+        }
+        panels.push(Panel {
+            title: "tip-in: machine torques (Nm, within limits)".into(),
+            series: machines,
+        });
+    }
+    render(
+        path,
+        &format!("{mode}: uncontrolled vs controlled"),
+        "time (s)",
+        &panels,
+        1000,
+    )
+}

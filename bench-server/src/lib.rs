@@ -29,5 +29,6 @@
 pub mod compare;
 pub mod metrics;
 pub mod offline;
+pub mod plot;
 pub mod scenario;
 pub mod trace;

@@ -672,6 +672,9 @@ fn compare_cmd(
             let p = out.join(format!("trace-{m}-{name}.csv"));
             std::fs::write(&p, &r.csv).with_context(|| format!("writing {}", p.display()))?;
         }
+        let fig = out.join(format!("compare-{m}.png"));
+        compare::write_figure(&fig, m, &scenario, &off, &on)
+            .with_context(|| format!("writing {}", fig.display()))?;
         results.push(c);
         if robust {
             robust_results.push(
@@ -747,6 +750,10 @@ fn compare_cmd(
             if r.pass { "PASS" } else { "FAIL" }
         );
     }
-    println!("report {}", path.display());
+    println!(
+        "report {}, figures {}/compare-MODE.png",
+        path.display(),
+        out.display()
+    );
     Ok(())
 }

@@ -108,12 +108,13 @@ pub enum RunError {
 }
 
 /// Controller columns of the trace.
-pub const CONTROLLER_COLUMNS: [&str; 7] = [
+pub const CONTROLLER_COLUMNS: [&str; 8] = [
     "accel_desired_mps2",
     "accel_ref_mps2",
     "u_ff_nm",
     "u_dob_nm",
     "u_pd_nm",
+    "u_damp_nm",
     "u_total_nm",
     "u_applied_nm",
 ];
@@ -181,6 +182,7 @@ fn run_inner(spec: &RunSpec, design_params: &Params) -> Result<Run, RunError> {
                     o.u_ff_nm,
                     o.u_dob_nm,
                     o.u_pd_nm,
+                    o.u_damp_nm,
                     o.u_total_nm,
                     o.u_applied_nm,
                 ];

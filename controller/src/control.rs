@@ -51,13 +51,19 @@ freq_hz = 8.0          # critically damped 2nd-order reference model
 [dob]
 enabled = true
 desired_damping = 0.7  # Gn_des: Gn with its oscillating poles damped to at least this ratio
-q_cutoff_hz = 100.0    # the DOB's own Bessel Q (same order as the feedforward's)
+q_cutoff_hz = 150.0    # the DOB's own Bessel Q (same order as the feedforward's)
 
 [pd]
 enabled = true
 kp_nm_per_mps2 = 150.0
 kd_nm_s_per_mps2 = 2.0
 derivative_filter_hz = 40.0
+
+[damping]
+enabled = true
+front_nm_s_per_rad = 800.0   # wheel torque per rad/s of front machine-to-wheel speed difference
+rear_nm_s_per_rad = 300.0    # same, rear axle
+filter_hz = 100.0            # low-pass on the speed difference (speed sensor noise)
 
 [design]
 prewarp_hz = 0.0       # 0: the dominant driveline mode of Gn
@@ -113,6 +119,21 @@ pub struct PdSpec {
     pub derivative_filter_hz: f64,
 }
 
+/// Active damping section: an inner loop on each axle's speed difference between the machine
+/// (through its gear) and the vehicle (through the tyre radius), zero in steady driving.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DampingSpec {
+    /// Active damping on.
+    pub enabled: bool,
+    /// Front axle gain, Nm at the wheels per rad/s.
+    pub front_nm_s_per_rad: f64,
+    /// Rear axle gain, Nm at the wheels per rad/s.
+    pub rear_nm_s_per_rad: f64,
+    /// First-order low-pass on the speed differences, Hz.
+    pub filter_hz: f64,
+}
+
 /// Design section.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -147,6 +168,8 @@ pub struct ControllerConfig {
     pub dob: DobSpec,
     /// PD.
     pub pd: PdSpec,
+    /// Active damping.
+    pub damping: DampingSpec,
     /// Design.
     pub design: DesignSpec,
     /// Pedal map (default: derived from the vehicle, see [`PedalMap::derived`]).
@@ -296,6 +319,9 @@ pub struct Controller {
     dob_q: Cascade,
     dob_f: Cascade,
     deriv: Cascade,
+    damp_front: Cascade,
+    damp_rear: Cascade,
+    radius: f64,
     prewarp_hz: f64,
     split: [f64; 3],
     connected: [bool; 3],
@@ -393,6 +419,23 @@ impl Controller {
             poles: vec![plant::nalgebra::Complex::new(-wd, 0.0)],
             gain: wd,
         })?;
+        positive("damping.filter_hz", cfg.damping.filter_hz)?;
+        for (k, v) in [
+            ("damping.front_nm_s_per_rad", cfg.damping.front_nm_s_per_rad),
+            ("damping.rear_nm_s_per_rad", cfg.damping.rear_nm_s_per_rad),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(DesignError::Config(format!("{k} must be >= 0 (got {v})")));
+            }
+        }
+        let wf = 2.0 * std::f64::consts::PI * cfg.damping.filter_hz;
+        let lowpass = Zpk {
+            zeros: vec![],
+            poles: vec![plant::nalgebra::Complex::new(-wf, 0.0)],
+            gain: wf,
+        };
+        let damp_front = realise(&lowpass)?;
+        let damp_rear = realise(&lowpass)?;
         let topo = Topology::new(params, mode);
         let pedal = match &cfg.pedal_map {
             Some(spec) => PedalMap::new(spec.clone())?,
@@ -414,6 +457,9 @@ impl Controller {
             dob_q: realise(&q_dob)?,
             shaper,
             deriv,
+            damp_front,
+            damp_rear,
+            radius: topo.tyre_radius_m,
             prewarp_hz,
             split: topo.split,
             connected,
@@ -464,16 +510,58 @@ impl Controller {
         &self.ref_q
     }
 
-    /// Clears all filter states (at rest).
-    pub fn reset(&mut self) {
-        for c in [
+    /// All internal states (every filter's, then the DOB's last applied torque), for closed-loop
+    /// analysis: with the limits out of reach and a zero pedal map, `step` is linear in this
+    /// state and its inputs, so probing it with unit vectors gives the controller's exact
+    /// discrete state-space matrices.
+    pub fn state_vector(&self) -> Vec<f64> {
+        let mut v = Vec::new();
+        for c in self.cascades() {
+            c.state(&mut v);
+        }
+        v.push(self.u_applied_prev);
+        v
+    }
+
+    /// Sets the states from [`Controller::state_vector`]'s layout. Panics on a wrong length.
+    pub fn set_state_vector(&mut self, v: &[f64]) {
+        assert_eq!(v.len(), self.state_vector().len(), "state vector length");
+        let mut i = 0;
+        for c in self.cascades_mut() {
+            i += c.set_state(&v[i..]);
+        }
+        self.u_applied_prev = v[i];
+    }
+
+    fn cascades(&self) -> [&Cascade; 8] {
+        [
+            &self.shaper,
+            &self.ff,
+            &self.ref_q,
+            &self.dob_q,
+            &self.dob_f,
+            &self.deriv,
+            &self.damp_front,
+            &self.damp_rear,
+        ]
+    }
+
+    fn cascades_mut(&mut self) -> [&mut Cascade; 8] {
+        [
             &mut self.shaper,
             &mut self.ff,
             &mut self.ref_q,
             &mut self.dob_q,
             &mut self.dob_f,
             &mut self.deriv,
-        ] {
+            &mut self.damp_front,
+            &mut self.damp_rear,
+        ]
+    }
+
+    /// Clears all filter states (at rest).
+    pub fn reset(&mut self) {
+        for c in self.cascades_mut() {
             c.reset();
         }
         self.u_applied_prev = 0.0;
@@ -573,8 +661,41 @@ impl Controller {
                 *w = 0.0;
             }
         }
-        let (torque, applied) = self.allocate(u, &speeds);
-        self.u_applied_prev = applied;
+        let (mut torque, outer_applied) = self.allocate(u, &speeds);
+        // Inner active damping per axle, added after the split and clamped again: the front acts
+        // through the FEM, the rear through the REM.
+        let mut u_damp = 0.0;
+        if self.cfg.damping.enabled {
+            let w_wheel = speed / self.radius;
+            let mut t = torque.to_array();
+            for (src, gain, filt) in [
+                (
+                    1usize,
+                    self.cfg.damping.front_nm_s_per_rad,
+                    &mut self.damp_front,
+                ),
+                (
+                    2usize,
+                    self.cfg.damping.rear_nm_s_per_rad,
+                    &mut self.damp_rear,
+                ),
+            ] {
+                if !self.connected[src] || gain == 0.0 {
+                    continue;
+                }
+                let dw = filt.process(speeds[src] / self.wheel_ratio[src] - w_wheel);
+                let want = -gain * dw; // Nm at the wheels
+                let (lo, hi) = self.limits[src].bounds(speeds[src]);
+                let before = t[src];
+                t[src] = (t[src] + want / self.wheel_ratio[src]).clamp(lo, hi);
+                u_damp += (t[src] - before) * self.wheel_ratio[src];
+            }
+            torque = MachineTorques::from_array(t);
+        }
+        let applied = outer_applied + u_damp;
+        // The DOB sees the outer loop's applied torque: the damped axles are part of the plant
+        // it regulates to Gn_des.
+        self.u_applied_prev = outer_applied;
         ControllerOutput {
             k: inp.k,
             torque,
@@ -583,6 +704,7 @@ impl Controller {
             u_ff_nm: u_ff,
             u_dob_nm: u_dob,
             u_pd_nm: u_pd,
+            u_damp_nm: u_damp,
             u_total_nm: u,
             u_applied_nm: applied,
         }

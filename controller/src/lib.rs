@@ -55,6 +55,8 @@ pub struct ControllerOutput {
     pub u_dob_nm: f64,
     /// PD `u_pd`, Nm at the wheels.
     pub u_pd_nm: f64,
+    /// Active damping, Nm at the wheels (as applied, after the limits).
+    pub u_damp_nm: f64,
     /// Sum before the limits, Nm at the wheels.
     pub u_total_nm: f64,
     /// Sum after the limits, Nm at the wheels.

@@ -57,6 +57,7 @@ fn feedforward_alone_tracks_the_shaped_reference_on_the_design_model() {
     let ff_only = cfg_with(|c| {
         c.dob.enabled = false;
         c.pd.enabled = false;
+        c.damping.enabled = false;
         c.dob.desired_damping = 0.0; // invert Gn itself
     });
     for mode in Mode::ALL {
@@ -76,6 +77,7 @@ fn feedforward_alone_tracks_the_shaped_reference_on_the_design_model() {
             c.shaping.enabled = false;
             c.dob.enabled = false;
             c.pd.enabled = false;
+            c.damping.enabled = false;
         });
         let tr2 = closed_loop(&p, mode, &static_only, 0.0, 1500);
         let worst2 = tr2
@@ -211,4 +213,184 @@ fn bad_controller_config_is_rejected_with_the_key() {
     let e =
         ControllerConfig::from_toml_str("[feedforward]\nenabled = true\nbogus = 1\n").unwrap_err();
     assert!(e.to_string().contains("bogus"), "{e}");
+}
+
+/// The discrete closed loop of the linear plant (exact ZOH) and the controller as implemented
+/// (its matrices obtained by probing `step`), without limits: eigenvalues inside the unit circle,
+/// with the bench's timing (the measurement at k answers the input of k - 1) and with one more
+/// sample of measurement delay. The only eigenvalue on the circle is the rigid-body position.
+#[test]
+fn discrete_closed_loop_is_stable_with_zero_and_one_sample_delay() {
+    use plant::nalgebra::DMatrix;
+    let mut p = Params::default();
+    for m in [&mut p.fem, &mut p.rem] {
+        m.peak_torque_nm = 1e9;
+        m.peak_power_w = 1e15;
+        m.max_speed_rad_s = 1e9;
+    }
+    p.ice.map_max_torque_nm.iter_mut().for_each(|t| *t = 1e9);
+    p.ice.max_drag_torque_nm = 1e9;
+    let zero_map = controller::control::PedalMapSpec {
+        pedal_pct: vec![0.0, 100.0],
+        speed_mps: vec![0.0, 100.0],
+        accel_mps2: vec![vec![0.0, 0.0], vec![0.0, 0.0]],
+    };
+    let cfg = cfg_with(|c| c.pedal_map = Some(zero_map.clone()));
+    for mode in Mode::ALL {
+        let lin = plant::LinearModel::new(&p.linearised(), mode);
+        let (ad, bd) = lin.discretise(0.001);
+        let topo = plant::Topology::new(&p, mode);
+        let n = topo.n();
+        let nx = ad.nrows();
+        let mut ctl = Controller::new(&p, mode, &cfg, 0.001).unwrap();
+        let ns = ctl.state_vector().len();
+        // Controller inputs w = [a, v, w_ice, w_fem, w_rem] as linear functions of x: w = M x.
+        let mut m = DMatrix::<f64>::zeros(5, nx);
+        for j in 0..nx {
+            m[(0, j)] = lin.c[(0, j)];
+            m[(1, j)] = lin.c[(1, j)];
+        }
+        for s in 0..3 {
+            if let Some(node) = topo.source_node[s] {
+                m[(2 + s, n + node)] = 1.0;
+            }
+        }
+        let probe = |ctl: &mut Controller, state: &[f64], w: [f64; 5]| {
+            ctl.set_state_vector(state);
+            let o = ctl.step(&ControllerInput {
+                k: 0,
+                pedal_pct: 0.0,
+                accel_mps2: w[0],
+                speed_mps: w[1],
+                machine_speed_rad_s: [w[2], w[3], w[4]],
+            });
+            (ctl.state_vector(), o.torque.to_array())
+        };
+        let (mut ac, mut bc) = (DMatrix::<f64>::zeros(ns, ns), DMatrix::<f64>::zeros(ns, 5));
+        let (mut cc, mut dc) = (DMatrix::<f64>::zeros(3, ns), DMatrix::<f64>::zeros(3, 5));
+        for i in 0..ns {
+            let mut e = vec![0.0; ns];
+            e[i] = 1.0;
+            let (s1, u) = probe(&mut ctl, &e, [0.0; 5]);
+            for r in 0..ns {
+                ac[(r, i)] = s1[r];
+            }
+            for r in 0..3 {
+                cc[(r, i)] = u[r];
+            }
+        }
+        for j in 0..5 {
+            let mut w = [0.0; 5];
+            w[j] = 1.0;
+            let (s1, u) = probe(&mut ctl, &vec![0.0; ns], w);
+            for r in 0..ns {
+                bc[(r, j)] = s1[r];
+            }
+            for r in 0..3 {
+                dc[(r, j)] = u[r];
+            }
+        }
+        // Linearity check of the probe: a combined probe equals the sum of its parts.
+        let mut mix = vec![0.0; ns];
+        mix[0] = 0.3;
+        mix[ns - 1] = -2.0;
+        let (s_mix, u_mix) = probe(&mut ctl, &mix, [0.5, 2.0, 0.0, 10.0, 20.0]);
+        let wv = plant::nalgebra::DVector::from_vec(vec![0.5, 2.0, 0.0, 10.0, 20.0]);
+        let sv = plant::nalgebra::DVector::from_vec(mix.clone());
+        let s_lin = &ac * &sv + &bc * &wv;
+        let u_lin = &cc * &sv + &dc * &wv;
+        assert!(
+            (0..ns).all(|r| (s_mix[r] - s_lin[r]).abs() < 1e-9 * (1.0 + s_lin[r].abs())),
+            "{mode}: controller not linear"
+        );
+        assert!((0..3).all(|r| (u_mix[r] - u_lin[r]).abs() < 1e-6 * (1.0 + u_lin[r].abs())));
+        // Plant input columns of bd follow lin.inputs; map controller outputs (ICE, FEM, REM).
+        let mut sel = DMatrix::<f64>::zeros(lin.inputs.len(), 3);
+        for (col, s) in lin.inputs.iter().enumerate() {
+            sel[(col, *s as usize)] = 1.0;
+        }
+        let bu = &bd * &sel; // nx x 3
+        for delay in [0usize, 1] {
+            let dim = nx * (1 + delay) + ns;
+            let mut a = DMatrix::<f64>::zeros(dim, dim);
+            // Measured x: x_k (delay 0) or x_{k-1} (delay 1, stored in the block after x).
+            let mcol = if delay == 0 { 0 } else { nx };
+            a.view_mut((0, 0), (nx, nx)).copy_from(&ad);
+            let bdm = &bu * &dc * &m;
+            let cur = a.view((0, mcol), (nx, nx)).into_owned();
+            a.view_mut((0, mcol), (nx, nx)).copy_from(&(cur + bdm));
+            a.view_mut((0, nx * (1 + delay)), (nx, ns))
+                .copy_from(&(&bu * &cc));
+            if delay == 1 {
+                a.view_mut((nx, 0), (nx, nx))
+                    .copy_from(&DMatrix::identity(nx, nx));
+            }
+            a.view_mut((nx * (1 + delay), mcol), (ns, nx))
+                .copy_from(&(&bc * &m));
+            a.view_mut((nx * (1 + delay), nx * (1 + delay)), (ns, ns))
+                .copy_from(&ac);
+            let eig = a.complex_eigenvalues();
+            // At z = 1 only the rigid body: its absolute position (seen by nothing), and its
+            // speed, which the DOB turns into an integrator of the regulated acceleration by
+            // cancelling the viscous losses (the torque that balances them grows with the speed:
+            // a continuum of equilibria). These form a Jordan chain at 1 of length up to four,
+            // which the eigen-solver splits by up to eps^(1/4) ~ 1e-4 to either side. Everything
+            // else must be strictly inside the unit circle.
+            let one = plant::nalgebra::Complex::new(1.0, 0.0);
+            let near: Vec<_> = eig
+                .iter()
+                .filter(|l| (*l - one).norm() < 1e-4)
+                .map(|l| (l.re - 1.0, l.im))
+                .collect();
+            assert!(
+                (1..=4).contains(&near.len()),
+                "{mode}, delay {delay}: at z = 1: {near:?}"
+            );
+            let mut mags: Vec<f64> = eig
+                .iter()
+                .filter(|l| (*l - one).norm() >= 1e-4)
+                .map(|l| l.norm())
+                .collect();
+            mags.sort_by(|x, y| y.total_cmp(x));
+            assert!(
+                mags[0] < 1.0 - 1e-7,
+                "{mode}, delay {delay}: |lambda| = {} is not inside the unit circle",
+                mags[0]
+            );
+            let at_one = near.len();
+            eprintln!(
+                "{mode}, measurement delay {delay}: spectral radius without the rigid body {:.6} ({at_one} at z = 1)",
+                mags[0]
+            );
+        }
+    }
+}
+
+/// Plant stiffness, damping, inertia and mass each off by +-20 % (81 combinations per mode), the
+/// controller designed on the nominal vehicle: every loop settles, and jerk stays at least 4x
+/// smaller than the uncontrolled jerk of the same perturbed plant. The series mode also keeps
+/// its kick below a quarter of the nominal uncontrolled kick; for cd and cs-parallel that part of
+/// the target is not met yet (worst 0.36, see the issue note) and is guarded against regression.
+#[test]
+fn robust_to_twenty_percent_parameter_errors() {
+    let p = Params::default();
+    let sc = Scenario::default_scenario();
+    let cfg = ControllerConfig::default();
+    for mode in Mode::ALL {
+        let r = bench_server::compare::robustness(&p, mode, &sc, &cfg, 0.2).unwrap();
+        assert_eq!(r.cases, 81);
+        assert!(r.all_stable, "{mode}: unsettled cases {:?}", r.unsettled);
+        assert!(
+            r.worst_jerk_ratio >= 4.0,
+            "{mode}: worst jerk ratio {}",
+            r.worst_jerk_ratio
+        );
+        let kick_limit = if mode == Mode::CsSeries { 0.25 } else { 0.45 };
+        assert!(
+            r.worst_kick_vs_nominal_uncontrolled < kick_limit,
+            "{mode}: worst kick ratio {} at {:?}",
+            r.worst_kick_vs_nominal_uncontrolled,
+            r.worst_kick_case.factors
+        );
+    }
 }

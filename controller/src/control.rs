@@ -46,7 +46,8 @@ q_cutoff_hz = 69.0     # the paper's choice
 
 [shaping]
 enabled = true
-freq_hz = 8.0          # critically damped 2nd-order reference model
+freq_hz = 8.0          # critically damped reference model: `order` poles at freq_hz
+order = 2
 
 [dob]
 enabled = true
@@ -90,6 +91,8 @@ pub struct ShapingSpec {
     pub enabled: bool,
     /// Reference model frequency, Hz.
     pub freq_hz: f64,
+    /// Number of coincident real poles (1-4).
+    pub order: usize,
 }
 
 /// Disturbance observer section.
@@ -408,10 +411,16 @@ impl Controller {
             Cascade::tustin(z, dt_s, prewarp_hz).map_err(|e| DesignError::Config(e.to_string()))
         };
         let ws = 2.0 * std::f64::consts::PI * cfg.shaping.freq_hz;
+        if !(1..=4).contains(&cfg.shaping.order) {
+            return Err(DesignError::Config(format!(
+                "shaping.order must be within 1..=4 (got {})",
+                cfg.shaping.order
+            )));
+        }
         let shaper = realise(&Zpk {
             zeros: vec![],
-            poles: vec![plant::nalgebra::Complex::new(-ws, 0.0); 2],
-            gain: ws * ws,
+            poles: vec![plant::nalgebra::Complex::new(-ws, 0.0); cfg.shaping.order],
+            gain: ws.powi(cfg.shaping.order as i32),
         })?;
         let wd = 2.0 * std::f64::consts::PI * cfg.pd.derivative_filter_hz;
         let deriv = realise(&Zpk {

@@ -210,6 +210,14 @@ fn bad_controller_config_is_rejected_with_the_key() {
     )
     .unwrap_err();
     assert!(e.to_string().contains("pd.kp_nm_per_mps2"), "{e}");
+    let e = Controller::new(
+        &p,
+        Mode::CsSeries,
+        &cfg_with(|c| c.shaping.order = 9),
+        0.001,
+    )
+    .unwrap_err();
+    assert!(e.to_string().contains("shaping.order"), "{e}");
     let e =
         ControllerConfig::from_toml_str("[feedforward]\nenabled = true\nbogus = 1\n").unwrap_err();
     assert!(e.to_string().contains("bogus"), "{e}");

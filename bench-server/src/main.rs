@@ -4,7 +4,7 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use anyhow::{Context, Result, anyhow, bail};
-use clap::{Parser, Subcommand, ValueEnum};
+use clap::{Args, Parser, Subcommand, ValueEnum};
 use serde_json::{Value, json};
 
 use bench_server::metrics::{self, MetricsConfig, Tip, TipMetrics};
@@ -57,6 +57,20 @@ enum TipArg {
     Out,
 }
 
+/// The input files of a run; each defaults to its embedded version.
+#[derive(Args)]
+struct RunFiles {
+    /// Controller TOML (default: embedded; `bench-server defaults controller`).
+    #[arg(long)]
+    controller_config: Option<PathBuf>,
+    /// Scenario TOML (default: embedded tip-in at 1 s, tip-out at 6 s, end at 9 s).
+    #[arg(long)]
+    scenario: Option<PathBuf>,
+    /// Parameter TOML (default: embedded Malibu-class PHEV).
+    #[arg(long)]
+    params: Option<PathBuf>,
+}
+
 #[derive(Subcommand)]
 enum Cmd {
     /// Simulate a scenario offline (single process, deterministic) and report its drivability.
@@ -67,15 +81,8 @@ enum Cmd {
         /// Drivability controller in the loop.
         #[arg(long, value_enum, default_value = "on")]
         controller: OnOff,
-        /// Controller TOML (default: embedded; `bench-server defaults controller`).
-        #[arg(long)]
-        controller_config: Option<PathBuf>,
-        /// Scenario TOML (default: embedded tip-in at 1 s, tip-out at 6 s, end at 9 s).
-        #[arg(long)]
-        scenario: Option<PathBuf>,
-        /// Parameter TOML (default: embedded Malibu-class PHEV).
-        #[arg(long)]
-        params: Option<PathBuf>,
+        #[command(flatten)]
+        files: RunFiles,
         /// Output directory for trace.csv and report.json.
         #[arg(long, default_value = "out")]
         out: PathBuf,
@@ -147,15 +154,8 @@ enum Cmd {
         /// Spread of the robustness grid (fraction).
         #[arg(long, default_value_t = 0.2)]
         spread: f64,
-        /// Controller TOML.
-        #[arg(long)]
-        controller_config: Option<PathBuf>,
-        /// Scenario TOML.
-        #[arg(long)]
-        scenario: Option<PathBuf>,
-        /// Parameter TOML.
-        #[arg(long)]
-        params: Option<PathBuf>,
+        #[command(flatten)]
+        files: RunFiles,
         /// Output directory for compare.json and the traces.
         #[arg(long, default_value = "out/compare")]
         out: PathBuf,
@@ -194,20 +194,10 @@ fn dispatch(cli: Cli) -> Result<()> {
         Cmd::Simulate {
             mode,
             controller,
-            controller_config,
-            scenario,
-            params,
+            files,
             out,
             json,
-        } => simulate(
-            mode,
-            controller,
-            controller_config.as_deref(),
-            scenario.as_deref(),
-            params.as_deref(),
-            &out,
-            json,
-        ),
+        } => simulate(mode, controller, &files, &out, json),
         Cmd::Metrics {
             trace,
             t0,
@@ -234,21 +224,10 @@ fn dispatch(cli: Cli) -> Result<()> {
             mode,
             robustness,
             spread,
-            controller_config,
-            scenario,
-            params,
+            files,
             out,
             json,
-        } => compare_cmd(
-            mode,
-            robustness,
-            spread,
-            controller_config.as_deref(),
-            scenario.as_deref(),
-            params.as_deref(),
-            &out,
-            json,
-        ),
+        } => compare_cmd(mode, robustness, spread, &files, &out, json),
         Cmd::Defaults { what } => {
             print!(
                 "{}",
@@ -332,13 +311,13 @@ fn print_tip_table(rows: &[(&str, &Option<TipMetrics>)]) {
 fn simulate(
     mode: Option<ModeArg>,
     controller: OnOff,
-    controller_cfg: Option<&Path>,
-    scenario: Option<&Path>,
-    params: Option<&Path>,
+    files: &RunFiles,
     out: &Path,
     json: bool,
 ) -> Result<()> {
-    let params = load_params(params)?;
+    let controller_cfg = files.controller_config.as_deref();
+    let scenario = files.scenario.as_deref();
+    let params = load_params(files.params.as_deref())?;
     let mode = mode.map(Mode::from).unwrap_or(params.mode);
     let scenario = load_scenario(scenario)?;
     let spec = RunSpec {
@@ -638,17 +617,19 @@ fn model_cmd(mode: Option<ModeArg>, params: Option<&Path>, json: bool) -> Result
     Ok(())
 }
 
-#[allow(clippy::too_many_arguments)]
 fn compare_cmd(
     mode: Option<ModeArg>,
     robust: bool,
     spread: f64,
-    controller_cfg: Option<&Path>,
-    scenario: Option<&Path>,
-    params: Option<&Path>,
+    files: &RunFiles,
     out: &Path,
     json: bool,
 ) -> Result<()> {
+    let (controller_cfg, scenario, params) = (
+        files.controller_config.as_deref(),
+        files.scenario.as_deref(),
+        files.params.as_deref(),
+    );
     use bench_server::compare;
     if !(spread.is_finite() && spread > 0.0 && spread < 0.9) {
         bail!("--spread must be within (0, 0.9) (got {spread})");

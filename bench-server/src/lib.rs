@@ -27,8 +27,10 @@
 //! ```
 
 pub mod compare;
+pub mod files;
 pub mod metrics;
 pub mod offline;
 pub mod plot;
 pub mod scenario;
+pub mod shm;
 pub mod trace;

@@ -51,6 +51,12 @@ enum OnOff {
     Off,
 }
 
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum TimingArg {
+    Lockstep,
+    Realtime,
+}
+
 #[derive(Clone, Copy, ValueEnum)]
 enum TipArg {
     In,
@@ -143,6 +149,30 @@ enum Cmd {
         #[arg(long)]
         json: bool,
     },
+    /// Run the plant and controller as separate processes over iceoryx2 shared memory.
+    Run {
+        /// Operating mode (default: the parameter file's `mode`).
+        #[arg(long, value_enum)]
+        mode: Option<ModeArg>,
+        /// Drivability controller in the loop.
+        #[arg(long, value_enum, default_value = "on")]
+        controller: OnOff,
+        #[command(flatten)]
+        files: RunFiles,
+        /// `lockstep`: deterministic, as fast as possible, bit-identical to `simulate`.
+        /// (`realtime` arrives with the rest of issue 4.)
+        #[arg(long, value_enum, default_value = "lockstep")]
+        timing: TimingArg,
+        /// Watchdog: a command missing this long ends the run, ms.
+        #[arg(long, default_value_t = 2000)]
+        timeout_ms: u64,
+        /// Output directory for trace.csv and report.json.
+        #[arg(long, default_value = "out")]
+        out: PathBuf,
+        /// Print the report as JSON.
+        #[arg(long)]
+        json: bool,
+    },
     /// Uncontrolled vs controlled per mode: kick, jerk, bump, response time, targets of issue 3.
     Compare {
         /// One mode (default: all three).
@@ -220,6 +250,15 @@ fn dispatch(cli: Cli) -> Result<()> {
             json,
         ),
         Cmd::Model { mode, params, json } => model_cmd(mode, params.as_deref(), json),
+        Cmd::Run {
+            mode,
+            controller,
+            files,
+            timing,
+            timeout_ms,
+            out,
+            json,
+        } => run_cmd(mode, controller, &files, timing, timeout_ms, &out, json),
         Cmd::Compare {
             mode,
             robustness,
@@ -243,38 +282,15 @@ fn dispatch(cli: Cli) -> Result<()> {
 }
 
 fn load_params(path: Option<&Path>) -> Result<Params> {
-    match path {
-        None => Ok(Params::default()),
-        Some(p) => {
-            let text = std::fs::read_to_string(p)
-                .with_context(|| format!("reading parameter file {}", p.display()))?;
-            Params::from_toml_str(&text).with_context(|| format!("parameter file {}", p.display()))
-        }
-    }
+    Ok(bench_server::files::params(path)?)
 }
 
 fn load_controller(path: Option<&Path>) -> Result<controller::ControllerConfig> {
-    match path {
-        None => Ok(controller::ControllerConfig::default()),
-        Some(p) => {
-            let text = std::fs::read_to_string(p)
-                .with_context(|| format!("reading controller file {}", p.display()))?;
-            controller::ControllerConfig::from_toml_str(&text)
-                .with_context(|| format!("controller file {}", p.display()))
-        }
-    }
+    Ok(bench_server::files::controller(path)?)
 }
 
 fn load_scenario(path: Option<&Path>) -> Result<Scenario> {
-    match path {
-        None => Ok(Scenario::default_scenario()),
-        Some(p) => {
-            let text = std::fs::read_to_string(p)
-                .with_context(|| format!("reading scenario file {}", p.display()))?;
-            Scenario::from_toml_str(&text, p.parent())
-                .with_context(|| format!("scenario file {}", p.display()))
-        }
-    }
+    Ok(bench_server::files::scenario(path)?)
 }
 
 fn tip_json(m: &Option<TipMetrics>) -> Value {
@@ -736,5 +752,148 @@ fn compare_cmd(
         path.display(),
         out.display()
     );
+    Ok(())
+}
+
+fn sibling_exe(name: &str) -> Result<PathBuf> {
+    let me = std::env::current_exe().context("locating the bench-server executable")?;
+    let p = me.with_file_name(name);
+    if !p.exists() {
+        bail!(
+            "{} not found next to {} (build the workspace: cargo build --release)",
+            p.display(),
+            me.display()
+        );
+    }
+    Ok(p)
+}
+
+fn run_cmd(
+    mode: Option<ModeArg>,
+    controller: OnOff,
+    files: &RunFiles,
+    timing: TimingArg,
+    timeout_ms: u64,
+    out: &Path,
+    json: bool,
+) -> Result<()> {
+    use std::process::{Command, Stdio};
+    if timing == TimingArg::Realtime {
+        bail!("--timing realtime is not implemented yet (issue 4); use --timing lockstep");
+    }
+    let params = load_params(files.params.as_deref())?;
+    let mode = mode.map(Mode::from).unwrap_or(params.mode);
+    let scenario = load_scenario(files.scenario.as_deref())?;
+    if controller == OnOff::On {
+        if scenario.uses_wheel_torque {
+            bail!(
+                "the scenario requests wheel torque directly (wheel_torque_nm): use --controller off"
+            );
+        }
+        let cfg = load_controller(files.controller_config.as_deref())?;
+        controller::Controller::new(&params, mode, &cfg, DT_S)
+            .context("designing the controller")?;
+    }
+    std::fs::create_dir_all(out)
+        .with_context(|| format!("creating output directory {}", out.display()))?;
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_nanos())
+        .unwrap_or(0);
+    let run_id = format!("{}-{nanos}", std::process::id());
+    let add_files = |c: &mut Command, with_scenario: bool, with_ctl: bool| {
+        if let Some(p) = &files.params {
+            c.arg("--params").arg(p);
+        }
+        if with_scenario && let Some(p) = &files.scenario {
+            c.arg("--scenario").arg(p);
+        }
+        if with_ctl && let Some(p) = &files.controller_config {
+            c.arg("--controller-config").arg(p);
+        }
+    };
+    let mut ctl_cmd = Command::new(sibling_exe("controller")?);
+    ctl_cmd
+        .args(["--run-id", &run_id, "--mode", mode.as_str(), "--controller"])
+        .arg(if controller == OnOff::On { "on" } else { "off" })
+        .stdout(Stdio::null());
+    add_files(&mut ctl_cmd, false, true);
+    let mut ctl_child = ctl_cmd.spawn().context("starting the controller process")?;
+    let mut plant_cmd = Command::new(sibling_exe("plant")?);
+    plant_cmd
+        .args(["--run-id", &run_id, "--mode", mode.as_str(), "--timeout-ms"])
+        .arg(timeout_ms.to_string())
+        .arg("--out")
+        .arg(out)
+        .stdout(Stdio::piped());
+    add_files(&mut plant_cmd, true, false);
+    let plant_out = plant_cmd.output().context("running the plant process")?;
+    // The plant tells the controller to stop at the end; do not leave it behind in any case.
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(2);
+    let ctl_status = loop {
+        if let Some(st) = ctl_child.try_wait()? {
+            break Some(st);
+        }
+        if std::time::Instant::now() > deadline {
+            let _ = ctl_child.kill();
+            let _ = ctl_child.wait();
+            break None;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    };
+    if !plant_out.status.success() {
+        bail!(
+            "the plant process failed ({}); controller {}",
+            plant_out.status,
+            match ctl_status {
+                Some(s) => s.to_string(),
+                None => "did not stop and was killed".to_string(),
+            }
+        );
+    }
+    let summary: Value =
+        serde_json::from_slice(&plant_out.stdout).context("reading the plant's summary")?;
+    let report = json!({
+        "command": "run",
+        "mode": mode.as_str(),
+        "controller": if controller == OnOff::On { "on" } else { "off" },
+        "scenario": scenario.name,
+        "run_id": run_id,
+        "dt_s": DT_S,
+        "steps": summary["steps"],
+        "tip_in": summary["tip_in"],
+        "tip_out": summary["tip_out"],
+        "trace_sha256": summary["trace_sha256"],
+        "trace_csv": summary["trace_csv"],
+        "timing": {
+            "mode": "lockstep",
+            "steps": summary["steps"],
+            "deadline_misses": 0,
+            "late_commands": summary["stale_commands"],
+            "samples_lost": summary["samples_lost"],
+            "degraded": false,
+        },
+    });
+    let report_path = out.join("report.json");
+    std::fs::write(&report_path, serde_json::to_string_pretty(&report)? + "\n")
+        .with_context(|| format!("writing {}", report_path.display()))?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        println!(
+            "run (lockstep, plant and controller processes over iceoryx2): mode {mode}, controller {}, {} steps, samples lost {}",
+            report["controller"].as_str().unwrap_or("?"),
+            summary["steps"],
+            summary["samples_lost"]
+        );
+        let tin: Option<TipMetrics> = serde_json::from_value(summary["tip_in"].clone()).ok();
+        let tout: Option<TipMetrics> = serde_json::from_value(summary["tip_out"].clone()).ok();
+        print_tip_table(&[("tip-in", &tin), ("tip-out", &tout)]);
+        println!(
+            "trace   {} (sha256 {})",
+            summary["trace_csv"].as_str().unwrap_or("?"),
+            summary["trace_sha256"].as_str().unwrap_or("?")
+        );
+    }
     Ok(())
 }

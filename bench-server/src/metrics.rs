@@ -67,7 +67,7 @@ pub enum Tip {
 
 /// Metrics of one tip-in or tip-out. `None` where the signal does not have the feature (no
 /// oscillation, never reaches the threshold).
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct TipMetrics {
     /// Input time, s.
     pub t0_s: f64,

@@ -142,68 +142,152 @@ pub fn run_with_design(
     run_inner(&spec, design_params)
 }
 
+/// What the plant side knows at step `k`, handed to whoever decides the command: an in-process
+/// controller ([`run`]) or the controller process over shared memory (`bench-server run`).
+#[derive(Debug, Clone, Copy)]
+pub struct StepView {
+    /// Step index.
+    pub k: u64,
+    /// Pedal at `k`, %.
+    pub pedal_pct: f64,
+    /// The scenario's wheel-torque request at `k` when it has one (then the pedal map is bypassed).
+    pub wheel_torque_req_nm: Option<f64>,
+    /// The measurement at `k`.
+    pub sample: plant::Sample,
+}
+
+/// The command for step `k`.
+#[derive(Debug, Clone, Copy)]
+pub struct Command {
+    /// Wheel-torque request before the limits, Nm (NaN when driven by machine torques).
+    pub wheel_torque_req_nm: f64,
+    /// Machine torque requests.
+    pub torque: MachineTorques,
+    /// Controller parts, [`CONTROLLER_COLUMNS`] order (zeros when uncontrolled).
+    pub parts: [f64; CONTROLLER_COLUMNS.len()],
+}
+
+/// The uncontrolled input path: the scenario's wheel torque, or pedal x full-pedal torque, split by
+/// the mode.
+pub fn uncontrolled_command(topo: &plant::Topology, params: &Params, v: &StepView) -> Command {
+    let w = v
+        .wheel_torque_req_nm
+        .unwrap_or(v.pedal_pct / 100.0 * full_pedal_wheel_torque_nm(params));
+    Command {
+        wheel_torque_req_nm: w,
+        torque: topo.split_wheel_torque(w),
+        parts: [0.0; CONTROLLER_COLUMNS.len()],
+    }
+}
+
+/// One controller step as a command (the in-process and the controller-process path share it).
+pub fn controlled_command(c: &mut Controller, v: &StepView) -> Command {
+    let o = c.step(&ControllerInput {
+        k: v.k,
+        pedal_pct: v.pedal_pct,
+        accel_mps2: v.sample.accel_mps2,
+        speed_mps: v.sample.speed_mps,
+        machine_speed_rad_s: v.sample.machine_speed_rad_s,
+    });
+    Command {
+        wheel_torque_req_nm: o.u_total_nm,
+        torque: o.torque,
+        parts: [
+            o.accel_desired_mps2,
+            o.accel_ref_mps2,
+            o.u_ff_nm,
+            o.u_dob_nm,
+            o.u_pd_nm,
+            o.u_damp_nm,
+            o.u_total_nm,
+            o.u_applied_nm,
+        ],
+    }
+}
+
 fn run_inner(spec: &RunSpec, design_params: &Params) -> Result<Run, RunError> {
-    let mut plant = Plant::new(&spec.params, spec.mode, DT_S)?;
     let mut ctl = match &spec.drive {
         Drive::Scenario(ControllerKind::On(cfg)) => {
             Some(Controller::new(design_params, spec.mode, cfg, DT_S)?)
         }
         _ => None,
     };
-    plant.set_initial_speed(spec.scenario.initial_speed_mps);
+    let topo = plant::Topology::new(&spec.params, spec.mode);
+    run_loop(&spec.params, spec.mode, &spec.scenario, |v| {
+        Ok::<_, std::convert::Infallible>(match (&spec.drive, ctl.as_mut()) {
+            (Drive::Scenario(ControllerKind::On(_)), Some(c)) => controlled_command(c, v),
+            (Drive::Scenario(_), _) => uncontrolled_command(&topo, &spec.params, v),
+            (Drive::MachineTorques(tq), _) => {
+                let i = (v.k as usize).min(tq.len().saturating_sub(1));
+                Command {
+                    wheel_torque_req_nm: f64::NAN,
+                    torque: MachineTorques::from_array(tq.get(i).copied().unwrap_or([0.0; 3])),
+                    parts: [0.0; CONTROLLER_COLUMNS.len()],
+                }
+            }
+        })
+    })
+    .map_err(|e| match e {
+        LoopError::Model(m) => RunError::Model(m),
+        LoopError::Decide(never, _) => match never {},
+    })
+}
+
+/// Why [`run_loop`] stopped.
+#[derive(Debug)]
+pub enum LoopError<E> {
+    /// The plant could not be built.
+    Model(plant::ModelError),
+    /// The command source failed (e.g. the controller process stopped answering), with the
+    /// trace up to the last complete step.
+    Decide(E, Box<Run>),
+}
+
+/// The bench's fixed-step loop: for each step `k` (t = k dt) the plant is measured, `decide`
+/// returns the command, the plant integrates `[k, k+1)` and one trace row is recorded (the sample
+/// at `k`, the input applied over the step). Every way of running the bench goes through it, so
+/// their traces are comparable bit for bit.
+pub fn run_loop<E>(
+    params: &Params,
+    mode: Mode,
+    scenario: &Scenario,
+    mut decide: impl FnMut(&StepView) -> Result<Command, E>,
+) -> Result<Run, LoopError<E>> {
+    let mut plant = Plant::new(params, mode, DT_S).map_err(LoopError::Model)?;
+    plant.set_initial_speed(scenario.initial_speed_mps);
     // `round` keeps t = k dt on the grid for durations like 9.0 that are not exact in binary.
-    let steps = (spec.scenario.duration_s / DT_S).round() as u64;
+    let steps = (scenario.duration_s / DT_S).round() as u64;
     let cols = trace_columns(&plant);
     let n_springs = plant.topology().springs.len();
     let mut trace = Table::with_columns(&cols, steps as usize + 1);
-    let full_pedal = full_pedal_wheel_torque_nm(&spec.params);
     let mut row = vec![0.0; cols.len()];
-    // One row per step k (t = k dt): the sample measured at k and the input applied over [k, k+1).
     for k in 0..=steps {
         let t = k as f64 * DT_S;
-        let sc = &spec.scenario;
+        let sc = scenario;
         let pedal = sc.at(Signal::PedalPct, t);
         let brake = sc.at(Signal::BrakeTorqueNm, t);
         let grade_pct = sc.at(Signal::GradePct, t);
         let y = plant.measure();
-        let mut parts = [0.0; CONTROLLER_COLUMNS.len()];
-        let (wheel_req, request) = match (&spec.drive, ctl.as_mut()) {
-            (Drive::Scenario(ControllerKind::On(_)), Some(c)) => {
-                let o = c.step(&ControllerInput {
-                    k,
-                    pedal_pct: pedal,
-                    accel_mps2: y.accel_mps2,
-                    speed_mps: y.speed_mps,
-                    machine_speed_rad_s: y.machine_speed_rad_s,
-                });
-                parts = [
-                    o.accel_desired_mps2,
-                    o.accel_ref_mps2,
-                    o.u_ff_nm,
-                    o.u_dob_nm,
-                    o.u_pd_nm,
-                    o.u_damp_nm,
-                    o.u_total_nm,
-                    o.u_applied_nm,
-                ];
-                (o.u_total_nm, o.torque)
-            }
-            (Drive::Scenario(_), _) => {
-                let w = if sc.uses_wheel_torque {
-                    sc.at(Signal::WheelTorqueNm, t)
-                } else {
-                    pedal / 100.0 * full_pedal
-                };
-                (w, plant.topology().split_wheel_torque(w))
-            }
-            (Drive::MachineTorques(tq), _) => {
-                let i = (k as usize).min(tq.len().saturating_sub(1));
-                let m = MachineTorques::from_array(tq.get(i).copied().unwrap_or([0.0; 3]));
-                (f64::NAN, m)
+        let view = StepView {
+            k,
+            pedal_pct: pedal,
+            wheel_torque_req_nm: sc
+                .uses_wheel_torque
+                .then(|| sc.at(Signal::WheelTorqueNm, t)),
+            sample: y,
+        };
+        let cmd = match decide(&view) {
+            Ok(c) => c,
+            Err(e) => {
+                let done = trace.rows() as u64;
+                return Err(LoopError::Decide(
+                    e,
+                    Box::new(finish(trace, scenario, done, plant.substepped_steps())),
+                ));
             }
         };
         let input = PlantInput {
-            torque_request: request,
+            torque_request: cmd.torque,
             brake_torque_nm: brake,
             grade_rad: (grade_pct / 100.0).atan(),
         };
@@ -213,8 +297,9 @@ fn run_inner(spec: &RunSpec, design_params: &Params) -> Result<Run, RunError> {
         } else {
             limits_preview(&plant, &input)
         };
-        let req = request.to_array();
+        let req = cmd.torque.to_array();
         let app = applied.to_array();
+        let wheel_req = cmd.wheel_torque_req_nm;
         let mut j = 0;
         let mut put = |v: f64| {
             row[j] = v;
@@ -239,31 +324,36 @@ fn run_inner(spec: &RunSpec, design_params: &Params) -> Result<Run, RunError> {
         for v in &y.twist_rad[..n_springs] {
             put(*v);
         }
-        for v in parts {
+        for v in cmd.parts {
             put(v);
         }
         for (c, v) in trace.cols.iter_mut().zip(&row) {
             c.push(*v);
         }
     }
+    Ok(finish(trace, scenario, steps, plant.substepped_steps()))
+}
+
+/// Hashes and evaluates a finished trace.
+pub fn finish(trace: Table, scenario: &Scenario, steps: u64, substepped_steps: u64) -> Run {
     let csv = trace.to_csv();
     let trace_sha256 = sha256_hex(csv.as_bytes());
-    let (tin, tout) = spec.scenario.tip_windows();
+    let (tin, tout) = scenario.tip_windows();
     let cfg = MetricsConfig::default();
     let t = trace.column("t_s").expect("own column").to_vec();
     let a = trace.column("accel_mps2").expect("own column").to_vec();
     let metric = |w: Option<(f64, f64)>, tip: Tip| {
         w.and_then(|(t0, t1)| tip_metrics(&t, &a, t0, t1, tip, &cfg).ok())
     };
-    Ok(Run {
+    Run {
         tip_in: metric(tin, Tip::In),
         tip_out: metric(tout, Tip::Out),
         csv,
         trace_sha256,
         steps,
-        substepped_steps: plant.substepped_steps(),
+        substepped_steps,
         trace,
-    })
+    }
 }
 
 /// The torques the plant would apply for `input` now, without stepping (for the last trace row).

@@ -1,0 +1,257 @@
+//! The iceoryx2 link between the `plant` and `controller` processes: two publish-subscribe
+//! services per run (`hev-hil/<run-id>/plant-state` and `.../torque-command`) with explicit QoS.
+//!
+//! QoS: one publisher and at most two subscribers per service (the peer, and a recorder later),
+//! a subscriber buffer of 16 samples with safe overflow (a stalled reader loses the oldest sample,
+//! which the sequence numbers then show; the writer never blocks), no history (a late joiner must
+//! not act on an old command).
+
+use std::time::{Duration, Instant};
+
+use hil_samples::{
+    PlantState, TOPIC_PLANT_STATE, TOPIC_TORQUE_COMMAND, TorqueCommand, service_name,
+};
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+
+/// Subscriber buffer size, samples.
+pub const BUFFER: usize = 16;
+
+/// A link error, with what was being done.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("shared memory: {0}")]
+pub struct ShmError(pub String);
+
+fn err<E: std::fmt::Debug>(what: &str) -> impl FnOnce(E) -> ShmError + '_ {
+    move |e| ShmError(format!("{what}: {e:?}"))
+}
+
+type Svc =
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, PlantState, ()>;
+type CmdSvc = iceoryx2::service::port_factory::publish_subscribe::PortFactory<
+    ipc::Service,
+    TorqueCommand,
+    (),
+>;
+
+/// One side's node and both services.
+pub struct Link {
+    node: Node<ipc::Service>,
+    state: Svc,
+    command: CmdSvc,
+}
+
+impl Link {
+    /// Opens (or creates) the run's services. Dead nodes of crashed runs are cleaned up first.
+    pub fn open(run_id: &str) -> Result<Link, ShmError> {
+        // Only errors: "no config file, using defaults" is the bench's intended setup.
+        set_log_level(LogLevel::Error);
+        let node = NodeBuilder::new()
+            // The bench handles SIGINT/SIGTERM itself.
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<ipc::Service>()
+            .map_err(err("creating the iceoryx2 node"))?;
+        let _ = node.try_cleanup_dead_nodes();
+        let name = |topic| -> Result<ServiceName, ShmError> {
+            service_name(run_id, topic)
+                .as_str()
+                .try_into()
+                .map_err(err("invalid service name"))
+        };
+        let state = node
+            .service_builder(&name(TOPIC_PLANT_STATE)?)
+            .publish_subscribe::<PlantState>()
+            .max_publishers(1)
+            .max_subscribers(2)
+            .subscriber_max_buffer_size(BUFFER)
+            .history_size(0)
+            .enable_safe_overflow(true)
+            .open_or_create()
+            .map_err(err("opening the plant-state service"))?;
+        let command = node
+            .service_builder(&name(TOPIC_TORQUE_COMMAND)?)
+            .publish_subscribe::<TorqueCommand>()
+            .max_publishers(1)
+            .max_subscribers(2)
+            .subscriber_max_buffer_size(BUFFER)
+            .history_size(0)
+            .enable_safe_overflow(true)
+            .open_or_create()
+            .map_err(err("opening the torque-command service"))?;
+        Ok(Link {
+            node,
+            state,
+            command,
+        })
+    }
+
+    /// The plant side: publishes states, receives commands.
+    pub fn plant_ports(&self) -> Result<PlantPorts, ShmError> {
+        Ok(PlantPorts {
+            publisher: self
+                .state
+                .publisher_builder()
+                .create()
+                .map_err(err("plant-state publisher"))?,
+            subscriber: self
+                .command
+                .subscriber_builder()
+                .create()
+                .map_err(err("torque-command subscriber"))?,
+            seq: 0,
+            last_seen: None,
+            lost: 0,
+        })
+    }
+
+    /// The controller side: receives states, publishes commands.
+    pub fn controller_ports(&self) -> Result<ControllerPorts, ShmError> {
+        Ok(ControllerPorts {
+            publisher: self
+                .command
+                .publisher_builder()
+                .create()
+                .map_err(err("torque-command publisher"))?,
+            subscriber: self
+                .state
+                .subscriber_builder()
+                .create()
+                .map_err(err("plant-state subscriber"))?,
+            seq: 0,
+            last_seen: None,
+            lost: 0,
+        })
+    }
+
+    /// Waits until the peer's ports are connected: a subscriber on plant-state and a publisher on
+    /// torque-command (plant side), or the reverse.
+    pub fn wait_for_peer(&self, plant_side: bool, timeout: Duration) -> Result<(), ShmError> {
+        let start = Instant::now();
+        loop {
+            let ready = if plant_side {
+                self.state.dynamic_config().number_of_subscribers() >= 1
+                    && self.command.dynamic_config().number_of_publishers() >= 1
+            } else {
+                self.command.dynamic_config().number_of_subscribers() >= 1
+                    && self.state.dynamic_config().number_of_publishers() >= 1
+            };
+            if ready {
+                return Ok(());
+            }
+            if start.elapsed() > timeout {
+                return Err(ShmError(format!(
+                    "the peer process did not connect within {} ms",
+                    timeout.as_millis()
+                )));
+            }
+            std::thread::sleep(Duration::from_micros(200));
+        }
+    }
+
+    /// The node (for its name in messages).
+    pub fn node(&self) -> &Node<ipc::Service> {
+        &self.node
+    }
+}
+
+fn track(last: &mut Option<u64>, lost: &mut u64, seq: u64) {
+    if let Some(prev) = *last {
+        *lost += seq.saturating_sub(prev + 1);
+    }
+    *last = Some(seq);
+}
+
+/// Plant-side ports.
+pub struct PlantPorts {
+    publisher: Publisher<ipc::Service, PlantState, ()>,
+    subscriber: Subscriber<ipc::Service, TorqueCommand, ()>,
+    seq: u64,
+    last_seen: Option<u64>,
+    lost: u64,
+}
+
+impl PlantPorts {
+    /// Publishes a state (the sequence number is set here).
+    pub fn send(&mut self, mut s: PlantState) -> Result<(), ShmError> {
+        s.seq = self.seq;
+        self.seq += 1;
+        let sample = self
+            .publisher
+            .loan_uninit()
+            .map_err(err("loaning a plant-state sample"))?;
+        sample
+            .write_payload(s)
+            .send()
+            .map_err(err("sending a plant-state sample"))?;
+        Ok(())
+    }
+
+    /// The next command, if one arrived.
+    pub fn try_receive(&mut self) -> Result<Option<TorqueCommand>, ShmError> {
+        match self
+            .subscriber
+            .receive()
+            .map_err(err("receiving a torque command"))?
+        {
+            Some(sample) => {
+                let c = *sample;
+                track(&mut self.last_seen, &mut self.lost, c.seq);
+                Ok(Some(c))
+            }
+            None => Ok(None),
+        }
+    }
+
+    /// Commands missing from the sequence so far.
+    pub fn lost(&self) -> u64 {
+        self.lost
+    }
+}
+
+/// Controller-side ports.
+pub struct ControllerPorts {
+    publisher: Publisher<ipc::Service, TorqueCommand, ()>,
+    subscriber: Subscriber<ipc::Service, PlantState, ()>,
+    seq: u64,
+    last_seen: Option<u64>,
+    lost: u64,
+}
+
+impl ControllerPorts {
+    /// Publishes a command (the sequence number is set here).
+    pub fn send(&mut self, mut c: TorqueCommand) -> Result<(), ShmError> {
+        c.seq = self.seq;
+        self.seq += 1;
+        let sample = self
+            .publisher
+            .loan_uninit()
+            .map_err(err("loaning a torque-command sample"))?;
+        sample
+            .write_payload(c)
+            .send()
+            .map_err(err("sending a torque-command sample"))?;
+        Ok(())
+    }
+
+    /// The next state, if one arrived.
+    pub fn try_receive(&mut self) -> Result<Option<PlantState>, ShmError> {
+        match self
+            .subscriber
+            .receive()
+            .map_err(err("receiving a plant state"))?
+        {
+            Some(sample) => {
+                let s = *sample;
+                track(&mut self.last_seen, &mut self.lost, s.seq);
+                Ok(Some(s))
+            }
+            None => Ok(None),
+        }
+    }
+
+    /// States missing from the sequence so far.
+    pub fn lost(&self) -> u64 {
+        self.lost
+    }
+}

@@ -1,0 +1,99 @@
+//! The samples that cross process boundaries, as `#[repr(C)]` [`ZeroCopySend`] structs, and the
+//! names of the services that carry them.
+//!
+//! Every sample carries a sequence number (`seq`, +1 per sample from one publisher, so a gap is
+//! seen) and the step index `k` it belongs to, plus the publisher's monotonic timestamp `t_ns`
+//! (0 where a mode does not read clocks, e.g. lockstep). Services are scoped by a run id, so two
+//! benches on one host never cross.
+//!
+//! ```
+//! let name = hil_samples::service_name("run-42", hil_samples::TOPIC_PLANT_STATE);
+//! assert_eq!(name, "hev-hil/run-42/plant-state");
+//! ```
+// The ZeroCopySend derive emits an `unsafe impl`: that is the whole point of the trait (the type
+// is self-contained and has a uniform layout), checked by the derive.
+#![allow(unsafe_code)]
+
+use iceoryx2::prelude::ZeroCopySend;
+
+/// Topic of [`PlantState`].
+pub const TOPIC_PLANT_STATE: &str = "plant-state";
+/// Topic of [`TorqueCommand`].
+pub const TOPIC_TORQUE_COMMAND: &str = "torque-command";
+
+/// The service name of `topic` in run `run_id`.
+pub fn service_name(run_id: &str, topic: &str) -> String {
+    format!("hev-hil/{run_id}/{topic}")
+}
+
+/// Flag: the plant has finished the run; no command is expected for this sample.
+pub const FLAG_END: u32 = 1;
+
+/// Number of controller parts carried in a [`TorqueCommand`] (see [`TorqueCommand::parts`]).
+pub const PARTS: usize = 8;
+
+/// What the plant publishes at step `k`: the measurement (before the input of step `k`) and the
+/// driver's input at `k`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+pub struct PlantState {
+    /// Sequence number of this publisher's samples.
+    pub seq: u64,
+    /// Step index.
+    pub k: u64,
+    /// Publisher's CLOCK_MONOTONIC at publish, ns (0 in lockstep).
+    pub t_ns: u64,
+    /// Accelerator pedal, %.
+    pub pedal_pct: f64,
+    /// Wheel-torque request of the scenario, Nm (NaN when the scenario uses the pedal).
+    pub wheel_torque_req_nm: f64,
+    /// Measured acceleration, m/s^2.
+    pub accel_mps2: f64,
+    /// Measured speed, m/s.
+    pub speed_mps: f64,
+    /// ICE, FEM, REM speed, rad/s.
+    pub machine_speed_rad_s: [f64; 3],
+    /// [`FLAG_END`].
+    pub flags: u32,
+    /// Explicit padding (keeps the layout identical on every target).
+    pub reserved: u32,
+}
+
+/// What the controller answers for step `k`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+pub struct TorqueCommand {
+    /// Sequence number of this publisher's samples.
+    pub seq: u64,
+    /// The step this command answers.
+    pub k: u64,
+    /// Publisher's CLOCK_MONOTONIC at publish, ns (0 in lockstep).
+    pub t_ns: u64,
+    /// ICE, FEM, REM torque request, Nm.
+    pub torque_nm: [f64; 3],
+    /// Wheel-torque request before the limits, Nm (the trace's `wheel_torque_req_nm`).
+    pub wheel_torque_req_nm: f64,
+    /// Controller parts in the trace's column order: desired and reference acceleration, u_ff,
+    /// u_dob, u_pd, u_damp, u_total, u_applied (zeros when uncontrolled).
+    pub parts: [f64; PARTS],
+    /// Flags (none defined yet).
+    pub flags: u32,
+    /// Explicit padding.
+    pub reserved: u32,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn layouts_are_fixed() {
+        // 8-byte fields then two u32: no implicit padding anywhere.
+        assert_eq!(std::mem::size_of::<PlantState>(), 8 * 10 + 8);
+        assert_eq!(
+            std::mem::size_of::<TorqueCommand>(),
+            8 * (3 + 3 + 1 + PARTS) + 8
+        );
+        assert_eq!(std::mem::align_of::<PlantState>(), 8);
+    }
+}

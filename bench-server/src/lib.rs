@@ -26,6 +26,7 @@
 //! assert!(kick > 1.0, "the uncontrolled tip-in shuffles: kick {kick}");
 //! ```
 
+pub mod bench;
 pub mod compare;
 pub mod files;
 pub mod metrics;

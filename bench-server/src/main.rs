@@ -52,6 +52,12 @@ enum OnOff {
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum BenchArg {
+    Ipc,
+    Lockstep,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
 enum TimingArg {
     Lockstep,
     Realtime,
@@ -193,6 +199,30 @@ enum Cmd {
         #[arg(long)]
         json: bool,
     },
+    /// Benchmarks of the runtime: `ipc` (raw iceoryx2 ping-pong floor) and `lockstep` (the real
+    /// plant and controller processes), all when none is named.
+    Bench {
+        /// Which benchmarks.
+        #[arg(value_enum)]
+        which: Vec<BenchArg>,
+        /// Round trips of the IPC benchmark.
+        #[arg(long, default_value_t = 200_000)]
+        round_trips: u64,
+        /// Simulated seconds of the lockstep benchmark (one step per ms).
+        #[arg(long, default_value_t = 120.0)]
+        lockstep_seconds: f64,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// The echo side of `bench ipc` (internal).
+    #[command(hide = true)]
+    BenchPong {
+        #[arg(long)]
+        run_id: String,
+        #[arg(long, default_value_t = 1)]
+        core: usize,
+    },
     /// Print an embedded default file to start editing from.
     Defaults {
         /// Which file.
@@ -259,6 +289,13 @@ fn dispatch(cli: Cli) -> Result<()> {
             out,
             json,
         } => run_cmd(mode, controller, &files, timing, timeout_ms, &out, json),
+        Cmd::Bench {
+            which,
+            round_trips,
+            lockstep_seconds,
+            json,
+        } => bench_cmd(&which, round_trips, lockstep_seconds, json),
+        Cmd::BenchPong { run_id, core } => Ok(bench_server::bench::pong(&run_id, core)?),
         Cmd::Compare {
             mode,
             robustness,
@@ -777,7 +814,6 @@ fn run_cmd(
     out: &Path,
     json: bool,
 ) -> Result<()> {
-    use std::process::{Command, Stdio};
     if timing == TimingArg::Realtime {
         bail!("--timing realtime is not implemented yet (issue 4); use --timing lockstep");
     }
@@ -794,65 +830,7 @@ fn run_cmd(
         controller::Controller::new(&params, mode, &cfg, DT_S)
             .context("designing the controller")?;
     }
-    std::fs::create_dir_all(out)
-        .with_context(|| format!("creating output directory {}", out.display()))?;
-    let nanos = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_nanos())
-        .unwrap_or(0);
-    let run_id = format!("{}-{nanos}", std::process::id());
-    let add_files = |c: &mut Command, with_scenario: bool, with_ctl: bool| {
-        if let Some(p) = &files.params {
-            c.arg("--params").arg(p);
-        }
-        if with_scenario && let Some(p) = &files.scenario {
-            c.arg("--scenario").arg(p);
-        }
-        if with_ctl && let Some(p) = &files.controller_config {
-            c.arg("--controller-config").arg(p);
-        }
-    };
-    let mut ctl_cmd = Command::new(sibling_exe("controller")?);
-    ctl_cmd
-        .args(["--run-id", &run_id, "--mode", mode.as_str(), "--controller"])
-        .arg(if controller == OnOff::On { "on" } else { "off" })
-        .stdout(Stdio::null());
-    add_files(&mut ctl_cmd, false, true);
-    let mut ctl_child = ctl_cmd.spawn().context("starting the controller process")?;
-    let mut plant_cmd = Command::new(sibling_exe("plant")?);
-    plant_cmd
-        .args(["--run-id", &run_id, "--mode", mode.as_str(), "--timeout-ms"])
-        .arg(timeout_ms.to_string())
-        .arg("--out")
-        .arg(out)
-        .stdout(Stdio::piped());
-    add_files(&mut plant_cmd, true, false);
-    let plant_out = plant_cmd.output().context("running the plant process")?;
-    // The plant tells the controller to stop at the end; do not leave it behind in any case.
-    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(2);
-    let ctl_status = loop {
-        if let Some(st) = ctl_child.try_wait()? {
-            break Some(st);
-        }
-        if std::time::Instant::now() > deadline {
-            let _ = ctl_child.kill();
-            let _ = ctl_child.wait();
-            break None;
-        }
-        std::thread::sleep(std::time::Duration::from_millis(5));
-    };
-    if !plant_out.status.success() {
-        bail!(
-            "the plant process failed ({}); controller {}",
-            plant_out.status,
-            match ctl_status {
-                Some(s) => s.to_string(),
-                None => "did not stop and was killed".to_string(),
-            }
-        );
-    }
-    let summary: Value =
-        serde_json::from_slice(&plant_out.stdout).context("reading the plant's summary")?;
+    let (summary, run_id) = run_processes(mode, controller, files, timeout_ms, out)?;
     let report = json!({
         "command": "run",
         "mode": mode.as_str(),
@@ -893,6 +871,182 @@ fn run_cmd(
             "trace   {} (sha256 {})",
             summary["trace_csv"].as_str().unwrap_or("?"),
             summary["trace_sha256"].as_str().unwrap_or("?")
+        );
+    }
+    Ok(())
+}
+
+/// Starts the controller and plant processes of one lockstep run; returns the plant's summary and
+/// the run id. Pins the plant to core 0 and the controller to core 1 where there are two cores.
+fn run_processes(
+    mode: Mode,
+    controller: OnOff,
+    files: &RunFiles,
+    timeout_ms: u64,
+    out: &Path,
+) -> Result<(Value, String)> {
+    use std::process::{Command, Stdio};
+    let two_cores = bench_server::bench::cpu_count() >= 2;
+    std::fs::create_dir_all(out)
+        .with_context(|| format!("creating output directory {}", out.display()))?;
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_nanos())
+        .unwrap_or(0);
+    let run_id = format!("{}-{nanos}", std::process::id());
+    let add_files = |c: &mut Command, with_scenario: bool, with_ctl: bool| {
+        if let Some(p) = &files.params {
+            c.arg("--params").arg(p);
+        }
+        if with_scenario && let Some(p) = &files.scenario {
+            c.arg("--scenario").arg(p);
+        }
+        if with_ctl && let Some(p) = &files.controller_config {
+            c.arg("--controller-config").arg(p);
+        }
+    };
+    let mut ctl_cmd = Command::new(sibling_exe("controller")?);
+    ctl_cmd
+        .args(["--run-id", &run_id, "--mode", mode.as_str(), "--controller"])
+        .arg(if controller == OnOff::On { "on" } else { "off" })
+        .stdout(Stdio::null());
+    if two_cores {
+        ctl_cmd.args(["--core", "1"]);
+    }
+    add_files(&mut ctl_cmd, false, true);
+    let mut ctl_child = ctl_cmd.spawn().context("starting the controller process")?;
+    let mut plant_cmd = Command::new(sibling_exe("plant")?);
+    plant_cmd
+        .args(["--run-id", &run_id, "--mode", mode.as_str(), "--timeout-ms"])
+        .arg(timeout_ms.to_string())
+        .arg("--out")
+        .arg(out)
+        .stdout(Stdio::piped());
+    if two_cores {
+        plant_cmd.args(["--core", "0"]);
+    }
+    add_files(&mut plant_cmd, true, false);
+    let plant_out = plant_cmd.output().context("running the plant process")?;
+    // The plant tells the controller to stop at the end; do not leave it behind in any case.
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(2);
+    let ctl_status = loop {
+        if let Some(st) = ctl_child.try_wait()? {
+            break Some(st);
+        }
+        if std::time::Instant::now() > deadline {
+            let _ = ctl_child.kill();
+            let _ = ctl_child.wait();
+            break None;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    };
+    if !plant_out.status.success() {
+        bail!(
+            "the plant process failed ({}); controller {}",
+            plant_out.status,
+            match ctl_status {
+                Some(s) => s.to_string(),
+                None => "did not stop and was killed".to_string(),
+            }
+        );
+    }
+    let summary: Value =
+        serde_json::from_slice(&plant_out.stdout).context("reading the plant's summary")?;
+    Ok((summary, run_id))
+}
+
+fn bench_cmd(
+    which: &[BenchArg],
+    round_trips: u64,
+    lockstep_seconds: f64,
+    json: bool,
+) -> Result<()> {
+    use bench_server::bench;
+    if round_trips == 0 {
+        bail!("--round-trips must be > 0");
+    }
+    if !(lockstep_seconds.is_finite() && lockstep_seconds >= 1.0) {
+        bail!("--lockstep-seconds must be >= 1 (got {lockstep_seconds})");
+    }
+    let all = which.is_empty();
+    let want = |b: BenchArg| all || which.contains(&b);
+    let me = std::env::current_exe().context("locating the bench-server executable")?;
+    let mut report = serde_json::Map::new();
+    // The lockstep ratio needs the floor measured in the same invocation.
+    let ipc = if want(BenchArg::Ipc) || want(BenchArg::Lockstep) {
+        Some(bench::ipc_floor(&me, round_trips)?)
+    } else {
+        None
+    };
+    if let Some(f) = &ipc {
+        report.insert("ipc".into(), serde_json::to_value(f)?);
+    }
+    if want(BenchArg::Lockstep) {
+        let dir = std::env::temp_dir().join(format!("bench-lockstep-{}", std::process::id()));
+        std::fs::create_dir_all(&dir)?;
+        let sc = dir.join("scenario.toml");
+        std::fs::write(
+            &sc,
+            format!(
+                "name = \"bench\"\nduration_s = {lockstep_seconds}\n[[event]]\nt_s = 1.0\nsignal = \"pedal_pct\"\nvalue = 40.0\n"
+            ),
+        )?;
+        let files = RunFiles {
+            controller_config: None,
+            scenario: Some(sc),
+            params: None,
+        };
+        let (summary, _) = run_processes(Mode::CsParallel, OnOff::On, &files, 2000, &dir)?;
+        let steps = summary["steps"].as_f64().unwrap_or(0.0) + 1.0;
+        let loop_s = summary["loop_s"].as_f64().unwrap_or(f64::NAN);
+        let steps_per_s = steps / loop_s;
+        let floor = ipc
+            .as_ref()
+            .map(|f| f.round_trips_per_s)
+            .unwrap_or(f64::NAN);
+        report.insert(
+            "lockstep".into(),
+            json!({
+                "mode": "cs-parallel",
+                "controller": "on",
+                "steps": steps,
+                "loop_s": loop_s,
+                "steps_per_s": steps_per_s,
+                "ratio_to_ipc_floor": steps_per_s / floor,
+                "samples_lost": summary["samples_lost"],
+                "pinned": summary["pinned"],
+            }),
+        );
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+    let report = Value::Object(report);
+    if json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+        return Ok(());
+    }
+    if let Some(f) = &ipc {
+        let p = &f.rtt_ns;
+        println!(
+            "ipc floor ({} B samples, cores {:?}): {} round trips, {:.0} /s; rtt ns p50 {} p90 {} p99 {} p99.9 {} max {}",
+            f.sample_bytes,
+            f.cores,
+            f.round_trips,
+            f.round_trips_per_s,
+            p.p50,
+            p.p90,
+            p.p99,
+            p.p999,
+            p.max
+        );
+    }
+    if let Some(l) = report.get("lockstep") {
+        println!(
+            "lockstep (plant + controller processes, cs-parallel, controller on): {} steps in {:.3} s = {:.0} steps/s, ratio to the IPC floor {:.3}, samples lost {}",
+            l["steps"],
+            l["loop_s"].as_f64().unwrap_or(f64::NAN),
+            l["steps_per_s"].as_f64().unwrap_or(f64::NAN),
+            l["ratio_to_ipc_floor"].as_f64().unwrap_or(f64::NAN),
+            l["samples_lost"]
         );
     }
     Ok(())

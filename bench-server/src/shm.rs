@@ -255,3 +255,33 @@ impl ControllerPorts {
         self.lost
     }
 }
+
+/// Waiting for a sample without blocking: spin briefly (the answer is usually a microsecond
+/// away), then yield the core on every poll so that two busy peers sharing one core (a loaded
+/// machine, a CI runner) still make progress at scheduler speed instead of by timeslice.
+#[derive(Debug, Default)]
+pub struct Backoff {
+    spins: u32,
+}
+
+impl Backoff {
+    /// Spins before yielding.
+    pub const SPINS: u32 = 2000;
+
+    /// One idle poll.
+    #[inline]
+    pub fn snooze(&mut self) {
+        if self.spins < Self::SPINS {
+            self.spins += 1;
+            std::hint::spin_loop();
+        } else {
+            std::thread::yield_now();
+        }
+    }
+
+    /// A sample arrived: spin again next time.
+    #[inline]
+    pub fn reset(&mut self) {
+        self.spins = 0;
+    }
+}

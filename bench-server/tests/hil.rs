@@ -6,6 +6,13 @@ use std::time::Duration;
 
 use serde_json::Value;
 
+/// The tests here start busy-polling process pairs pinned to cores 0 and 1; one pair at a time.
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 fn exe(name: &str) -> PathBuf {
     // Cargo builds every binary of the package for its integration tests, next to each other.
     Path::new(env!("CARGO_BIN_EXE_bench-server")).with_file_name(name)
@@ -34,6 +41,7 @@ fn run_id(tag: &str) -> String {
 
 #[test]
 fn lockstep_processes_equal_offline_simulate_bit_for_bit() {
+    let _serial = serial();
     for mode in ["cs-series", "cd", "cs-parallel"] {
         for ctl in ["on", "off"] {
             let d = scratch(&format!("lockstep-{mode}-{ctl}"));
@@ -78,6 +86,7 @@ fn lockstep_processes_equal_offline_simulate_bit_for_bit() {
 
 #[test]
 fn two_runs_at_once_do_not_cross() {
+    let _serial = serial();
     let d = scratch("concurrent");
     let spawn = |mode: &str, out: &str| {
         Command::new(exe("bench-server"))
@@ -104,6 +113,7 @@ fn two_runs_at_once_do_not_cross() {
 
 #[test]
 fn silent_controller_trips_the_watchdog_and_the_partial_trace_is_kept() {
+    let _serial = serial();
     use bench_server::shm::Link;
     use hil_samples::{FLAG_END, TorqueCommand};
     let d = scratch("watchdog");
@@ -155,6 +165,7 @@ fn silent_controller_trips_the_watchdog_and_the_partial_trace_is_kept() {
 
 #[test]
 fn a_run_starts_cleanly_after_a_killed_one_left_its_resources() {
+    let _serial = serial();
     let d = scratch("stale");
     let id = run_id("stale");
     // A controller that dies hard (SIGKILL) with its node and services still registered.
@@ -190,10 +201,35 @@ fn a_run_starts_cleanly_after_a_killed_one_left_its_resources() {
 
 #[test]
 fn realtime_timing_is_refused_until_it_exists() {
+    let _serial = serial();
     let out = Command::new(exe("bench-server"))
         .args(["run", "--timing", "realtime"])
         .output()
         .unwrap();
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("not implemented yet"));
+}
+
+#[test]
+fn bench_reports_the_ipc_floor_and_the_lockstep_ratio() {
+    let _serial = serial();
+    // Counts and structure only: speed is measured by running the benchmark, not asserted here.
+    let r = json_of(Command::new(exe("bench-server")).args([
+        "bench",
+        "--json",
+        "--round-trips",
+        "2000",
+        "--lockstep-seconds",
+        "2",
+    ]));
+    let ipc = &r["ipc"];
+    assert_eq!(ipc["round_trips"], 2000);
+    assert_eq!(ipc["rtt_ns"]["count"], 2000);
+    let p = |k: &str| ipc["rtt_ns"][k].as_u64().unwrap();
+    assert!(p("min") <= p("p50") && p("p50") <= p("p99") && p("p99") <= p("max") && p("min") > 0);
+    assert!(ipc["round_trips_per_s"].as_f64().unwrap() > 0.0);
+    let l = &r["lockstep"];
+    assert_eq!(l["steps"], 2001.0);
+    assert_eq!(l["samples_lost"], 0);
+    assert!(l["ratio_to_ipc_floor"].as_f64().unwrap() > 0.0);
 }

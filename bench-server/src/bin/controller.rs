@@ -11,7 +11,7 @@ use clap::Parser;
 
 use bench_server::files;
 use bench_server::offline::{self, DT_S, StepView};
-use bench_server::shm::Link;
+use bench_server::shm::{Backoff, Link};
 use hil_samples::{FLAG_END, TorqueCommand};
 use plant::{Mode, Sample, Topology};
 
@@ -39,6 +39,9 @@ struct Args {
     /// Give up when no plant state arrives for this long, ms.
     #[arg(long, default_value_t = 10_000)]
     timeout_ms: u64,
+    /// Pin the process to this core (index in the OS's list).
+    #[arg(long)]
+    core: Option<usize>,
 }
 
 fn main() -> ExitCode {
@@ -66,11 +69,15 @@ fn run(args: Args) -> Result<()> {
         None
     };
     let topo = Topology::new(&params, mode);
+    if let Some(c) = args.core {
+        bench_server::bench::pin_to_core(c);
+    }
     let link = Link::open(&args.run_id)?;
     let mut ports = link.controller_ports()?;
     link.wait_for_peer(false, Duration::from_secs(10))?;
     let timeout = Duration::from_millis(args.timeout_ms);
     let mut last = Instant::now();
+    let mut backoff = Backoff::default();
     loop {
         let Some(s) = ports.try_receive()? else {
             if last.elapsed() > timeout {
@@ -79,9 +86,10 @@ fn run(args: Args) -> Result<()> {
                     timeout.as_millis()
                 );
             }
-            std::hint::spin_loop();
+            backoff.snooze();
             continue;
         };
+        backoff.reset();
         last = Instant::now();
         if s.flags & FLAG_END != 0 {
             return Ok(());

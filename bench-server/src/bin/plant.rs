@@ -14,7 +14,7 @@ use clap::Parser;
 use serde_json::json;
 
 use bench_server::offline::{self, Command, LoopError};
-use bench_server::shm::Link;
+use bench_server::shm::{Backoff, Link};
 use bench_server::{files, trace};
 use hil_samples::{FLAG_END, PlantState};
 use plant::{MachineTorques, Mode};
@@ -43,6 +43,9 @@ struct Args {
     /// Watchdog: a command missing this long ends the run with an error, ms.
     #[arg(long, default_value_t = 2000)]
     timeout_ms: u64,
+    /// Pin the process to this core (index in the OS's list).
+    #[arg(long)]
+    core: Option<usize>,
 }
 
 fn main() -> ExitCode {
@@ -66,9 +69,11 @@ fn run(args: Args) -> Result<()> {
     let mode: Mode = args.mode.parse()?;
     let params = files::params(args.params.as_deref())?;
     let scenario = files::scenario(args.scenario.as_deref())?;
+    let pinned = args.core.map(bench_server::bench::pin_to_core);
     let link = Link::open(&args.run_id)?;
     let mut ports = link.plant_ports()?;
     link.wait_for_peer(true, Duration::from_secs(10))?;
+    let loop_start = Instant::now();
     let timeout = Duration::from_millis(args.timeout_ms);
     let mut stale = 0u64;
     let result = offline::run_loop(&params, mode, &scenario, |v| -> Result<Command> {
@@ -82,6 +87,7 @@ fn run(args: Args) -> Result<()> {
             ..Default::default()
         })?;
         let start = Instant::now();
+        let mut backoff = Backoff::default();
         loop {
             if let Some(c) = ports.try_receive()? {
                 if c.k == v.k {
@@ -101,9 +107,10 @@ fn run(args: Args) -> Result<()> {
                     timeout.as_millis()
                 ));
             }
-            std::hint::spin_loop();
+            backoff.snooze();
         }
     });
+    let loop_s = loop_start.elapsed().as_secs_f64();
     // Tell the controller the run is over, whatever happened.
     let _ = ports.send(PlantState {
         flags: FLAG_END,
@@ -119,6 +126,8 @@ fn run(args: Args) -> Result<()> {
                 "substepped_steps": r.substepped_steps,
                 "samples_lost": ports.lost(),
                 "stale_commands": stale,
+                "loop_s": loop_s,
+                "pinned": pinned,
                 "tip_in": r.tip_in,
                 "tip_out": r.tip_out,
             });

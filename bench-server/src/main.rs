@@ -997,7 +997,8 @@ fn bench_cmd(
             params: None,
         };
         let (summary, _) = run_processes(Mode::CsParallel, OnOff::On, &files, 2000, &dir)?;
-        let steps = summary["steps"].as_f64().unwrap_or(0.0) + 1.0;
+        // Commands timed: all but the first step's (the clock starts when it is sent).
+        let steps = summary["steps"].as_f64().unwrap_or(0.0);
         let loop_s = summary["loop_s"].as_f64().unwrap_or(f64::NAN);
         let steps_per_s = steps / loop_s;
         let floor = ipc

@@ -229,7 +229,7 @@ fn bench_reports_the_ipc_floor_and_the_lockstep_ratio() {
     assert!(p("min") <= p("p50") && p("p50") <= p("p99") && p("p99") <= p("max") && p("min") > 0);
     assert!(ipc["round_trips_per_s"].as_f64().unwrap() > 0.0);
     let l = &r["lockstep"];
-    assert_eq!(l["steps"], 2001.0);
+    assert_eq!(l["steps"], 2000.0);
     assert_eq!(l["samples_lost"], 0);
     assert!(l["ratio_to_ipc_floor"].as_f64().unwrap() > 0.0);
 }

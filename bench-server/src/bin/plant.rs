@@ -73,10 +73,16 @@ fn run(args: Args) -> Result<()> {
     let link = Link::open(&args.run_id)?;
     let mut ports = link.plant_ports()?;
     link.wait_for_peer(true, Duration::from_secs(10))?;
-    let loop_start = Instant::now();
+    // The loop's time: from the first state sent to the last command received (the trace's CSV
+    // formatting and hashing afterwards are not part of it).
+    let mut first_send: Option<Instant> = None;
+    let mut last_answer = Instant::now();
     let timeout = Duration::from_millis(args.timeout_ms);
     let mut stale = 0u64;
     let result = offline::run_loop(&params, mode, &scenario, |v| -> Result<Command> {
+        if first_send.is_none() {
+            first_send = Some(Instant::now());
+        }
         ports.send(PlantState {
             k: v.k,
             pedal_pct: v.pedal_pct,
@@ -91,6 +97,7 @@ fn run(args: Args) -> Result<()> {
         loop {
             if let Some(c) = ports.try_receive()? {
                 if c.k == v.k {
+                    last_answer = Instant::now();
                     return Ok(Command {
                         wheel_torque_req_nm: c.wheel_torque_req_nm,
                         torque: MachineTorques::from_array(c.torque_nm),
@@ -110,7 +117,7 @@ fn run(args: Args) -> Result<()> {
             backoff.snooze();
         }
     });
-    let loop_s = loop_start.elapsed().as_secs_f64();
+    let loop_s = first_send.map_or(0.0, |t| last_answer.duration_since(t).as_secs_f64());
     // Tell the controller the run is over, whatever happened.
     let _ = ports.send(PlantState {
         flags: FLAG_END,

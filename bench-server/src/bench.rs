@@ -51,6 +51,58 @@ pub fn latency_histogram() -> Histogram<u64> {
     Histogram::new_with_bounds(1, 10_000_000_000, 3).expect("valid bounds")
 }
 
+/// The histogram as HdrHistogram's percentile-distribution text (`.hgrm`, as written by
+/// `outputPercentileDistribution` and read by its plotter), values divided by `scale` (1000 for
+/// microseconds from nanoseconds), five ticks per half distance.
+pub fn hgrm(h: &Histogram<u64>, scale: f64) -> String {
+    use std::fmt::Write;
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "{:>12} {:>14} {:>10} {:>14}\n",
+        "Value", "Percentile", "TotalCount", "1/(1-Percentile)"
+    );
+    let mut total = 0u64;
+    for v in h.iter_quantiles(5) {
+        total += v.count_since_last_iteration();
+        let q = v.quantile_iterated_to();
+        let inv = if q < 1.0 {
+            format!("{:14.2}", 1.0 / (1.0 - q))
+        } else {
+            format!("{:>14}", "inf")
+        };
+        let _ = writeln!(
+            s,
+            "{:12.3} {:2.12} {:10} {}",
+            h.highest_equivalent(v.value_iterated_to()) as f64 / scale,
+            q,
+            total,
+            inv
+        );
+    }
+    let _ = writeln!(
+        s,
+        "#[Mean    = {:12.3}, StdDeviation   = {:12.3}]",
+        h.mean() / scale,
+        h.stdev() / scale
+    );
+    let _ = writeln!(
+        s,
+        "#[Max     = {:12.3}, Total count    = {:12}]",
+        h.max() as f64 / scale,
+        h.len()
+    );
+    // Sub-buckets per bucket: the power of two that holds 2 x 10^sigfig (2048 at 3 digits).
+    let sub_buckets = (2.0 * 10f64.powi(h.sigfig() as i32)).log2().ceil().exp2() as u64;
+    let _ = writeln!(
+        s,
+        "#[Buckets = {:12}, SubBuckets     = {:12}]",
+        h.buckets(),
+        sub_buckets
+    );
+    s
+}
+
 /// Result of the IPC floor benchmark.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct IpcFloor {
@@ -64,6 +116,9 @@ pub struct IpcFloor {
     pub rtt_ns: Percentiles,
     /// Cores the two sides were pinned to (None: pinning not possible).
     pub cores: Option<[usize; 2]>,
+    /// The round-trip histogram in `.hgrm` form (microseconds).
+    #[serde(skip)]
+    pub rtt_hgrm: String,
 }
 
 /// Pins the calling thread to CPU `index`; returns whether it worked. (By CPU number, not by
@@ -183,5 +238,43 @@ fn ipc_ping(exe: &Path, n: u64) -> Result<IpcFloor, ShmError> {
         round_trips_per_s: n as f64 / elapsed,
         rtt_ns: Percentiles::of(&h),
         cores: pinned.then_some([0, 1]),
+        rtt_hgrm: hgrm(&h, 1000.0),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn hgrm_has_the_standard_layout_and_totals() {
+        let mut h = latency_histogram();
+        for v in 1..=1000u64 {
+            h.record(v * 1000).unwrap(); // 1..1000 us in ns
+        }
+        let text = hgrm(&h, 1000.0);
+        let mut lines = text.lines();
+        let header = lines.next().unwrap();
+        assert!(
+            header.contains("Value")
+                && header.contains("Percentile")
+                && header.contains("TotalCount")
+        );
+        let rows: Vec<Vec<&str>> = text
+            .lines()
+            .filter(|l| !l.trim().is_empty() && !l.starts_with('#') && !l.contains("Value"))
+            .map(|l| l.split_whitespace().collect())
+            .collect();
+        let last = rows.last().unwrap();
+        assert_eq!(last[2], "1000", "the last row counts every sample");
+        assert_eq!(last[3], "inf");
+        let median = rows
+            .iter()
+            .find(|r| r[1].parse::<f64>().unwrap() >= 0.5)
+            .unwrap();
+        let v: f64 = median[0].parse().unwrap();
+        assert!((v - 500.0).abs() < 1.0, "median {v} us");
+        assert!(text.contains("#[Max     =") && text.contains("Total count    =         1000"));
+        assert!(text.contains("SubBuckets     =         2048"), "{text}");
+    }
 }

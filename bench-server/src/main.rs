@@ -211,6 +211,9 @@ enum Cmd {
         /// Simulated seconds of the lockstep benchmark (one step per ms).
         #[arg(long, default_value_t = 120.0)]
         lockstep_seconds: f64,
+        /// Output directory: bench.json and the round-trip histogram ipc_rtt.hgrm.
+        #[arg(long, default_value = "out/bench")]
+        out: PathBuf,
         /// Print JSON.
         #[arg(long)]
         json: bool,
@@ -293,8 +296,9 @@ fn dispatch(cli: Cli) -> Result<()> {
             which,
             round_trips,
             lockstep_seconds,
+            out,
             json,
-        } => bench_cmd(&which, round_trips, lockstep_seconds, json),
+        } => bench_cmd(&which, round_trips, lockstep_seconds, &out, json),
         Cmd::BenchPong { run_id, core } => Ok(bench_server::bench::pong(&run_id, core)?),
         Cmd::Compare {
             mode,
@@ -959,6 +963,7 @@ fn bench_cmd(
     which: &[BenchArg],
     round_trips: u64,
     lockstep_seconds: f64,
+    out: &Path,
     json: bool,
 ) -> Result<()> {
     use bench_server::bench;
@@ -978,8 +983,11 @@ fn bench_cmd(
     } else {
         None
     };
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     if let Some(f) = &ipc {
         report.insert("ipc".into(), serde_json::to_value(f)?);
+        let p = out.join("ipc_rtt.hgrm");
+        std::fs::write(&p, &f.rtt_hgrm).with_context(|| format!("writing {}", p.display()))?;
     }
     if want(BenchArg::Lockstep) {
         let dir = std::env::temp_dir().join(format!("bench-lockstep-{}", std::process::id()));
@@ -1021,6 +1029,9 @@ fn bench_cmd(
         let _ = std::fs::remove_dir_all(&dir);
     }
     let report = Value::Object(report);
+    let p = out.join("bench.json");
+    std::fs::write(&p, serde_json::to_string_pretty(&report)? + "\n")
+        .with_context(|| format!("writing {}", p.display()))?;
     if json {
         println!("{}", serde_json::to_string_pretty(&report)?);
         return Ok(());

@@ -214,14 +214,22 @@ fn realtime_timing_is_refused_until_it_exists() {
 fn bench_reports_the_ipc_floor_and_the_lockstep_ratio() {
     let _serial = serial();
     // Counts and structure only: speed is measured by running the benchmark, not asserted here.
-    let r = json_of(Command::new(exe("bench-server")).args([
-        "bench",
-        "--json",
-        "--round-trips",
-        "2000",
-        "--lockstep-seconds",
-        "2",
-    ]));
+    let d = scratch("bench");
+    let r = json_of(
+        Command::new(exe("bench-server"))
+            .args([
+                "bench",
+                "--json",
+                "--round-trips",
+                "2000",
+                "--lockstep-seconds",
+                "2",
+                "--out",
+            ])
+            .arg(&d),
+    );
+    let hgrm = std::fs::read_to_string(d.join("ipc_rtt.hgrm")).unwrap();
+    assert!(hgrm.contains("Total count    =         2000"), "{hgrm}");
     let ipc = &r["ipc"];
     assert_eq!(ipc["round_trips"], 2000);
     assert_eq!(ipc["rtt_ns"]["count"], 2000);

@@ -32,6 +32,7 @@ pub mod files;
 pub mod metrics;
 pub mod offline;
 pub mod plot;
+pub mod rt;
 pub mod scenario;
 pub mod shm;
 pub mod trace;

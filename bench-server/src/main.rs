@@ -165,8 +165,8 @@ enum Cmd {
         controller: OnOff,
         #[command(flatten)]
         files: RunFiles,
-        /// `lockstep`: deterministic, as fast as possible, bit-identical to `simulate`.
-        /// (`realtime` arrives with the rest of issue 4.)
+        /// `lockstep`: deterministic, as fast as possible, bit-identical to `simulate`;
+        /// `realtime`: 1 kHz on absolute deadlines, SCHED_FIFO and mlockall when permitted.
         #[arg(long, value_enum, default_value = "lockstep")]
         timing: TimingArg,
         /// Watchdog: a command missing this long ends the run, ms.
@@ -818,9 +818,6 @@ fn run_cmd(
     out: &Path,
     json: bool,
 ) -> Result<()> {
-    if timing == TimingArg::Realtime {
-        bail!("--timing realtime is not implemented yet (issue 4); use --timing lockstep");
-    }
     let params = load_params(files.params.as_deref())?;
     let mode = mode.map(Mode::from).unwrap_or(params.mode);
     let scenario = load_scenario(files.scenario.as_deref())?;
@@ -834,7 +831,7 @@ fn run_cmd(
         controller::Controller::new(&params, mode, &cfg, DT_S)
             .context("designing the controller")?;
     }
-    let (summary, run_id) = run_processes(mode, controller, files, timeout_ms, out)?;
+    let (summary, run_id) = run_processes(mode, controller, files, timeout_ms, out, timing)?;
     let report = json!({
         "command": "run",
         "mode": mode.as_str(),
@@ -848,13 +845,16 @@ fn run_cmd(
         "trace_sha256": summary["trace_sha256"],
         "trace_csv": summary["trace_csv"],
         "timing": {
-            "mode": "lockstep",
+            "mode": summary["timing"]["mode"],
             "steps": summary["steps"],
-            "deadline_misses": 0,
-            "late_commands": summary["stale_commands"],
+            "deadline_misses": summary["timing"]["deadline_misses"].as_u64().unwrap_or(0),
+            "late_commands": summary["timing"]["late_commands"].as_u64().unwrap_or(0),
+            "stale_commands": summary["stale_commands"],
             "samples_lost": summary["samples_lost"],
-            "degraded": false,
+            "degraded": summary["timing"]["degraded"].as_bool().unwrap_or(false),
+            "degraded_reasons": summary["timing"]["degraded_reasons"],
         },
+        "latency": summary["timing"]["latency_ns"],
     });
     let report_path = out.join("report.json");
     std::fs::write(&report_path, serde_json::to_string_pretty(&report)? + "\n")
@@ -862,12 +862,40 @@ fn run_cmd(
     if json {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {
+        let t = &report["timing"];
         println!(
-            "run (lockstep, plant and controller processes over iceoryx2): mode {mode}, controller {}, {} steps, samples lost {}",
+            "run ({}, plant and controller processes over iceoryx2): mode {mode}, controller {}, {} steps, deadline misses {}, late commands {}, samples lost {}{}",
+            t["mode"].as_str().unwrap_or("?"),
             report["controller"].as_str().unwrap_or("?"),
             summary["steps"],
-            summary["samples_lost"]
+            t["deadline_misses"],
+            t["late_commands"],
+            summary["samples_lost"],
+            if t["degraded"].as_bool() == Some(true) {
+                format!(" (DEGRADED: {})", t["degraded_reasons"])
+            } else {
+                String::new()
+            }
         );
+        if let Some(lat) = report["latency"].as_object() {
+            println!(
+                "{:<14} {:>8} {:>9} {:>9} {:>9} {:>9} {:>10}",
+                "latency ns", "count", "p50", "p90", "p99", "p99.9", "max"
+            );
+            for (hop, p) in lat {
+                let g = |k: &str| p[k].as_u64().unwrap_or(0);
+                println!(
+                    "{:<14} {:>8} {:>9} {:>9} {:>9} {:>9} {:>10}",
+                    hop,
+                    g("count"),
+                    g("p50"),
+                    g("p90"),
+                    g("p99"),
+                    g("p999"),
+                    g("max")
+                );
+            }
+        }
         let tin: Option<TipMetrics> = serde_json::from_value(summary["tip_in"].clone()).ok();
         let tout: Option<TipMetrics> = serde_json::from_value(summary["tip_out"].clone()).ok();
         print_tip_table(&[("tip-in", &tin), ("tip-out", &tout)]);
@@ -888,6 +916,7 @@ fn run_processes(
     files: &RunFiles,
     timeout_ms: u64,
     out: &Path,
+    timing: TimingArg,
 ) -> Result<(Value, String)> {
     use std::process::{Command, Stdio};
     let two_cores = bench_server::bench::cpu_count() >= 2;
@@ -921,7 +950,13 @@ fn run_processes(
     let mut ctl_child = ctl_cmd.spawn().context("starting the controller process")?;
     let mut plant_cmd = Command::new(sibling_exe("plant")?);
     plant_cmd
-        .args(["--run-id", &run_id, "--mode", mode.as_str(), "--timeout-ms"])
+        .args(["--run-id", &run_id, "--mode", mode.as_str(), "--timing"])
+        .arg(if timing == TimingArg::Realtime {
+            "realtime"
+        } else {
+            "lockstep"
+        })
+        .arg("--timeout-ms")
         .arg(timeout_ms.to_string())
         .arg("--out")
         .arg(out)
@@ -1004,7 +1039,14 @@ fn bench_cmd(
             scenario: Some(sc),
             params: None,
         };
-        let (summary, _) = run_processes(Mode::CsParallel, OnOff::On, &files, 2000, &dir)?;
+        let (summary, _) = run_processes(
+            Mode::CsParallel,
+            OnOff::On,
+            &files,
+            2000,
+            &dir,
+            TimingArg::Lockstep,
+        )?;
         // Commands timed: all but the first step's (the clock starts when it is sent).
         let steps = summary["steps"].as_f64().unwrap_or(0.0);
         let loop_s = summary["loop_s"].as_f64().unwrap_or(f64::NAN);

@@ -200,14 +200,39 @@ fn a_run_starts_cleanly_after_a_killed_one_left_its_resources() {
 }
 
 #[test]
-fn realtime_timing_is_refused_until_it_exists() {
+fn realtime_run_counts_every_period_and_loses_no_sample() {
     let _serial = serial();
-    let out = Command::new(exe("bench-server"))
-        .args(["run", "--timing", "realtime"])
-        .output()
-        .unwrap();
-    assert!(!out.status.success());
-    assert!(String::from_utf8_lossy(&out.stderr).contains("not implemented yet"));
+    let d = scratch("realtime");
+    let sc = d.join("s.toml");
+    std::fs::write(
+        &sc,
+        "duration_s = 2.0\n[[event]]\nt_s = 0.5\nsignal = \"pedal_pct\"\nvalue = 40.0\n",
+    )
+    .unwrap();
+    let r = json_of(
+        Command::new(exe("bench-server"))
+            .args(["run", "--timing", "realtime", "--json", "--scenario"])
+            .arg(&sc)
+            .arg("--out")
+            .arg(d.join("out")),
+    );
+    let t = &r["timing"];
+    assert_eq!(t["mode"], "realtime");
+    // Counts, not speed: executed steps plus skipped periods are exactly the run's periods.
+    let steps = r["steps"].as_u64().unwrap();
+    assert_eq!(steps + t["deadline_misses"].as_u64().unwrap(), 2000, "{t}");
+    assert_eq!(t["samples_lost"], 0);
+    let trace = bench_server::trace::Table::read_path(&d.join("out/trace.csv")).unwrap();
+    assert_eq!(trace.rows() as u64, steps);
+    for hop in ["wake_up", "plant_compute", "round_trip", "period_jitter"] {
+        let c = r["latency"][hop]["count"].as_u64().unwrap();
+        assert!(c > 0 && c <= steps, "{hop}: {c}");
+        assert!(
+            r["latency"][hop]["p50"].as_u64().unwrap()
+                <= r["latency"][hop]["max"].as_u64().unwrap()
+        );
+    }
+    assert!(t["degraded"].is_boolean());
 }
 
 #[test]
@@ -240,4 +265,71 @@ fn bench_reports_the_ipc_floor_and_the_lockstep_ratio() {
     assert_eq!(l["steps"], 2000.0);
     assert_eq!(l["samples_lost"], 0);
     assert!(l["ratio_to_ipc_floor"].as_f64().unwrap() > 0.0);
+}
+
+#[test]
+fn realtime_plant_goes_to_zero_torque_when_the_controller_falls_silent() {
+    use bench_server::shm::Link;
+    use hil_samples::TorqueCommand;
+    let _serial = serial();
+    let d = scratch("safe-state");
+    let id = run_id("safe");
+    let plant = Command::new(exe("plant"))
+        .args([
+            "--run-id",
+            &id,
+            "--mode",
+            "cs-series",
+            "--timing",
+            "realtime",
+            "--safe-after",
+            "20",
+        ])
+        .args(["--timeout-ms", "300", "--out"])
+        .arg(&d)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // This test is the controller: 300 answers of 100 Nm, then silence.
+    let link = Link::open(&id).unwrap();
+    let mut ports = link.controller_ports().unwrap();
+    link.wait_for_peer(false, Duration::from_secs(10)).unwrap();
+    let mut answered = 0;
+    while answered < 300 {
+        if let Some(s) = ports.try_receive().unwrap() {
+            ports
+                .send(TorqueCommand {
+                    k: s.k,
+                    torque_nm: [0.0, 0.0, 100.0],
+                    ..Default::default()
+                })
+                .unwrap();
+            answered += 1;
+        }
+    }
+    let out = plant.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("watchdog"), "{err}");
+    let trace = bench_server::trace::Table::read_path(&d.join("trace.csv")).unwrap();
+    let rem = trace.column("torque_req_rem_nm").unwrap();
+    // Timing decides which early commands arrive in time (late ones are held), so the checks are
+    // on structure: the controller's torque reached the plant, and once it fell silent the plant
+    // held it for fewer than `safe_after` steps, then requested zero until the watchdog (300 steps
+    // of silence) ended the run.
+    let answered_rows = rem.iter().filter(|&&t| t == 100.0).count();
+    assert!(
+        answered_rows >= 100,
+        "only {answered_rows} rows with the controller's torque"
+    );
+    let last_100 = rem.iter().rposition(|&t| t == 100.0).unwrap();
+    assert!(
+        rem[last_100 + 1..].iter().all(|&t| t == 0.0),
+        "torque after the safe state"
+    );
+    let zeros_at_end = rem.len() - 1 - last_100;
+    assert!(
+        (300 - 20..=300).contains(&zeros_at_end),
+        "{zeros_at_end} zero-torque steps at the end (300 silent steps minus at most 20 held)"
+    );
 }

@@ -27,7 +27,9 @@
 //! ```
 
 pub mod bench;
+pub mod budget;
 pub mod compare;
+pub mod doctor;
 pub mod files;
 pub mod metrics;
 pub mod offline;

@@ -172,10 +172,20 @@ enum Cmd {
         /// Watchdog: a command missing this long ends the run, ms.
         #[arg(long, default_value_t = 2000)]
         timeout_ms: u64,
+        /// Budget TOML, enforced (default: embedded PREEMPT_RT budgets, enforced only on a host
+        /// `doctor` finds real-time capable).
+        #[arg(long)]
+        budgets: Option<PathBuf>,
         /// Output directory for trace.csv and report.json.
         #[arg(long, default_value = "out")]
         out: PathBuf,
         /// Print the report as JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// The host's real-time fitness: kernel, PREEMPT_RT, isolated cores, limits, clocksource.
+    Doctor {
+        /// Print JSON.
         #[arg(long)]
         json: bool,
     },
@@ -289,9 +299,51 @@ fn dispatch(cli: Cli) -> Result<()> {
             files,
             timing,
             timeout_ms,
+            budgets,
             out,
             json,
-        } => run_cmd(mode, controller, &files, timing, timeout_ms, &out, json),
+        } => run_cmd(
+            mode,
+            controller,
+            &files,
+            timing,
+            timeout_ms,
+            budgets.as_deref(),
+            &out,
+            json,
+        ),
+        Cmd::Doctor { json } => {
+            let d = bench_server::doctor::inspect();
+            if json {
+                println!("{}", serde_json::to_string_pretty(&d)?);
+            } else {
+                println!(
+                    "kernel {} (PREEMPT_RT: {}), {} CPUs, isolated [{}], clocksource {}, governor {}",
+                    d.kernel_release,
+                    d.preempt_rt,
+                    d.cpus,
+                    d.isolated_cpus,
+                    d.clocksource,
+                    if d.cpu_governor.is_empty() {
+                        "-"
+                    } else {
+                        &d.cpu_governor
+                    }
+                );
+                println!(
+                    "root {}, RLIMIT_RTPRIO {:?}, RLIMIT_MEMLOCK {:?}, /dev/shm free {:?} B",
+                    d.root, d.rtprio_limit, d.memlock_limit_bytes, d.dev_shm_free_bytes
+                );
+                println!(
+                    "real-time capable: {}",
+                    if d.realtime_capable { "yes" } else { "NO" }
+                );
+                for f in &d.findings {
+                    println!("- {f}");
+                }
+            }
+            Ok(())
+        }
         Cmd::Bench {
             which,
             round_trips,
@@ -809,15 +861,29 @@ fn sibling_exe(name: &str) -> Result<PathBuf> {
     Ok(p)
 }
 
+#[allow(clippy::too_many_arguments)] // one per flag of `run`
 fn run_cmd(
     mode: Option<ModeArg>,
     controller: OnOff,
     files: &RunFiles,
     timing: TimingArg,
     timeout_ms: u64,
+    budgets: Option<&Path>,
     out: &Path,
     json: bool,
 ) -> Result<()> {
+    use bench_server::budget::BudgetFile;
+    let host = bench_server::doctor::inspect();
+    let (budget_file, enforced) = match budgets {
+        Some(p) => {
+            let text = std::fs::read_to_string(p)
+                .with_context(|| format!("reading budget file {}", p.display()))?;
+            let f = BudgetFile::from_toml_str(&text)
+                .with_context(|| format!("budget file {}", p.display()))?;
+            (f, true)
+        }
+        None => (BudgetFile::defaults(), host.realtime_capable),
+    };
     let params = load_params(files.params.as_deref())?;
     let mode = mode.map(Mode::from).unwrap_or(params.mode);
     let scenario = load_scenario(files.scenario.as_deref())?;
@@ -855,7 +921,13 @@ fn run_cmd(
             "degraded_reasons": summary["timing"]["degraded_reasons"],
         },
         "latency": summary["timing"]["latency_ns"],
+        "host": host,
     });
+    let mut report = report;
+    let verdicts = budget_file.judge(&report["timing"], &report["latency"], enforced);
+    let failed = verdicts.iter().any(|v| v.enforced && !v.pass);
+    report["budgets"] = serde_json::to_value(&verdicts)?;
+    report["budgets_enforced"] = json!(enforced);
     let report_path = out.join("report.json");
     std::fs::write(&report_path, serde_json::to_string_pretty(&report)? + "\n")
         .with_context(|| format!("writing {}", report_path.display()))?;
@@ -904,6 +976,37 @@ fn run_cmd(
             summary["trace_csv"].as_str().unwrap_or("?"),
             summary["trace_sha256"].as_str().unwrap_or("?")
         );
+        println!(
+            "budgets ({}):",
+            if enforced {
+                "enforced"
+            } else {
+                "reported only: this host is not real-time capable, see bench-server doctor"
+            }
+        );
+        for v in &verdicts {
+            println!(
+                "  {:<24} limit {:>10} value {:>10}  {}",
+                v.name,
+                v.limit,
+                v.value.map_or("-".to_string(), |x| format!("{x}")),
+                if v.pass {
+                    "PASS"
+                } else if v.value.is_none() {
+                    "n/a"
+                } else {
+                    "FAIL"
+                }
+            );
+        }
+    }
+    if failed {
+        let names: Vec<&str> = verdicts
+            .iter()
+            .filter(|v| v.enforced && !v.pass)
+            .map(|v| v.name.as_str())
+            .collect();
+        bail!("enforced budgets failed: {}", names.join(", "));
     }
     Ok(())
 }

@@ -67,6 +67,32 @@ pub fn set_fifo(priority: i32) -> Result<(), String> {
     }
 }
 
+/// A resource limit `(soft, hard)`; `u64::MAX` for unlimited.
+pub fn rlimit(resource: libc::__rlimit_resource_t) -> Option<(u64, u64)> {
+    let mut r = libc::rlimit {
+        rlim_cur: 0,
+        rlim_max: 0,
+    };
+    // SAFETY: `r` is a valid, writable rlimit.
+    let ok = unsafe { libc::getrlimit(resource, &mut r) } == 0;
+    ok.then_some((r.rlim_cur, r.rlim_max))
+}
+
+/// Free bytes of the filesystem at `path`.
+pub fn free_bytes(path: &str) -> Option<u64> {
+    let c = std::ffi::CString::new(path).ok()?;
+    // SAFETY: zeroed statvfs is a valid out-parameter; `c` is a NUL-terminated path.
+    let mut st: libc::statvfs = unsafe { std::mem::zeroed() };
+    let ok = unsafe { libc::statvfs(c.as_ptr(), &mut st) } == 0;
+    ok.then_some(st.f_bavail as u64 * st.f_frsize as u64)
+}
+
+/// Effective user id.
+pub fn euid() -> u32 {
+    // SAFETY: no arguments, always succeeds.
+    unsafe { libc::geteuid() }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

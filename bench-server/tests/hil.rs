@@ -333,3 +333,94 @@ fn realtime_plant_goes_to_zero_torque_when_the_controller_falls_silent() {
         "{zeros_at_end} zero-torque steps at the end (300 silent steps minus at most 20 held)"
     );
 }
+
+#[test]
+fn budgets_are_judged_and_an_enforced_failure_fails_the_run() {
+    let _serial = serial();
+    let d = scratch("budgets");
+    let sc = d.join("s.toml");
+    std::fs::write(
+        &sc,
+        "duration_s = 1.0\n[[event]]\nt_s = 0.2\nsignal = \"pedal_pct\"\nvalue = 40.0\n",
+    )
+    .unwrap();
+    let run = |budget: Option<&str>| {
+        let mut c = Command::new(exe("bench-server"));
+        c.args(["run", "--timing", "realtime", "--json", "--scenario"])
+            .arg(&sc)
+            .arg("--out")
+            .arg(d.join("out"));
+        if let Some(text) = budget {
+            let f = d.join("b.toml");
+            std::fs::write(&f, text).unwrap();
+            c.arg("--budgets").arg(f);
+        }
+        c.output().unwrap()
+    };
+    // Impossible: a round trip under 1 ns. Enforced because given on the command line.
+    let out = run(Some(
+        "[[budget]]\nname = \"round_trip_p50_ns\"\nlimit = 1\n",
+    ));
+    assert!(!out.status.success());
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("enforced budgets failed: round_trip_p50_ns")
+    );
+    let report: Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("out/report.json")).unwrap()).unwrap();
+    assert_eq!(report["budgets"][0]["pass"], false);
+    assert!(report["budgets"][0]["value"].as_f64().unwrap() > 1.0);
+    // Generous: passes, exit 0.
+    let out = run(Some(
+        "[[budget]]\nname = \"samples_lost\"\nlimit = 0\n[[budget]]\nname = \"wake_up_max_ns\"\nlimit = 10000000000\n",
+    ));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let r: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(
+        r["budgets"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .all(|b| b["pass"] == true),
+        "{}",
+        r["budgets"]
+    );
+    // Embedded defaults: enforced exactly where doctor says the host is real-time capable.
+    let out = run(None);
+    let r: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(r["budgets_enforced"], r["host"]["realtime_capable"]);
+    assert_eq!(r["budgets"].as_array().unwrap().len(), 5);
+    // A bad budget file names the key.
+    let out = run(Some("[[budget]]\nname = \"rtt\"\nlimit = 1\n"));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("budget[0].name"));
+}
+
+#[test]
+fn doctor_reports_the_host() {
+    let r = json_of(Command::new(exe("bench-server")).args(["doctor", "--json"]));
+    for k in [
+        "kernel_release",
+        "preempt_rt",
+        "isolated_cpus",
+        "clocksource",
+        "cpus",
+        "realtime_capable",
+        "findings",
+    ] {
+        assert!(!r[k].is_null(), "{k} missing: {r}");
+    }
+    if r["preempt_rt"] == false {
+        assert_eq!(r["realtime_capable"], false);
+        assert!(
+            r["findings"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .any(|f| f.as_str().unwrap().contains("PREEMPT_RT"))
+        );
+    }
+    assert!(r["cpus"].as_u64().unwrap() >= 1);
+}

@@ -9,7 +9,7 @@
 use std::time::{Duration, Instant};
 
 use hil_samples::{
-    PlantState, TOPIC_PLANT_STATE, TOPIC_TORQUE_COMMAND, TorqueCommand, service_name,
+    PlantState, Sequenced, TOPIC_PLANT_STATE, TOPIC_TORQUE_COMMAND, TorqueCommand, service_name,
 };
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
@@ -88,40 +88,22 @@ impl Link {
 
     /// The plant side: publishes states, receives commands.
     pub fn plant_ports(&self) -> Result<PlantPorts, ShmError> {
-        Ok(PlantPorts {
-            publisher: self
-                .state
-                .publisher_builder()
-                .create()
-                .map_err(err("plant-state publisher"))?,
-            subscriber: self
-                .command
-                .subscriber_builder()
-                .create()
-                .map_err(err("torque-command subscriber"))?,
-            seq: 0,
-            last_seen: None,
-            lost: 0,
-        })
+        let publisher = self.state.publisher_builder().create();
+        let subscriber = self.command.subscriber_builder().create();
+        Ok(Ports::new(
+            publisher.map_err(err("plant-state publisher"))?,
+            subscriber.map_err(err("torque-command subscriber"))?,
+        ))
     }
 
     /// The controller side: receives states, publishes commands.
     pub fn controller_ports(&self) -> Result<ControllerPorts, ShmError> {
-        Ok(ControllerPorts {
-            publisher: self
-                .command
-                .publisher_builder()
-                .create()
-                .map_err(err("torque-command publisher"))?,
-            subscriber: self
-                .state
-                .subscriber_builder()
-                .create()
-                .map_err(err("plant-state subscriber"))?,
-            seq: 0,
-            last_seen: None,
-            lost: 0,
-        })
+        let publisher = self.command.publisher_builder().create();
+        let subscriber = self.state.subscriber_builder().create();
+        Ok(Ports::new(
+            publisher.map_err(err("torque-command publisher"))?,
+            subscriber.map_err(err("plant-state subscriber"))?,
+        ))
     }
 
     /// Waits until the peer's ports are connected: a subscriber on plant-state and a publisher on
@@ -155,102 +137,78 @@ impl Link {
     }
 }
 
-fn track(last: &mut Option<u64>, lost: &mut u64, seq: u64) {
-    if let Some(prev) = *last {
-        *lost += seq.saturating_sub(prev + 1);
-    }
-    *last = Some(seq);
-}
-
-/// Plant-side ports.
-pub struct PlantPorts {
-    publisher: Publisher<ipc::Service, PlantState, ()>,
-    subscriber: Subscriber<ipc::Service, TorqueCommand, ()>,
+/// One side's two ports: it publishes `Out` and receives `In`, numbering what it sends and
+/// counting the gaps in what it receives.
+pub struct Ports<Out, In>
+where
+    Out: std::fmt::Debug + ZeroCopySend + Sequenced + 'static,
+    In: std::fmt::Debug + ZeroCopySend + Sequenced + Copy + 'static,
+{
+    publisher: Publisher<ipc::Service, Out, ()>,
+    subscriber: Subscriber<ipc::Service, In, ()>,
     seq: u64,
     last_seen: Option<u64>,
     lost: u64,
 }
 
-impl PlantPorts {
-    /// Publishes a state (the sequence number is set here).
-    pub fn send(&mut self, mut s: PlantState) -> Result<(), ShmError> {
-        s.seq = self.seq;
+/// Plant-side ports: states out, commands in.
+pub type PlantPorts = Ports<PlantState, TorqueCommand>;
+/// Controller-side ports: commands out, states in.
+pub type ControllerPorts = Ports<TorqueCommand, PlantState>;
+
+impl<Out, In> Ports<Out, In>
+where
+    Out: std::fmt::Debug + ZeroCopySend + Sequenced + 'static,
+    In: std::fmt::Debug + ZeroCopySend + Sequenced + Copy + 'static,
+{
+    fn new(
+        publisher: Publisher<ipc::Service, Out, ()>,
+        subscriber: Subscriber<ipc::Service, In, ()>,
+    ) -> Self {
+        Ports {
+            publisher,
+            subscriber,
+            seq: 0,
+            last_seen: None,
+            lost: 0,
+        }
+    }
+
+    /// Publishes a sample (its sequence number is set here).
+    pub fn send(&mut self, mut s: Out) -> Result<(), ShmError> {
+        s.set_seq(self.seq);
         self.seq += 1;
         let sample = self
             .publisher
             .loan_uninit()
-            .map_err(err("loaning a plant-state sample"))?;
+            .map_err(err("loaning a sample"))?;
         sample
             .write_payload(s)
             .send()
-            .map_err(err("sending a plant-state sample"))?;
+            .map_err(err("sending a sample"))?;
         Ok(())
     }
 
-    /// The next command, if one arrived.
-    pub fn try_receive(&mut self) -> Result<Option<TorqueCommand>, ShmError> {
+    /// The next sample, if one arrived.
+    pub fn try_receive(&mut self) -> Result<Option<In>, ShmError> {
         match self
             .subscriber
             .receive()
-            .map_err(err("receiving a torque command"))?
+            .map_err(err("receiving a sample"))?
         {
             Some(sample) => {
-                let c = *sample;
-                track(&mut self.last_seen, &mut self.lost, c.seq);
-                Ok(Some(c))
+                let v = *sample;
+                if let Some(prev) = self.last_seen {
+                    self.lost += v.seq().saturating_sub(prev + 1);
+                }
+                self.last_seen = Some(v.seq());
+                Ok(Some(v))
             }
             None => Ok(None),
         }
     }
 
-    /// Commands missing from the sequence so far.
-    pub fn lost(&self) -> u64 {
-        self.lost
-    }
-}
-
-/// Controller-side ports.
-pub struct ControllerPorts {
-    publisher: Publisher<ipc::Service, TorqueCommand, ()>,
-    subscriber: Subscriber<ipc::Service, PlantState, ()>,
-    seq: u64,
-    last_seen: Option<u64>,
-    lost: u64,
-}
-
-impl ControllerPorts {
-    /// Publishes a command (the sequence number is set here).
-    pub fn send(&mut self, mut c: TorqueCommand) -> Result<(), ShmError> {
-        c.seq = self.seq;
-        self.seq += 1;
-        let sample = self
-            .publisher
-            .loan_uninit()
-            .map_err(err("loaning a torque-command sample"))?;
-        sample
-            .write_payload(c)
-            .send()
-            .map_err(err("sending a torque-command sample"))?;
-        Ok(())
-    }
-
-    /// The next state, if one arrived.
-    pub fn try_receive(&mut self) -> Result<Option<PlantState>, ShmError> {
-        match self
-            .subscriber
-            .receive()
-            .map_err(err("receiving a plant state"))?
-        {
-            Some(sample) => {
-                let s = *sample;
-                track(&mut self.last_seen, &mut self.lost, s.seq);
-                Ok(Some(s))
-            }
-            None => Ok(None),
-        }
-    }
-
-    /// States missing from the sequence so far.
+    /// Samples missing from the received sequence so far.
     pub fn lost(&self) -> u64 {
         self.lost
     }

@@ -32,6 +32,32 @@ pub const FLAG_END: u32 = 1;
 /// Number of controller parts carried in a [`TorqueCommand`] (see [`TorqueCommand::parts`]).
 pub const PARTS: usize = 8;
 
+/// A sample with a sequence number (set by the publishing port) and a step index.
+pub trait Sequenced {
+    /// Sequence number.
+    fn seq(&self) -> u64;
+    /// Sets the sequence number.
+    fn set_seq(&mut self, seq: u64);
+}
+
+impl Sequenced for PlantState {
+    fn seq(&self) -> u64 {
+        self.seq
+    }
+    fn set_seq(&mut self, seq: u64) {
+        self.seq = seq;
+    }
+}
+
+impl Sequenced for TorqueCommand {
+    fn seq(&self) -> u64 {
+        self.seq
+    }
+    fn set_seq(&mut self, seq: u64) {
+        self.seq = seq;
+    }
+}
+
 /// What the plant publishes at step `k`: the measurement (before the input of step `k`) and the
 /// driver's input at `k`.
 #[repr(C)]

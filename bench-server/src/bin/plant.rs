@@ -75,6 +75,20 @@ struct RtStats {
     degraded: Vec<String>,
 }
 
+/// The sample published for step `v` (`t_ns`: the wake-up time in realtime, 0 in lockstep).
+fn state_of(v: &offline::StepView, t_ns: u64) -> PlantState {
+    PlantState {
+        k: v.k,
+        t_ns,
+        pedal_pct: v.pedal_pct,
+        wheel_torque_req_nm: v.wheel_torque_req_nm.unwrap_or(f64::NAN),
+        accel_mps2: v.sample.accel_mps2,
+        speed_mps: v.sample.speed_mps,
+        machine_speed_rad_s: v.sample.machine_speed_rad_s,
+        ..Default::default()
+    }
+}
+
 /// The realtime loop's wall-clock end (not an error).
 #[derive(Debug)]
 struct EndOfRun;
@@ -186,16 +200,7 @@ fn run(args: Args) -> Result<()> {
             }
             prev_wake = Some(woke);
             rt.periods += 1;
-            ports.send(PlantState {
-                k: v.k,
-                t_ns: woke,
-                pedal_pct: v.pedal_pct,
-                wheel_torque_req_nm: v.wheel_torque_req_nm.unwrap_or(f64::NAN),
-                accel_mps2: v.sample.accel_mps2,
-                speed_mps: v.sample.speed_mps,
-                machine_speed_rad_s: v.sample.machine_speed_rad_s,
-                ..Default::default()
-            })?;
+            ports.send(state_of(v, woke))?;
             let answer_by = deadline + period_ns / 2;
             let mut backoff = Backoff::default();
             loop {
@@ -243,15 +248,7 @@ fn run(args: Args) -> Result<()> {
         if first_send.is_none() {
             first_send = Some(Instant::now());
         }
-        ports.send(PlantState {
-            k: v.k,
-            pedal_pct: v.pedal_pct,
-            wheel_torque_req_nm: v.wheel_torque_req_nm.unwrap_or(f64::NAN),
-            accel_mps2: v.sample.accel_mps2,
-            speed_mps: v.sample.speed_mps,
-            machine_speed_rad_s: v.sample.machine_speed_rad_s,
-            ..Default::default()
-        })?;
+        ports.send(state_of(v, 0))?;
         let start = Instant::now();
         let mut backoff = Backoff::default();
         loop {

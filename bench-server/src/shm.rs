@@ -42,43 +42,44 @@ pub struct Link {
     command: CmdSvc,
 }
 
+/// Opens or creates one topic's service of run `run_id` with the bench's QoS (module docs).
+fn open_service<T: std::fmt::Debug + ZeroCopySend + 'static>(
+    node: &Node<ipc::Service>,
+    run_id: &str,
+    topic: &str,
+) -> Result<
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>,
+    ShmError,
+> {
+    let name: ServiceName = service_name(run_id, topic)
+        .as_str()
+        .try_into()
+        .map_err(err("invalid service name"))?;
+    node.service_builder(&name)
+        .publish_subscribe::<T>()
+        .max_publishers(1)
+        .max_subscribers(2)
+        .subscriber_max_buffer_size(BUFFER)
+        .history_size(0)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(|e| ShmError(format!("opening the {topic} service: {e:?}")))
+}
+
 impl Link {
     /// Opens (or creates) the run's services. Dead nodes of crashed runs are cleaned up first.
     pub fn open(run_id: &str) -> Result<Link, ShmError> {
         // Only errors: "no config file, using defaults" is the bench's intended setup.
         set_log_level(LogLevel::Error);
         let node = NodeBuilder::new()
-            // The bench handles SIGINT/SIGTERM itself.
+            // iceoryx2 installs no signal handlers: the default action (terminate) applies, and
+            // dead nodes are cleaned up at the next start. (Graceful SIGINT/SIGTERM: issue 4.)
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<ipc::Service>()
             .map_err(err("creating the iceoryx2 node"))?;
         let _ = node.try_cleanup_dead_nodes();
-        let name = |topic| -> Result<ServiceName, ShmError> {
-            service_name(run_id, topic)
-                .as_str()
-                .try_into()
-                .map_err(err("invalid service name"))
-        };
-        let state = node
-            .service_builder(&name(TOPIC_PLANT_STATE)?)
-            .publish_subscribe::<PlantState>()
-            .max_publishers(1)
-            .max_subscribers(2)
-            .subscriber_max_buffer_size(BUFFER)
-            .history_size(0)
-            .enable_safe_overflow(true)
-            .open_or_create()
-            .map_err(err("opening the plant-state service"))?;
-        let command = node
-            .service_builder(&name(TOPIC_TORQUE_COMMAND)?)
-            .publish_subscribe::<TorqueCommand>()
-            .max_publishers(1)
-            .max_subscribers(2)
-            .subscriber_max_buffer_size(BUFFER)
-            .history_size(0)
-            .enable_safe_overflow(true)
-            .open_or_create()
-            .map_err(err("opening the torque-command service"))?;
+        let state = open_service::<PlantState>(&node, run_id, TOPIC_PLANT_STATE)?;
+        let command = open_service::<TorqueCommand>(&node, run_id, TOPIC_TORQUE_COMMAND)?;
         Ok(Link {
             node,
             state,

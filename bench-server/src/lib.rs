@@ -31,6 +31,8 @@ pub mod budget;
 pub mod compare;
 pub mod doctor;
 pub mod files;
+pub mod hil;
+pub mod latency;
 pub mod metrics;
 pub mod offline;
 pub mod plot;

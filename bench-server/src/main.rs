@@ -7,6 +7,7 @@ use anyhow::{Context, Result, anyhow, bail};
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use serde_json::{Value, json};
 
+use bench_server::hil::{Outcome, RunOptions, Timing, run_processes};
 use bench_server::metrics::{self, MetricsConfig, Tip, TipMetrics};
 use bench_server::offline::{self, ControllerKind, DT_S, Drive, RunSpec};
 use bench_server::scenario::{DEFAULT_SCENARIO_TOML, Pwl, Scenario, Signal};
@@ -55,6 +56,8 @@ enum OnOff {
 enum BenchArg {
     Ipc,
     Lockstep,
+    Realtime,
+    Memory,
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -155,7 +158,7 @@ enum Cmd {
         #[arg(long)]
         json: bool,
     },
-    /// Run the plant and controller as separate processes over iceoryx2 shared memory.
+    /// Run the plant, controller and recorder as separate processes over iceoryx2 shared memory.
     Run {
         /// Operating mode (default: the parameter file's `mode`).
         #[arg(long, value_enum)]
@@ -165,10 +168,20 @@ enum Cmd {
         controller: OnOff,
         #[command(flatten)]
         files: RunFiles,
-        /// `lockstep`: deterministic, as fast as possible, bit-identical to `simulate`;
-        /// `realtime`: 1 kHz on absolute deadlines, SCHED_FIFO and mlockall when permitted.
-        #[arg(long, value_enum, default_value = "lockstep")]
+        /// `realtime`: 1 kHz on absolute deadlines, SCHED_FIFO and mlockall when permitted;
+        /// `lockstep`: deterministic, as fast as possible, bit-identical to `simulate`.
+        #[arg(long, value_enum, default_value = "realtime")]
         timing: TimingArg,
+        /// Run this long instead of the scenario's duration_s, s (inputs hold their last value).
+        #[arg(long)]
+        duration: Option<f64>,
+        /// Realtime overrun policy: skip (missed periods are counted, not executed), catch-up
+        /// (executed back to back), halt:N (fail at the N-th overrun).
+        #[arg(long, default_value = "skip")]
+        overrun: String,
+        /// Consecutive late commands before the plant requests zero torque (safe state).
+        #[arg(long, default_value_t = 20)]
+        safe_after: u64,
         /// Watchdog: a command missing this long ends the run, ms.
         #[arg(long, default_value_t = 2000)]
         timeout_ms: u64,
@@ -176,7 +189,7 @@ enum Cmd {
         /// `doctor` finds real-time capable).
         #[arg(long)]
         budgets: Option<PathBuf>,
-        /// Output directory for trace.csv and report.json.
+        /// Output directory for trace.csv, report.json, latency/ and overruns.csv.
         #[arg(long, default_value = "out")]
         out: PathBuf,
         /// Print the report as JSON.
@@ -209,8 +222,9 @@ enum Cmd {
         #[arg(long)]
         json: bool,
     },
-    /// Benchmarks of the runtime: `ipc` (raw iceoryx2 ping-pong floor) and `lockstep` (the real
-    /// plant and controller processes), all when none is named.
+    /// Benchmarks of the runtime: `ipc` (raw iceoryx2 ping-pong floor), `lockstep` (the real
+    /// processes, as fast as possible), `realtime` (a 1 kHz run beside cyclictest), `memory`
+    /// (peak RSS, steady-state allocations); all when none is named.
     Bench {
         /// Which benchmarks.
         #[arg(value_enum)]
@@ -221,6 +235,9 @@ enum Cmd {
         /// Simulated seconds of the lockstep benchmark (one step per ms).
         #[arg(long, default_value_t = 120.0)]
         lockstep_seconds: f64,
+        /// Wall-clock seconds of the realtime benchmark (and of cyclictest after it).
+        #[arg(long, default_value_t = 30.0)]
+        realtime_seconds: f64,
         /// Output directory: bench.json and the round-trip histogram ipc_rtt.hgrm.
         #[arg(long, default_value = "out/bench")]
         out: PathBuf,
@@ -298,16 +315,24 @@ fn dispatch(cli: Cli) -> Result<()> {
             controller,
             files,
             timing,
+            duration,
+            overrun,
+            safe_after,
             timeout_ms,
             budgets,
             out,
             json,
         } => run_cmd(
-            mode,
-            controller,
-            &files,
-            timing,
-            timeout_ms,
+            RunArgs {
+                mode,
+                controller,
+                files: &files,
+                timing,
+                duration,
+                overrun: &overrun,
+                safe_after,
+                timeout_ms,
+            },
             budgets.as_deref(),
             &out,
             json,
@@ -348,9 +373,19 @@ fn dispatch(cli: Cli) -> Result<()> {
             which,
             round_trips,
             lockstep_seconds,
+            realtime_seconds,
             out,
             json,
-        } => bench_cmd(&which, round_trips, lockstep_seconds, &out, json),
+        } => bench_cmd(
+            &which,
+            &BenchOpts {
+                round_trips,
+                lockstep_seconds,
+                realtime_seconds,
+            },
+            &out,
+            json,
+        ),
         Cmd::BenchPong { run_id, core } => Ok(bench_server::bench::pong(&run_id, core)?),
         Cmd::Compare {
             mode,
@@ -848,31 +883,156 @@ fn compare_cmd(
     Ok(())
 }
 
-fn sibling_exe(name: &str) -> Result<PathBuf> {
-    let me = std::env::current_exe().context("locating the bench-server executable")?;
-    let p = me.with_file_name(name);
-    if !p.exists() {
-        bail!(
-            "{} not found next to {} (build the workspace: cargo build --release)",
-            p.display(),
-            me.display()
-        );
-    }
-    Ok(p)
-}
-
-#[allow(clippy::too_many_arguments)] // one per flag of `run`
-fn run_cmd(
+/// The run's flags.
+struct RunArgs<'a> {
     mode: Option<ModeArg>,
     controller: OnOff,
-    files: &RunFiles,
+    files: &'a RunFiles,
     timing: TimingArg,
+    duration: Option<f64>,
+    overrun: &'a str,
+    safe_after: u64,
     timeout_ms: u64,
-    budgets: Option<&Path>,
-    out: &Path,
-    json: bool,
-) -> Result<()> {
+}
+
+/// Checks a run's inputs, builds its options (the controller is designed here once, so a bad
+/// design fails before any process starts).
+fn run_options(a: &RunArgs, out: &Path) -> Result<(RunOptions, Scenario)> {
+    let params = load_params(a.files.params.as_deref())?;
+    let mode = a.mode.map(Mode::from).unwrap_or(params.mode);
+    let mut scenario = load_scenario(a.files.scenario.as_deref())?;
+    if let Some(d) = a.duration {
+        if !(d.is_finite() && d > 0.0) {
+            bail!("--duration must be a positive number of seconds (got {d})");
+        }
+        scenario.duration_s = d;
+    }
+    if a.overrun != "skip"
+        && a.overrun != "catch-up"
+        && a
+            .overrun
+            .strip_prefix("halt:")
+            .and_then(|n| n.parse::<u64>().ok())
+            .is_none_or(|n| n < 1)
+    {
+        bail!(
+            "--overrun must be skip, catch-up or halt:N with N >= 1 (got {:?})",
+            a.overrun
+        );
+    }
+    if a.controller == OnOff::On {
+        if scenario.uses_wheel_torque {
+            bail!(
+                "the scenario requests wheel torque directly (wheel_torque_nm): use --controller off"
+            );
+        }
+        let cfg = load_controller(a.files.controller_config.as_deref())?;
+        controller::Controller::new(&params, mode, &cfg, DT_S)
+            .context("designing the controller")?;
+    }
+    Ok((
+        RunOptions {
+            mode,
+            controller_on: a.controller == OnOff::On,
+            params: a.files.params.clone(),
+            scenario: a.files.scenario.clone(),
+            controller_config: a.files.controller_config.clone(),
+            timing: match a.timing {
+                TimingArg::Lockstep => Timing::Lockstep,
+                TimingArg::Realtime => Timing::Realtime,
+            },
+            timeout_ms: a.timeout_ms,
+            overrun: a.overrun.to_string(),
+            safe_after: a.safe_after,
+            duration_s: a.duration,
+            steps: offline::scenario_steps(&scenario),
+            out: out.to_path_buf(),
+        },
+        scenario,
+    ))
+}
+
+/// The hops of a run in report order: the plant's, then the controller's.
+const HOPS: [&str; 7] = [
+    "wake_up",
+    "period_jitter",
+    "plant_to_controller",
+    "controller_compute",
+    "controller_to_plant",
+    "round_trip",
+    "plant_compute",
+];
+
+/// Merges the processes' summaries into the run report.
+fn run_report(o: &RunOptions, scenario: &Scenario, r: &Outcome, host: &Value) -> Value {
+    let (p, c, rec) = (&r.plant, &r.controller, &r.recorder);
+    let u = |v: &Value| v.as_u64().unwrap_or(0);
+    let mut latency = serde_json::Map::new();
+    for hop in HOPS {
+        for src in [&p["latency_ns"], &c["latency_ns"]] {
+            if let Some(v) = src.get(hop) {
+                latency.insert(hop.into(), v.clone());
+            }
+        }
+    }
+    // Samples lost anywhere: commands at the plant, states at the controller, rows at the
+    // recorder (its sequence check includes the end-of-run row, so a lost tail counts), and rows
+    // the plant sent that the recorder does not hold.
+    let rows_missing = u(&p["rows_sent"]).saturating_sub(u(&rec["rows"]));
+    let lost = u(&p["samples_lost"]) + u(&c["samples_lost"]) + u(&rec["samples_lost"]);
+    let mut degraded_reasons: Vec<Value> = p["timing"]["degraded_reasons"]
+        .as_array()
+        .cloned()
+        .unwrap_or_default();
+    for d in c["degraded_reasons"].as_array().into_iter().flatten() {
+        degraded_reasons.push(json!(format!("controller: {}", d.as_str().unwrap_or("?"))));
+    }
+    let realtime = o.timing == Timing::Realtime;
+    json!({
+        "command": "run",
+        "mode": o.mode.as_str(),
+        "controller": if o.controller_on { "on" } else { "off" },
+        "scenario": scenario.name,
+        "duration_s": scenario.duration_s,
+        "run_id": r.run_id,
+        "dt_s": DT_S,
+        "steps": p["steps"],
+        "tip_in": rec["tip_in"],
+        "tip_out": rec["tip_out"],
+        "trace_sha256": rec["trace_sha256"],
+        "trace_csv": rec["trace_csv"],
+        "trace_complete": rec["complete"],
+        "interrupted": r.interrupted || p["interrupted"].as_bool() == Some(true),
+        "timing": {
+            "mode": o.timing.as_str(),
+            "steps": p["steps"],
+            "rows": rec["rows"],
+            "periods": p["timing"]["periods"],
+            "deadline_misses": u(&p["timing"]["deadline_misses"]),
+            "overruns": u(&p["timing"]["overruns"]),
+            "overrun_policy": if realtime { json!(o.overrun) } else { Value::Null },
+            "late_commands": u(&p["timing"]["late_commands"]),
+            "safe_state_steps": u(&p["timing"]["safe_state_steps"]),
+            "stale_commands": p["stale_commands"],
+            "samples_lost": lost + rows_missing,
+            "degraded": realtime && !degraded_reasons.is_empty(),
+            "degraded_reasons": degraded_reasons,
+        },
+        "latency": latency,
+        "memory": {
+            "plant": p["memory"],
+            "controller": c["memory"],
+            "recorder": { "peak_rss_kib": rec["peak_rss_kib"] },
+        },
+        "failures": r.failures,
+        "plant_error": p["error"],
+        "host": host,
+    })
+}
+
+fn run_cmd(a: RunArgs, budgets: Option<&Path>, out: &Path, json: bool) -> Result<()> {
     use bench_server::budget::BudgetFile;
+    bench_server::rt::install_stop_handler().map_err(anyhow::Error::msg)?;
     let host = bench_server::doctor::inspect();
     let (budget_file, enforced) = match budgets {
         Some(p) => {
@@ -884,121 +1044,60 @@ fn run_cmd(
         }
         None => (BudgetFile::defaults(), host.realtime_capable),
     };
-    let params = load_params(files.params.as_deref())?;
-    let mode = mode.map(Mode::from).unwrap_or(params.mode);
-    let scenario = load_scenario(files.scenario.as_deref())?;
-    if controller == OnOff::On {
-        if scenario.uses_wheel_torque {
-            bail!(
-                "the scenario requests wheel torque directly (wheel_torque_nm): use --controller off"
-            );
-        }
-        let cfg = load_controller(files.controller_config.as_deref())?;
-        controller::Controller::new(&params, mode, &cfg, DT_S)
-            .context("designing the controller")?;
-    }
-    let (summary, run_id) = run_processes(mode, controller, files, timeout_ms, out, timing)?;
-    let report = json!({
-        "command": "run",
-        "mode": mode.as_str(),
-        "controller": if controller == OnOff::On { "on" } else { "off" },
-        "scenario": scenario.name,
-        "run_id": run_id,
-        "dt_s": DT_S,
-        "steps": summary["steps"],
-        "tip_in": summary["tip_in"],
-        "tip_out": summary["tip_out"],
-        "trace_sha256": summary["trace_sha256"],
-        "trace_csv": summary["trace_csv"],
-        "timing": {
-            "mode": summary["timing"]["mode"],
-            "steps": summary["steps"],
-            "deadline_misses": summary["timing"]["deadline_misses"].as_u64().unwrap_or(0),
-            "late_commands": summary["timing"]["late_commands"].as_u64().unwrap_or(0),
-            "stale_commands": summary["stale_commands"],
-            "samples_lost": summary["samples_lost"],
-            "degraded": summary["timing"]["degraded"].as_bool().unwrap_or(false),
-            "degraded_reasons": summary["timing"]["degraded_reasons"],
-        },
-        "latency": summary["timing"]["latency_ns"],
-        "host": host,
-    });
-    let mut report = report;
+    let (opts, scenario) = run_options(&a, out)?;
+    let outcome = run_processes(&opts)?;
+    let mut report = run_report(&opts, &scenario, &outcome, &serde_json::to_value(&host)?);
     let verdicts = budget_file.judge(&report["timing"], &report["latency"], enforced);
     let failed = verdicts.iter().any(|v| v.enforced && !v.pass);
     report["budgets"] = serde_json::to_value(&verdicts)?;
     report["budgets_enforced"] = json!(enforced);
+    // The latency percentile plot, from the .hgrm files the processes wrote.
+    let lat_dir = out.join("latency");
+    let curves: Vec<(String, Vec<(f64, f64)>)> = HOPS
+        .iter()
+        .filter_map(|h| {
+            let t = std::fs::read_to_string(lat_dir.join(format!("{h}.hgrm"))).ok()?;
+            Some((h.to_string(), bench_server::latency::parse_hgrm(&t)))
+        })
+        .collect();
+    if !curves.is_empty() {
+        let png = out.join("latency.png");
+        bench_server::latency::plot_percentiles(
+            &png,
+            &format!(
+                "latency per hop, realtime run {} ({} steps)",
+                outcome.run_id, report["steps"]
+            ),
+            &curves,
+        )
+        .with_context(|| format!("writing {}", png.display()))?;
+        report["latency_png"] = json!(png.display().to_string());
+    }
     let report_path = out.join("report.json");
     std::fs::write(&report_path, serde_json::to_string_pretty(&report)? + "\n")
         .with_context(|| format!("writing {}", report_path.display()))?;
     if json {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {
-        let t = &report["timing"];
-        println!(
-            "run ({}, plant and controller processes over iceoryx2): mode {mode}, controller {}, {} steps, deadline misses {}, late commands {}, samples lost {}{}",
-            t["mode"].as_str().unwrap_or("?"),
-            report["controller"].as_str().unwrap_or("?"),
-            summary["steps"],
-            t["deadline_misses"],
-            t["late_commands"],
-            summary["samples_lost"],
-            if t["degraded"].as_bool() == Some(true) {
-                format!(" (DEGRADED: {})", t["degraded_reasons"])
-            } else {
-                String::new()
-            }
+        print_run_report(&report, &verdicts, enforced);
+    }
+    if !outcome.failures.is_empty() {
+        let why = report["plant_error"]
+            .as_str()
+            .map(|e| format!(": {e}"))
+            .unwrap_or_default();
+        bail!(
+            "the run failed ({}){why}; report {}",
+            outcome.failures.join(", "),
+            report_path.display()
         );
-        if let Some(lat) = report["latency"].as_object() {
-            println!(
-                "{:<14} {:>8} {:>9} {:>9} {:>9} {:>9} {:>10}",
-                "latency ns", "count", "p50", "p90", "p99", "p99.9", "max"
-            );
-            for (hop, p) in lat {
-                let g = |k: &str| p[k].as_u64().unwrap_or(0);
-                println!(
-                    "{:<14} {:>8} {:>9} {:>9} {:>9} {:>9} {:>10}",
-                    hop,
-                    g("count"),
-                    g("p50"),
-                    g("p90"),
-                    g("p99"),
-                    g("p999"),
-                    g("max")
-                );
-            }
-        }
-        let tin: Option<TipMetrics> = serde_json::from_value(summary["tip_in"].clone()).ok();
-        let tout: Option<TipMetrics> = serde_json::from_value(summary["tip_out"].clone()).ok();
-        print_tip_table(&[("tip-in", &tin), ("tip-out", &tout)]);
-        println!(
-            "trace   {} (sha256 {})",
-            summary["trace_csv"].as_str().unwrap_or("?"),
-            summary["trace_sha256"].as_str().unwrap_or("?")
+    }
+    if report["interrupted"].as_bool() == Some(true) {
+        bail!(
+            "interrupted by a signal after {} steps; trace and report flushed ({})",
+            report["steps"],
+            report_path.display()
         );
-        println!(
-            "budgets ({}):",
-            if enforced {
-                "enforced"
-            } else {
-                "reported only: this host is not real-time capable, see bench-server doctor"
-            }
-        );
-        for v in &verdicts {
-            println!(
-                "  {:<24} limit {:>10} value {:>10}  {}",
-                v.name,
-                v.limit,
-                v.value.map_or("-".to_string(), |x| format!("{x}")),
-                if v.pass {
-                    "PASS"
-                } else if v.value.is_none() {
-                    "n/a"
-                } else {
-                    "FAIL"
-                }
-            );
-        }
     }
     if failed {
         let names: Vec<&str> = verdicts
@@ -1011,167 +1110,287 @@ fn run_cmd(
     Ok(())
 }
 
-/// Starts the controller and plant processes of one lockstep run; returns the plant's summary and
-/// the run id. Pins the plant to core 0 and the controller to core 1 where there are two cores.
-fn run_processes(
-    mode: Mode,
-    controller: OnOff,
-    files: &RunFiles,
-    timeout_ms: u64,
-    out: &Path,
-    timing: TimingArg,
-) -> Result<(Value, String)> {
-    use std::process::{Command, Stdio};
-    let two_cores = bench_server::bench::cpu_count() >= 2;
-    std::fs::create_dir_all(out)
-        .with_context(|| format!("creating output directory {}", out.display()))?;
-    let nanos = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_nanos())
-        .unwrap_or(0);
-    let run_id = format!("{}-{nanos}", std::process::id());
-    let add_files = |c: &mut Command, with_scenario: bool, with_ctl: bool| {
-        if let Some(p) = &files.params {
-            c.arg("--params").arg(p);
-        }
-        if with_scenario && let Some(p) = &files.scenario {
-            c.arg("--scenario").arg(p);
-        }
-        if with_ctl && let Some(p) = &files.controller_config {
-            c.arg("--controller-config").arg(p);
-        }
-    };
-    let mut ctl_cmd = Command::new(sibling_exe("controller")?);
-    ctl_cmd
-        .args(["--run-id", &run_id, "--mode", mode.as_str(), "--controller"])
-        .arg(if controller == OnOff::On { "on" } else { "off" })
-        .stdout(Stdio::null());
-    if two_cores {
-        ctl_cmd.args(["--core", "1"]);
-    }
-    add_files(&mut ctl_cmd, false, true);
-    let mut ctl_child = ctl_cmd.spawn().context("starting the controller process")?;
-    let mut plant_cmd = Command::new(sibling_exe("plant")?);
-    plant_cmd
-        .args(["--run-id", &run_id, "--mode", mode.as_str(), "--timing"])
-        .arg(if timing == TimingArg::Realtime {
-            "realtime"
+fn print_run_report(report: &Value, verdicts: &[bench_server::budget::Verdict], enforced: bool) {
+    let t = &report["timing"];
+    println!(
+        "run ({}, plant + controller + recorder processes over iceoryx2): mode {}, controller {}, {} steps{}",
+        t["mode"].as_str().unwrap_or("?"),
+        report["mode"].as_str().unwrap_or("?"),
+        report["controller"].as_str().unwrap_or("?"),
+        report["steps"],
+        if t["degraded"].as_bool() == Some(true) {
+            format!(" (DEGRADED: {})", t["degraded_reasons"])
         } else {
-            "lockstep"
-        })
-        .arg("--timeout-ms")
-        .arg(timeout_ms.to_string())
-        .arg("--out")
-        .arg(out)
-        .stdout(Stdio::piped());
-    if two_cores {
-        plant_cmd.args(["--core", "0"]);
+            String::new()
+        }
+    );
+    println!(
+        "timing: deadline misses {} (overruns {}, policy {}), late commands {}, safe-state steps {}, samples lost {}",
+        t["deadline_misses"],
+        t["overruns"],
+        t["overrun_policy"].as_str().unwrap_or("-"),
+        t["late_commands"],
+        t["safe_state_steps"],
+        t["samples_lost"]
+    );
+    if let Some(lat) = report["latency"].as_object().filter(|l| !l.is_empty()) {
+        println!(
+            "{:<20} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>9}",
+            "latency (us)", "count", "min", "p50", "p90", "p99", "p99.9", "max"
+        );
+        for (hop, p) in lat {
+            let g = |k: &str| p[k].as_u64().unwrap_or(0) as f64 / 1000.0;
+            println!(
+                "{:<20} {:>8} {:>8.1} {:>8.1} {:>8.1} {:>8.1} {:>8.1} {:>9.1}",
+                hop,
+                p["count"].as_u64().unwrap_or(0),
+                g("min"),
+                g("p50"),
+                g("p90"),
+                g("p99"),
+                g("p999"),
+                g("max")
+            );
+        }
     }
-    add_files(&mut plant_cmd, true, false);
-    let plant_out = plant_cmd.output().context("running the plant process")?;
-    // The plant tells the controller to stop at the end; do not leave it behind in any case.
-    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(2);
-    let ctl_status = loop {
-        if let Some(st) = ctl_child.try_wait()? {
-            break Some(st);
+    let tin: Option<TipMetrics> = serde_json::from_value(report["tip_in"].clone()).ok();
+    let tout: Option<TipMetrics> = serde_json::from_value(report["tip_out"].clone()).ok();
+    print_tip_table(&[("tip-in", &tin), ("tip-out", &tout)]);
+    println!(
+        "trace   {} (sha256 {}){}",
+        report["trace_csv"].as_str().unwrap_or("?"),
+        report["trace_sha256"].as_str().unwrap_or("?"),
+        if report["trace_complete"].as_bool() == Some(true) {
+            ""
+        } else {
+            " INCOMPLETE"
         }
-        if std::time::Instant::now() > deadline {
-            let _ = ctl_child.kill();
-            let _ = ctl_child.wait();
-            break None;
+    );
+    if let Some(png) = report["latency_png"].as_str() {
+        println!("latency {png}, per-hop .hgrm/.hlog in latency/, overruns in overruns.csv");
+    }
+    println!(
+        "budgets ({}):",
+        if enforced {
+            "enforced"
+        } else {
+            "reported only: this host is not real-time capable (see bench-server doctor); the defaults are sized for PREEMPT_RT"
         }
-        std::thread::sleep(std::time::Duration::from_millis(5));
-    };
-    if !plant_out.status.success() {
-        bail!(
-            "the plant process failed ({}); controller {}",
-            plant_out.status,
-            match ctl_status {
-                Some(s) => s.to_string(),
-                None => "did not stop and was killed".to_string(),
+    );
+    for v in verdicts {
+        println!(
+            "  {:<24} limit {:>10} value {:>10}  {}",
+            v.name,
+            v.limit,
+            v.value.map_or("-".to_string(), |x| format!("{x}")),
+            if v.value.is_none() {
+                "n/a"
+            } else if v.pass {
+                "PASS"
+            } else {
+                "FAIL"
             }
         );
     }
-    let summary: Value =
-        serde_json::from_slice(&plant_out.stdout).context("reading the plant's summary")?;
-    Ok((summary, run_id))
 }
 
-fn bench_cmd(
-    which: &[BenchArg],
+/// Options of `bench`.
+struct BenchOpts {
     round_trips: u64,
     lockstep_seconds: f64,
-    out: &Path,
-    json: bool,
-) -> Result<()> {
+    realtime_seconds: f64,
+}
+
+fn bench_run(timing: Timing, seconds: f64, dir: &Path) -> Result<Outcome> {
+    let opts = RunOptions {
+        mode: Mode::CsParallel,
+        controller_on: true,
+        params: None,
+        scenario: None,
+        controller_config: None,
+        timing,
+        timeout_ms: 2000,
+        overrun: "skip".into(),
+        safe_after: 20,
+        duration_s: Some(seconds),
+        steps: (seconds / DT_S).round() as u64,
+        out: dir.to_path_buf(),
+    };
+    let r = run_processes(&opts)?;
+    if !r.failures.is_empty() {
+        bail!(
+            "benchmark run in {} failed: {}",
+            dir.display(),
+            r.failures.join(", ")
+        );
+    }
+    Ok(r)
+}
+
+/// Wake-up latency percentiles from `cyclictest -h` histogram output (1 µs buckets), ns.
+fn cyclictest_percentiles(text: &str) -> Option<bench_server::bench::Percentiles> {
+    let mut h = bench_server::bench::latency_histogram();
+    let mut overflows = 0u64;
+    let mut max_us = 0u64;
+    for l in text.lines() {
+        if let Some(v) = l.strip_prefix("# Histogram Overflows:") {
+            overflows = v.split_whitespace().next()?.parse().ok()?;
+        } else if let Some(v) = l.strip_prefix("# Max Latencies:") {
+            max_us = v.split_whitespace().next()?.parse().ok()?;
+        } else if !l.starts_with('#') {
+            let mut f = l.split_whitespace();
+            let (Some(b), Some(c)) = (f.next(), f.next()) else {
+                continue;
+            };
+            let (Ok(bucket), Ok(count)) = (b.parse::<u64>(), c.parse::<u64>()) else {
+                continue;
+            };
+            if count > 0 {
+                // The bucket is [us, us+1): record its middle.
+                h.record_n(bucket * 1000 + 500, count).ok()?;
+            }
+        }
+    }
+    if overflows > 0 {
+        h.record_n(max_us.max(1) * 1000, overflows).ok()?;
+    }
+    (!h.is_empty()).then(|| bench_server::bench::Percentiles::of(&h))
+}
+
+fn bench_cmd(which: &[BenchArg], o: &BenchOpts, out: &Path, json: bool) -> Result<()> {
     use bench_server::bench;
-    if round_trips == 0 {
+    if o.round_trips == 0 {
         bail!("--round-trips must be > 0");
     }
-    if !(lockstep_seconds.is_finite() && lockstep_seconds >= 1.0) {
-        bail!("--lockstep-seconds must be >= 1 (got {lockstep_seconds})");
+    if !(o.lockstep_seconds.is_finite() && o.lockstep_seconds >= 1.0) {
+        bail!(
+            "--lockstep-seconds must be >= 1 (got {})",
+            o.lockstep_seconds
+        );
     }
+    if !(o.realtime_seconds.is_finite() && o.realtime_seconds >= 1.0) {
+        bail!(
+            "--realtime-seconds must be >= 1 (got {})",
+            o.realtime_seconds
+        );
+    }
+    bench_server::rt::install_stop_handler().map_err(anyhow::Error::msg)?;
     let all = which.is_empty();
     let want = |b: BenchArg| all || which.contains(&b);
     let me = std::env::current_exe().context("locating the bench-server executable")?;
     let mut report = serde_json::Map::new();
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     // The lockstep ratio needs the floor measured in the same invocation.
     let ipc = if want(BenchArg::Ipc) || want(BenchArg::Lockstep) {
-        Some(bench::ipc_floor(&me, round_trips)?)
+        Some(bench::ipc_floor(&me, o.round_trips)?)
     } else {
         None
     };
-    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     if let Some(f) = &ipc {
         report.insert("ipc".into(), serde_json::to_value(f)?);
         let p = out.join("ipc_rtt.hgrm");
         std::fs::write(&p, &f.rtt_hgrm).with_context(|| format!("writing {}", p.display()))?;
     }
-    if want(BenchArg::Lockstep) {
-        let dir = std::env::temp_dir().join(format!("bench-lockstep-{}", std::process::id()));
-        std::fs::create_dir_all(&dir)?;
-        let sc = dir.join("scenario.toml");
-        std::fs::write(
-            &sc,
-            format!(
-                "name = \"bench\"\nduration_s = {lockstep_seconds}\n[[event]]\nt_s = 1.0\nsignal = \"pedal_pct\"\nvalue = 40.0\n"
-            ),
-        )?;
-        let files = RunFiles {
-            controller_config: None,
-            scenario: Some(sc),
-            params: None,
-        };
-        let (summary, _) = run_processes(
-            Mode::CsParallel,
-            OnOff::On,
-            &files,
-            2000,
-            &dir,
-            TimingArg::Lockstep,
-        )?;
+    let mut memory_from: Option<(&str, Outcome)> = None;
+    if want(BenchArg::Lockstep) || want(BenchArg::Memory) {
+        let dir = out.join("lockstep");
+        let r = bench_run(Timing::Lockstep, o.lockstep_seconds, &dir)?;
         // Commands timed: all but the first step's (the clock starts when it is sent).
-        let steps = summary["steps"].as_f64().unwrap_or(0.0);
-        let loop_s = summary["loop_s"].as_f64().unwrap_or(f64::NAN);
+        let steps = r.plant["steps"].as_f64().unwrap_or(0.0);
+        let loop_s = r.plant["loop_s"].as_f64().unwrap_or(f64::NAN);
         let steps_per_s = steps / loop_s;
         let floor = ipc
             .as_ref()
             .map(|f| f.round_trips_per_s)
             .unwrap_or(f64::NAN);
+        if want(BenchArg::Lockstep) {
+            report.insert(
+                "lockstep".into(),
+                json!({
+                    "mode": "cs-parallel",
+                    "controller": "on",
+                    "steps": steps,
+                    "loop_s": loop_s,
+                    "steps_per_s": steps_per_s,
+                    "ratio_to_ipc_floor": steps_per_s / floor,
+                    "samples_lost": r.plant["samples_lost"].as_u64().unwrap_or(0)
+                        + r.controller["samples_lost"].as_u64().unwrap_or(0)
+                        + r.recorder["samples_lost"].as_u64().unwrap_or(0),
+                    "pinned": r.plant["pinned"],
+                }),
+            );
+        }
+        memory_from = Some(("lockstep", r));
+    }
+    if want(BenchArg::Realtime) {
+        let dir = out.join("realtime");
+        let r = bench_run(Timing::Realtime, o.realtime_seconds, &dir)?;
+        let ours = r.plant["latency_ns"]["wake_up"].clone();
+        let cyclictest = which_exe("cyclictest").map(|exe| {
+            let loops = (o.realtime_seconds * 1000.0).round() as u64;
+            // Same core as the plant, same period and priority, histogram in 1 µs buckets.
+            let outp = std::process::Command::new(&exe)
+                .args(["-m", "-q", "-p", "80", "-i", "1000", "-a", "0", "-t", "1"])
+                .args(["-h", "20000", "-l"])
+                .arg(loops.to_string())
+                .output();
+            match outp {
+                Ok(o) if o.status.success() => {
+                    match cyclictest_percentiles(&String::from_utf8_lossy(&o.stdout)) {
+                        Some(p) => json!({ "wake_up_ns": p, "command": "cyclictest -m -q -p 80 -i 1000 -a 0 -t 1 -h 20000 -l N" }),
+                        None => json!({ "error": "no histogram in cyclictest's output" }),
+                    }
+                }
+                Ok(o) => json!({ "error": format!("cyclictest failed: {} {}", o.status, String::from_utf8_lossy(&o.stderr).trim()) }),
+                Err(e) => json!({ "error": format!("running {}: {e}", exe.display()) }),
+            }
+        });
+        let ratio = cyclictest
+            .as_ref()
+            .and_then(|c| Some(ours["p99"].as_f64()? / c["wake_up_ns"]["p99"].as_f64()?));
         report.insert(
-            "lockstep".into(),
+            "realtime".into(),
             json!({
-                "mode": "cs-parallel",
-                "controller": "on",
-                "steps": steps,
-                "loop_s": loop_s,
-                "steps_per_s": steps_per_s,
-                "ratio_to_ipc_floor": steps_per_s / floor,
-                "samples_lost": summary["samples_lost"],
-                "pinned": summary["pinned"],
+                "seconds": o.realtime_seconds,
+                "steps": r.plant["steps"],
+                "deadline_misses": r.plant["timing"]["deadline_misses"],
+                "late_commands": r.plant["timing"]["late_commands"],
+                "samples_lost": r.plant["samples_lost"].as_u64().unwrap_or(0)
+                    + r.controller["samples_lost"].as_u64().unwrap_or(0)
+                    + r.recorder["samples_lost"].as_u64().unwrap_or(0),
+                "degraded_reasons": r.plant["timing"]["degraded_reasons"],
+                "latency_ns": {
+                    "wake_up": ours,
+                    "round_trip": r.plant["latency_ns"]["round_trip"],
+                    "plant_to_controller": r.controller["latency_ns"]["plant_to_controller"],
+                    "controller_to_plant": r.plant["latency_ns"]["controller_to_plant"],
+                },
+                "cyclictest": cyclictest.unwrap_or(json!({ "error": "cyclictest not installed (Debian: apt-get install rt-tests)" })),
+                "wake_up_p99_ratio_to_cyclictest": ratio,
             }),
         );
-        let _ = std::fs::remove_dir_all(&dir);
+        if memory_from.is_none() {
+            memory_from = Some(("realtime", r));
+        }
+    }
+    if want(BenchArg::Memory)
+        && let Some((from, r)) = &memory_from
+    {
+        report.insert(
+            "memory".into(),
+            json!({
+                "run": from,
+                "peak_rss_kib": {
+                    "plant": r.plant["memory"]["peak_rss_kib"],
+                    "controller": r.controller["memory"]["peak_rss_kib"],
+                    "recorder": r.recorder["peak_rss_kib"],
+                },
+                "steady_state_allocations": {
+                    "plant": r.plant["memory"]["steady_state"],
+                    "controller": r.controller["memory"]["steady_state"],
+                },
+            }),
+        );
     }
     let report = Value::Object(report);
     let p = out.join("bench.json");
@@ -1198,7 +1417,7 @@ fn bench_cmd(
     }
     if let Some(l) = report.get("lockstep") {
         println!(
-            "lockstep (plant + controller processes, cs-parallel, controller on): {} steps in {:.3} s = {:.0} steps/s, ratio to the IPC floor {:.3}, samples lost {}",
+            "lockstep (plant + controller + recorder processes, cs-parallel, controller on): {} steps in {:.3} s = {:.0} steps/s, ratio to the IPC floor {:.3}, samples lost {}",
             l["steps"],
             l["loop_s"].as_f64().unwrap_or(f64::NAN),
             l["steps_per_s"].as_f64().unwrap_or(f64::NAN),
@@ -1206,5 +1425,54 @@ fn bench_cmd(
             l["samples_lost"]
         );
     }
+    if let Some(r) = report.get("realtime") {
+        let w = &r["latency_ns"]["wake_up"];
+        let us = |v: &Value, k: &str| v[k].as_f64().unwrap_or(f64::NAN) / 1000.0;
+        println!(
+            "realtime {} s: {} steps, {} deadline misses, {} late commands, samples lost {}",
+            r["seconds"], r["steps"], r["deadline_misses"], r["late_commands"], r["samples_lost"]
+        );
+        println!(
+            "  wake-up us (ours)        p50 {:.1} p99 {:.1} p99.9 {:.1} max {:.1}",
+            us(w, "p50"),
+            us(w, "p99"),
+            us(w, "p999"),
+            us(w, "max")
+        );
+        let c = &r["cyclictest"];
+        match c.get("wake_up_ns") {
+            Some(cw) => println!(
+                "  wake-up us (cyclictest)  p50 {:.1} p99 {:.1} p99.9 {:.1} max {:.1}; p99 ratio ours/cyclictest {:.2}",
+                us(cw, "p50"),
+                us(cw, "p99"),
+                us(cw, "p999"),
+                us(cw, "max"),
+                r["wake_up_p99_ratio_to_cyclictest"]
+                    .as_f64()
+                    .unwrap_or(f64::NAN)
+            ),
+            None => println!("  cyclictest: {}", c["error"].as_str().unwrap_or("?")),
+        }
+    }
+    if let Some(m) = report.get("memory") {
+        println!(
+            "memory ({} run): peak RSS KiB plant {} controller {} recorder {}; steady-state allocations per step plant {} controller {}",
+            m["run"].as_str().unwrap_or("?"),
+            m["peak_rss_kib"]["plant"],
+            m["peak_rss_kib"]["controller"],
+            m["peak_rss_kib"]["recorder"],
+            m["steady_state_allocations"]["plant"]["allocations_per_step"],
+            m["steady_state_allocations"]["controller"]["allocations_per_step"]
+        );
+    }
     Ok(())
+}
+
+/// An executable on PATH.
+fn which_exe(name: &str) -> Option<PathBuf> {
+    std::env::var_os("PATH")?
+        .to_str()?
+        .split(':')
+        .map(|d| Path::new(d).join(name))
+        .find(|p| p.is_file())
 }

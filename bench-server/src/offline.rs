@@ -61,8 +61,9 @@ pub struct Run {
     pub tip_out: Option<TipMetrics>,
 }
 
-/// Trace column names for a plant: inputs, requests, applied torques, outputs, twists.
-pub fn trace_columns(plant: &Plant) -> Vec<String> {
+/// Trace column names for a plant topology: inputs, requests, applied torques, outputs, twists,
+/// controller parts.
+pub fn trace_columns(topology: &plant::Topology) -> Vec<String> {
     let mut c: Vec<String> = [
         "t_s",
         "pedal_pct",
@@ -84,7 +85,7 @@ pub fn trace_columns(plant: &Plant) -> Vec<String> {
     for s in Source::ALL {
         c.push(format!("speed_{}_rad_s", s.as_str()));
     }
-    for sp in &plant.topology().springs {
+    for sp in &topology.springs {
         c.push(format!("twist_{}_rad", sp.name));
     }
     c.extend(CONTROLLER_COLUMNS.iter().map(|s| s.to_string()));
@@ -243,24 +244,83 @@ pub enum LoopError<E> {
     Decide(E, Box<Run>),
 }
 
-/// The bench's fixed-step loop: for each step `k` (t = k dt) the plant is measured, `decide`
-/// returns the command, the plant integrates `[k, k+1)` and one trace row is recorded (the sample
-/// at `k`, the input applied over the step). Every way of running the bench goes through it, so
-/// their traces are comparable bit for bit.
+/// The bench's fixed-step loop, keeping the trace in memory: [`drive_loop`] with a table as the
+/// row sink, hashed and evaluated at the end. Every offline way of running the bench goes through
+/// it, and the HIL plant process runs the same [`drive_loop`], so traces compare bit for bit.
 pub fn run_loop<E>(
     params: &Params,
     mode: Mode,
     scenario: &Scenario,
-    mut decide: impl FnMut(&StepView) -> Result<Command, E>,
+    decide: impl FnMut(&StepView) -> Result<Command, E>,
 ) -> Result<Run, LoopError<E>> {
-    let mut plant = Plant::new(params, mode, DT_S).map_err(LoopError::Model)?;
-    plant.set_initial_speed(scenario.initial_speed_mps);
-    // `round` keeps t = k dt on the grid for durations like 9.0 that are not exact in binary.
-    let steps = (scenario.duration_s / DT_S).round() as u64;
-    let cols = trace_columns(&plant);
-    let n_springs = plant.topology().springs.len();
+    let topo = plant::Topology::new(params, mode);
+    let cols = trace_columns(&topo);
+    let steps = scenario_steps(scenario);
     let mut trace = Table::with_columns(&cols, steps as usize + 1);
-    let mut row = vec![0.0; cols.len()];
+    let r = drive_loop(params, mode, scenario, decide, |row| {
+        for (c, v) in trace.cols.iter_mut().zip(row) {
+            c.push(*v);
+        }
+        Ok(())
+    });
+    match r {
+        Ok(end) => Ok(finish(trace, scenario, end.steps, end.substepped_steps)),
+        Err(DriveError::Model(m)) => Err(LoopError::Model(m)),
+        Err(DriveError::Stopped(e, end)) => Err(LoopError::Decide(
+            e,
+            Box::new(finish(trace, scenario, end.rows, end.substepped_steps)),
+        )),
+    }
+}
+
+/// Steps of a scenario: `round` keeps t = k dt on the grid for durations like 9.0 that are not
+/// exact in binary.
+pub fn scenario_steps(scenario: &Scenario) -> u64 {
+    (scenario.duration_s / DT_S).round() as u64
+}
+
+/// How far a [`drive_loop`] got.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct LoopEnd {
+    /// Rows handed to the sink.
+    pub rows: u64,
+    /// Steps integrated.
+    pub steps: u64,
+    /// Steps that took the sub-stepped path (backlash events).
+    pub substepped_steps: u64,
+}
+
+/// Why [`drive_loop`] stopped early.
+#[derive(Debug)]
+pub enum DriveError<E> {
+    /// The plant could not be built.
+    Model(plant::ModelError),
+    /// `decide` or the row sink failed; the rows before it were delivered.
+    Stopped(E, LoopEnd),
+}
+
+/// The bench's fixed-step loop: for each step `k` (t = k dt) the plant is measured, `decide`
+/// returns the command, the plant integrates `[k, k+1)` and one trace row (the sample at `k`, the
+/// input applied over the step, in [`trace_columns`] order) goes to `row`. Nothing in it
+/// allocates after the plant is built.
+pub fn drive_loop<E>(
+    params: &Params,
+    mode: Mode,
+    scenario: &Scenario,
+    mut decide: impl FnMut(&StepView) -> Result<Command, E>,
+    mut row_sink: impl FnMut(&[f64]) -> Result<(), E>,
+) -> Result<LoopEnd, DriveError<E>> {
+    let mut plant = Plant::new(params, mode, DT_S).map_err(DriveError::Model)?;
+    plant.set_initial_speed(scenario.initial_speed_mps);
+    let steps = scenario_steps(scenario);
+    let n_springs = plant.topology().springs.len();
+    let n_cols = trace_columns(plant.topology()).len();
+    let mut row = vec![0.0; n_cols];
+    let mut end = LoopEnd {
+        rows: 0,
+        steps: 0,
+        substepped_steps: 0,
+    };
     for k in 0..=steps {
         let t = k as f64 * DT_S;
         let sc = scenario;
@@ -279,11 +339,8 @@ pub fn run_loop<E>(
         let cmd = match decide(&view) {
             Ok(c) => c,
             Err(e) => {
-                let done = trace.rows() as u64;
-                return Err(LoopError::Decide(
-                    e,
-                    Box::new(finish(trace, scenario, done, plant.substepped_steps())),
-                ));
+                end.substepped_steps = plant.substepped_steps();
+                return Err(DriveError::Stopped(e, end));
             }
         };
         let input = PlantInput {
@@ -293,6 +350,7 @@ pub fn run_loop<E>(
         };
         // The last row records the final sample; no step follows it.
         let applied = if k < steps {
+            end.steps += 1;
             plant.step(&input)
         } else {
             limits_preview(&plant, &input)
@@ -327,33 +385,49 @@ pub fn run_loop<E>(
         for v in cmd.parts {
             put(v);
         }
-        for (c, v) in trace.cols.iter_mut().zip(&row) {
-            c.push(*v);
+        if let Err(e) = row_sink(&row) {
+            end.substepped_steps = plant.substepped_steps();
+            return Err(DriveError::Stopped(e, end));
         }
+        end.rows += 1;
     }
-    Ok(finish(trace, scenario, steps, plant.substepped_steps()))
+    end.substepped_steps = plant.substepped_steps();
+    Ok(end)
 }
 
 /// Hashes and evaluates a finished trace.
 pub fn finish(trace: Table, scenario: &Scenario, steps: u64, substepped_steps: u64) -> Run {
     let csv = trace.to_csv();
     let trace_sha256 = sha256_hex(csv.as_bytes());
-    let (tin, tout) = scenario.tip_windows();
-    let cfg = MetricsConfig::default();
-    let t = trace.column("t_s").expect("own column").to_vec();
-    let a = trace.column("accel_mps2").expect("own column").to_vec();
-    let metric = |w: Option<(f64, f64)>, tip: Tip| {
-        w.and_then(|(t0, t1)| tip_metrics(&t, &a, t0, t1, tip, &cfg).ok())
-    };
+    let (tip_in, tip_out) = tip_pair(
+        scenario,
+        trace.column("t_s").expect("own column"),
+        trace.column("accel_mps2").expect("own column"),
+    );
     Run {
-        tip_in: metric(tin, Tip::In),
-        tip_out: metric(tout, Tip::Out),
+        tip_in,
+        tip_out,
         csv,
         trace_sha256,
         steps,
         substepped_steps,
         trace,
     }
+}
+
+/// Tip-in and tip-out metrics of a trace's time and acceleration columns, in the scenario's tip
+/// windows (default metric settings).
+pub fn tip_pair(
+    scenario: &Scenario,
+    t: &[f64],
+    a: &[f64],
+) -> (Option<TipMetrics>, Option<TipMetrics>) {
+    let (tin, tout) = scenario.tip_windows();
+    let cfg = MetricsConfig::default();
+    let metric = |w: Option<(f64, f64)>, tip: Tip| {
+        w.and_then(|(t0, t1)| tip_metrics(t, a, t0, t1, tip, &cfg).ok())
+    };
+    (metric(tin, Tip::In), metric(tout, Tip::Out))
 }
 
 /// The torques the plant would apply for `input` now, without stepping (for the last trace row).

@@ -1,22 +1,26 @@
-//! The iceoryx2 link between the `plant` and `controller` processes: two publish-subscribe
-//! services per run (`hev-hil/<run-id>/plant-state` and `.../torque-command`) with explicit QoS.
+//! The iceoryx2 link between the `plant`, `controller` and `recorder` processes: three
+//! publish-subscribe services per run (`hev-hil/<run-id>/plant-state`, `.../torque-command` and
+//! `.../trace`) with explicit QoS.
 //!
-//! QoS: one publisher and at most two subscribers per service (the peer, and a recorder later),
-//! a subscriber buffer of 16 samples with safe overflow (a stalled reader loses the oldest sample,
-//! which the sequence numbers then show; the writer never blocks), no history (a late joiner must
-//! not act on an old command).
+//! QoS: one publisher and at most two subscribers per service, a subscriber buffer of 16 samples
+//! (the trace: [`TRACE_BUFFER`], seconds of slack for a recorder at low priority) with safe
+//! overflow (a stalled reader loses the oldest sample, which the sequence numbers then show; the
+//! writer never blocks), no history (a late joiner must not act on an old command).
 
 use std::time::{Duration, Instant};
 
 use hil_samples::{
-    PlantState, Sequenced, TOPIC_PLANT_STATE, TOPIC_TORQUE_COMMAND, TorqueCommand, service_name,
+    PlantState, Sequenced, TOPIC_PLANT_STATE, TOPIC_TORQUE_COMMAND, TOPIC_TRACE, TorqueCommand,
+    TraceRow, service_name,
 };
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 
-/// Subscriber buffer size, samples.
+/// Subscriber buffer size of the control services, samples.
 pub const BUFFER: usize = 16;
+/// Subscriber buffer size of the trace service: 8.192 s of rows at 1 kHz.
+pub const TRACE_BUFFER: usize = 8192;
 
 /// A link error, with what was being done.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -34,12 +38,15 @@ type CmdSvc = iceoryx2::service::port_factory::publish_subscribe::PortFactory<
     TorqueCommand,
     (),
 >;
+type TraceSvc =
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, TraceRow, ()>;
 
-/// One side's node and both services.
+/// One process's node and the run's services.
 pub struct Link {
     node: Node<ipc::Service>,
     state: Svc,
     command: CmdSvc,
+    trace: TraceSvc,
 }
 
 /// Opens or creates one topic's service of run `run_id` with the bench's QoS (module docs).
@@ -47,6 +54,7 @@ fn open_service<T: std::fmt::Debug + ZeroCopySend + 'static>(
     node: &Node<ipc::Service>,
     run_id: &str,
     topic: &str,
+    buffer: usize,
 ) -> Result<
     iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>,
     ShmError,
@@ -59,7 +67,7 @@ fn open_service<T: std::fmt::Debug + ZeroCopySend + 'static>(
         .publish_subscribe::<T>()
         .max_publishers(1)
         .max_subscribers(2)
-        .subscriber_max_buffer_size(BUFFER)
+        .subscriber_max_buffer_size(buffer)
         .history_size(0)
         .enable_safe_overflow(true)
         .open_or_create()
@@ -72,19 +80,54 @@ impl Link {
         // Only errors: "no config file, using defaults" is the bench's intended setup.
         set_log_level(LogLevel::Error);
         let node = NodeBuilder::new()
-            // iceoryx2 installs no signal handlers: the default action (terminate) applies, and
-            // dead nodes are cleaned up at the next start. (Graceful SIGINT/SIGTERM: issue 4.)
+            // The bench's processes handle SIGINT/SIGTERM themselves (`rt::install_stop_handler`:
+            // finish the step, flush, exit); a process killed otherwise leaves a dead node that
+            // the next start cleans up.
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<ipc::Service>()
             .map_err(err("creating the iceoryx2 node"))?;
         let _ = node.try_cleanup_dead_nodes();
-        let state = open_service::<PlantState>(&node, run_id, TOPIC_PLANT_STATE)?;
-        let command = open_service::<TorqueCommand>(&node, run_id, TOPIC_TORQUE_COMMAND)?;
+        let state = open_service::<PlantState>(&node, run_id, TOPIC_PLANT_STATE, BUFFER)?;
+        let command = open_service::<TorqueCommand>(&node, run_id, TOPIC_TORQUE_COMMAND, BUFFER)?;
+        let trace = open_service::<TraceRow>(&node, run_id, TOPIC_TRACE, TRACE_BUFFER)?;
         Ok(Link {
             node,
             state,
             command,
+            trace,
         })
+    }
+
+    /// The plant's trace output.
+    pub fn trace_outbox(&self) -> Result<Outbox<TraceRow>, ShmError> {
+        let p = self.trace.publisher_builder().create();
+        Ok(Outbox::new(p.map_err(err("trace publisher"))?))
+    }
+
+    /// The recorder's trace input.
+    pub fn trace_inbox(&self) -> Result<Inbox<TraceRow>, ShmError> {
+        let s = self.trace.subscriber_builder().create();
+        Ok(Inbox::new(s.map_err(err("trace subscriber"))?))
+    }
+
+    /// Waits until a recorder subscribes to the trace (the plant's first row must not be lost).
+    pub fn wait_for_recorder(&self, timeout: Duration) -> Result<(), ShmError> {
+        let start = Instant::now();
+        while self.trace.dynamic_config().number_of_subscribers() < 1 {
+            if start.elapsed() > timeout {
+                return Err(ShmError(format!(
+                    "the recorder did not connect within {} ms",
+                    timeout.as_millis()
+                )));
+            }
+            std::thread::sleep(Duration::from_micros(200));
+        }
+        Ok(())
+    }
+
+    /// Whether the plant's trace publisher is still connected (the recorder's liveness check).
+    pub fn trace_publisher_alive(&self) -> bool {
+        self.trace.dynamic_config().number_of_publishers() >= 1
     }
 
     /// The plant side: publishes states, receives commands.
@@ -138,18 +181,105 @@ impl Link {
     }
 }
 
-/// One side's two ports: it publishes `Out` and receives `In`, numbering what it sends and
-/// counting the gaps in what it receives.
+static IPC_ALLOCATIONS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+
+/// Heap allocations made inside iceoryx2's `loan_uninit`/`send` so far (counted where
+/// [`crate::rt::CountingAlloc`] is the global allocator). iceoryx2 0.10 allocates one small `Rc`
+/// per loaned sample (upstream issue eclipse-iceoryx/iceoryx2#101); the bench counts them apart
+/// so that its own loops can be shown to allocate nothing.
+pub fn ipc_allocations() -> u64 {
+    IPC_ALLOCATIONS.load(std::sync::atomic::Ordering::Relaxed)
+}
+
+/// A publishing port that numbers what it sends.
+pub struct Outbox<T: std::fmt::Debug + ZeroCopySend + Sequenced + 'static> {
+    publisher: Publisher<ipc::Service, T, ()>,
+    seq: u64,
+}
+
+impl<T: std::fmt::Debug + ZeroCopySend + Sequenced + 'static> Outbox<T> {
+    fn new(publisher: Publisher<ipc::Service, T, ()>) -> Self {
+        Outbox { publisher, seq: 0 }
+    }
+
+    /// Publishes a sample (its sequence number is set here).
+    pub fn send(&mut self, mut s: T) -> Result<(), ShmError> {
+        s.set_seq(self.seq);
+        self.seq += 1;
+        let before = crate::rt::allocations();
+        let sample = self
+            .publisher
+            .loan_uninit()
+            .map_err(err("loaning a sample"))?;
+        sample
+            .write_payload(s)
+            .send()
+            .map_err(err("sending a sample"))?;
+        IPC_ALLOCATIONS.fetch_add(
+            crate::rt::allocations() - before,
+            std::sync::atomic::Ordering::Relaxed,
+        );
+        Ok(())
+    }
+
+    /// Samples sent so far.
+    pub fn sent(&self) -> u64 {
+        self.seq
+    }
+}
+
+/// A subscribing port that counts the gaps in the sequence numbers it receives.
+pub struct Inbox<T: std::fmt::Debug + ZeroCopySend + Sequenced + Copy + 'static> {
+    subscriber: Subscriber<ipc::Service, T, ()>,
+    last_seen: Option<u64>,
+    lost: u64,
+}
+
+impl<T: std::fmt::Debug + ZeroCopySend + Sequenced + Copy + 'static> Inbox<T> {
+    fn new(subscriber: Subscriber<ipc::Service, T, ()>) -> Self {
+        Inbox {
+            subscriber,
+            last_seen: None,
+            lost: 0,
+        }
+    }
+
+    /// The next sample, if one arrived.
+    pub fn try_receive(&mut self) -> Result<Option<T>, ShmError> {
+        match self
+            .subscriber
+            .receive()
+            .map_err(err("receiving a sample"))?
+        {
+            Some(sample) => {
+                let v = *sample;
+                match self.last_seen {
+                    Some(prev) => self.lost += v.seq().saturating_sub(prev + 1),
+                    // The publisher numbers from 0: a first sample above 0 means the first ones
+                    // were lost.
+                    None => self.lost += v.seq(),
+                }
+                self.last_seen = Some(v.seq());
+                Ok(Some(v))
+            }
+            None => Ok(None),
+        }
+    }
+
+    /// Samples missing from the received sequence so far.
+    pub fn lost(&self) -> u64 {
+        self.lost
+    }
+}
+
+/// One side's two ports: it publishes `Out` and receives `In`.
 pub struct Ports<Out, In>
 where
     Out: std::fmt::Debug + ZeroCopySend + Sequenced + 'static,
     In: std::fmt::Debug + ZeroCopySend + Sequenced + Copy + 'static,
 {
-    publisher: Publisher<ipc::Service, Out, ()>,
-    subscriber: Subscriber<ipc::Service, In, ()>,
-    seq: u64,
-    last_seen: Option<u64>,
-    lost: u64,
+    outbox: Outbox<Out>,
+    inbox: Inbox<In>,
 }
 
 /// Plant-side ports: states out, commands in.
@@ -167,51 +297,26 @@ where
         subscriber: Subscriber<ipc::Service, In, ()>,
     ) -> Self {
         Ports {
-            publisher,
-            subscriber,
-            seq: 0,
-            last_seen: None,
-            lost: 0,
+            outbox: Outbox::new(publisher),
+            inbox: Inbox::new(subscriber),
         }
     }
 
     /// Publishes a sample (its sequence number is set here).
-    pub fn send(&mut self, mut s: Out) -> Result<(), ShmError> {
-        s.set_seq(self.seq);
-        self.seq += 1;
-        let sample = self
-            .publisher
-            .loan_uninit()
-            .map_err(err("loaning a sample"))?;
-        sample
-            .write_payload(s)
-            .send()
-            .map_err(err("sending a sample"))?;
-        Ok(())
+    #[inline]
+    pub fn send(&mut self, s: Out) -> Result<(), ShmError> {
+        self.outbox.send(s)
     }
 
     /// The next sample, if one arrived.
+    #[inline]
     pub fn try_receive(&mut self) -> Result<Option<In>, ShmError> {
-        match self
-            .subscriber
-            .receive()
-            .map_err(err("receiving a sample"))?
-        {
-            Some(sample) => {
-                let v = *sample;
-                if let Some(prev) = self.last_seen {
-                    self.lost += v.seq().saturating_sub(prev + 1);
-                }
-                self.last_seen = Some(v.seq());
-                Ok(Some(v))
-            }
-            None => Ok(None),
-        }
+        self.inbox.try_receive()
     }
 
     /// Samples missing from the received sequence so far.
     pub fn lost(&self) -> u64 {
-        self.lost
+        self.inbox.lost()
     }
 }
 

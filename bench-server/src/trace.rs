@@ -147,21 +147,36 @@ impl Table {
 
     /// The table as CSV text.
     pub fn to_csv(&self) -> String {
-        use std::fmt::Write;
         let mut s = String::with_capacity(self.rows() * self.names.len() * 12 + 256);
-        s.push_str(&self.names.join(","));
-        s.push('\n');
+        push_csv_header(&mut s, &self.names);
+        let mut row = vec![0.0; self.names.len()];
         for r in 0..self.rows() {
-            for (j, c) in self.cols.iter().enumerate() {
-                if j > 0 {
-                    s.push(',');
-                }
-                write!(s, "{}", c[r]).expect("writing to a String");
+            for (v, c) in row.iter_mut().zip(&self.cols) {
+                *v = c[r];
             }
-            s.push('\n');
+            push_csv_row(&mut s, &row);
         }
         s
     }
+}
+
+/// Appends the CSV header line (the one format of every trace the bench writes).
+pub fn push_csv_header(s: &mut String, names: &[String]) {
+    s.push_str(&names.join(","));
+    s.push('\n');
+}
+
+/// Appends one CSV row: shortest round-trip formatting of each value, so a trace read back is
+/// bit-exact and two writers of the same rows produce the same bytes.
+pub fn push_csv_row(s: &mut String, row: &[f64]) {
+    use std::fmt::Write;
+    for (j, v) in row.iter().enumerate() {
+        if j > 0 {
+            s.push(',');
+        }
+        write!(s, "{v}").expect("writing to a String");
+    }
+    s.push('\n');
 }
 
 /// Hex SHA-256 of bytes.

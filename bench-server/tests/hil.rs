@@ -1,4 +1,5 @@
-//! The HIL runtime: `plant` and `controller` processes over iceoryx2 (lockstep timing).
+//! The HIL runtime: `plant`, `controller` and `recorder` processes over iceoryx2, in lockstep and
+//! realtime timing. Counts and correctness only, never wall-clock speed.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -39,6 +40,22 @@ fn run_id(tag: &str) -> String {
     format!("test-{tag}-{}", std::process::id())
 }
 
+/// A recorder for run `id` writing into `dir` (the plant waits for it before its first step).
+fn recorder(id: &str, dir: &Path) -> std::process::Child {
+    Command::new(exe("recorder"))
+        .args(["--run-id", id, "--mode", "cs-series", "--out"])
+        .arg(dir)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap()
+}
+
+fn summary_of(child: std::process::Child) -> Value {
+    let out = child.wait_with_output().unwrap();
+    serde_json::from_slice(&out.stdout).unwrap_or(Value::Null)
+}
+
 #[test]
 fn lockstep_processes_equal_offline_simulate_bit_for_bit() {
     let _serial = serial();
@@ -76,6 +93,8 @@ fn lockstep_processes_equal_offline_simulate_bit_for_bit() {
             assert_eq!(run["trace_sha256"], sim["trace_sha256"], "{mode} {ctl}");
             assert_eq!(run["timing"]["samples_lost"], 0);
             assert_eq!(run["timing"]["steps"], 9000);
+            assert_eq!(run["timing"]["rows"], 9001);
+            assert_eq!(run["trace_complete"], true);
             assert_eq!(run["tip_in"], sim["tip_in"]);
             let a = std::fs::read(d.join("run/trace.csv")).unwrap();
             let b = std::fs::read(d.join("sim/trace.csv")).unwrap();
@@ -90,7 +109,9 @@ fn two_runs_at_once_do_not_cross() {
     let d = scratch("concurrent");
     let spawn = |mode: &str, out: &str| {
         Command::new(exe("bench-server"))
-            .args(["run", "--json", "--mode", mode, "--out"])
+            .args([
+                "run", "--timing", "lockstep", "--json", "--mode", mode, "--out",
+            ])
             .arg(d.join(out))
             .stdout(Stdio::piped())
             .spawn()
@@ -118,6 +139,7 @@ fn silent_controller_trips_the_watchdog_and_the_partial_trace_is_kept() {
     use hil_samples::{FLAG_END, TorqueCommand};
     let d = scratch("watchdog");
     let id = run_id("watchdog");
+    let rec = recorder(&id, &d);
     let plant = Command::new(exe("plant"))
         .args([
             "--run-id",
@@ -158,8 +180,13 @@ fn silent_controller_trips_the_watchdog_and_the_partial_trace_is_kept() {
         err.contains("watchdog") && err.contains("step 500"),
         "{err}"
     );
+    let r = summary_of(rec);
     let trace = bench_server::trace::Table::read_path(&d.join("trace.csv")).unwrap();
     assert_eq!(trace.rows(), 500, "the trace holds every completed step");
+    assert_eq!(r["rows"], 500);
+    assert_eq!(r["aborted"], true, "{r}");
+    assert_eq!(r["complete"], false);
+    assert_eq!(r["samples_lost"], 0);
     assert_eq!(ports.lost(), 0);
 }
 
@@ -181,15 +208,19 @@ fn a_run_starts_cleanly_after_a_killed_one_left_its_resources() {
     // run is normal.
     let ctl = Command::new(exe("controller"))
         .args(["--run-id", &id, "--mode", "cs-series"])
+        .stdout(Stdio::null())
         .spawn()
         .unwrap();
-    let summary = json_of(
+    let rec = recorder(&id, &d);
+    let plant = json_of(
         Command::new(exe("plant"))
             .args(["--run-id", &id, "--mode", "cs-series", "--out"])
             .arg(&d),
     );
     let status = ctl.wait_with_output().unwrap().status;
     assert!(status.success());
+    assert_eq!(plant["samples_lost"], 0);
+    let summary = summary_of(rec);
     let sim = json_of(
         Command::new(exe("bench-server"))
             .args(["simulate", "--json", "--mode", "cs-series", "--out"])
@@ -224,15 +255,226 @@ fn realtime_run_counts_every_period_and_loses_no_sample() {
     assert_eq!(t["samples_lost"], 0);
     let trace = bench_server::trace::Table::read_path(&d.join("out/trace.csv")).unwrap();
     assert_eq!(trace.rows() as u64, steps);
-    for hop in ["wake_up", "plant_compute", "round_trip", "period_jitter"] {
-        let c = r["latency"][hop]["count"].as_u64().unwrap();
+    assert_eq!(r["trace_complete"], true);
+    for hop in [
+        "wake_up",
+        "period_jitter",
+        "plant_to_controller",
+        "controller_compute",
+        "controller_to_plant",
+        "round_trip",
+        "plant_compute",
+    ] {
+        let p = &r["latency"][hop];
+        let c = p["count"].as_u64().unwrap();
         assert!(c > 0 && c <= steps, "{hop}: {c}");
+        let g = |k: &str| p[k].as_u64().unwrap();
+        assert!(g("min") <= g("p50") && g("p50") <= g("p99") && g("p99") <= g("max"));
+        // Both standard files, and the .hgrm's total is the hop's count.
+        let hgrm = std::fs::read_to_string(d.join(format!("out/latency/{hop}.hgrm"))).unwrap();
         assert!(
-            r["latency"][hop]["p50"].as_u64().unwrap()
-                <= r["latency"][hop]["max"].as_u64().unwrap()
+            hgrm.contains(&format!("Total count    = {c:>12}")),
+            "{hop}: {hgrm}"
         );
+        let hlog = std::fs::read_to_string(d.join(format!("out/latency/{hop}.hlog"))).unwrap();
+        assert!(hlog.contains(&format!("Tag={hop},")), "{hop}");
     }
+    assert!(d.join("out/latency.png").is_file());
+    // The overrun log: one line per logged event, its count in the report.
+    let log = std::fs::read_to_string(d.join("out/overruns.csv")).unwrap();
+    assert!(log.starts_with("k,t_s,kind,late_ns,periods_skipped,stage\n"));
+    let events = log.lines().count() - 1;
+    let late = log.lines().filter(|l| l.contains(",late-command,")).count() as u64;
+    assert_eq!(late, t["late_commands"].as_u64().unwrap());
+    assert_eq!(events as u64, late + t["overruns"].as_u64().unwrap());
     assert!(t["degraded"].is_boolean());
+    // The loops' own code allocates nothing in steady state (iceoryx2's loans are counted apart).
+    for who in ["plant", "controller"] {
+        let s = &r["memory"][who]["steady_state"];
+        assert_eq!(s["own_allocations_per_step"], 0.0, "{who}: {s}");
+        assert!(r["memory"][who]["peak_rss_kib"].as_u64().unwrap() > 0);
+    }
+}
+
+/// Spawns recorder, controller and plant of a realtime run by hand (the test needs the plant's
+/// pid); returns (plant, controller, recorder).
+fn realtime_trio(
+    id: &str,
+    d: &Path,
+    plant_args: &[&str],
+) -> (
+    std::process::Child,
+    std::process::Child,
+    std::process::Child,
+) {
+    let rec = recorder(id, d);
+    let ctl = Command::new(exe("controller"))
+        .args([
+            "--run-id",
+            id,
+            "--mode",
+            "cs-series",
+            "--timing",
+            "realtime",
+        ])
+        .args(["--core", "1"])
+        .stdout(Stdio::null())
+        .spawn()
+        .unwrap();
+    let plant = Command::new(exe("plant"))
+        .args([
+            "--run-id",
+            id,
+            "--mode",
+            "cs-series",
+            "--timing",
+            "realtime",
+        ])
+        .args(["--core", "0", "--duration-s", "2", "--out"])
+        .arg(d)
+        .args(plant_args)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    (plant, ctl, rec)
+}
+
+/// Stops process `pid` for `ms` (SIGSTOP, SIGCONT): a real, forced overrun.
+fn stall(pid: u32, ms: u64) {
+    std::thread::sleep(Duration::from_millis(600));
+    let k = |sig: &str| {
+        assert!(
+            Command::new("kill")
+                .args([sig, &pid.to_string()])
+                .status()
+                .unwrap()
+                .success()
+        )
+    };
+    k("-STOP");
+    std::thread::sleep(Duration::from_millis(ms));
+    k("-CONT");
+}
+
+#[test]
+fn overrun_policies_skip_catch_up_and_halt() {
+    let _serial = serial();
+    for policy in ["skip", "catch-up", "halt:1"] {
+        let d = scratch(&format!("overrun-{}", policy.replace(':', "-")));
+        let id = run_id(&format!("overrun-{}", policy.replace(':', "-")));
+        let (plant, ctl, rec) = realtime_trio(&id, &d, &["--overrun", policy]);
+        stall(plant.id(), 40);
+        let out = plant.wait_with_output().unwrap();
+        let _ = ctl.wait_with_output();
+        let r = summary_of(rec);
+        let p: Value = serde_json::from_slice(&out.stdout).unwrap();
+        let t = &p["timing"];
+        let log = std::fs::read_to_string(d.join("overruns.csv")).unwrap();
+        let misses: Vec<&str> = log
+            .lines()
+            .filter(|l| l.contains(",deadline-miss,"))
+            .collect();
+        assert!(
+            !misses.is_empty(),
+            "{policy}: no overrun logged after a 40 ms stall\n{log}"
+        );
+        assert_eq!(
+            misses.len() as u64,
+            t["overruns"].as_u64().unwrap(),
+            "{policy}"
+        );
+        let rows = p["rows"].as_u64().unwrap();
+        assert_eq!(r["rows"].as_u64().unwrap(), rows, "{policy}: recorder rows");
+        assert_eq!(r["samples_lost"], 0);
+        match policy {
+            "skip" => {
+                // A 40 ms stall skips about 40 periods; executed + skipped = all periods.
+                assert!(out.status.success());
+                let skipped = t["deadline_misses"].as_u64().unwrap();
+                assert!(skipped >= 30, "{skipped} skipped");
+                assert_eq!(rows + skipped, 2000);
+                assert_eq!(r["complete"], true);
+            }
+            "catch-up" => {
+                // Every period is executed, the late ones back to back.
+                assert!(out.status.success());
+                assert_eq!(rows, 2000);
+                assert!(t["deadline_misses"].as_u64().unwrap() >= 1);
+                assert!(misses.iter().all(|l| l.ends_with(",0,wake-up")
+                    || l.ends_with(",0,controller")
+                    || l.ends_with(",0,plant-compute")));
+            }
+            _ => {
+                // The first overrun ends the run with an error naming the step and the stage.
+                assert!(!out.status.success());
+                let err = String::from_utf8_lossy(&out.stderr);
+                assert!(
+                    err.contains("overrun policy halt:1") && err.contains("stage"),
+                    "{err}"
+                );
+                assert_eq!(misses.len(), 1);
+                assert_eq!(r["aborted"], true);
+                assert!(rows < 2000);
+            }
+        }
+    }
+}
+
+#[test]
+fn sigterm_stops_a_run_cleanly_with_files_flushed() {
+    let _serial = serial();
+    let d = scratch("sigterm");
+    let child = Command::new(exe("bench-server"))
+        .args([
+            "run",
+            "--timing",
+            "realtime",
+            "--duration",
+            "60",
+            "--json",
+            "--out",
+        ])
+        .arg(&d)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Wait until the run is under way (the recorder flushes every 64 KiB).
+    let start = std::time::Instant::now();
+    while std::fs::metadata(d.join("trace.csv")).map_or(0, |m| m.len()) < 100_000 {
+        assert!(
+            start.elapsed() < Duration::from_secs(30),
+            "the run did not start"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    assert!(
+        Command::new("kill")
+            .args(["-TERM", &child.id().to_string()])
+            .status()
+            .unwrap()
+            .success()
+    );
+    let out = child.wait_with_output().unwrap();
+    assert!(
+        start.elapsed() < Duration::from_secs(50),
+        "did not stop on SIGTERM"
+    );
+    assert!(!out.status.success(), "an interrupted run is not a success");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("interrupted"), "{err}");
+    let r: Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("report.json")).unwrap()).unwrap();
+    assert_eq!(r["interrupted"], true);
+    // The trace on disk is whole: every executed step, and the recorder saw the plant's end.
+    let trace = bench_server::trace::Table::read_path(&d.join("trace.csv")).unwrap();
+    let rows = r["timing"]["rows"].as_u64().unwrap();
+    assert_eq!(trace.rows() as u64, rows);
+    assert!(rows > 100 && rows < 60_000);
+    assert_eq!(r["trace_complete"], true);
+    assert_eq!(r["timing"]["samples_lost"], 0);
+    assert!(d.join("latency/wake_up.hgrm").is_file());
 }
 
 #[test]
@@ -244,10 +486,16 @@ fn bench_reports_the_ipc_floor_and_the_lockstep_ratio() {
         Command::new(exe("bench-server"))
             .args([
                 "bench",
+                "ipc",
+                "lockstep",
+                "realtime",
+                "memory",
                 "--json",
                 "--round-trips",
                 "2000",
                 "--lockstep-seconds",
+                "2",
+                "--realtime-seconds",
                 "2",
                 "--out",
             ])
@@ -265,6 +513,33 @@ fn bench_reports_the_ipc_floor_and_the_lockstep_ratio() {
     assert_eq!(l["steps"], 2000.0);
     assert_eq!(l["samples_lost"], 0);
     assert!(l["ratio_to_ipc_floor"].as_f64().unwrap() > 0.0);
+    let rt = &r["realtime"];
+    assert_eq!(rt["samples_lost"], 0);
+    let steps = rt["steps"].as_u64().unwrap();
+    assert_eq!(steps + rt["deadline_misses"].as_u64().unwrap(), 2000);
+    assert!(rt["latency_ns"]["wake_up"]["count"].as_u64().unwrap() > 0);
+    // cyclictest beside it where installed (tests/run.sh installs rt-tests when it can).
+    match rt["cyclictest"].get("wake_up_ns") {
+        Some(c) => {
+            assert!(c["count"].as_u64().unwrap() >= 1900, "{c}");
+            assert!(rt["wake_up_p99_ratio_to_cyclictest"].as_f64().unwrap() > 0.0);
+        }
+        None => assert!(
+            rt["cyclictest"]["error"]
+                .as_str()
+                .unwrap()
+                .contains("cyclictest"),
+            "{rt}"
+        ),
+    }
+    let m = &r["memory"];
+    for who in ["plant", "controller", "recorder"] {
+        assert!(m["peak_rss_kib"][who].as_u64().unwrap() > 0, "{who}");
+    }
+    for who in ["plant", "controller"] {
+        let s = &m["steady_state_allocations"][who];
+        assert_eq!(s["own_allocations_per_step"], 0.0, "{who}: {s}");
+    }
 }
 
 #[test]
@@ -274,6 +549,7 @@ fn realtime_plant_goes_to_zero_torque_when_the_controller_falls_silent() {
     let _serial = serial();
     let d = scratch("safe-state");
     let id = run_id("safe");
+    let rec = recorder(&id, &d);
     let plant = Command::new(exe("plant"))
         .args([
             "--run-id",
@@ -311,6 +587,7 @@ fn realtime_plant_goes_to_zero_torque_when_the_controller_falls_silent() {
     let out = plant.wait_with_output().unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && err.contains("watchdog"), "{err}");
+    let _ = summary_of(rec);
     let trace = bench_server::trace::Table::read_path(&d.join("trace.csv")).unwrap();
     let rem = trace.column("torque_req_rem_nm").unwrap();
     // Timing decides which early commands arrive in time (late ones are held), so the checks are

@@ -20,6 +20,13 @@ use iceoryx2::prelude::ZeroCopySend;
 pub const TOPIC_PLANT_STATE: &str = "plant-state";
 /// Topic of [`TorqueCommand`].
 pub const TOPIC_TORQUE_COMMAND: &str = "torque-command";
+/// Topic of [`TraceRow`] (plant to recorder).
+pub const TOPIC_TRACE: &str = "trace";
+/// Topic of [`DriverInput`] (a pedal or an external source to the plant).
+pub const TOPIC_DRIVER_INPUT: &str = "driver-input";
+
+/// Most columns a [`TraceRow`] carries.
+pub const TRACE_MAX_COLUMNS: usize = 48;
 
 /// The service name of `topic` in run `run_id`.
 pub fn service_name(run_id: &str, topic: &str) -> String {
@@ -28,6 +35,8 @@ pub fn service_name(run_id: &str, topic: &str) -> String {
 
 /// Flag: the plant has finished the run; no command is expected for this sample.
 pub const FLAG_END: u32 = 1;
+/// Flag, with [`FLAG_END`]: the run ended on a failure (watchdog, overrun policy), not at its end.
+pub const FLAG_ABORTED: u32 = 2;
 
 /// Number of controller parts carried in a [`TorqueCommand`] (see [`TorqueCommand::parts`]).
 pub const PARTS: usize = 8;
@@ -41,6 +50,24 @@ pub trait Sequenced {
 }
 
 impl Sequenced for PlantState {
+    fn seq(&self) -> u64 {
+        self.seq
+    }
+    fn set_seq(&mut self, seq: u64) {
+        self.seq = seq;
+    }
+}
+
+impl Sequenced for TraceRow {
+    fn seq(&self) -> u64 {
+        self.seq
+    }
+    fn set_seq(&mut self, seq: u64) {
+        self.seq = seq;
+    }
+}
+
+impl Sequenced for DriverInput {
     fn seq(&self) -> u64 {
         self.seq
     }
@@ -108,6 +135,56 @@ pub struct TorqueCommand {
     pub reserved: u32,
 }
 
+/// One row of the run's trace (the plant's [`TraceRow::values`] in the trace's column order),
+/// published after each step for the recorder, which writes `trace.csv` off the real-time path.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+pub struct TraceRow {
+    /// Sequence number of this publisher's samples.
+    pub seq: u64,
+    /// Step index.
+    pub k: u64,
+    /// Publisher's CLOCK_MONOTONIC at publish, ns (0 in lockstep).
+    pub t_ns: u64,
+    /// Values used in [`TraceRow::values`].
+    pub n_values: u32,
+    /// [`FLAG_END`]: the run is over (no values).
+    pub flags: u32,
+    /// The row, first `n_values` used.
+    pub values: [f64; TRACE_MAX_COLUMNS],
+}
+
+impl Default for TraceRow {
+    fn default() -> Self {
+        TraceRow {
+            seq: 0,
+            k: 0,
+            t_ns: 0,
+            n_values: 0,
+            flags: 0,
+            values: [0.0; TRACE_MAX_COLUMNS],
+        }
+    }
+}
+
+/// The driver's input from a pedal (real over CAN, or virtual).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+pub struct DriverInput {
+    /// Sequence number of this publisher's samples.
+    pub seq: u64,
+    /// Publisher's CLOCK_MONOTONIC at publish, ns.
+    pub t_ns: u64,
+    /// Accelerator pedal, %.
+    pub pedal_pct: f64,
+    /// Brake torque request, Nm.
+    pub brake_torque_nm: f64,
+    /// Flags (none defined yet).
+    pub flags: u32,
+    /// Explicit padding.
+    pub reserved: u32,
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -121,5 +198,10 @@ mod tests {
             8 * (3 + 3 + 1 + PARTS) + 8
         );
         assert_eq!(std::mem::align_of::<PlantState>(), 8);
+        assert_eq!(
+            std::mem::size_of::<TraceRow>(),
+            8 * 3 + 8 + 8 * TRACE_MAX_COLUMNS
+        );
+        assert_eq!(std::mem::size_of::<DriverInput>(), 8 * 4 + 8);
     }
 }

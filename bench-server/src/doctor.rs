@@ -23,6 +23,10 @@ pub struct Doctor {
     pub cpu_governor: String,
     /// Online CPUs.
     pub cpus: usize,
+    /// The cpuidle driver (`haltpoll` in a KVM guest, `intel_idle`...; "" when none).
+    pub cpuidle_driver: String,
+    /// `/dev/cpu_dma_latency` can be held at 0 by the run (keeps CPUs out of slow idle states).
+    pub cpu_dma_latency_writable: bool,
     /// Free space of /dev/shm, bytes.
     pub dev_shm_free_bytes: Option<u64>,
     /// PREEMPT_RT, and SCHED_FIFO and mlockall allowed, and at least two CPUs.
@@ -74,7 +78,15 @@ pub fn inspect() -> Doctor {
     if !governor.is_empty() && governor != "performance" {
         findings.push(format!("CPU governor {governor}, not performance"));
     }
+    let dma = rt::hold_cpu_dma_latency(0);
+    if let Err(e) = &dma {
+        findings.push(format!(
+            "cannot hold cpu_dma_latency at 0 ({e}): wake-ups pay the idle-exit latency"
+        ));
+    }
     Doctor {
+        cpuidle_driver: read("/sys/devices/system/cpu/cpuidle/current_driver"),
+        cpu_dma_latency_writable: dma.is_ok(),
         kernel_release: release,
         preempt_rt,
         isolated_cpus: isolated,

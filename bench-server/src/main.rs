@@ -360,6 +360,15 @@ fn dispatch(cli: Cli) -> Result<()> {
                     d.root, d.rtprio_limit, d.memlock_limit_bytes, d.dev_shm_free_bytes
                 );
                 println!(
+                    "cpuidle driver {}, cpu_dma_latency can be held at 0: {}",
+                    if d.cpuidle_driver.is_empty() {
+                        "-"
+                    } else {
+                        &d.cpuidle_driver
+                    },
+                    d.cpu_dma_latency_writable
+                );
+                println!(
                     "real-time capable: {}",
                     if d.realtime_capable { "yes" } else { "NO" }
                 );
@@ -909,8 +918,7 @@ fn run_options(a: &RunArgs, out: &Path) -> Result<(RunOptions, Scenario)> {
     }
     if a.overrun != "skip"
         && a.overrun != "catch-up"
-        && a
-            .overrun
+        && a.overrun
             .strip_prefix("halt:")
             .and_then(|n| n.parse::<u64>().ok())
             .is_none_or(|n| n < 1)

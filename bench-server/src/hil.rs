@@ -179,7 +179,9 @@ pub fn run_processes(o: &RunOptions) -> Result<Outcome> {
     };
     let mut rec = Command::new(sibling_exe("recorder")?);
     common(&mut rec, true);
-    rec.arg("--out").arg(&o.out);
+    rec.arg("--out")
+        .arg(&o.out)
+        .args(["--timing", o.timing.as_str()]);
     if cores >= 3 {
         rec.args(["--core", "2"]);
     } else if two_cores {

@@ -46,8 +46,23 @@ pub struct Link {
     node: Node<ipc::Service>,
     state: Svc,
     command: CmdSvc,
-    trace: TraceSvc,
+    trace: Option<TraceSvc>,
+    run_id: String,
 }
+
+/// How the trace service treats a recorder that falls behind.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TraceDelivery {
+    /// Realtime: the plant never waits; a full buffer loses its oldest row (safe overflow), which
+    /// the recorder's sequence check counts.
+    NeverBlock,
+    /// Lockstep: nothing is lost; the plant waits (yielding its core) for the recorder, at most
+    /// [`LOSSLESS_GIVE_UP`].
+    Lossless,
+}
+
+/// How long a lossless trace publisher waits for a stalled recorder before dropping a row.
+pub const LOSSLESS_GIVE_UP: Duration = Duration::from_secs(10);
 
 /// Opens or creates one topic's service of run `run_id` with the bench's QoS (module docs).
 fn open_service<T: std::fmt::Debug + ZeroCopySend + 'static>(
@@ -55,6 +70,7 @@ fn open_service<T: std::fmt::Debug + ZeroCopySend + 'static>(
     run_id: &str,
     topic: &str,
     buffer: usize,
+    safe_overflow: bool,
 ) -> Result<
     iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>,
     ShmError,
@@ -69,7 +85,7 @@ fn open_service<T: std::fmt::Debug + ZeroCopySend + 'static>(
         .max_subscribers(2)
         .subscriber_max_buffer_size(buffer)
         .history_size(0)
-        .enable_safe_overflow(true)
+        .enable_safe_overflow(safe_overflow)
         .open_or_create()
         .map_err(|e| ShmError(format!("opening the {topic} service: {e:?}")))
 }
@@ -87,33 +103,66 @@ impl Link {
             .create::<ipc::Service>()
             .map_err(err("creating the iceoryx2 node"))?;
         let _ = node.try_cleanup_dead_nodes();
-        let state = open_service::<PlantState>(&node, run_id, TOPIC_PLANT_STATE, BUFFER)?;
-        let command = open_service::<TorqueCommand>(&node, run_id, TOPIC_TORQUE_COMMAND, BUFFER)?;
-        let trace = open_service::<TraceRow>(&node, run_id, TOPIC_TRACE, TRACE_BUFFER)?;
+        let state = open_service::<PlantState>(&node, run_id, TOPIC_PLANT_STATE, BUFFER, true)?;
+        let command =
+            open_service::<TorqueCommand>(&node, run_id, TOPIC_TORQUE_COMMAND, BUFFER, true)?;
         Ok(Link {
             node,
             state,
             command,
-            trace,
+            trace: None,
+            run_id: run_id.to_string(),
         })
     }
 
-    /// The plant's trace output.
-    pub fn trace_outbox(&self) -> Result<Outbox<TraceRow>, ShmError> {
-        let p = self.trace.publisher_builder().create();
+    fn trace_service(&mut self, delivery: TraceDelivery) -> Result<&TraceSvc, ShmError> {
+        if self.trace.is_none() {
+            self.trace = Some(open_service::<TraceRow>(
+                &self.node,
+                &self.run_id,
+                TOPIC_TRACE,
+                TRACE_BUFFER,
+                delivery == TraceDelivery::NeverBlock,
+            )?);
+        }
+        Ok(self.trace.as_ref().expect("just opened"))
+    }
+
+    /// The plant's trace output (both sides of a run must use the same `delivery`).
+    pub fn trace_outbox(&mut self, delivery: TraceDelivery) -> Result<Outbox<TraceRow>, ShmError> {
+        let svc = self.trace_service(delivery)?;
+        let b = svc.publisher_builder();
+        let p = match delivery {
+            TraceDelivery::NeverBlock => b.backpressure_strategy(BackpressureStrategy::DiscardData),
+            TraceDelivery::Lossless => b
+                .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
+                .set_backpressure_handler(|info: &iceoryx2::port::BackpressureInfo| {
+                    if info.elapsed_time > LOSSLESS_GIVE_UP {
+                        iceoryx2::port::BackpressureAction::DiscardData
+                    } else {
+                        // The recorder may share this core: let it run.
+                        std::thread::yield_now();
+                        iceoryx2::port::BackpressureAction::Retry
+                    }
+                }),
+        }
+        .create();
         Ok(Outbox::new(p.map_err(err("trace publisher"))?))
     }
 
     /// The recorder's trace input.
-    pub fn trace_inbox(&self) -> Result<Inbox<TraceRow>, ShmError> {
-        let s = self.trace.subscriber_builder().create();
+    pub fn trace_inbox(&mut self, delivery: TraceDelivery) -> Result<Inbox<TraceRow>, ShmError> {
+        let s = self.trace_service(delivery)?.subscriber_builder().create();
         Ok(Inbox::new(s.map_err(err("trace subscriber"))?))
     }
 
     /// Waits until a recorder subscribes to the trace (the plant's first row must not be lost).
     pub fn wait_for_recorder(&self, timeout: Duration) -> Result<(), ShmError> {
         let start = Instant::now();
-        while self.trace.dynamic_config().number_of_subscribers() < 1 {
+        let Some(trace) = &self.trace else {
+            return Err(ShmError("no trace service opened".into()));
+        };
+        while trace.dynamic_config().number_of_subscribers() < 1 {
             if start.elapsed() > timeout {
                 return Err(ShmError(format!(
                     "the recorder did not connect within {} ms",
@@ -127,7 +176,9 @@ impl Link {
 
     /// Whether the plant's trace publisher is still connected (the recorder's liveness check).
     pub fn trace_publisher_alive(&self) -> bool {
-        self.trace.dynamic_config().number_of_publishers() >= 1
+        self.trace
+            .as_ref()
+            .is_some_and(|t| t.dynamic_config().number_of_publishers() >= 1)
     }
 
     /// The plant side: publishes states, receives commands.

@@ -40,10 +40,16 @@ fn run_id(tag: &str) -> String {
     format!("test-{tag}-{}", std::process::id())
 }
 
-/// A recorder for run `id` writing into `dir` (the plant waits for it before its first step).
+/// A recorder for a lockstep run `id` writing into `dir` (the plant waits for it before its
+/// first step).
 fn recorder(id: &str, dir: &Path) -> std::process::Child {
+    recorder_timed(id, dir, "lockstep")
+}
+
+fn recorder_timed(id: &str, dir: &Path, timing: &str) -> std::process::Child {
     Command::new(exe("recorder"))
-        .args(["--run-id", id, "--mode", "cs-series", "--out"])
+        .args(["--run-id", id, "--mode", "cs-series", "--timing", timing])
+        .arg("--out")
         .arg(dir)
         .stdout(Stdio::piped())
         .stderr(Stdio::null())
@@ -307,7 +313,7 @@ fn realtime_trio(
     std::process::Child,
     std::process::Child,
 ) {
-    let rec = recorder(id, d);
+    let rec = recorder_timed(id, d, "realtime");
     let ctl = Command::new(exe("controller"))
         .args([
             "--run-id",
@@ -549,7 +555,7 @@ fn realtime_plant_goes_to_zero_torque_when_the_controller_falls_silent() {
     let _serial = serial();
     let d = scratch("safe-state");
     let id = run_id("safe");
-    let rec = recorder(&id, &d);
+    let rec = recorder_timed(&id, &d, "realtime");
     let plant = Command::new(exe("plant"))
         .args([
             "--run-id",

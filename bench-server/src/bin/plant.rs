@@ -21,7 +21,7 @@ use serde_json::json;
 use bench_server::latency::Hop;
 use bench_server::offline::{self, Command, DriveError};
 use bench_server::rt;
-use bench_server::shm::{Backoff, Link};
+use bench_server::shm::{Backoff, Link, TraceDelivery};
 use hil_samples::{FLAG_ABORTED, FLAG_END, PlantState, TRACE_MAX_COLUMNS, TraceRow};
 use plant::{MachineTorques, Mode};
 
@@ -270,9 +270,13 @@ fn run(args: Args) -> Result<()> {
         );
     }
     let pinned = args.core.map(bench_server::bench::pin_to_core);
-    let link = Link::open(&args.run_id)?;
+    let mut link = Link::open(&args.run_id)?;
     let mut ports = link.plant_ports()?;
-    let mut trace_out = link.trace_outbox()?;
+    let mut trace_out = link.trace_outbox(if realtime {
+        TraceDelivery::NeverBlock
+    } else {
+        TraceDelivery::Lossless
+    })?;
     link.wait_for_peer(true, Duration::from_secs(10))?;
     link.wait_for_recorder(Duration::from_secs(10))?;
     let timeout = Duration::from_millis(args.timeout_ms);

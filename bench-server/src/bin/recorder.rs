@@ -4,8 +4,10 @@
 //! Started by `bench-server run`.
 //!
 //! The CSV bytes are those of `bench-server simulate` for the same rows (one formatter), so a
-//! lockstep run's `trace_sha256` equals the offline one. If the plant dies, everything received
-//! is on disk and the summary says the trace is incomplete.
+//! lockstep run's `trace_sha256` equals the offline one. Realtime rows are formatted and written
+//! as they arrive; lockstep rows (arriving at hundreds of thousands per second) are held raw and
+//! formatted in batches of 256 MiB and at the end. If the plant dies, everything received is on
+//! disk and the summary says the trace is incomplete.
 
 use std::io::Write;
 use std::path::PathBuf;
@@ -18,7 +20,7 @@ use serde_json::json;
 use sha2::{Digest, Sha256};
 
 use bench_server::offline::{self, trace_columns};
-use bench_server::shm::Link;
+use bench_server::shm::{Link, TraceDelivery};
 use bench_server::{files, rt, trace};
 use hil_samples::{FLAG_ABORTED, FLAG_END};
 use plant::{Mode, Topology};
@@ -47,6 +49,10 @@ struct Args {
     /// Output directory for trace.csv.
     #[arg(long)]
     out: PathBuf,
+    /// The run's timing: `lockstep` (lossless trace: the plant waits for the recorder) or
+    /// `realtime` (the plant never waits; a lost row is counted).
+    #[arg(long, default_value = "lockstep")]
+    timing: String,
     /// Pin to this core.
     #[arg(long)]
     core: Option<usize>,
@@ -84,6 +90,21 @@ impl CsvSink {
     }
 }
 
+/// Raw values a lockstep recorder holds before formatting them (256 MiB).
+const DEFER_VALUES: usize = 32 << 20;
+
+/// Formats the held raw rows (`n` values each) into the sink and empties the batch.
+fn format_rows(sink: &mut CsvSink, raw: &mut Vec<f64>, n: usize) -> std::io::Result<()> {
+    for row in raw.chunks_exact(n) {
+        trace::push_csv_row(&mut sink.buf, row);
+        if sink.buf.len() > (1 << 16) {
+            sink.flush_buf()?;
+        }
+    }
+    raw.clear();
+    Ok(())
+}
+
 fn run(args: Args) -> Result<()> {
     rt::install_stop_handler().map_err(anyhow::Error::msg)?;
     let mode: Mode = args.mode.parse()?;
@@ -100,8 +121,13 @@ fn run(args: Args) -> Result<()> {
         .iter()
         .position(|c| c == "accel_mps2")
         .context("accel_mps2 column")?;
-    let link = Link::open(&args.run_id)?;
-    let mut inbox = link.trace_inbox()?;
+    let delivery = match args.timing.as_str() {
+        "lockstep" => TraceDelivery::Lossless,
+        "realtime" => TraceDelivery::NeverBlock,
+        other => bail!("--timing must be lockstep or realtime (got {other:?})"),
+    };
+    let mut link = Link::open(&args.run_id)?;
+    let mut inbox = link.trace_inbox(delivery)?;
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
     let path = args.out.join("trace.csv");
@@ -124,6 +150,8 @@ fn run(args: Args) -> Result<()> {
     let mut last = Instant::now();
     let timeout = Duration::from_millis(args.timeout_ms);
     let mut idle = 0u32;
+    let defer = delivery == TraceDelivery::Lossless;
+    let mut raw: Vec<f64> = Vec::new();
     let why_incomplete = loop {
         match inbox.try_receive()? {
             Some(r) => {
@@ -140,13 +168,23 @@ fn run(args: Args) -> Result<()> {
                     continue;
                 }
                 let v = &r.values[..n];
-                trace::push_csv_row(&mut sink.buf, v);
                 t.push(v[i_t]);
                 a.push(v[i_a]);
                 rows += 1;
-                if sink.buf.len() > (1 << 16) {
-                    sink.flush_buf()
-                        .with_context(|| format!("writing {}", path.display()))?;
+                if defer {
+                    // Lockstep: keep the raw row (a copy), format when the batch is full or the
+                    // run is over, so the recorder never holds the loop up.
+                    raw.extend_from_slice(v);
+                    if raw.len() >= DEFER_VALUES {
+                        format_rows(&mut sink, &mut raw, n)
+                            .with_context(|| format!("writing {}", path.display()))?;
+                    }
+                } else {
+                    trace::push_csv_row(&mut sink.buf, v);
+                    if sink.buf.len() > (1 << 16) {
+                        sink.flush_buf()
+                            .with_context(|| format!("writing {}", path.display()))?;
+                    }
                 }
             }
             None => {
@@ -176,7 +214,8 @@ fn run(args: Args) -> Result<()> {
             }
         }
     };
-    sink.flush_buf()
+    format_rows(&mut sink, &mut raw, cols.len())
+        .and_then(|_| sink.flush_buf())
         .and_then(|_| sink.file.flush())
         .with_context(|| format!("writing {}", path.display()))?;
     let sha: String = sink

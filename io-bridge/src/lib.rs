@@ -1,65 +1,32 @@
-//! The bench's bridge to CAN: frames from a real or virtual pedal or ECU in, vehicle state frames
-//! out. This crate currently holds the frame type; backends (SocketCAN, SLCAN, cannelloni UDP,
-//! candump logs) and DBC mapping arrive with issue 5.
+//! The bench's CAN side: frames from a real or virtual pedal or ECU in, vehicle state frames out.
+//!
+//! - [`CanFrame`]: the one frame type of every backend, with its compact text form `ID#DATA`;
+//! - [`dbc`]: DBC files (via `can-dbc`) and the signal codec (both byte orders, signed, factor
+//!   and offset, ranges, value tables, multiplexing, `GenMsgCycleTime`);
+//! - [`mapping`]: which message and signal is the pedal, the brake, the mode request, the plant's
+//!   outputs and an external ECU's torque requests (TOML, embedded default for [`dbc::BENCH_DBC`]);
+//! - [`slcan`], [`cannelloni`], [`candump`]: the Lawicel ASCII protocol, cannelloni's UDP format
+//!   and can-utils log files, as pure parsers and writers;
+//! - [`backend`]: buses chosen by a URL-like string (`socketcan:can0`, `slcan:/dev/ttyACM0@115200`,
+//!   `slcan-pty:/tmp/ecu.tty`, `udp://127.0.0.1:20000?bind=127.0.0.1:20001`, `log:run.log`).
+//!
+//! ```
+//! use io_bridge::{CanFrame, dbc::Database};
+//! let db = Database::bench_default();
+//! let f = CanFrame::parse_compact("100#E803").unwrap(); // raw 1000 x 0.1 %
+//! let d = db.message_of(&f).unwrap().decode(&f);
+//! assert!(d.is_err(), "4-byte message, 2-byte frame: rejected");
+//! let f = CanFrame::parse_compact("100#F4010000").unwrap();
+//! let d = db.message_of(&f).unwrap().decode(&f).unwrap();
+//! assert_eq!(d.value("PedalPosition"), Some(50.0));
+//! ```
 
-/// A classic CAN frame.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub struct CanFrame {
-    /// 11-bit or 29-bit identifier.
-    pub id: u32,
-    /// Whether `id` is a 29-bit extended identifier.
-    pub extended: bool,
-    /// Data length code, 0-8.
-    pub dlc: u8,
-    /// Payload; bytes past `dlc` are zero.
-    pub data: [u8; 8],
-}
+pub mod backend;
+pub mod candump;
+pub mod cannelloni;
+pub mod dbc;
+pub mod frame;
+pub mod mapping;
+pub mod slcan;
 
-/// A frame that cannot exist.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub enum FrameError {
-    /// Identifier beyond 11 bits (standard) or 29 bits (extended).
-    IdOutOfRange(u32),
-    /// More than 8 data bytes.
-    TooLong(usize),
-}
-
-impl std::fmt::Display for FrameError {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self {
-            FrameError::IdOutOfRange(id) => write!(f, "CAN identifier {id:#x} out of range"),
-            FrameError::TooLong(n) => {
-                write!(f, "{n} data bytes, a classic CAN frame has at most 8")
-            }
-        }
-    }
-}
-
-impl std::error::Error for FrameError {}
-
-impl CanFrame {
-    /// A frame with a checked identifier and payload.
-    ///
-    /// ```
-    /// let f = io_bridge::CanFrame::new(0x1C4, false, &[0, 0xFE]).unwrap();
-    /// assert_eq!(f.dlc, 2);
-    /// assert!(io_bridge::CanFrame::new(0x800, false, &[]).is_err());
-    /// ```
-    pub fn new(id: u32, extended: bool, payload: &[u8]) -> Result<CanFrame, FrameError> {
-        let max = if extended { 0x1FFF_FFFF } else { 0x7FF };
-        if id > max {
-            return Err(FrameError::IdOutOfRange(id));
-        }
-        if payload.len() > 8 {
-            return Err(FrameError::TooLong(payload.len()));
-        }
-        let mut data = [0u8; 8];
-        data[..payload.len()].copy_from_slice(payload);
-        Ok(CanFrame {
-            id,
-            extended,
-            dlc: payload.len() as u8,
-            data,
-        })
-    }
-}
+pub use frame::{CanFrame, FrameError};

@@ -1,0 +1,596 @@
+//! DBC databases (parsed with the `can-dbc` crate) turned into the bench's runtime form, and the
+//! signal codec: both byte orders, signed and unsigned, factor and offset, min/max, value
+//! tables, simple multiplexing, and each message's `GenMsgCycleTime`.
+//!
+//! Bit numbering is the DBC convention: for Intel (`@1`) the start bit is the least significant
+//! bit and bits ascend through the bytes; for Motorola (`@0`) the start bit is the most significant
+//! bit, bits descend within a byte and continue at bit 7 of the next byte.
+//!
+//! ```
+//! let db = io_bridge::dbc::Database::bench_default();
+//! let msg = db.message_by_name("VehicleState").unwrap();
+//! let mut frame = msg.empty_frame();
+//! msg.encode(&mut frame, "VehicleSpeed", 12.5).unwrap();
+//! let back = msg.decode(&frame).unwrap();
+//! assert!((back.value("VehicleSpeed").unwrap() - 12.5).abs() < 1e-5);
+//! ```
+
+use std::collections::HashMap;
+
+use crate::CanFrame;
+
+/// The embedded DBC of the bench's own messages.
+pub const BENCH_DBC: &str = include_str!("bench.dbc");
+
+/// Byte order of a signal.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+pub enum ByteOrder {
+    /// Little endian (`@1`).
+    Intel,
+    /// Big endian (`@0`).
+    Motorola,
+}
+
+/// A signal's role in multiplexing.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+pub enum Mux {
+    /// Always present.
+    Plain,
+    /// The multiplexor switch.
+    Multiplexor,
+    /// Present when the switch has this value.
+    Multiplexed(u64),
+}
+
+/// One signal.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct Signal {
+    /// Name.
+    pub name: String,
+    /// DBC start bit.
+    pub start_bit: u16,
+    /// Bits, 1-64.
+    pub size: u16,
+    /// Byte order.
+    pub order: ByteOrder,
+    /// Two's complement.
+    pub signed: bool,
+    /// physical = raw x factor + offset.
+    pub factor: f64,
+    /// physical = raw x factor + offset.
+    pub offset: f64,
+    /// Smallest physical value (min == max == 0: no range given).
+    pub min: f64,
+    /// Largest physical value.
+    pub max: f64,
+    /// Unit.
+    pub unit: String,
+    /// Value table: raw value to its name.
+    pub values: Vec<(i64, String)>,
+    /// Multiplexing.
+    pub mux: Mux,
+}
+
+/// One message.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct Message {
+    /// Identifier (without the extended flag).
+    pub id: u32,
+    /// 29-bit identifier.
+    pub extended: bool,
+    /// Name.
+    pub name: String,
+    /// Length, bytes.
+    pub size: u8,
+    /// `GenMsgCycleTime`, ms (None or 0: not cyclic).
+    pub cycle_time_ms: Option<u32>,
+    /// Signals.
+    pub signals: Vec<Signal>,
+}
+
+/// A database: messages by id and by name.
+#[derive(Debug, Clone, Default)]
+pub struct Database {
+    /// Messages in file order.
+    pub messages: Vec<Message>,
+    by_id: HashMap<(u32, bool), usize>,
+}
+
+/// A DBC that cannot be used.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{0}")]
+pub struct DbcError(pub String);
+
+/// A value that cannot be encoded or a frame that cannot be decoded.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum CodecError {
+    /// No such signal in the message.
+    #[error("message {message} has no signal {signal}")]
+    NoSignal {
+        /// Message name.
+        message: String,
+        /// Signal name.
+        signal: String,
+    },
+    /// NaN or infinite.
+    #[error("signal {0}: value is not finite")]
+    NotFinite(String),
+    /// The frame is shorter than the message.
+    #[error("message {name}: frame has {dlc} bytes, the message {size}")]
+    WrongDlc {
+        /// Message name.
+        name: String,
+        /// Received length.
+        dlc: u8,
+        /// Expected length.
+        size: u8,
+    },
+}
+
+/// Bit positions (0 = bit 0 of byte 0) of a signal, most significant first.
+fn bit_positions(start: u16, size: u16, order: ByteOrder) -> impl Iterator<Item = u16> {
+    let mut pos = start as i32;
+    let mut i = 0u16;
+    std::iter::from_fn(move || {
+        if i >= size {
+            return None;
+        }
+        i += 1;
+        match order {
+            // LSB first in storage; report MSB first.
+            ByteOrder::Intel => Some(start + size - i),
+            ByteOrder::Motorola => {
+                let p = pos;
+                pos = if p % 8 == 0 { p + 15 } else { p - 1 };
+                Some(p as u16)
+            }
+        }
+    })
+}
+
+impl Signal {
+    /// Whether every bit of the signal is inside a `bytes`-byte payload.
+    pub fn fits(&self, bytes: u8) -> bool {
+        (1..=64).contains(&self.size)
+            && bit_positions(self.start_bit, self.size, self.order)
+                .all(|p| (p as u32) < bytes as u32 * 8)
+    }
+
+    /// The raw value from a payload.
+    pub fn raw(&self, data: &[u8; 8]) -> u64 {
+        let mut v = 0u64;
+        for p in bit_positions(self.start_bit, self.size, self.order) {
+            let bit = (data[(p / 8) as usize] >> (p % 8)) & 1;
+            v = (v << 1) | bit as u64;
+        }
+        v
+    }
+
+    /// Writes a raw value into a payload (bits beyond `size` are ignored).
+    pub fn put_raw(&self, data: &mut [u8; 8], raw: u64) {
+        for (i, p) in bit_positions(self.start_bit, self.size, self.order).enumerate() {
+            let bit = (raw >> (self.size as usize - 1 - i)) & 1;
+            let (byte, b) = ((p / 8) as usize, p % 8);
+            data[byte] = (data[byte] & !(1 << b)) | ((bit as u8) << b);
+        }
+    }
+
+    /// The raw value as an integer (sign-extended when signed).
+    pub fn raw_int(&self, raw: u64) -> i128 {
+        if self.signed && self.size < 64 && raw >> (self.size - 1) & 1 == 1 {
+            raw as i128 - (1i128 << self.size)
+        } else if self.signed && self.size == 64 {
+            raw as i64 as i128
+        } else {
+            raw as i128
+        }
+    }
+
+    /// Physical value from a payload.
+    pub fn decode(&self, data: &[u8; 8]) -> f64 {
+        self.raw_int(self.raw(data)) as f64 * self.factor + self.offset
+    }
+
+    /// The name of a raw value in the value table.
+    pub fn value_name(&self, raw: i128) -> Option<&str> {
+        self.values
+            .iter()
+            .find(|(v, _)| *v as i128 == raw)
+            .map(|(_, n)| n.as_str())
+    }
+
+    fn raw_range(&self) -> (i128, i128) {
+        if self.signed {
+            (-(1i128 << (self.size - 1)), (1i128 << (self.size - 1)) - 1)
+        } else {
+            (0, (1i128 << self.size) - 1)
+        }
+    }
+
+    /// The raw value for a physical value: rounded, clamped to `[min, max]` (when the DBC gives a
+    /// range) and to what the bits hold. Returns the raw bits and whether it was clamped.
+    pub fn to_raw(&self, value: f64) -> Result<(u64, bool), CodecError> {
+        if !value.is_finite() {
+            return Err(CodecError::NotFinite(self.name.clone()));
+        }
+        let mut clamped = false;
+        let mut v = value;
+        if self.min < self.max {
+            if v < self.min {
+                v = self.min;
+                clamped = true;
+            } else if v > self.max {
+                v = self.max;
+                clamped = true;
+            }
+        }
+        let factor = if self.factor == 0.0 { 1.0 } else { self.factor };
+        let r = ((v - self.offset) / factor).round();
+        let (lo, hi) = self.raw_range();
+        let r = if r < lo as f64 {
+            clamped = true;
+            lo
+        } else if r > hi as f64 {
+            clamped = true;
+            hi
+        } else {
+            r as i128
+        };
+        let mask = if self.size == 64 {
+            u64::MAX
+        } else {
+            (1u64 << self.size) - 1
+        };
+        Ok(((r as u64) & mask, clamped))
+    }
+}
+
+/// A decoded frame: the signals present (multiplexing applied) with their physical values.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Decoded<'m> {
+    /// The message.
+    pub message: &'m Message,
+    /// Present signals and their physical values.
+    pub signals: Vec<(&'m Signal, f64)>,
+    /// Signals outside their DBC range (reported, not altered).
+    pub out_of_range: Vec<&'m str>,
+}
+
+impl Decoded<'_> {
+    /// A signal's physical value, if present.
+    pub fn value(&self, name: &str) -> Option<f64> {
+        self.signals
+            .iter()
+            .find(|(s, _)| s.name == name)
+            .map(|(_, v)| *v)
+    }
+}
+
+impl Message {
+    /// A zeroed frame with this message's id and length.
+    pub fn empty_frame(&self) -> CanFrame {
+        CanFrame {
+            id: self.id,
+            extended: self.extended,
+            dlc: self.size.min(8),
+            ..Default::default()
+        }
+    }
+
+    /// A signal by name.
+    pub fn signal(&self, name: &str) -> Option<&Signal> {
+        self.signals.iter().find(|s| s.name == name)
+    }
+
+    fn multiplexor(&self) -> Option<&Signal> {
+        self.signals.iter().find(|s| s.mux == Mux::Multiplexor)
+    }
+
+    /// Decodes a frame of this message. A frame shorter than the message is rejected.
+    pub fn decode(&self, frame: &CanFrame) -> Result<Decoded<'_>, CodecError> {
+        if frame.dlc < self.size {
+            return Err(CodecError::WrongDlc {
+                name: self.name.clone(),
+                dlc: frame.dlc,
+                size: self.size,
+            });
+        }
+        let switch = self.multiplexor().map(|m| m.raw(&frame.data));
+        let mut out = Decoded {
+            message: self,
+            signals: Vec::with_capacity(self.signals.len()),
+            out_of_range: Vec::new(),
+        };
+        for s in &self.signals {
+            if let Mux::Multiplexed(v) = s.mux
+                && switch != Some(v)
+            {
+                continue;
+            }
+            let v = s.decode(&frame.data);
+            if s.min < s.max
+                && (v < s.min - 1e-9 * s.min.abs().max(1.0)
+                    || v > s.max + 1e-9 * s.max.abs().max(1.0))
+            {
+                out.out_of_range.push(&s.name);
+            }
+            out.signals.push((s, v));
+        }
+        Ok(out)
+    }
+
+    /// Encodes one signal into a frame; returns whether the value was clamped.
+    pub fn encode(
+        &self,
+        frame: &mut CanFrame,
+        signal: &str,
+        value: f64,
+    ) -> Result<bool, CodecError> {
+        let s = self.signal(signal).ok_or_else(|| CodecError::NoSignal {
+            message: self.name.clone(),
+            signal: signal.to_string(),
+        })?;
+        let (raw, clamped) = s.to_raw(value)?;
+        s.put_raw(&mut frame.data, raw);
+        Ok(clamped)
+    }
+}
+
+fn numeric(v: &can_dbc::NumericValue) -> f64 {
+    match v {
+        can_dbc::NumericValue::Uint(u) => *u as f64,
+        can_dbc::NumericValue::Int(i) => *i as f64,
+        can_dbc::NumericValue::Double(d) => *d,
+    }
+}
+
+fn attr_number(v: &can_dbc::AttributeValue) -> Option<f64> {
+    match v {
+        can_dbc::AttributeValue::Uint(u) => Some(*u as f64),
+        can_dbc::AttributeValue::Int(i) => Some(*i as f64),
+        can_dbc::AttributeValue::Double(d) => Some(*d),
+        can_dbc::AttributeValue::String(_) => None,
+    }
+}
+
+fn split_id(id: can_dbc::MessageId) -> (u32, bool) {
+    match id {
+        can_dbc::MessageId::Standard(s) => (s as u32, false),
+        can_dbc::MessageId::Extended(e) => (e, true),
+    }
+}
+
+impl Database {
+    /// The embedded database of the bench's own messages.
+    pub fn bench_default() -> Database {
+        Database::parse(BENCH_DBC)
+            .expect("the embedded DBC is valid")
+            .0
+    }
+
+    /// Parses a DBC text; returns the database and warnings (things that were skipped: value
+    /// tables of signals that do not exist, float signals, signals that do not fit their message).
+    pub fn parse(text: &str) -> Result<(Database, Vec<String>), DbcError> {
+        let dbc = can_dbc::Dbc::try_from(text).map_err(|e| DbcError(format!("{e}")))?;
+        let mut warnings = Vec::new();
+        let default_cycle = dbc
+            .attribute_defaults
+            .iter()
+            .find(|d| d.name == "GenMsgCycleTime")
+            .and_then(|d| attr_number(&d.value));
+        let mut db = Database::default();
+        for m in &dbc.messages {
+            let (id, extended) = split_id(m.id);
+            let cycle = dbc
+                .attribute_values_message
+                .iter()
+                .find(|a| a.name == "GenMsgCycleTime" && a.message_id == m.id)
+                .and_then(|a| attr_number(&a.value))
+                .or(default_cycle)
+                .filter(|c| *c > 0.0)
+                .map(|c| c.round() as u32);
+            if m.size > 8 {
+                warnings.push(format!(
+                    "message {} ({:#x}): {} bytes is CAN FD, skipped (classic CAN only)",
+                    m.name, id, m.size
+                ));
+                continue;
+            }
+            let mut signals = Vec::new();
+            for s in &m.signals {
+                let float = dbc.signal_extended_value_type_list.iter().any(|x| {
+                    x.message_id == m.id
+                        && x.signal_name == s.name
+                        && x.signal_extended_value_type
+                            != can_dbc::SignalExtendedValueType::SignedOrUnsignedInteger
+                });
+                if float {
+                    warnings.push(format!(
+                        "signal {}.{}: IEEE float signals are not supported, skipped",
+                        m.name, s.name
+                    ));
+                    continue;
+                }
+                let mux = match s.multiplexer_indicator {
+                    can_dbc::MultiplexIndicator::Plain => Mux::Plain,
+                    can_dbc::MultiplexIndicator::Multiplexor => Mux::Multiplexor,
+                    can_dbc::MultiplexIndicator::MultiplexedSignal(v) => Mux::Multiplexed(v),
+                    can_dbc::MultiplexIndicator::MultiplexorAndMultiplexedSignal(_) => {
+                        warnings.push(format!(
+                            "signal {}.{}: extended multiplexing is not supported, skipped",
+                            m.name, s.name
+                        ));
+                        continue;
+                    }
+                };
+                let values = dbc
+                    .value_descriptions_for_signal(m.id, &s.name)
+                    .map(|v| v.iter().map(|d| (d.id, d.description.clone())).collect())
+                    .unwrap_or_default();
+                let sig = Signal {
+                    name: s.name.clone(),
+                    start_bit: s.start_bit.min(u16::MAX as u64) as u16,
+                    size: s.size.min(u16::MAX as u64) as u16,
+                    order: match s.byte_order {
+                        can_dbc::ByteOrder::LittleEndian => ByteOrder::Intel,
+                        can_dbc::ByteOrder::BigEndian => ByteOrder::Motorola,
+                    },
+                    signed: s.value_type == can_dbc::ValueType::Signed,
+                    factor: s.factor,
+                    offset: s.offset,
+                    min: numeric(&s.min),
+                    max: numeric(&s.max),
+                    unit: s.unit.clone(),
+                    values,
+                    mux,
+                };
+                if !sig.fits(m.size as u8) {
+                    warnings.push(format!(
+                        "signal {}.{} ({}|{}@{}) does not fit the message's {} bytes, skipped",
+                        m.name,
+                        s.name,
+                        s.start_bit,
+                        s.size,
+                        if sig.order == ByteOrder::Intel { 1 } else { 0 },
+                        m.size
+                    ));
+                    continue;
+                }
+                signals.push(sig);
+            }
+            if db.by_id.contains_key(&(id, extended)) {
+                warnings.push(format!(
+                    "message {} ({id:#x}) defined twice, the second skipped",
+                    m.name
+                ));
+                continue;
+            }
+            db.by_id.insert((id, extended), db.messages.len());
+            db.messages.push(Message {
+                id,
+                extended,
+                name: m.name.clone(),
+                size: m.size as u8,
+                cycle_time_ms: cycle,
+                signals,
+            });
+        }
+        // Value tables naming signals that do not exist: load anyway, say so.
+        for vd in &dbc.value_descriptions {
+            if let can_dbc::ValueDescription::Signal {
+                message_id, name, ..
+            } = vd
+            {
+                let (id, ext) = split_id(*message_id);
+                let known = db
+                    .message(id, ext)
+                    .is_some_and(|m| m.signal(name).is_some());
+                if !known {
+                    warnings.push(format!(
+                        "value table for {name} in message {id:#x}: no such signal, ignored"
+                    ));
+                }
+            }
+        }
+        Ok((db, warnings))
+    }
+
+    /// The message with this identifier.
+    pub fn message(&self, id: u32, extended: bool) -> Option<&Message> {
+        self.by_id.get(&(id, extended)).map(|&i| &self.messages[i])
+    }
+
+    /// The message of a frame.
+    pub fn message_of(&self, frame: &CanFrame) -> Option<&Message> {
+        self.message(frame.id, frame.extended)
+    }
+
+    /// A message by name.
+    pub fn message_by_name(&self, name: &str) -> Option<&Message> {
+        self.messages.iter().find(|m| m.name == name)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sig(start: u16, size: u16, order: ByteOrder, signed: bool) -> Signal {
+        Signal {
+            name: "s".into(),
+            start_bit: start,
+            size,
+            order,
+            signed,
+            factor: 1.0,
+            offset: 0.0,
+            min: 0.0,
+            max: 0.0,
+            unit: String::new(),
+            values: vec![],
+            mux: Mux::Plain,
+        }
+    }
+
+    #[test]
+    fn motorola_sawtooth_matches_hand_worked_layouts() {
+        // 7|16@0+: a big-endian u16 in bytes 0-1.
+        let s = sig(7, 16, ByteOrder::Motorola, false);
+        let mut d = [0u8; 8];
+        s.put_raw(&mut d, 0x1234);
+        assert_eq!(&d[..2], &[0x12, 0x34]);
+        // 3|12@0+: high nibble in bits 3..0 of byte 0, the low byte in byte 1.
+        let s = sig(3, 12, ByteOrder::Motorola, false);
+        let mut d = [0u8; 8];
+        s.put_raw(&mut d, 0xABC);
+        assert_eq!(&d[..2], &[0x0A, 0xBC]);
+        assert_eq!(s.raw(&d), 0xABC);
+        // Intel 4|12@1+: low nibble in the high half of byte 0, then byte 1.
+        let s = sig(4, 12, ByteOrder::Intel, false);
+        let mut d = [0u8; 8];
+        s.put_raw(&mut d, 0xABC);
+        assert_eq!(&d[..2], &[0xC0, 0xAB]);
+    }
+
+    #[test]
+    fn signed_values_and_clamping() {
+        let mut s = sig(0, 8, ByteOrder::Intel, true);
+        s.factor = 0.5;
+        s.min = -10.0;
+        s.max = 10.0;
+        let (raw, c) = s.to_raw(-3.0).unwrap();
+        assert_eq!((raw, c), (0xFA, false));
+        let mut d = [0u8; 8];
+        s.put_raw(&mut d, raw);
+        assert_eq!(s.decode(&d), -3.0);
+        assert_eq!(s.to_raw(100.0).unwrap(), (20, true));
+        assert!(s.to_raw(f64::NAN).is_err());
+        let u = sig(0, 4, ByteOrder::Intel, false);
+        assert_eq!(u.to_raw(99.0).unwrap(), (15, true));
+        assert_eq!(u.to_raw(-1.0).unwrap(), (0, true));
+    }
+
+    #[test]
+    fn bench_dbc_loads_without_warnings() {
+        let (db, w) = Database::parse(BENCH_DBC).unwrap();
+        assert!(w.is_empty(), "{w:?}");
+        assert_eq!(
+            db.message_by_name("TorqueRequest").unwrap().cycle_time_ms,
+            Some(1)
+        );
+        let ms = db.message_by_name("MachineSpeeds").unwrap();
+        assert!(ms.signals.iter().any(|s| s.mux == Mux::Multiplexor));
+    }
+
+    #[test]
+    fn multiplexed_signals_follow_the_switch() {
+        let db = Database::bench_default();
+        let m = db.message_by_name("MachineSpeeds").unwrap();
+        let mut f = m.empty_frame();
+        m.encode(&mut f, "SpeedPage", 1.0).unwrap();
+        m.encode(&mut f, "SpeedRem", 123.4567).unwrap();
+        let d = m.decode(&f).unwrap();
+        assert!(d.value("SpeedIce").is_none());
+        assert!((d.value("SpeedRem").unwrap() - 123.4567).abs() < 1e-4);
+    }
+}

@@ -62,6 +62,14 @@ pub struct RunOptions {
     pub steps: u64,
     /// Output directory.
     pub out: PathBuf,
+    /// An external ECU on this bus replaces the internal controller (io-bridge).
+    pub ecu: Option<String>,
+    /// A pedal on this bus replaces the scenario's pedal (io-bridge).
+    pub pedal: Option<String>,
+    /// DBC and mapping of the io-bridge (default: embedded).
+    pub dbc: Option<PathBuf>,
+    /// Mapping TOML of the io-bridge.
+    pub mapping: Option<PathBuf>,
 }
 
 /// What the processes reported.
@@ -71,8 +79,10 @@ pub struct Outcome {
     pub run_id: String,
     /// The plant's summary.
     pub plant: Value,
-    /// The controller's summary (Null if it printed none).
+    /// The controller's summary (Null if it printed none, or an external ECU replaced it).
     pub controller: Value,
+    /// The io-bridge's summary (Null without an ECU or pedal bus).
+    pub bridge: Value,
     /// The recorder's summary (Null if it printed none).
     pub recorder: Value,
     /// Failures, one line per process that failed.
@@ -202,6 +212,35 @@ pub fn run_processes(o: &RunOptions) -> Result<Outcome> {
     if two_cores {
         ctl.args(["--core", "1"]);
     }
+    let bridge = if o.ecu.is_some() || o.pedal.is_some() {
+        let mut b = Command::new(sibling_exe("io-bridge")?);
+        b.args(["bridge", "--run-id", &run_id])
+            .arg("--steps")
+            .arg(o.steps.to_string())
+            .arg("--out")
+            .arg(&o.out)
+            .arg("--record")
+            .arg(o.out.join("can.log"));
+        if let Some(e) = &o.ecu {
+            b.arg("--ecu").arg(e);
+        }
+        if let Some(p) = &o.pedal {
+            b.arg("--pedal").arg(p);
+        }
+        if let Some(p) = &o.dbc {
+            b.arg("--dbc").arg(p);
+        }
+        if let Some(p) = &o.mapping {
+            b.arg("--mapping").arg(p);
+        }
+        // The non-real-time side: with an ECU the bridge takes the controller's core.
+        if two_cores {
+            b.args(["--core", "1"]);
+        }
+        Some(b)
+    } else {
+        None
+    };
     let mut plant = Command::new(sibling_exe("plant")?);
     common(&mut plant, true);
     plant
@@ -214,16 +253,25 @@ pub fn run_processes(o: &RunOptions) -> Result<Outcome> {
         .arg(o.safe_after.to_string())
         .arg("--out")
         .arg(&o.out);
+    if o.pedal.is_some() {
+        plant.arg("--live-driver");
+    }
     if two_cores {
         plant.args(["--core", "0"]);
     }
     let mut procs = vec![spawn("recorder", rec, &o.out)?];
-    procs.push(spawn("controller", ctl, &o.out)?);
+    if o.ecu.is_none() {
+        procs.push(spawn("controller", ctl, &o.out)?);
+    }
+    if let Some(b) = bridge {
+        procs.push(spawn("io-bridge", b, &o.out)?);
+    }
     procs.push(spawn("plant", plant, &o.out)?);
+    let plant_i = procs.len() - 1;
     // Supervise: until the plant ends; forward a stop once.
     let mut forwarded = false;
     loop {
-        if procs[2].poll()? {
+        if procs[plant_i].poll()? {
             break;
         }
         if rt::stop_requested() && !forwarded {
@@ -237,7 +285,9 @@ pub fn run_processes(o: &RunOptions) -> Result<Outcome> {
     }
     // The plant tells the others the run is over; give them time to flush, then make sure.
     procs[0].wait_or_kill(Duration::from_secs(20))?;
-    procs[1].wait_or_kill(Duration::from_secs(3))?;
+    for p in procs.iter_mut().take(plant_i).skip(1) {
+        p.wait_or_kill(Duration::from_secs(3))?;
+    }
     let mut failures = Vec::new();
     for p in &procs {
         if let Some(st) = p.status
@@ -246,11 +296,18 @@ pub fn run_processes(o: &RunOptions) -> Result<Outcome> {
             failures.push(format!("{} exited with {st}", p.name));
         }
     }
+    let summary_of = |name: &str| {
+        procs
+            .iter()
+            .find(|p| p.name == name)
+            .map_or(Value::Null, |p| p.summary())
+    };
     Ok(Outcome {
         run_id,
-        plant: procs[2].summary(),
-        controller: procs[1].summary(),
-        recorder: procs[0].summary(),
+        plant: summary_of("plant"),
+        controller: summary_of("controller"),
+        bridge: summary_of("io-bridge"),
+        recorder: summary_of("recorder"),
         failures,
         interrupted: rt::stop_requested(),
     })

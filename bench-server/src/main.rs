@@ -189,6 +189,19 @@ enum Cmd {
         /// `doctor` finds real-time capable).
         #[arg(long)]
         budgets: Option<PathBuf>,
+        /// ECU-in-the-loop: torque requests from an external ECU on this CAN bus replace the
+        /// internal controller (socketcan:IFACE, slcan:PATH, slcan-pty:LINK, udp://HOST:PORT).
+        #[arg(long)]
+        ecu: Option<String>,
+        /// A pedal on this CAN bus replaces the scenario's pedal.
+        #[arg(long)]
+        pedal: Option<String>,
+        /// DBC of the CAN buses (default: the bench's embedded DBC).
+        #[arg(long)]
+        dbc: Option<PathBuf>,
+        /// Signal mapping TOML of the CAN buses (default: embedded).
+        #[arg(long)]
+        mapping: Option<PathBuf>,
         /// Output directory for trace.csv, report.json, latency/ and overruns.csv.
         #[arg(long, default_value = "out")]
         out: PathBuf,
@@ -320,6 +333,10 @@ fn dispatch(cli: Cli) -> Result<()> {
             safe_after,
             timeout_ms,
             budgets,
+            ecu,
+            pedal,
+            dbc,
+            mapping,
             out,
             json,
         } => run_cmd(
@@ -332,6 +349,10 @@ fn dispatch(cli: Cli) -> Result<()> {
                 overrun: &overrun,
                 safe_after,
                 timeout_ms,
+                ecu,
+                pedal,
+                dbc,
+                mapping,
             },
             budgets.as_deref(),
             &out,
@@ -902,6 +923,10 @@ struct RunArgs<'a> {
     overrun: &'a str,
     safe_after: u64,
     timeout_ms: u64,
+    ecu: Option<String>,
+    pedal: Option<String>,
+    dbc: Option<PathBuf>,
+    mapping: Option<PathBuf>,
 }
 
 /// Checks a run's inputs, builds its options (the controller is designed here once, so a bad
@@ -928,7 +953,7 @@ fn run_options(a: &RunArgs, out: &Path) -> Result<(RunOptions, Scenario)> {
             a.overrun
         );
     }
-    if a.controller == OnOff::On {
+    if a.controller == OnOff::On && a.ecu.is_none() {
         if scenario.uses_wheel_torque {
             bail!(
                 "the scenario requests wheel torque directly (wheel_torque_nm): use --controller off"
@@ -955,13 +980,17 @@ fn run_options(a: &RunArgs, out: &Path) -> Result<(RunOptions, Scenario)> {
             duration_s: a.duration,
             steps: offline::scenario_steps(&scenario),
             out: out.to_path_buf(),
+            ecu: a.ecu.clone(),
+            pedal: a.pedal.clone(),
+            dbc: a.dbc.clone(),
+            mapping: a.mapping.clone(),
         },
         scenario,
     ))
 }
 
 /// The hops of a run in report order: the plant's, then the controller's.
-const HOPS: [&str; 7] = [
+const HOPS: [&str; 8] = [
     "wake_up",
     "period_jitter",
     "plant_to_controller",
@@ -969,15 +998,16 @@ const HOPS: [&str; 7] = [
     "controller_to_plant",
     "round_trip",
     "plant_compute",
+    "can_round_trip",
 ];
 
 /// Merges the processes' summaries into the run report.
 fn run_report(o: &RunOptions, scenario: &Scenario, r: &Outcome, host: &Value) -> Value {
-    let (p, c, rec) = (&r.plant, &r.controller, &r.recorder);
+    let (p, c, rec, br) = (&r.plant, &r.controller, &r.recorder, &r.bridge);
     let u = |v: &Value| v.as_u64().unwrap_or(0);
     let mut latency = serde_json::Map::new();
     for hop in HOPS {
-        for src in [&p["latency_ns"], &c["latency_ns"]] {
+        for src in [&p["latency_ns"], &c["latency_ns"], &br["latency_ns"]] {
             if let Some(v) = src.get(hop) {
                 latency.insert(hop.into(), v.clone());
             }
@@ -987,7 +1017,10 @@ fn run_report(o: &RunOptions, scenario: &Scenario, r: &Outcome, host: &Value) ->
     // recorder (its sequence check includes the end-of-run row, so a lost tail counts), and rows
     // the plant sent that the recorder does not hold.
     let rows_missing = u(&p["rows_sent"]).saturating_sub(u(&rec["rows"]));
-    let lost = u(&p["samples_lost"]) + u(&c["samples_lost"]) + u(&rec["samples_lost"]);
+    let lost = u(&p["samples_lost"])
+        + u(&c["samples_lost"])
+        + u(&rec["samples_lost"])
+        + u(&br["samples_lost"]);
     let mut degraded_reasons: Vec<Value> = p["timing"]["degraded_reasons"]
         .as_array()
         .cloned()
@@ -1032,6 +1065,12 @@ fn run_report(o: &RunOptions, scenario: &Scenario, r: &Outcome, host: &Value) ->
             "controller": c["memory"],
             "recorder": { "peak_rss_kib": rec["peak_rss_kib"] },
         },
+        "can": if br.is_null() { Value::Null } else { json!({
+            "ecu": o.ecu,
+            "pedal": o.pedal,
+            "log": o.out.join("can.log").display().to_string(),
+            "bridge": br,
+        }) },
         "failures": r.failures,
         "plant_error": p["error"],
         "host": host,
@@ -1223,6 +1262,10 @@ fn bench_run(timing: Timing, seconds: f64, dir: &Path) -> Result<Outcome> {
         duration_s: Some(seconds),
         steps: (seconds / DT_S).round() as u64,
         out: dir.to_path_buf(),
+        ecu: None,
+        pedal: None,
+        dbc: None,
+        mapping: None,
     };
     let r = run_processes(&opts)?;
     if !r.failures.is_empty() {

@@ -257,12 +257,19 @@ pub fn run_loop<E>(
     let cols = trace_columns(&topo);
     let steps = scenario_steps(scenario);
     let mut trace = Table::with_columns(&cols, steps as usize + 1);
-    let r = drive_loop(params, mode, scenario, decide, |row| {
-        for (c, v) in trace.cols.iter_mut().zip(row) {
-            c.push(*v);
-        }
-        Ok(())
-    });
+    let r = drive_loop(
+        params,
+        mode,
+        scenario,
+        |_, _| {},
+        decide,
+        |row| {
+            for (c, v) in trace.cols.iter_mut().zip(row) {
+                c.push(*v);
+            }
+            Ok(())
+        },
+    );
     match r {
         Ok(end) => Ok(finish(trace, scenario, end.steps, end.substepped_steps)),
         Err(DriveError::Model(m)) => Err(LoopError::Model(m)),
@@ -299,14 +306,25 @@ pub enum DriveError<E> {
     Stopped(E, LoopEnd),
 }
 
-/// The bench's fixed-step loop: for each step `k` (t = k dt) the plant is measured, `decide`
-/// returns the command, the plant integrates `[k, k+1)` and one trace row (the sample at `k`, the
-/// input applied over the step, in [`trace_columns`] order) goes to `row`. Nothing in it
-/// allocates after the plant is built.
+/// The driver's input of one step (from the scenario; a live pedal may override it).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DriverStep {
+    /// Pedal, %.
+    pub pedal_pct: f64,
+    /// Brake torque, Nm.
+    pub brake_torque_nm: f64,
+}
+
+/// The bench's fixed-step loop: for each step `k` (t = k dt) the driver's input is taken from the
+/// scenario (and handed to `driver`, which may replace it with a live pedal's), the plant is
+/// measured, `decide` returns the command, the plant integrates `[k, k+1)` and one trace row (the
+/// sample at `k`, the input applied over the step, in [`trace_columns`] order) goes to `row`.
+/// Nothing in it allocates after the plant is built.
 pub fn drive_loop<E>(
     params: &Params,
     mode: Mode,
     scenario: &Scenario,
+    mut driver: impl FnMut(u64, &mut DriverStep),
     mut decide: impl FnMut(&StepView) -> Result<Command, E>,
     mut row_sink: impl FnMut(&[f64]) -> Result<(), E>,
 ) -> Result<LoopEnd, DriveError<E>> {
@@ -324,8 +342,12 @@ pub fn drive_loop<E>(
     for k in 0..=steps {
         let t = k as f64 * DT_S;
         let sc = scenario;
-        let pedal = sc.at(Signal::PedalPct, t);
-        let brake = sc.at(Signal::BrakeTorqueNm, t);
+        let mut d = DriverStep {
+            pedal_pct: sc.at(Signal::PedalPct, t),
+            brake_torque_nm: sc.at(Signal::BrakeTorqueNm, t),
+        };
+        driver(k, &mut d);
+        let (pedal, brake) = (d.pedal_pct, d.brake_torque_nm);
         let grade_pct = sc.at(Signal::GradePct, t);
         let y = plant.measure();
         let view = StepView {

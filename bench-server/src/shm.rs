@@ -10,8 +10,8 @@
 use std::time::{Duration, Instant};
 
 use hil_samples::{
-    PlantState, Sequenced, TOPIC_PLANT_STATE, TOPIC_TORQUE_COMMAND, TOPIC_TRACE, TorqueCommand,
-    TraceRow, service_name,
+    DriverInput, PlantState, Sequenced, TOPIC_DRIVER_INPUT, TOPIC_PLANT_STATE,
+    TOPIC_TORQUE_COMMAND, TOPIC_TRACE, TorqueCommand, TraceRow, service_name,
 };
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
@@ -126,6 +126,32 @@ impl Link {
             )?);
         }
         Ok(self.trace.as_ref().expect("just opened"))
+    }
+
+    /// The plant's live driver input (from io-bridge).
+    pub fn driver_inbox(&self) -> Result<Inbox<DriverInput>, ShmError> {
+        let svc = open_service::<DriverInput>(
+            &self.node,
+            &self.run_id,
+            TOPIC_DRIVER_INPUT,
+            BUFFER,
+            true,
+        )?;
+        let s = svc.subscriber_builder().create();
+        Ok(Inbox::new(s.map_err(err("driver-input subscriber"))?))
+    }
+
+    /// io-bridge's driver-input output.
+    pub fn driver_outbox(&self) -> Result<Outbox<DriverInput>, ShmError> {
+        let svc = open_service::<DriverInput>(
+            &self.node,
+            &self.run_id,
+            TOPIC_DRIVER_INPUT,
+            BUFFER,
+            true,
+        )?;
+        let p = svc.publisher_builder().create();
+        Ok(Outbox::new(p.map_err(err("driver-input publisher"))?))
     }
 
     /// The plant's trace output (both sides of a run must use the same `delivery`).

@@ -60,6 +60,11 @@ pub trait Bus: Send {
     fn stats(&self) -> BusStats;
     /// What this bus is (for messages).
     fn describe(&self) -> String;
+    /// Whether frames sent now reach a peer (a virtual adapter: once its host opened the
+    /// channel). Polls the bus.
+    fn ready(&mut self) -> Result<bool, BusError> {
+        Ok(true)
+    }
 }
 
 /// A warning printed at most once per second, with the count of the ones held back.
@@ -518,6 +523,11 @@ impl Bus for SlcanPty {
 
     fn describe(&self) -> String {
         format!("slcan-pty:{}", self.link.display())
+    }
+
+    fn ready(&mut self) -> Result<bool, BusError> {
+        self.pump()?;
+        Ok(self.open)
     }
 }
 

@@ -74,6 +74,10 @@ struct Args {
     /// the run with an error at the N-th overrun).
     #[arg(long, default_value = "skip")]
     overrun: String,
+    /// Take the pedal and brake from a live driver-input publisher (io-bridge with a pedal bus)
+    /// instead of the scenario, from its first sample on.
+    #[arg(long)]
+    live_driver: bool,
     /// Realtime: wake this many µs before each deadline and spin to it (0: sleep to the deadline).
     #[arg(long, default_value_t = 0)]
     spin_us: u64,
@@ -277,6 +281,12 @@ fn run(args: Args) -> Result<()> {
     } else {
         TraceDelivery::Lossless
     })?;
+    let mut driver_in = if args.live_driver {
+        Some(link.driver_inbox()?)
+    } else {
+        None
+    };
+    let mut live_driver: Option<hil_samples::DriverInput> = None;
     link.wait_for_peer(true, Duration::from_secs(10))?;
     link.wait_for_recorder(Duration::from_secs(10))?;
     let timeout = Duration::from_millis(args.timeout_ms);
@@ -345,6 +355,18 @@ fn run(args: Args) -> Result<()> {
         &params,
         mode,
         &scenario,
+        |_k, d| {
+            // A live pedal (io-bridge): the latest sample replaces the scenario's input.
+            if let Some(inbox) = driver_in.as_mut() {
+                while let Ok(Some(x)) = inbox.try_receive() {
+                    live_driver = Some(x);
+                }
+                if let Some(x) = live_driver {
+                    d.pedal_pct = x.pedal_pct;
+                    d.brake_torque_nm = x.brake_torque_nm;
+                }
+            }
+        },
         |v| -> Result<Command> {
             let allocs = (rt::allocations(), bench_server::shm::ipc_allocations());
             alloc_last = (v.k, allocs.0, allocs.1);
@@ -576,7 +598,7 @@ fn run(args: Args) -> Result<()> {
         "steps": end.steps,
         "substepped_steps": end.substepped_steps,
         "rows_sent": trace_out.sent().saturating_sub(1),
-        "samples_lost": ports.lost(),
+        "samples_lost": ports.lost() + driver_in.as_ref().map_or(0, |d| d.lost()),
         "stale_commands": stale,
         "loop_s": loop_s,
         "pinned": pinned,

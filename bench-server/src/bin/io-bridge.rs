@@ -1,0 +1,764 @@
+//! `io-bridge`: the bench's CAN side as a process.
+//!
+//! - `decode` / `encode`: check a DBC and a frame by hand;
+//! - `bridge` (started by `bench-server run --ecu BUS` and/or `--pedal BUS`): sends the plant's
+//!   state as frames every step and turns an external ECU's torque-request frames into the run's
+//!   torque commands (matched by the echoed step counter; late or missing ones leave the plant to
+//!   hold and then go to its safe state); turns pedal frames into the plant's driver input;
+//! - `virtual-ecu`: the drivability controller as an external ECU on a bus (reads state frames,
+//!   sends torque requests), so ECU-in-the-loop runs end to end without hardware;
+//! - `virtual-pedal`: pedal frames from a scenario at the message's cycle time;
+//! - `record`: any bus to a candump log.
+//!
+//! Buses: `socketcan:IFACE`, `slcan:PATH[@BAUD]`, `slcan-pty:LINK`, `udp://HOST:PORT[?bind=..]`,
+//! `log:FILE` (see `io_bridge::backend`).
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::{Duration, Instant, SystemTime};
+
+use anyhow::{Context, Result, bail};
+use clap::{Parser, Subcommand};
+use serde_json::json;
+
+use bench_server::latency::Hop;
+use bench_server::offline::{self, DT_S, StepView};
+use bench_server::rt;
+use bench_server::scenario::Signal;
+use bench_server::shm::Link;
+use hil_samples::{DriverInput, FLAG_END, TorqueCommand};
+use io_bridge::backend::{self, Bus, LogWriter};
+use io_bridge::dbc::Database;
+use io_bridge::mapping::{Mapping, PedalInput, PlantValues, TorqueRequest};
+use io_bridge::{CanFrame, dbc::Mux};
+
+#[derive(Parser)]
+#[command(name = "io-bridge", about = "CAN side of the HEV HIL bench")]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(clap::Args, Clone)]
+struct DbcFiles {
+    /// DBC file (default: the bench's embedded DBC).
+    #[arg(long)]
+    dbc: Option<PathBuf>,
+    /// Signal mapping TOML (default: the embedded mapping of the embedded DBC).
+    #[arg(long)]
+    mapping: Option<PathBuf>,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Decode one frame `ID#DATA` with a DBC.
+    Decode {
+        #[command(flatten)]
+        files: DbcFiles,
+        /// The frame, e.g. 1C4#0000000000FE0000.
+        #[arg(long)]
+        frame: String,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Encode a message from signal values: prints `ID#DATA`.
+    Encode {
+        #[command(flatten)]
+        files: DbcFiles,
+        /// Message name.
+        #[arg(long)]
+        message: String,
+        /// Signal values, NAME=VALUE (unset signals are 0 raw).
+        signals: Vec<String>,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Bridge a run's shared memory and CAN (started by bench-server run).
+    Bridge {
+        /// Run id.
+        #[arg(long)]
+        run_id: String,
+        /// Bus of an external ECU: state frames out, torque requests in.
+        #[arg(long)]
+        ecu: Option<String>,
+        /// Bus of a pedal: pedal frames in, driver input out.
+        #[arg(long)]
+        pedal: Option<String>,
+        #[command(flatten)]
+        files: DbcFiles,
+        /// Pin to this core.
+        #[arg(long)]
+        core: Option<usize>,
+        /// Output directory (latency files of the CAN round trip, summary).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Steps of the run (sizes the histogram intervals).
+        #[arg(long, default_value_t = 10_000)]
+        steps: u64,
+        /// Record every frame in and out to this candump log.
+        #[arg(long)]
+        record: Option<PathBuf>,
+        /// Give up when no plant state arrives for this long, ms.
+        #[arg(long, default_value_t = 10_000)]
+        timeout_ms: u64,
+    },
+    /// The drivability controller as an external ECU on a bus.
+    VirtualEcu {
+        /// The bus (e.g. slcan:/tmp/run/ecu.tty, the bridge's virtual adapter).
+        #[arg(long)]
+        bus: String,
+        /// Operating mode.
+        #[arg(long, default_value = "cs-series")]
+        mode: String,
+        /// Parameter TOML the controller is designed on.
+        #[arg(long)]
+        params: Option<PathBuf>,
+        /// Controller TOML.
+        #[arg(long)]
+        controller_config: Option<PathBuf>,
+        #[command(flatten)]
+        files: DbcFiles,
+        /// Keep trying to open the bus this long (the bridge may not have created it yet), ms.
+        #[arg(long, default_value_t = 10_000)]
+        wait_ms: u64,
+        /// Stop after this long without a state frame, ms.
+        #[arg(long, default_value_t = 5_000)]
+        timeout_ms: u64,
+    },
+    /// Pedal frames from a scenario at the pedal message's cycle time.
+    VirtualPedal {
+        /// The bus.
+        #[arg(long)]
+        to: String,
+        /// Scenario TOML with the pedal profile (default: the embedded tip-in/tip-out).
+        #[arg(long)]
+        profile: Option<PathBuf>,
+        #[command(flatten)]
+        files: DbcFiles,
+        /// Wait this long before the first frame, ms (for a peer to connect).
+        #[arg(long, default_value_t = 0)]
+        delay_ms: u64,
+    },
+    /// Record a bus to a candump log.
+    Record {
+        /// The bus.
+        #[arg(long)]
+        from: String,
+        /// The log file.
+        #[arg(long)]
+        to: PathBuf,
+        /// Stop after this long, s (default: at SIGINT/SIGTERM, or the end of a replayed log).
+        #[arg(long)]
+        duration_s: Option<f64>,
+        /// Interface name written in the log.
+        #[arg(long, default_value = "can0")]
+        iface: String,
+    },
+}
+
+fn main() -> ExitCode {
+    match dispatch(Cli::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("io-bridge: error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn load_db(files: &DbcFiles) -> Result<Database> {
+    let Some(p) = &files.dbc else {
+        return Ok(Database::bench_default());
+    };
+    let text =
+        std::fs::read_to_string(p).with_context(|| format!("reading DBC {}", p.display()))?;
+    let (db, warnings) =
+        Database::parse(&text).map_err(|e| anyhow::anyhow!("DBC {}: {e}", p.display()))?;
+    for w in warnings {
+        eprintln!("io-bridge: warning: {}: {w}", p.display());
+    }
+    Ok(db)
+}
+
+fn load_mapping(files: &DbcFiles) -> Result<Mapping> {
+    let db = load_db(files)?;
+    match &files.mapping {
+        Some(p) => {
+            let text = std::fs::read_to_string(p)
+                .with_context(|| format!("reading mapping {}", p.display()))?;
+            Mapping::from_toml(&text, db).map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))
+        }
+        None if files.dbc.is_none() => Ok(Mapping::bench_default()),
+        None => {
+            bail!("--dbc without --mapping: say which signals carry what (see `io-bridge` docs)")
+        }
+    }
+}
+
+fn open_bus(spec: &str, wait: Duration) -> Result<Box<dyn Bus>> {
+    let start = Instant::now();
+    loop {
+        match backend::open(spec) {
+            Ok(b) => return Ok(b),
+            Err(e) if start.elapsed() < wait && spec.starts_with("slcan:") => {
+                let _ = e;
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            Err(e) => return Err(e.into()),
+        }
+    }
+}
+
+fn dispatch(cli: Cli) -> Result<()> {
+    match cli.cmd {
+        Cmd::Decode { files, frame, json } => decode(&files, &frame, json),
+        Cmd::Encode {
+            files,
+            message,
+            signals,
+            json,
+        } => encode(&files, &message, &signals, json),
+        Cmd::Bridge {
+            run_id,
+            ecu,
+            pedal,
+            files,
+            core,
+            out,
+            steps,
+            record,
+            timeout_ms,
+        } => bridge(BridgeArgs {
+            run_id,
+            ecu,
+            pedal,
+            files,
+            core,
+            out,
+            steps,
+            record,
+            timeout_ms,
+        }),
+        Cmd::VirtualEcu {
+            bus,
+            mode,
+            params,
+            controller_config,
+            files,
+            wait_ms,
+            timeout_ms,
+        } => virtual_ecu(
+            &bus,
+            &mode,
+            params.as_deref(),
+            controller_config.as_deref(),
+            &files,
+            wait_ms,
+            timeout_ms,
+        ),
+        Cmd::VirtualPedal {
+            to,
+            profile,
+            files,
+            delay_ms,
+        } => virtual_pedal(&to, profile.as_deref(), &files, delay_ms),
+        Cmd::Record {
+            from,
+            to,
+            duration_s,
+            iface,
+        } => record(&from, &to, duration_s, &iface),
+    }
+}
+
+fn decode(files: &DbcFiles, frame: &str, json: bool) -> Result<()> {
+    let db = load_db(files)?;
+    let f = CanFrame::parse_compact(frame)?;
+    let m = db
+        .message_of(&f)
+        .with_context(|| format!("no message with id {:#x} in the DBC", f.id))?;
+    let d = m.decode(&f)?;
+    if json {
+        let signals: Vec<_> = d
+            .signals
+            .iter()
+            .map(|(s, v)| {
+                let raw = s.raw_int(s.raw(&f.data));
+                json!({
+                    "name": s.name,
+                    "value": v,
+                    "raw": raw as f64,
+                    "unit": s.unit,
+                    "label": s.value_name(raw),
+                })
+            })
+            .collect();
+        println!(
+            "{}",
+            json!({
+                "message": m.name,
+                "id": f.id,
+                "extended": f.extended,
+                "signals": signals,
+                "out_of_range": d.out_of_range,
+            })
+        );
+    } else {
+        println!("{} ({:#x}, {} bytes)", m.name, m.id, m.size);
+        for (s, v) in &d.signals {
+            let raw = s.raw_int(s.raw(&f.data));
+            let label = s
+                .value_name(raw)
+                .map(|l| format!(" \"{l}\""))
+                .unwrap_or_default();
+            let flag = if d.out_of_range.contains(&s.name.as_str()) {
+                "  OUT OF RANGE"
+            } else {
+                ""
+            };
+            println!("  {:<28} {v} {}{label}{flag}", s.name, s.unit);
+        }
+    }
+    Ok(())
+}
+
+fn encode(files: &DbcFiles, message: &str, signals: &[String], json: bool) -> Result<()> {
+    let db = load_db(files)?;
+    let m = db
+        .message_by_name(message)
+        .with_context(|| format!("no message {message:?} in the DBC"))?;
+    let mut f = m.empty_frame();
+    let mut clamped = Vec::new();
+    // The multiplexor first, so that a page's signals land on a frame of that page.
+    let mut pairs = Vec::new();
+    for kv in signals {
+        let (k, v) = kv
+            .split_once('=')
+            .with_context(|| format!("{kv:?}: signal values are NAME=VALUE"))?;
+        let x: f64 = v
+            .parse()
+            .with_context(|| format!("{kv:?}: {v:?} is not a number"))?;
+        let is_mux = m.signal(k).is_some_and(|s| s.mux == Mux::Multiplexor);
+        pairs.push((!is_mux, k.to_string(), x));
+    }
+    pairs.sort_by_key(|p| p.0);
+    for (_, k, x) in pairs {
+        if m.encode(&mut f, &k, x)? {
+            clamped.push(k);
+        }
+    }
+    if json {
+        println!("{}", json!({ "frame": f.to_string(), "clamped": clamped }));
+    } else {
+        println!("{f}");
+        for c in clamped {
+            eprintln!("io-bridge: warning: {c} clamped to its range");
+        }
+    }
+    Ok(())
+}
+
+struct BridgeArgs {
+    run_id: String,
+    ecu: Option<String>,
+    pedal: Option<String>,
+    files: DbcFiles,
+    core: Option<usize>,
+    out: Option<PathBuf>,
+    steps: u64,
+    record: Option<PathBuf>,
+    timeout_ms: u64,
+}
+
+/// Counters of the bridge.
+#[derive(Debug, Default, serde::Serialize)]
+struct BridgeStats {
+    states: u64,
+    state_frames_out: u64,
+    torque_requests: u64,
+    commands_published: u64,
+    stale_torque_requests: u64,
+    pedal_frames: u64,
+    mode_requests: u64,
+    rejected_frames: u64,
+    flagged_values: u64,
+    clamped_state_values: u64,
+    unknown_ids: u64,
+}
+
+fn bridge(a: BridgeArgs) -> Result<()> {
+    rt::install_stop_handler().map_err(anyhow::Error::msg)?;
+    if a.ecu.is_none() && a.pedal.is_none() {
+        bail!("bridge: give --ecu BUS and/or --pedal BUS");
+    }
+    let mapping = load_mapping(&a.files)?;
+    let pinned = a.core.map(bench_server::bench::pin_to_core);
+    let mut ecu_bus = a
+        .ecu
+        .as_deref()
+        .map(|s| open_bus(s, Duration::ZERO))
+        .transpose()?;
+    let mut pedal_bus = match (&a.pedal, &a.ecu) {
+        (Some(p), Some(e)) if p == e => None, // one bus for both: read pedal frames on it
+        (Some(p), _) => Some(open_bus(p, Duration::ZERO)?),
+        _ => None,
+    };
+    let mut log = a
+        .record
+        .as_ref()
+        .map(|p| LogWriter::create(&p.to_string_lossy(), "can0"))
+        .transpose()?;
+    // A virtual adapter has no peer until its host opens the channel: wait for it before the
+    // plant can start, so no step's state frames go nowhere.
+    let ready_by = Instant::now() + Duration::from_secs(10);
+    for bus in [ecu_bus.as_mut(), pedal_bus.as_mut()].into_iter().flatten() {
+        while !bus.ready()? {
+            if Instant::now() > ready_by {
+                bail!("{}: no peer opened the bus within 10 s", bus.describe());
+            }
+            std::thread::sleep(Duration::from_millis(2));
+        }
+    }
+    let link = Link::open(&a.run_id)?;
+    let mut ports = if ecu_bus.is_some() {
+        Some(link.controller_ports()?)
+    } else {
+        None
+    };
+    let mut driver_out = if a.pedal.is_some() {
+        Some(link.driver_outbox()?)
+    } else {
+        None
+    };
+    if ports.is_some() {
+        link.wait_for_peer(false, Duration::from_secs(10))?;
+    }
+    let modulus = mapping.counter_modulus();
+    let start_wall = SystemTime::now();
+    let mut can_rtt = Hop::new("can_round_trip", a.steps + 1, 1000);
+    let mut stats = BridgeStats::default();
+    let mut frames: Vec<CanFrame> = Vec::with_capacity(8);
+    let mut pending: Option<(u64, u64)> = None;
+    let mut last_state = Instant::now();
+    let timeout = Duration::from_millis(a.timeout_ms);
+    let loop_start = Instant::now();
+    let mut ended = false;
+    let mut idle = 0u32;
+    let frame_in = |f: &CanFrame,
+                    stats: &mut BridgeStats,
+                    pending: &mut Option<(u64, u64)>,
+                    ports: &mut Option<bench_server::shm::ControllerPorts>,
+                    driver_out: &mut Option<bench_server::shm::Outbox<DriverInput>>,
+                    can_rtt: &mut Hop,
+                    log: &mut Option<LogWriter>,
+                    from_ecu: bool|
+     -> Result<()> {
+        if let Some(l) = log.as_mut() {
+            l.write(f)?;
+        }
+        if f.error {
+            return Ok(()); // counted by the bus
+        }
+        if from_ecu && let Some(r) = mapping.decode_torque(f) {
+            stats.torque_requests += 1;
+            match r {
+                Ok(t) => match *pending {
+                    Some((k, sent)) if t.counter == k % modulus => {
+                        let now = rt::monotonic_ns();
+                        if let Some(p) = ports.as_mut() {
+                            p.send(TorqueCommand {
+                                k,
+                                t_ns: now,
+                                torque_nm: t.torque_nm,
+                                wheel_torque_req_nm: f64::NAN,
+                                ..Default::default()
+                            })?;
+                        }
+                        can_rtt.record(stats.commands_published, now.saturating_sub(sent));
+                        stats.commands_published += 1;
+                        *pending = None;
+                    }
+                    // An answer to an older step (late), or with a wrong counter.
+                    _ => stats.stale_torque_requests += 1,
+                },
+                Err(_) => stats.rejected_frames += 1,
+            }
+            return Ok(());
+        }
+        if let Some(r) = mapping.decode_pedal(f) {
+            stats.pedal_frames += 1;
+            match r {
+                Ok((p, flagged)) => {
+                    stats.flagged_values += flagged as u64;
+                    if let Some(d) = driver_out.as_mut() {
+                        d.send(DriverInput {
+                            t_ns: rt::monotonic_ns(),
+                            pedal_pct: p.pedal_pct,
+                            brake_torque_nm: p.brake_torque_nm,
+                            ..Default::default()
+                        })?;
+                    }
+                }
+                Err(_) => stats.rejected_frames += 1,
+            }
+            return Ok(());
+        }
+        if mapping.decode_mode(f).is_some() {
+            stats.mode_requests += 1;
+            return Ok(());
+        }
+        stats.unknown_ids += 1;
+        Ok(())
+    };
+    loop {
+        let mut busy = false;
+        if let Some(p) = ports.as_mut()
+            && let Some(s) = p.try_receive()?
+        {
+            busy = true;
+            last_state = Instant::now();
+            let end = s.flags & FLAG_END != 0;
+            let v = PlantValues {
+                step: s.k,
+                speed_mps: s.speed_mps,
+                accel_mps2: s.accel_mps2,
+                pedal_pct: s.pedal_pct,
+                machine_speed_rad_s: s.machine_speed_rad_s,
+                status: if end { 2.0 } else { 0.0 },
+            };
+            frames.clear();
+            stats.clamped_state_values += mapping.encode_state(&v, &mut frames) as u64;
+            let sent = rt::monotonic_ns();
+            if let Some(bus) = ecu_bus.as_mut() {
+                for f in &frames {
+                    bus.send(f)?;
+                    if let Some(l) = log.as_mut() {
+                        l.write(f)?;
+                    }
+                }
+            }
+            stats.state_frames_out += frames.len() as u64;
+            if end {
+                ended = true;
+                break;
+            }
+            stats.states += 1;
+            pending = Some((s.k, sent));
+        }
+        if let Some(bus) = ecu_bus.as_mut() {
+            while let Some(f) = bus.recv(Duration::ZERO)? {
+                busy = true;
+                frame_in(
+                    &f,
+                    &mut stats,
+                    &mut pending,
+                    &mut ports,
+                    &mut driver_out,
+                    &mut can_rtt,
+                    &mut log,
+                    true,
+                )?;
+            }
+        }
+        if let Some(bus) = pedal_bus.as_mut() {
+            while let Some(f) = bus.recv(Duration::ZERO)? {
+                busy = true;
+                frame_in(
+                    &f,
+                    &mut stats,
+                    &mut pending,
+                    &mut ports,
+                    &mut driver_out,
+                    &mut can_rtt,
+                    &mut log,
+                    false,
+                )?;
+            }
+        }
+        if ports.is_some() && last_state.elapsed() > timeout {
+            bail!(
+                "no plant state for {} ms: the plant stopped",
+                timeout.as_millis()
+            );
+        }
+        if rt::stop_requested()
+            && (ports.is_none() || last_state.elapsed() > Duration::from_secs(1))
+        {
+            break;
+        }
+        if busy {
+            idle = 0;
+        } else {
+            idle += 1;
+            if idle > 2000 {
+                std::thread::yield_now();
+            } else {
+                std::hint::spin_loop();
+            }
+        }
+    }
+    let loop_s = loop_start.elapsed().as_secs_f64();
+    if let Some(l) = log.as_mut() {
+        l.flush()?;
+    }
+    if let Some(dir) = &a.out {
+        can_rtt
+            .write_files(&dir.join("latency"), start_wall, Duration::from_millis(1))
+            .with_context(|| format!("writing {}", dir.display()))?;
+    }
+    let bus_stats = |b: &Option<Box<dyn Bus>>| b.as_ref().map(|b| b.stats());
+    let frames_total = stats.state_frames_out + stats.torque_requests + stats.pedal_frames;
+    println!(
+        "{}",
+        json!({
+            "ended_by_plant": ended,
+            "pinned": pinned,
+            "loop_s": loop_s,
+            "frames_per_s": frames_total as f64 / loop_s.max(1e-9),
+            "stats": stats,
+            "samples_lost": ports.as_ref().map_or(0, |p| p.lost()),
+            "ecu_bus": bus_stats(&ecu_bus),
+            "pedal_bus": bus_stats(&pedal_bus),
+            "latency_ns": { "can_round_trip": can_rtt.percentiles() },
+        })
+    );
+    Ok(())
+}
+
+fn virtual_ecu(
+    bus: &str,
+    mode: &str,
+    params: Option<&Path>,
+    controller_config: Option<&Path>,
+    files: &DbcFiles,
+    wait_ms: u64,
+    timeout_ms: u64,
+) -> Result<()> {
+    rt::install_stop_handler().map_err(anyhow::Error::msg)?;
+    let mode: plant::Mode = mode.parse()?;
+    let params = bench_server::files::params(params)?;
+    let cfg = bench_server::files::controller(controller_config)?;
+    let mut ctl = controller::Controller::new(&params, mode, &cfg, DT_S)?;
+    let mapping = load_mapping(files)?;
+    let mut bus = open_bus(bus, Duration::from_millis(wait_ms))?;
+    let mut v = PlantValues::default();
+    let mut steps = 0u64;
+    let mut rejected = 0u64;
+    let mut last = Instant::now();
+    let timeout = Duration::from_millis(timeout_ms);
+    let mut k = 0u64;
+    loop {
+        let Some(f) = bus.recv(Duration::from_millis(50))? else {
+            if last.elapsed() > timeout {
+                bail!("virtual ECU: no state frame for {} ms", timeout.as_millis());
+            }
+            if rt::stop_requested() {
+                break;
+            }
+            continue;
+        };
+        last = Instant::now();
+        match mapping.decode_state(&f, &mut v) {
+            Some(Ok(true)) => {
+                if v.status >= 2.0 {
+                    break;
+                }
+                let view = StepView {
+                    k,
+                    pedal_pct: v.pedal_pct,
+                    wheel_torque_req_nm: None,
+                    sample: plant::Sample {
+                        k,
+                        accel_mps2: v.accel_mps2,
+                        speed_mps: v.speed_mps,
+                        machine_speed_rad_s: v.machine_speed_rad_s,
+                        ..Default::default()
+                    },
+                };
+                let cmd = offline::controlled_command(&mut ctl, &view);
+                let out = mapping.encode_torque(&TorqueRequest {
+                    torque_nm: cmd.torque.to_array(),
+                    counter: v.step,
+                })?;
+                bus.send(&out)?;
+                steps += 1;
+                k += 1;
+            }
+            Some(Ok(false)) | None => {}
+            Some(Err(_)) => rejected += 1,
+        }
+    }
+    println!(
+        "{}",
+        json!({ "steps": steps, "rejected_frames": rejected, "bus": bus.stats() })
+    );
+    Ok(())
+}
+
+fn virtual_pedal(to: &str, profile: Option<&Path>, files: &DbcFiles, delay_ms: u64) -> Result<()> {
+    rt::install_stop_handler().map_err(anyhow::Error::msg)?;
+    let scenario = bench_server::files::scenario(profile)?;
+    let mapping = load_mapping(files)?;
+    let cycle_ms = mapping.pedal_cycle_ms().unwrap_or(10).max(1) as u64;
+    let mut bus = open_bus(to, Duration::from_secs(10))?;
+    std::thread::sleep(Duration::from_millis(delay_ms));
+    let start = rt::monotonic_ns();
+    let mut n = 0u64;
+    let mut sent = 0u64;
+    loop {
+        let t_s = (n * cycle_ms) as f64 / 1000.0;
+        if t_s > scenario.duration_s || rt::stop_requested() {
+            break;
+        }
+        // Absolute deadlines: frame n at start + n x cycle.
+        rt::sleep_until_ns(start + n * cycle_ms * 1_000_000);
+        let f = mapping.encode_pedal(&PedalInput {
+            pedal_pct: scenario.at(Signal::PedalPct, t_s),
+            brake_torque_nm: scenario.at(Signal::BrakeTorqueNm, t_s),
+            counter: n,
+        })?;
+        bus.send(&f)?;
+        // Drain what comes back (acks of a virtual adapter), so buffers never fill.
+        while bus.recv(Duration::ZERO)?.is_some() {}
+        sent += 1;
+        n += 1;
+    }
+    println!(
+        "{}",
+        json!({ "frames": sent, "cycle_ms": cycle_ms, "bus": bus.stats() })
+    );
+    Ok(())
+}
+
+fn record(from: &str, to: &Path, duration_s: Option<f64>, iface: &str) -> Result<()> {
+    rt::install_stop_handler().map_err(anyhow::Error::msg)?;
+    let mut bus = open_bus(from, Duration::from_secs(10))?;
+    let mut w = LogWriter::create(&to.to_string_lossy(), iface)?;
+    let start = Instant::now();
+    let mut n = 0u64;
+    let replay = from.starts_with("log:");
+    let mut quiet_since = Instant::now();
+    loop {
+        if duration_s.is_some_and(|d| start.elapsed().as_secs_f64() >= d) || rt::stop_requested() {
+            break;
+        }
+        match bus.recv(Duration::from_millis(20))? {
+            Some(f) => {
+                w.write(&f)?;
+                n += 1;
+                quiet_since = Instant::now();
+            }
+            // A replayed log is over when it has nothing more for a while.
+            None if replay && quiet_since.elapsed() > Duration::from_millis(200) => break,
+            None => {}
+        }
+    }
+    w.flush()?;
+    println!(
+        "{}",
+        json!({ "frames": n, "bus": bus.stats(), "log": to.display().to_string() })
+    );
+    Ok(())
+}

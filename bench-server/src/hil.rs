@@ -3,8 +3,9 @@
 //! JSON summaries into one [`Outcome`].
 //!
 //! Cores: the plant on core 0, the controller on core 1; the recorder on core 2 where the host has
-//! one, else on core 0 beside the plant, which sleeps most of each period (the recorder runs at
-//! nice 10 and SCHED_OTHER, so the SCHED_FIFO plant always preempts it).
+//! one, else on core 0 beside the plant, which sleeps most of each period (SCHED_OTHER, so the
+//! SCHED_FIFO plant always preempts it); the io-bridge on core 2, else on core 1 (it blocks in
+//! poll when idle, so it shares the core with the controller or an external ECU).
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -233,8 +234,12 @@ pub fn run_processes(o: &RunOptions) -> Result<Outcome> {
         if let Some(p) = &o.mapping {
             b.arg("--mapping").arg(p);
         }
-        // The non-real-time side: with an ECU the bridge takes the controller's core.
-        if two_cores {
+        // Never in the plant's way: on a third core where there is one, else on core 1 (the
+        // plant spins on core 0 while it waits for each answer, at SCHED_FIFO), which it shares
+        // with the controller or an external ECU: it blocks in poll instead of spinning.
+        if cores >= 3 {
+            b.args(["--core", "2"]);
+        } else if two_cores {
             b.args(["--core", "1"]);
         }
         Some(b)
@@ -283,7 +288,13 @@ pub fn run_processes(o: &RunOptions) -> Result<Outcome> {
         // A controller or recorder that dies first: the plant's watchdog ends the run.
         std::thread::sleep(Duration::from_millis(5));
     }
-    // The plant tells the others the run is over; give them time to flush, then make sure.
+    // The plant tells the others the run is over; give them time to flush, then make sure. A
+    // pedal-only bridge has no plant state to see the end in: tell it.
+    for p in &procs {
+        if p.name == "io-bridge" && o.ecu.is_none() {
+            rt::send_signal(p.child.id(), libc::SIGTERM);
+        }
+    }
     procs[0].wait_or_kill(Duration::from_secs(20))?;
     for p in procs.iter_mut().take(plant_i).skip(1) {
         p.wait_or_kill(Duration::from_secs(3))?;

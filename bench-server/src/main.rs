@@ -1032,7 +1032,11 @@ fn run_report(o: &RunOptions, scenario: &Scenario, r: &Outcome, host: &Value) ->
     json!({
         "command": "run",
         "mode": o.mode.as_str(),
-        "controller": if o.controller_on { "on" } else { "off" },
+        "controller": match (&o.ecu, o.controller_on) {
+            (Some(bus), _) => format!("external ECU on {bus}"),
+            (None, true) => "on".to_string(),
+            (None, false) => "off".to_string(),
+        },
         "scenario": scenario.name,
         "duration_s": scenario.duration_s,
         "run_id": r.run_id,
@@ -1160,7 +1164,7 @@ fn run_cmd(a: RunArgs, budgets: Option<&Path>, out: &Path, json: bool) -> Result
 fn print_run_report(report: &Value, verdicts: &[bench_server::budget::Verdict], enforced: bool) {
     let t = &report["timing"];
     println!(
-        "run ({}, plant + controller + recorder processes over iceoryx2): mode {}, controller {}, {} steps{}",
+        "run ({}, plant, controller/io-bridge and recorder processes over iceoryx2): mode {}, controller {}, {} steps{}",
         t["mode"].as_str().unwrap_or("?"),
         report["mode"].as_str().unwrap_or("?"),
         report["controller"].as_str().unwrap_or("?"),

@@ -84,6 +84,21 @@ pub fn hold_cpu_dma_latency(us: i32) -> Result<std::fs::File, String> {
     Ok(f)
 }
 
+/// Sets the calling thread's timer slack (how late the kernel may fire its timers to batch
+/// wake-ups; 50 µs by default for SCHED_OTHER): short polling sleeps need it small.
+pub fn set_timer_slack_ns(ns: u64) -> Result<(), String> {
+    // SAFETY: plain prctl with integer arguments.
+    let r = unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, ns as libc::c_ulong, 0, 0, 0) };
+    if r == 0 {
+        Ok(())
+    } else {
+        Err(format!(
+            "PR_SET_TIMERSLACK: {}",
+            std::io::Error::last_os_error()
+        ))
+    }
+}
+
 /// Lowers the calling process's priority to `nice` (0-19; SCHED_OTHER): for the recorder, which
 /// must never take a core from the loop.
 pub fn set_nice(nice: i32) -> Result<(), String> {

@@ -138,7 +138,9 @@ impl Link {
             true,
         )?;
         let s = svc.subscriber_builder().create();
-        Ok(Inbox::new(s.map_err(err("driver-input subscriber"))?))
+        let mut inbox = Inbox::new(s.map_err(err("driver-input subscriber"))?);
+        inbox.joins_late = true;
+        Ok(inbox)
     }
 
     /// io-bridge's driver-input output.
@@ -310,6 +312,8 @@ pub struct Inbox<T: std::fmt::Debug + ZeroCopySend + Sequenced + Copy + 'static>
     subscriber: Subscriber<ipc::Service, T, ()>,
     last_seen: Option<u64>,
     lost: u64,
+    // A stream the subscriber joins while it runs (a live pedal): what came before is not lost.
+    joins_late: bool,
 }
 
 impl<T: std::fmt::Debug + ZeroCopySend + Sequenced + Copy + 'static> Inbox<T> {
@@ -318,6 +322,7 @@ impl<T: std::fmt::Debug + ZeroCopySend + Sequenced + Copy + 'static> Inbox<T> {
             subscriber,
             last_seen: None,
             lost: 0,
+            joins_late: false,
         }
     }
 
@@ -334,7 +339,8 @@ impl<T: std::fmt::Debug + ZeroCopySend + Sequenced + Copy + 'static> Inbox<T> {
                     Some(prev) => self.lost += v.seq().saturating_sub(prev + 1),
                     // The publisher numbers from 0: a first sample above 0 means the first ones
                     // were lost.
-                    None => self.lost += v.seq(),
+                    None if !self.joins_late => self.lost += v.seq(),
+                    None => {}
                 }
                 self.last_seen = Some(v.seq());
                 Ok(Some(v))

@@ -212,7 +212,9 @@ impl Bus for SocketCanBus {
             Err(e)
                 if matches!(
                     e.kind(),
-                    std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                    std::io::ErrorKind::WouldBlock
+                        | std::io::ErrorKind::TimedOut
+                        | std::io::ErrorKind::Interrupted
                 ) =>
             {
                 return Ok(None);
@@ -310,9 +312,10 @@ impl SlcanHost {
     }
 
     fn write(&mut self, b: &[u8]) -> Result<(), BusError> {
+        // No flush: on a tty it is tcdrain(), which waits for the line to empty (hundreds of µs
+        // on a pty); the write itself is unbuffered.
         self.port
             .write_all(b)
-            .and_then(|_| self.port.flush())
             .map_err(|e| BusError::Io(format!("slcan:{}: {e}", self.dev)))
     }
 }
@@ -330,6 +333,9 @@ impl Bus for SlcanHost {
             if let Some(f) = self.queue.pop_front() {
                 return Ok(Some(f));
             }
+            // Wait at most what is left (zero: poll without blocking).
+            let left = until.saturating_duration_since(Instant::now());
+            let _ = self.port.set_timeout(left.min(Duration::from_millis(1)));
             let n = read_some(&mut *self.port, &mut self.buf)?;
             let (queue, stats, warn, dev) =
                 (&mut self.queue, &mut self.stats, &mut self.warn, &self.dev);
@@ -389,14 +395,11 @@ impl SlcanPty {
     /// Creates the pty and the symlink `link` to its slave (replacing a stale link).
     pub fn create(link: PathBuf) -> Result<SlcanPty, BusError> {
         use serialport::SerialPort;
-        let (mut master, slave) = serialport::TTYPort::pair()
+        let (master, slave) = serialport::TTYPort::pair()
             .map_err(|e| BusError::Open(format!("slcan-pty: creating a pseudo-terminal: {e}")))?;
         let name = slave
             .name()
             .ok_or_else(|| BusError::Open("slcan-pty: the pty has no name".into()))?;
-        master
-            .set_timeout(Duration::from_millis(1))
-            .map_err(|e| BusError::Open(format!("slcan-pty: {e}")))?;
         if std::fs::symlink_metadata(&link).is_ok() {
             std::fs::remove_file(&link).map_err(|e| {
                 BusError::Open(format!("slcan-pty: replacing {}: {e}", link.display()))
@@ -433,6 +436,13 @@ impl SlcanPty {
     }
 
     fn pump(&mut self) -> Result<(), BusError> {
+        self.pump_for(Duration::ZERO)
+    }
+
+    /// Reads what the host sent, waiting at most `wait` for the first byte.
+    fn pump_for(&mut self, wait: Duration) -> Result<(), BusError> {
+        use serialport::SerialPort;
+        let _ = self.master.set_timeout(wait);
         let n = read_some(&mut self.master, &mut self.buf)?;
         let mut replies: Vec<&'static [u8]> = Vec::new();
         let mut frames = Vec::new();
@@ -510,7 +520,8 @@ impl Bus for SlcanPty {
             if let Some(f) = self.queue.pop_front() {
                 return Ok(Some(f));
             }
-            self.pump()?;
+            let left = until.saturating_duration_since(Instant::now());
+            self.pump_for(left.min(Duration::from_millis(1)))?;
             if self.queue.is_empty() && Instant::now() >= until {
                 return Ok(None);
             }
@@ -637,7 +648,9 @@ impl Bus for UdpBus {
             Err(e)
                 if matches!(
                     e.kind(),
-                    std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                    std::io::ErrorKind::WouldBlock
+                        | std::io::ErrorKind::TimedOut
+                        | std::io::ErrorKind::Interrupted
                 ) =>
             {
                 Ok(None)

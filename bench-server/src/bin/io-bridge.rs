@@ -126,6 +126,11 @@ enum Cmd {
         /// Stop after this long without a state frame, ms.
         #[arg(long, default_value_t = 5_000)]
         timeout_ms: u64,
+        /// Pin to this core (default: the last core, away from the plant's core 0: the plant
+        /// spins at SCHED_FIFO while it waits for an answer, and an ECU on its core could only
+        /// answer after the wait gave up).
+        #[arg(long)]
+        core: Option<usize>,
     },
     /// Pedal frames from a scenario at the pedal message's cycle time.
     VirtualPedal {
@@ -249,7 +254,9 @@ fn dispatch(cli: Cli) -> Result<()> {
             files,
             wait_ms,
             timeout_ms,
+            core,
         } => virtual_ecu(
+            core,
             &bus,
             &mode,
             params.as_deref(),
@@ -395,6 +402,8 @@ fn bridge(a: BridgeArgs) -> Result<()> {
     }
     let mapping = load_mapping(&a.files)?;
     let pinned = a.core.map(bench_server::bench::pin_to_core);
+    // Idle waits are 20 µs polls: they must not be stretched to the default 50 µs slack.
+    let _ = rt::set_timer_slack_ns(1000);
     let mut ecu_bus = a
         .ecu
         .as_deref()
@@ -445,7 +454,7 @@ fn bridge(a: BridgeArgs) -> Result<()> {
     let timeout = Duration::from_millis(a.timeout_ms);
     let loop_start = Instant::now();
     let mut ended = false;
-    let mut idle = 0u32;
+    let mut wait = Duration::ZERO;
     let frame_in = |f: &CanFrame,
                     stats: &mut BridgeStats,
                     pending: &mut Option<(u64, u64)>,
@@ -548,7 +557,11 @@ fn bridge(a: BridgeArgs) -> Result<()> {
             pending = Some((s.k, sent));
         }
         if let Some(bus) = ecu_bus.as_mut() {
-            while let Some(f) = bus.recv(Duration::ZERO)? {
+            // Idle: block in the bus's poll for a little (an ECU answer wakes it at once), so a
+            // core shared with the ECU is free for it.
+            let mut w = wait;
+            while let Some(f) = bus.recv(w)? {
+                w = Duration::ZERO;
                 busy = true;
                 frame_in(
                     &f,
@@ -588,16 +601,14 @@ fn bridge(a: BridgeArgs) -> Result<()> {
         {
             break;
         }
-        if busy {
-            idle = 0;
+        wait = if busy {
+            Duration::ZERO
         } else {
-            idle += 1;
-            if idle > 2000 {
-                std::thread::yield_now();
-            } else {
-                std::hint::spin_loop();
+            if ecu_bus.is_none() {
+                rt::sleep_until_ns(rt::monotonic_ns() + 20_000);
             }
-        }
+            Duration::from_micros(20)
+        };
     }
     let loop_s = loop_start.elapsed().as_secs_f64();
     if let Some(l) = log.as_mut() {
@@ -627,7 +638,9 @@ fn bridge(a: BridgeArgs) -> Result<()> {
     Ok(())
 }
 
+#[allow(clippy::too_many_arguments)] // one per flag
 fn virtual_ecu(
+    core: Option<usize>,
     bus: &str,
     mode: &str,
     params: Option<&Path>,
@@ -642,6 +655,10 @@ fn virtual_ecu(
     let cfg = bench_server::files::controller(controller_config)?;
     let mut ctl = controller::Controller::new(&params, mode, &cfg, DT_S)?;
     let mapping = load_mapping(files)?;
+    let n = bench_server::bench::cpu_count();
+    if let Some(c) = core.or((n >= 2).then_some(n - 1)) {
+        bench_server::bench::pin_to_core(c);
+    }
     let mut bus = open_bus(bus, Duration::from_millis(wait_ms))?;
     let mut v = PlantValues::default();
     let mut steps = 0u64;
@@ -649,8 +666,9 @@ fn virtual_ecu(
     let mut last = Instant::now();
     let timeout = Duration::from_millis(timeout_ms);
     let mut k = 0u64;
-    loop {
-        let Some(f) = bus.recv(Duration::from_millis(50))? else {
+    let mut stale_skipped = 0u64;
+    'run: loop {
+        let Some(first) = bus.recv(Duration::from_millis(50))? else {
             if last.elapsed() > timeout {
                 bail!("virtual ECU: no state frame for {} ms", timeout.as_millis());
             }
@@ -660,39 +678,55 @@ fn virtual_ecu(
             continue;
         };
         last = Instant::now();
-        match mapping.decode_state(&f, &mut v) {
-            Some(Ok(true)) => {
-                if v.status >= 2.0 {
-                    break;
-                }
-                let view = StepView {
-                    k,
-                    pedal_pct: v.pedal_pct,
-                    wheel_torque_req_nm: None,
-                    sample: plant::Sample {
+        // Every complete step is computed (the controller's filters run at 1 kHz), but after a
+        // stall only the newest step is answered: an answer to an old step is useless to the
+        // bench and would keep this ECU a step behind for ever.
+        let mut answer: Option<TorqueRequest> = None;
+        let mut next = Some(first);
+        while let Some(f) = next {
+            match mapping.decode_state(&f, &mut v) {
+                Some(Ok(true)) => {
+                    if v.status >= 2.0 {
+                        break 'run;
+                    }
+                    let view = StepView {
                         k,
-                        accel_mps2: v.accel_mps2,
-                        speed_mps: v.speed_mps,
-                        machine_speed_rad_s: v.machine_speed_rad_s,
-                        ..Default::default()
-                    },
-                };
-                let cmd = offline::controlled_command(&mut ctl, &view);
-                let out = mapping.encode_torque(&TorqueRequest {
-                    torque_nm: cmd.torque.to_array(),
-                    counter: v.step,
-                })?;
-                bus.send(&out)?;
-                steps += 1;
-                k += 1;
+                        pedal_pct: v.pedal_pct,
+                        wheel_torque_req_nm: None,
+                        sample: plant::Sample {
+                            k,
+                            accel_mps2: v.accel_mps2,
+                            speed_mps: v.speed_mps,
+                            machine_speed_rad_s: v.machine_speed_rad_s,
+                            ..Default::default()
+                        },
+                    };
+                    let cmd = offline::controlled_command(&mut ctl, &view);
+                    stale_skipped += answer.is_some() as u64;
+                    answer = Some(TorqueRequest {
+                        torque_nm: cmd.torque.to_array(),
+                        counter: v.step,
+                    });
+                    steps += 1;
+                    k += 1;
+                }
+                Some(Ok(false)) | None => {}
+                Some(Err(_)) => rejected += 1,
             }
-            Some(Ok(false)) | None => {}
-            Some(Err(_)) => rejected += 1,
+            next = bus.recv(Duration::ZERO)?;
+        }
+        if let Some(t) = answer {
+            bus.send(&mapping.encode_torque(&t)?)?;
         }
     }
     println!(
         "{}",
-        json!({ "steps": steps, "rejected_frames": rejected, "bus": bus.stats() })
+        json!({
+            "steps": steps,
+            "answers_skipped_after_stalls": stale_skipped,
+            "rejected_frames": rejected,
+            "bus": bus.stats()
+        })
     );
     Ok(())
 }
@@ -703,6 +737,14 @@ fn virtual_pedal(to: &str, profile: Option<&Path>, files: &DbcFiles, delay_ms: u
     let mapping = load_mapping(files)?;
     let cycle_ms = mapping.pedal_cycle_ms().unwrap_or(10).max(1) as u64;
     let mut bus = open_bus(to, Duration::from_secs(10))?;
+    // A virtual adapter: wait for its host (frames before that would go nowhere).
+    let ready_by = Instant::now() + Duration::from_secs(10);
+    while !bus.ready()? {
+        if Instant::now() > ready_by {
+            bail!("{}: no peer opened the bus within 10 s", bus.describe());
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    }
     std::thread::sleep(Duration::from_millis(delay_ms));
     let start = rt::monotonic_ns();
     let mut n = 0u64;
@@ -724,6 +766,13 @@ fn virtual_pedal(to: &str, profile: Option<&Path>, files: &DbcFiles, delay_ms: u
         while bus.recv(Duration::ZERO)?.is_some() {}
         sent += 1;
         n += 1;
+    }
+    // Stay until the peer closes the channel (or a second): closing a virtual adapter at once
+    // would take the last frames with it.
+    let linger = Instant::now();
+    while linger.elapsed() < Duration::from_secs(1) && bus.ready()? && !to.starts_with("udp://") {
+        while bus.recv(Duration::ZERO)?.is_some() {}
+        std::thread::sleep(Duration::from_millis(5));
     }
     println!(
         "{}",

@@ -1,0 +1,484 @@
+//! The CAN side with real peers written by others, all on this machine: python-can's slcan
+//! interface on the bridge's virtual adapter (a pty), `python -m can.player`, python-can's candump
+//! log writer and reader, a cannelloni UDP peer written from the format spec, and a full
+//! ECU-in-the-loop run (plant + virtual ECU over an slcan pty). Python and its packages come from
+//! tests/run.sh (HIL_PYTHON); HIL_SKIP_REFERENCE=1 skips these tests.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::Duration;
+
+use serde_json::Value;
+
+/// One process group of busy peers at a time (the runs pin cores 0 and 1).
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+fn exe(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_BIN_EXE_bench-server")).with_file_name(name)
+}
+
+fn scratch(name: &str) -> PathBuf {
+    let d = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(name);
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn reference(script: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../tests/reference")
+        .join(script)
+}
+
+/// The interpreter with python-can and cantools, or None when HIL_SKIP_REFERENCE=1.
+fn python() -> Option<String> {
+    if std::env::var("HIL_SKIP_REFERENCE").as_deref() == Ok("1") {
+        eprintln!("HIL_SKIP_REFERENCE=1: CAN peer test skipped");
+        return None;
+    }
+    let py = std::env::var("HIL_PYTHON").unwrap_or_else(|_| "python3".into());
+    let ok = Command::new(&py)
+        .args(["-c", "import can, cantools, serial"])
+        .status()
+        .is_ok_and(|s| s.success());
+    assert!(
+        ok,
+        "{py} cannot import python-can and cantools: run tests/run.sh, or HIL_SKIP_REFERENCE=1"
+    );
+    Some(py)
+}
+
+fn json_out(c: Child) -> Value {
+    let out = c.wait_with_output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
+fn spawn_json(cmd: &mut Command) -> Child {
+    cmd.stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap()
+}
+
+fn wait_for(p: &Path) {
+    let t = std::time::Instant::now();
+    while std::fs::symlink_metadata(p).is_err() {
+        assert!(
+            t.elapsed() < Duration::from_secs(10),
+            "{} never appeared",
+            p.display()
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+fn stop(c: &Child) {
+    Command::new("kill")
+        .args(["-TERM", &c.id().to_string()])
+        .status()
+        .unwrap();
+}
+
+fn read_log(p: &Path) -> Vec<io_bridge::CanFrame> {
+    std::fs::read_to_string(p)
+        .unwrap()
+        .lines()
+        .map(|l| io_bridge::candump::parse_line(l).unwrap().frame)
+        .collect()
+}
+
+fn hex(f: &io_bridge::CanFrame) -> String {
+    f.payload().iter().map(|b| format!("{b:02X}")).collect()
+}
+
+fn bench_dbc(d: &Path) -> PathBuf {
+    let p = d.join("bench.dbc");
+    std::fs::write(&p, io_bridge::dbc::BENCH_DBC).unwrap();
+    p
+}
+
+#[test]
+fn python_can_slcan_host_and_the_virtual_adapter_talk_both_ways() {
+    let Some(py) = python() else { return };
+    let _s = serial();
+    let d = scratch("slcan-pty");
+    // Host to adapter: python-can sends, the bridge records.
+    let link = d.join("a.tty");
+    let rec = spawn_json(
+        Command::new(exe("io-bridge"))
+            .args(["record", "--from"])
+            .arg(format!("slcan-pty:{}", link.display()))
+            .arg("--to")
+            .arg(d.join("rx.log")),
+    );
+    wait_for(&link);
+    let sent = json_out(spawn_json(
+        Command::new(&py)
+            .arg(reference("slcan_peer.py"))
+            .arg("send")
+            .arg(&link),
+    ));
+    stop(&rec);
+    let r = json_out(rec);
+    let got = read_log(&d.join("rx.log"));
+    let sent = sent.as_array().unwrap();
+    assert_eq!(got.len(), sent.len(), "{r}");
+    for (f, s) in got.iter().zip(sent) {
+        assert_eq!(f.id as u64, s["id"].as_u64().unwrap());
+        assert_eq!(f.extended, s["ext"].as_bool().unwrap());
+        assert_eq!(f.rtr, s["rtr"].as_bool().unwrap());
+        assert_eq!(f.dlc as u64, s["dlc"].as_u64().unwrap());
+        assert_eq!(hex(f), s["data"].as_str().unwrap());
+    }
+    // The malformed lines were counted, and the frame after them still arrived.
+    assert!(r["bus"]["malformed"].as_u64().unwrap() >= 4, "{r}");
+    // Adapter to host: a virtual pedal on the adapter, python-can receives, cantools decodes.
+    let link = d.join("p.tty");
+    let sc = d.join("pedal.toml");
+    std::fs::write(
+        &sc,
+        "duration_s = 0.5\n[[event]]\nt_s = 0.2\nsignal = \"pedal_pct\"\nvalue = 37.5\n",
+    )
+    .unwrap();
+    let pedal = spawn_json(
+        Command::new(exe("io-bridge"))
+            .args(["virtual-pedal", "--to"])
+            .arg(format!("slcan-pty:{}", link.display()))
+            .arg("--profile")
+            .arg(&sc),
+    );
+    wait_for(&link);
+    let rx = json_out(spawn_json(
+        Command::new(&py)
+            .arg(reference("slcan_peer.py"))
+            .args(["receive"])
+            .arg(&link)
+            .arg("51")
+            .arg(bench_dbc(&d)),
+    ));
+    let p = json_out(pedal);
+    assert_eq!(p["frames"], 51, "{p}");
+    let rx = rx.as_array().unwrap();
+    assert_eq!(rx.len(), 51);
+    let pedals: Vec<f64> = rx
+        .iter()
+        .map(|m| m["signals"]["PedalPosition"].as_f64().unwrap())
+        .collect();
+    assert_eq!(pedals[0], 0.0);
+    assert_eq!(pedals[50], 37.5);
+    // 10 ms cycle (GenMsgCycleTime of PedalCommand): frame n is 0.01 n s into the profile.
+    assert_eq!(pedals[19], 0.0);
+    assert_eq!(pedals[20], 37.5);
+    let counters: Vec<u64> = rx
+        .iter()
+        .map(|m| m["signals"]["PedalCounter"].as_f64().unwrap() as u64)
+        .collect();
+    assert!(
+        counters
+            .iter()
+            .enumerate()
+            .all(|(i, c)| *c == i as u64 % 16)
+    );
+}
+
+#[test]
+fn can_player_replays_a_log_into_the_virtual_adapter() {
+    let Some(py) = python() else { return };
+    let _s = serial();
+    let d = scratch("can-player");
+    let log = d.join("in.log");
+    let mut text = String::new();
+    for i in 0..40u64 {
+        text.push_str(&format!(
+            "({}.{:06}) can0 {:03X}#{:02X}{:02X}\n",
+            1_700_000_000 + i / 100,
+            (i % 100) * 10_000,
+            0x200 + i,
+            i,
+            2 * i
+        ));
+    }
+    std::fs::write(&log, text).unwrap();
+    let link = d.join("a.tty");
+    let rec = spawn_json(
+        Command::new(exe("io-bridge"))
+            .args(["record", "--from"])
+            .arg(format!("slcan-pty:{}", link.display()))
+            .arg("--to")
+            .arg(d.join("rx.log")),
+    );
+    wait_for(&link);
+    let out = Command::new(&py)
+        .args(["-m", "can.player", "-i", "slcan", "-c"])
+        .arg(&link)
+        .arg("--sleep-after-open=0")
+        .arg(&log)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    std::thread::sleep(Duration::from_millis(300));
+    stop(&rec);
+    let _ = json_out(rec);
+    let want = read_log(&log);
+    let got = read_log(&d.join("rx.log"));
+    assert_eq!(got, want);
+}
+
+#[test]
+fn a_python_can_log_drives_a_run_and_its_recording_reads_back_in_python_can() {
+    let Some(py) = python() else { return };
+    let _s = serial();
+    let d = scratch("log-run");
+    let dbc = bench_dbc(&d);
+    // python-can writes a candump log of pedal frames (encoded by cantools): 0 %, 45 % at 0.5 s.
+    let script = format!(
+        r#"
+import can, cantools
+db = cantools.database.load_file({dbc:?})
+m = db.get_message_by_name("PedalCommand")
+w = can.CanutilsLogWriter({log:?}, channel="can0")
+for i in range(200):
+    p = 45.0 if i >= 50 else 0.0
+    w.on_message_received(can.Message(timestamp=1700000000 + i * 0.01, arbitration_id=m.frame_id,
+        is_extended_id=False, data=m.encode({{"PedalPosition": p, "PedalCounter": i % 16, "BrakeTorque": 0}})))
+w.stop()
+"#,
+        dbc = dbc.display().to_string(),
+        log = d.join("pedal.log").display().to_string()
+    );
+    let out = Command::new(&py).args(["-c", &script]).output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let run = Command::new(exe("bench-server"))
+        .args([
+            "run",
+            "--timing",
+            "realtime",
+            "--duration",
+            "2.5",
+            "--json",
+            "--pedal",
+        ])
+        .arg(format!("log:{}", d.join("pedal.log").display()))
+        .arg("--out")
+        .arg(d.join("run"))
+        .output()
+        .unwrap();
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let r: Value = serde_json::from_slice(&run.stdout).unwrap();
+    assert_eq!(r["timing"]["samples_lost"], 0, "{}", r["timing"]);
+    let b = &r["can"]["bridge"]["stats"];
+    assert_eq!(b["pedal_frames"], 200, "{b}");
+    let trace = bench_server::trace::Table::read_path(&d.join("run/trace.csv")).unwrap();
+    let pedal = trace.column("pedal_pct").unwrap();
+    // The live pedal, not the scenario's (whose tip-in is 40 % at 1 s): 45 % reached.
+    assert!(
+        pedal.contains(&45.0),
+        "max {:?}",
+        pedal.iter().cloned().fold(0.0, f64::max)
+    );
+    assert!(!pedal.contains(&40.0));
+    // The bridge's recording, read by python-can's log reader: the same 200 frames.
+    let check = format!(
+        r#"
+import can, json
+msgs = list(can.LogReader({rec:?}))
+print(json.dumps([[m.arbitration_id, bytes(m.data).hex().upper()] for m in msgs]))
+"#,
+        rec = d.join("run/can.log").display().to_string()
+    );
+    let out = Command::new(&py).args(["-c", &check]).output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let back: Vec<(u32, String)> = serde_json::from_slice(&out.stdout).unwrap();
+    let want: Vec<(u32, String)> = read_log(&d.join("pedal.log"))
+        .iter()
+        .map(|f| (f.id, hex(f)))
+        .collect();
+    assert_eq!(back, want);
+}
+
+#[test]
+fn cannelloni_udp_exchange_with_a_peer_written_from_the_spec() {
+    let Some(py) = python() else { return };
+    let _s = serial();
+    let d = scratch("cannelloni");
+    let free_port = || {
+        std::net::UdpSocket::bind("127.0.0.1:0")
+            .unwrap()
+            .local_addr()
+            .unwrap()
+            .port()
+    };
+    // Peer to bridge.
+    let (ours, theirs) = (free_port(), free_port());
+    let rec = spawn_json(
+        Command::new(exe("io-bridge"))
+            .args(["record", "--from"])
+            .arg(format!("udp://127.0.0.1:{theirs}?bind=127.0.0.1:{ours}"))
+            .arg("--to")
+            .arg(d.join("rx.log")),
+    );
+    std::thread::sleep(Duration::from_millis(300));
+    let sent = json_out(spawn_json(
+        Command::new(&py)
+            .arg(reference("cannelloni_peer.py"))
+            .args(["send", &ours.to_string()]),
+    ));
+    std::thread::sleep(Duration::from_millis(300));
+    stop(&rec);
+    let r = json_out(rec);
+    let got = read_log(&d.join("rx.log"));
+    let sent = sent.as_array().unwrap();
+    assert_eq!(got.len(), sent.len(), "{r}");
+    for (f, s) in got.iter().zip(sent) {
+        assert_eq!(f.id as u64, s["id"].as_u64().unwrap());
+        assert_eq!(f.extended, s["ext"].as_bool().unwrap());
+        assert_eq!(f.rtr, s["rtr"].as_bool().unwrap());
+        assert_eq!(hex(f), s["data"].as_str().unwrap());
+    }
+    assert_eq!(r["bus"]["malformed"], 1, "the truncated packet: {r}");
+    // Bridge to peer: a virtual pedal over UDP.
+    let (ours, theirs) = (free_port(), free_port());
+    let sc = d.join("p.toml");
+    std::fs::write(
+        &sc,
+        "duration_s = 0.2\n[[event]]\nt_s = 0.1\nsignal = \"pedal_pct\"\nvalue = 12.5\n",
+    )
+    .unwrap();
+    let peer = spawn_json(
+        Command::new(&py)
+            .arg(reference("cannelloni_peer.py"))
+            .args(["receive", &theirs.to_string(), "21"])
+            .arg(bench_dbc(&d)),
+    );
+    std::thread::sleep(Duration::from_millis(300));
+    let p = json_out(spawn_json(
+        Command::new(exe("io-bridge"))
+            .args(["virtual-pedal", "--to"])
+            .arg(format!("udp://127.0.0.1:{theirs}?bind=127.0.0.1:{ours}"))
+            .arg("--profile")
+            .arg(&sc),
+    ));
+    assert_eq!(p["frames"], 21);
+    let rx = json_out(peer);
+    let rx = rx.as_array().unwrap();
+    assert_eq!(rx.len(), 21);
+    for (i, m) in rx.iter().enumerate() {
+        assert_eq!(
+            (m["version"].as_u64(), m["op"].as_u64()),
+            (Some(2), Some(0))
+        );
+        assert_eq!(m["seq"].as_u64().unwrap(), i as u64 % 256);
+        assert_eq!(m["id"], 0x100);
+        let want = if i >= 10 { 12.5 } else { 0.0 };
+        assert_eq!(
+            m["signals"]["PedalPosition"].as_f64().unwrap(),
+            want,
+            "frame {i}"
+        );
+    }
+}
+
+fn ecu_run(d: &Path, timing: &str) -> (Value, Value) {
+    let link = d.join("ecu.tty");
+    let run = spawn_json(
+        Command::new(exe("bench-server"))
+            .args(["run", "--timing", timing, "--json", "--ecu"])
+            .arg(format!("slcan-pty:{}", link.display()))
+            .arg("--out")
+            .arg(d.join("run")),
+    );
+    wait_for(&link);
+    let ecu = spawn_json(
+        Command::new(exe("io-bridge"))
+            .args(["virtual-ecu", "--bus"])
+            .arg(format!("slcan:{}", link.display())),
+    );
+    (json_out(run), json_out(ecu))
+}
+
+#[test]
+fn ecu_in_the_loop_over_an_slcan_pty_matches_the_internal_controller() {
+    let _s = serial();
+    let d = scratch("ecu-lockstep");
+    let (r, ecu) = ecu_run(&d, "lockstep");
+    let sim = Command::new(exe("bench-server"))
+        .args(["simulate", "--json", "--out"])
+        .arg(d.join("sim"))
+        .output()
+        .unwrap();
+    let sim: Value = serde_json::from_slice(&sim.stdout).unwrap();
+    assert_eq!(r["trace_complete"], true);
+    assert_eq!(r["timing"]["samples_lost"], 0);
+    assert_eq!(ecu["steps"], 9001, "{ecu}");
+    let rtt = &r["latency"]["can_round_trip"];
+    assert_eq!(rtt["count"], 9001, "{rtt}");
+    // The ECU sees quantised signals (DBC resolution) and sends 0.1 Nm steps: close, not equal.
+    for tip in ["tip_in", "tip_out"] {
+        let (a, b) = (&r[tip], &sim[tip]);
+        let rel = |k: &str| {
+            let (x, y) = (a[k].as_f64(), b[k].as_f64());
+            match (x, y) {
+                (Some(x), Some(y)) => (x - y).abs() / y.abs().max(1e-3),
+                (None, None) => 0.0,
+                _ => f64::INFINITY,
+            }
+        };
+        assert!(rel("kick_mps2") < 0.05, "{tip} kick {a} vs {b}");
+        assert!(rel("jerk_mps2") < 0.05, "{tip} jerk {a} vs {b}");
+        let dt =
+            (a["response_time_s"].as_f64().unwrap() - b["response_time_s"].as_f64().unwrap()).abs();
+        assert!(dt <= 0.002, "{tip} response {a} vs {b}");
+    }
+    // Lockstep ECU-in-the-loop is deterministic too: a second run, the same trace.
+    let d2 = scratch("ecu-lockstep-2");
+    let (r2, _) = ecu_run(&d2, "lockstep");
+    assert_eq!(r["trace_sha256"], r2["trace_sha256"]);
+}
+
+#[test]
+fn ecu_in_the_loop_in_realtime_counts_every_period_and_reports_the_can_round_trip() {
+    let _s = serial();
+    let d = scratch("ecu-realtime");
+    let (r, _) = ecu_run(&d, "realtime");
+    let t = &r["timing"];
+    assert_eq!(
+        t["steps"].as_u64().unwrap() + t["deadline_misses"].as_u64().unwrap(),
+        9000,
+        "{t}"
+    );
+    assert_eq!(t["samples_lost"], 0);
+    let rtt = &r["latency"]["can_round_trip"];
+    assert!(rtt["count"].as_u64().unwrap() > 8000, "{rtt}");
+    assert!(d.join("run/latency/can_round_trip.hgrm").is_file());
+    // Every torque request either answered its step or was counted stale.
+    let b = &r["can"]["bridge"]["stats"];
+    assert_eq!(
+        b["torque_requests"].as_u64().unwrap(),
+        b["commands_published"].as_u64().unwrap() + b["stale_torque_requests"].as_u64().unwrap()
+    );
+}

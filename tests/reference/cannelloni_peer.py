@@ -1,0 +1,58 @@
+"""A cannelloni UDP peer written from the format spec (doc/udp_format.md of cannelloni), not from
+the bench's code: version 2, op code DATA, sequence number, big-endian count; per frame the
+big-endian can_id (EFF 0x80000000, RTR 0x40000000), len, data.
+
+  cannelloni_peer.py send PORT_OURS          sends 3 packets (5 frames) to 127.0.0.1:PORT_OURS
+  cannelloni_peer.py receive PORT_MINE N DBC receives until N frames, decodes them with cantools
+"""
+import json
+import socket
+import struct
+import sys
+import time
+
+import cantools
+
+EFF, RTR = 0x80000000, 0x40000000
+
+
+def packet(seq, frames):
+    body = b"".join(struct.pack(">IB", cid, len(data)) + bytes(data) for cid, data in frames)
+    return struct.pack(">BBBH", 2, 0, seq, len(frames)) + body
+
+
+mode = sys.argv[1]
+sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+out = []
+if mode == "send":
+    port = int(sys.argv[2])
+    packets = [
+        [(0x123, [1, 2, 3])],
+        [(0x1ABCDEF0 | EFF, [0xAA] * 8), (0x7FF, [])],
+        [(0x10 | RTR, []), (0x100, [0xF4, 0x01, 0x00, 0x00])],
+    ]
+    for seq, frames in enumerate(packets):
+        sock.sendto(packet(seq, frames), ("127.0.0.1", port))
+        for cid, data in frames:
+            out.append({"id": cid & 0x1FFFFFFF, "ext": bool(cid & EFF), "rtr": bool(cid & RTR),
+                        "data": bytes(data).hex().upper()})
+        time.sleep(0.02)
+    sock.sendto(b"\x02\x00\x09", ("127.0.0.1", port))  # truncated: must be counted, not crash
+elif mode == "receive":
+    port, n, dbc = int(sys.argv[2]), int(sys.argv[3]), sys.argv[4]
+    db = cantools.database.load_file(dbc)
+    sock.bind(("127.0.0.1", port))
+    sock.settimeout(20)
+    while len(out) < n:
+        p, _ = sock.recvfrom(2048)
+        version, op, seq, count = struct.unpack(">BBBH", p[:5])
+        i = 5
+        for _ in range(count):
+            cid, ln = struct.unpack(">IB", p[i:i + 5])
+            data = p[i + 5:i + 5 + ln]
+            i += 5 + ln
+            out.append({"version": version, "op": op, "seq": seq, "id": cid & 0x1FFFFFFF,
+                        "signals": {k: float(v) for k, v in
+                                    db.decode_message(cid & 0x1FFFFFFF, data, decode_choices=False).items()}})
+        assert i == len(p)
+print(json.dumps(out))

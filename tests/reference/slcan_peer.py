@@ -1,0 +1,54 @@
+"""python-can's slcan interface as the host of the bench's virtual adapter (a pty).
+
+  slcan_peer.py send LINK          sends a fixed set of frames, then malformed lines; prints them
+  slcan_peer.py receive LINK N DBC receives N frames, decodes them with cantools; prints them
+"""
+import json
+import sys
+import time
+
+import can
+import cantools
+
+mode, link = sys.argv[1], sys.argv[2]
+bus = can.Bus(interface="slcan", channel=link, sleep_after_open=0, bitrate=1000000)
+out = []
+if mode == "send":
+    frames = [
+        can.Message(arbitration_id=0x123, data=[1, 2, 3], is_extended_id=False),
+        can.Message(arbitration_id=0x7FF, data=list(range(8)), is_extended_id=False),
+        can.Message(arbitration_id=0x1ABCDEF0, data=[0xDE, 0xAD], is_extended_id=True),
+        can.Message(arbitration_id=0x10, is_remote_frame=True, dlc=4, is_extended_id=False),
+        can.Message(arbitration_id=0x000, data=[], is_extended_id=False),
+    ]
+    for i in range(50):
+        frames.append(can.Message(arbitration_id=0x100 + i, data=[i, 255 - i], is_extended_id=False))
+    for m in frames:
+        bus.send(m)
+        out.append({"id": m.arbitration_id, "ext": m.is_extended_id, "rtr": m.is_remote_frame,
+                    "dlc": m.dlc, "data": bytes(m.data).hex().upper()})
+    # Bad input, straight on the serial line: the adapter must count it and carry on.
+    ser = bus.serialPortOrig
+    for junk in [b"tXYZ1\r", b"t12\r", b"t1239\r", b"Q\x01\x02\r", b"x" * 100 + b"\r"]:
+        ser.write(junk)
+    ser.flush()
+    bus.send(can.Message(arbitration_id=0x321, data=[9], is_extended_id=False))
+    out.append({"id": 0x321, "ext": False, "rtr": False, "dlc": 1, "data": "09"})
+    time.sleep(0.3)
+elif mode == "receive":
+    n, dbc = int(sys.argv[3]), sys.argv[4]
+    db = cantools.database.load_file(dbc)
+    deadline = time.time() + 20
+    while len(out) < n and time.time() < deadline:
+        m = bus.recv(timeout=0.5)
+        if m is None:
+            continue
+        rec = {"id": m.arbitration_id, "data": bytes(m.data).hex().upper(), "t": m.timestamp}
+        try:
+            rec["signals"] = {k: float(v) for k, v in
+                              db.decode_message(m.arbitration_id, m.data, decode_choices=False).items()}
+        except Exception as e:
+            rec["error"] = str(e)
+        out.append(rec)
+bus.shutdown()
+print(json.dumps(out))

@@ -123,7 +123,10 @@ impl CanFrame {
             return CanFrame::remote(id, extended, dlc);
         }
         let hex: String = data_s.chars().filter(|c| *c != '.').collect();
-        if !hex.len().is_multiple_of(2) || hex.len() > 16 || !hex.bytes().all(|b| b.is_ascii_hexdigit()) {
+        if !hex.len().is_multiple_of(2)
+            || hex.len() > 16
+            || !hex.bytes().all(|b| b.is_ascii_hexdigit())
+        {
             return Err(bad());
         }
         let bytes: Vec<u8> = (0..hex.len() / 2)

@@ -26,6 +26,7 @@ pub mod candump;
 pub mod cannelloni;
 pub mod dbc;
 pub mod frame;
+pub mod fuzzing;
 pub mod mapping;
 pub mod slcan;
 

@@ -22,9 +22,14 @@ pub struct ModeComparison {
     pub off_tip_out: Option<TipMetrics>,
     /// Controlled tip-out.
     pub on_tip_out: Option<TipMetrics>,
-    /// Tip-in kick off / on.
+    /// Controlled tip-in kick, m/s^2: at the default prominence, else at
+    /// [`FINE_PROMINENCE_MPS2`], else that prominence (an upper bound).
+    pub on_kick_mps2: Option<f64>,
+    /// Controlled tip-in jerk, m/s^2, found the same way.
+    pub on_jerk_mps2: Option<f64>,
+    /// Tip-in kick off / on (a lower bound when `on_kick_mps2` is a bound).
     pub kick_ratio: Option<f64>,
-    /// Tip-in jerk off / on.
+    /// Tip-in jerk off / on (likewise).
     pub jerk_ratio: Option<f64>,
     /// Tip-in response time on - off, s.
     pub response_delta_s: Option<f64>,
@@ -49,13 +54,41 @@ pub struct Target {
     pub pass: bool,
 }
 
+/// The prominence at which a controlled response without an oscillation at the default one is
+/// looked at again, m/s^2: what is left below the default threshold is measured, and a response
+/// with nothing even at this level is credited with a kick of this size (so a ratio is a lower
+/// bound, never infinite).
+pub const FINE_PROMINENCE_MPS2: f64 = 0.002;
+
 fn ratio(a: Option<f64>, b: Option<f64>) -> Option<f64> {
     match (a, b) {
         (Some(a), Some(b)) if b > 0.0 => Some(a / b),
-        // No oscillation left at all: as good as it gets.
-        (Some(_), None) => Some(f64::INFINITY),
         _ => None,
     }
+}
+
+/// The controlled tip-in's kick and jerk; when the default prominence finds no oscillation, the
+/// values at [`FINE_PROMINENCE_MPS2`], or that prominence itself when even it finds none.
+fn controlled_kick_jerk(on: &Run, scenario: &Scenario) -> (Option<f64>, Option<f64>) {
+    let m = on.tip_in.as_ref();
+    if let Some(k) = m.and_then(|m| m.kick_mps2) {
+        return (Some(k), m.and_then(|m| m.jerk_mps2));
+    }
+    let (Some((t0, t1)), _) = scenario.tip_windows() else {
+        return (None, None);
+    };
+    let cfg = crate::metrics::MetricsConfig {
+        prominence_mps2: FINE_PROMINENCE_MPS2,
+        ..Default::default()
+    };
+    let t = on.trace.column("t_s").expect("own column");
+    let a = on.trace.column("accel_mps2").expect("own column");
+    let fine = crate::metrics::tip_metrics(t, a, t0, t1, crate::metrics::Tip::In, &cfg).ok();
+    let f = |v: Option<f64>| Some(v.unwrap_or(FINE_PROMINENCE_MPS2).max(FINE_PROMINENCE_MPS2));
+    (
+        f(fine.as_ref().and_then(|m| m.kick_mps2)),
+        f(fine.as_ref().and_then(|m| m.jerk_mps2)),
+    )
 }
 
 fn diff(a: Option<f64>, b: Option<f64>) -> Option<f64> {
@@ -114,14 +147,9 @@ pub fn compare_mode(
 ) -> Result<ModeComparison, RunError> {
     let (off, on) = run_pair(params, mode, scenario, cfg)?;
     let g = |m: &Option<TipMetrics>, f: fn(&TipMetrics) -> Option<f64>| m.as_ref().and_then(f);
-    let kick_ratio = ratio(
-        g(&off.tip_in, |m| m.kick_mps2),
-        g(&on.tip_in, |m| m.kick_mps2),
-    );
-    let jerk_ratio = ratio(
-        g(&off.tip_in, |m| m.jerk_mps2),
-        g(&on.tip_in, |m| m.jerk_mps2),
-    );
+    let (on_kick, on_jerk) = controlled_kick_jerk(&on, scenario);
+    let kick_ratio = ratio(g(&off.tip_in, |m| m.kick_mps2), on_kick);
+    let jerk_ratio = ratio(g(&off.tip_in, |m| m.jerk_mps2), on_jerk);
     let response_delta_s = diff(
         g(&on.tip_in, |m| m.response_time_s),
         g(&off.tip_in, |m| m.response_time_s),
@@ -158,6 +186,8 @@ pub fn compare_mode(
         on_tip_in: on.tip_in,
         off_tip_out: off.tip_out,
         on_tip_out: on.tip_out,
+        on_kick_mps2: on_kick,
+        on_jerk_mps2: on_jerk,
         kick_ratio,
         jerk_ratio,
         response_delta_s,

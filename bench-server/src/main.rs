@@ -861,25 +861,56 @@ fn compare_cmd(
     for c in &results {
         for (name, m) in [("off", &c.off_tip_in), ("on", &c.on_tip_in)] {
             let g = |f: fn(&TipMetrics) -> Option<f64>| m.as_ref().and_then(f);
+            // A controlled response with no oscillation at the default prominence: what is left
+            // at the fine one, or "<" that one when nothing is.
+            let fine = |v: Option<f64>, found: Option<f64>| match (found, v) {
+                (Some(x), _) => format!("{x:.3}"),
+                (None, Some(x)) if x <= bench_server::compare::FINE_PROMINENCE_MPS2 => {
+                    format!("<{x:.3}")
+                }
+                (None, Some(x)) => format!("{x:.4}"),
+                (None, None) => "-".into(),
+            };
+            let (kick, jerk) = if name == "on" {
+                (
+                    fine(c.on_kick_mps2, g(|m| m.kick_mps2)),
+                    fine(c.on_jerk_mps2, g(|m| m.jerk_mps2)),
+                )
+            } else {
+                (f(g(|m| m.kick_mps2), 3), f(g(|m| m.jerk_mps2), 3))
+            };
             println!(
                 "{:<12} {:<8} {:>10} {:>10} {:>9} {:>11}",
                 c.mode.as_str(),
                 name,
-                f(g(|m| m.kick_mps2), 3),
-                f(g(|m| m.jerk_mps2), 3),
+                kick,
+                jerk,
                 f(g(|m| m.bump_deg), 2),
                 f(g(|m| m.response_time_s), 3)
             );
         }
         println!(
-            "{:<12} {:<8} {:>9}x {:>9}x {:>+9.2} {:>+11.3}   peak torque {:.0} % of limit",
+            "{:<12} {:<8} {:>9}x {:>9}x {:>+9.2} {:>+11.3}   peak torque {:.0} % of limit{}",
             "",
-            "ratio",
+            if c.on_tip_in.as_ref().and_then(|m| m.kick_mps2).is_none() {
+                "ratio >="
+            } else {
+                "ratio"
+            },
             f(c.kick_ratio, 1),
             f(c.jerk_ratio, 1),
             c.bump_delta_deg.unwrap_or(f64::NAN),
             c.response_delta_s.unwrap_or(f64::NAN),
-            100.0 * c.peak_torque_fraction
+            100.0 * c.peak_torque_fraction,
+            if c.on_tip_in.as_ref().and_then(|m| m.kick_mps2).is_none() {
+                format!(
+                    " (controlled: nothing above the {} m/s2 prominence; measured again at {} m/s2, an upper bound: ratios are lower bounds)",
+                    MetricsConfig::default().prominence_mps2,
+                    bench_server::compare::FINE_PROMINENCE_MPS2
+                )
+            } else {
+                String::new()
+            }
         );
         for t in &c.targets {
             println!(

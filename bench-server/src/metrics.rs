@@ -12,6 +12,12 @@
 //!   has fallen `delta` below it, a minimum once `s` has risen `delta` above it. Ripples smaller
 //!   than `delta` are ignored; the first maximum must also rise at least `delta` above the
 //!   baseline, so a dip right after the input is not taken for an oscillation.
+//! - **Drops.** A drop runs from a maximum to the following minimum. A descent still under way at
+//!   the end of the window (no minimum confirmed) counts only down to its lowest point within
+//!   twice the rise time to the first maximum (`t_peak + 2 (t_first_peak - t0)`): an oscillation's
+//!   next minimum comes about one rise time after its maximum, while a slow decline over seconds is
+//!   the operating point drifting (the pedal map's acceleration falls as the speed rises, road
+//!   load grows), not "the acceleration oscillation" the paper's kick is the amplitude of.
 //! - **kick**: the first drop, from the first maximum to the following minimum, m/s^2.
 //! - **jerk**: the sum of the first five drops (maximum to following minimum), m/s^2. (The paper's
 //!   figures, kick 2.66 and jerk 4.58 m/s^2, only fit a sum, not a mean or a maximum.)
@@ -164,6 +170,7 @@ pub fn tip_metrics(
     let mut ext_i = start;
     let mut ext_v = s(start);
     let mut peak_v = f64::NAN;
+    let mut peak_i = start;
     for i in start + 1..end {
         let v = s(i);
         if rising {
@@ -175,6 +182,7 @@ pub fn tip_metrics(
                     first_peak = Some((ext_i, ext_v));
                 }
                 peak_v = ext_v;
+                peak_i = ext_i;
                 rising = false;
                 ext_i = i;
                 ext_v = v;
@@ -189,8 +197,16 @@ pub fn tip_metrics(
             ext_v = v;
         }
     }
-    if !rising && peak_v - ext_v >= delta {
-        drops.push(peak_v - ext_v);
+    if !rising && let Some((ip, _)) = first_peak {
+        // An unfinished descent: only its part on the oscillation's time scale (module docs).
+        let horizon = t[peak_i] + 2.0 * (t[ip] - t0);
+        let low = (peak_i..end)
+            .take_while(|&i| t[i] <= horizon)
+            .map(s)
+            .fold(f64::INFINITY, f64::min);
+        if peak_v - low >= delta {
+            drops.push(peak_v - low);
+        }
     }
 
     // Initial bump between the 10 % and 90 % crossings of the first maximum.
@@ -440,6 +456,47 @@ mod tests {
         }
         assert!((m.response_time_s.unwrap() - lo).abs() < 2e-5);
         assert!(m.bump_deg.unwrap() > 80.0 && m.bump_deg.unwrap() < 90.0);
+    }
+
+    #[test]
+    fn a_slow_drift_after_a_clean_rise_is_no_kick_but_an_overshoot_is() {
+        let t = grid(6000, 0.001);
+        // First-order rise to 2 m/s^2 (tau 30 ms), then the operating point drifts down by
+        // 0.02 m/s^2 per second for 5 s: no oscillation, no kick (a drop to the window's end
+        // would report 0.1).
+        let a: Vec<f64> = t
+            .iter()
+            .map(|&x| {
+                if x < 0.5 {
+                    0.0
+                } else {
+                    2.0 * (1.0 - (-(x - 0.5) / 0.03).exp()) - 0.02 * (x - 0.5)
+                }
+            })
+            .collect();
+        let m = tip_metrics(&t, &a, 0.5, 6.0, Tip::In, &MetricsConfig::default()).unwrap();
+        assert_eq!(m.kick_mps2, None, "{:?}", m.drops_mps2);
+        // An overshoot that settles without a confirmed undershoot (second order, zeta 0.7):
+        // its fall to the settled level is a kick, within the horizon.
+        let (wn, z) = (2.0 * std::f64::consts::PI * 5.0, 0.7f64);
+        let wd = wn * (1.0 - z * z).sqrt();
+        let step = |x: f64| {
+            1.0 - (-z * wn * x).exp() * ((wd * x).cos() + z / (1.0 - z * z).sqrt() * (wd * x).sin())
+        };
+        let a: Vec<f64> = t
+            .iter()
+            .map(|&x| if x < 0.5 { 0.0 } else { 2.0 * step(x - 0.5) })
+            .collect();
+        let m = tip_metrics(&t, &a, 0.5, 6.0, Tip::In, &MetricsConfig::default()).unwrap();
+        // Overshoot of zeta 0.7: exp(-pi z / sqrt(1 - z^2)) = 4.6 %; the following minimum, the
+        // undershoot of 0.2 % (os^2), lies inside the horizon: drop 2 (os + os^2).
+        let os = (-std::f64::consts::PI * z / (1.0 - z * z).sqrt()).exp();
+        let want = 2.0 * (os + os * os);
+        assert!(
+            (m.kick_mps2.unwrap() - want).abs() < 2e-3,
+            "{:?} vs {want}",
+            m.kick_mps2
+        );
     }
 
     #[test]

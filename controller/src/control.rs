@@ -62,9 +62,9 @@ derivative_filter_hz = 40.0
 
 [damping]
 enabled = true
-front_nm_s_per_rad = 800.0   # wheel torque per rad/s of front machine-to-wheel speed difference
+front_nm_s_per_rad = 1600.0  # wheel torque per rad/s of front machine-to-wheel speed difference
 rear_nm_s_per_rad = 300.0    # same, rear axle
-filter_hz = 100.0            # low-pass on the speed difference (speed sensor noise)
+filter_hz = 200.0            # low-pass on the speed difference (speed sensor noise)
 
 [design]
 prewarp_hz = 0.0       # 0: the dominant driveline mode of Gn

@@ -65,6 +65,10 @@ pub trait Bus: Send {
     fn ready(&mut self) -> Result<bool, BusError> {
         Ok(true)
     }
+    /// Whether the bus has nothing more to give, ever (a replayed log at its end).
+    fn finished(&self) -> bool {
+        false
+    }
 }
 
 /// A warning printed at most once per second, with the count of the ones held back.
@@ -771,6 +775,10 @@ impl Bus for LogReplay {
 
     fn describe(&self) -> String {
         format!("log:{}", self.file)
+    }
+
+    fn finished(&self) -> bool {
+        LogReplay::finished(self)
     }
 }
 

@@ -187,6 +187,8 @@ struct StateMsg {
     msg: usize,
     page: Option<(usize, u64)>,
     signals: Vec<(usize, PlantSignal)>,
+    // Sent at steps k with k % every == 0: the message's GenMsgCycleTime in 1 ms steps.
+    every: u64,
 }
 
 /// A mapping resolved against its database (indices, no lookups by name at run time).
@@ -294,6 +296,7 @@ impl Mapping {
                 msg: m,
                 page,
                 signals,
+                every: msg.cycle_time_ms.unwrap_or(1).max(1) as u64,
             });
         }
         let ecu = match &spec.ecu {
@@ -329,11 +332,12 @@ impl Mapping {
         &self.db.messages[i]
     }
 
-    /// The state messages of one step as frames (appended to `out`, which the caller keeps and
-    /// clears: no allocation once it has grown). Returns how many values were clamped.
+    /// The state messages due at step `v.step` as frames (appended to `out`, which the caller
+    /// keeps and clears: no allocation once it has grown): each message every `GenMsgCycleTime`
+    /// ms of 1 ms steps (every step without one). Returns how many values were clamped.
     pub fn encode_state(&self, v: &PlantValues, out: &mut Vec<CanFrame>) -> usize {
         let mut clamped = 0;
-        for st in &self.state {
+        for st in self.state.iter().filter(|st| v.step % st.every == 0) {
             let m = self.msg(st.msg);
             let mut f = m.empty_frame();
             if let Some((sw, p)) = st.page {
@@ -602,6 +606,34 @@ mod tests {
         assert!(e.0.contains("say which page"), "{e}");
         let e = Mapping::from_toml("[pedal]\nmesage = 1\n", db()).unwrap_err();
         assert!(e.0.contains("mesage"), "{e}");
+    }
+
+    #[test]
+    fn state_messages_follow_their_cycle_time() {
+        let dbc = crate::dbc::BENCH_DBC.replace(
+            "BA_ \"GenMsgCycleTime\" BO_ 512 1;",
+            "BA_ \"GenMsgCycleTime\" BO_ 512 10;",
+        );
+        let db = Database::parse(&dbc).unwrap().0;
+        let m = Mapping::from_toml(DEFAULT_MAPPING_TOML, db).unwrap();
+        let mut sent = [0usize; 2];
+        for k in 0..100 {
+            let mut out = Vec::new();
+            m.encode_state(
+                &PlantValues {
+                    step: k,
+                    ..Default::default()
+                },
+                &mut out,
+            );
+            sent[0] += out.iter().filter(|f| f.id == 0x201).count();
+            sent[1] += out.iter().filter(|f| f.id == 0x200).count();
+        }
+        assert_eq!(
+            sent,
+            [200, 10],
+            "MachineSpeeds every 1 ms (2 pages), VehicleState every 10 ms"
+        );
     }
 
     #[test]

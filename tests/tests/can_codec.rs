@@ -113,7 +113,7 @@ fn gm_powertrain_dbc_decodes_like_cantools_and_loads_with_a_warning() {
     };
     let p = std::path::Path::new(concat!(
         env!("CARGO_MANIFEST_DIR"),
-        "/../../shared/can/gm_global_a_powertrain.dbc"
+        "/data/gm_global_a_powertrain.dbc"
     ));
     let text = std::fs::read_to_string(p).unwrap();
     let (db, warnings) = Database::parse(&text).unwrap();

@@ -127,7 +127,7 @@ fn closed_loop_runs_are_bit_identical() {
 }
 
 #[test]
-fn controlled_series_and_parallel_meet_the_issue_targets_within_limits() {
+fn controlled_runs_meet_the_issue_targets_within_limits() {
     let p = Params::default();
     let sc = Scenario::default_scenario();
     let cfg = ControllerConfig::default();
@@ -147,13 +147,14 @@ fn controlled_series_and_parallel_meet_the_issue_targets_within_limits() {
             t.name, t.value, t.limit
         );
     }
-    // Charge depleting: jerk, bump and response targets are met; the 10x kick is not yet (see
-    // the issue note); guard what is reached so it does not regress.
     let cd = compare_mode(&p, Mode::ChargeDepleting, &sc, &cfg).unwrap();
-    assert!(
-        cd.jerk_ratio.unwrap() >= 5.0 && cd.kick_ratio.unwrap() >= 4.0,
-        "{cd:?}"
-    );
+    for t in &cd.targets {
+        assert!(
+            t.pass,
+            "cd target {} = {:?} (limit {})",
+            t.name, t.value, t.limit
+        );
+    }
     assert!(cd.peak_torque_fraction <= 1.0);
 }
 
@@ -376,9 +377,8 @@ fn discrete_closed_loop_is_stable_with_zero_and_one_sample_delay() {
 
 /// Plant stiffness, damping, inertia and mass each off by +-20 % (81 combinations per mode), the
 /// controller designed on the nominal vehicle: every loop settles, and jerk stays at least 4x
-/// smaller than the uncontrolled jerk of the same perturbed plant. The series mode also keeps
-/// its kick below a quarter of the nominal uncontrolled kick; for cd and cs-parallel that part of
-/// the target is not met yet (worst 0.36, see the issue note) and is guarded against regression.
+/// smaller than the uncontrolled jerk of the same perturbed plant, and the controlled kick stays
+/// below a quarter of the nominal uncontrolled kick.
 #[test]
 fn robust_to_twenty_percent_parameter_errors() {
     let p = Params::default();
@@ -393,9 +393,8 @@ fn robust_to_twenty_percent_parameter_errors() {
             "{mode}: worst jerk ratio {}",
             r.worst_jerk_ratio
         );
-        let kick_limit = if mode == Mode::CsSeries { 0.25 } else { 0.45 };
         assert!(
-            r.worst_kick_vs_nominal_uncontrolled < kick_limit,
+            r.worst_kick_vs_nominal_uncontrolled < 0.25,
             "{mode}: worst kick ratio {} at {:?}",
             r.worst_kick_vs_nominal_uncontrolled,
             r.worst_kick_case.factors

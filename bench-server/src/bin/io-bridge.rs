@@ -590,6 +590,10 @@ fn bridge(a: BridgeArgs) -> Result<()> {
                 )?;
             }
         }
+        // A pedal-only bridge fed by a replayed log ends with the log (a throughput run).
+        if ports.is_none() && pedal_bus.as_ref().is_some_and(|b| b.finished()) {
+            break;
+        }
         if ports.is_some() && last_state.elapsed() > timeout {
             bail!(
                 "no plant state for {} ms: the plant stopped",

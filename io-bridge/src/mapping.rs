@@ -337,7 +337,11 @@ impl Mapping {
     /// ms of 1 ms steps (every step without one). Returns how many values were clamped.
     pub fn encode_state(&self, v: &PlantValues, out: &mut Vec<CanFrame>) -> usize {
         let mut clamped = 0;
-        for st in self.state.iter().filter(|st| v.step % st.every == 0) {
+        for st in self
+            .state
+            .iter()
+            .filter(|st| v.step.is_multiple_of(st.every))
+        {
             let m = self.msg(st.msg);
             let mut f = m.empty_frame();
             if let Some((sw, p)) = st.page {

@@ -315,10 +315,14 @@ fn compare_prints_both_sides_and_writes_json() {
     let m = &v["modes"][0];
     assert_eq!(m["mode"], "cs-series");
     let off = m["off_tip_in"]["kick_mps2"].as_f64().unwrap();
-    let on = m["on_tip_in"]["kick_mps2"].as_f64().unwrap();
+    // Controlled: no oscillation at the default prominence, the kick measured again finer.
+    assert!(m["on_tip_in"]["kick_mps2"].is_null(), "{m}");
+    let on = m["on_kick_mps2"].as_f64().unwrap();
+    assert!(on < 0.05 && on >= bench_server::compare::FINE_PROMINENCE_MPS2);
     assert!(off > 10.0 * on, "kick off {off} on {on}");
+    assert_eq!(m["kick_ratio"].as_f64().unwrap(), off / on);
     assert!(d.join("compare.json").exists() && d.join("trace-cs-series-on.csv").exists());
     let on_sim = simulate(&scratch("compare-sim"), &["--mode", "cs-series"]);
     assert_eq!(on_sim["controller"], "on");
-    assert_eq!(on_sim["tip_in"]["kick_mps2"].as_f64().unwrap(), on);
+    assert_eq!(on_sim["tip_in"], m["on_tip_in"]);
 }

@@ -318,7 +318,7 @@ fn compare_prints_both_sides_and_writes_json() {
     // Controlled: no oscillation at the default prominence, the kick measured again finer.
     assert!(m["on_tip_in"]["kick_mps2"].is_null(), "{m}");
     let on = m["on_kick_mps2"].as_f64().unwrap();
-    assert!(on < 0.05 && on >= bench_server::compare::FINE_PROMINENCE_MPS2);
+    assert!((bench_server::compare::FINE_PROMINENCE_MPS2..0.05).contains(&on));
     assert!(off > 10.0 * on, "kick off {off} on {on}");
     assert_eq!(m["kick_ratio"].as_f64().unwrap(), off / on);
     assert!(d.join("compare.json").exists() && d.join("trace-cs-series-on.csv").exists());

@@ -57,6 +57,8 @@ pub struct RunOptions {
     pub overrun: String,
     /// Consecutive late commands before the safe state.
     pub safe_after: u64,
+    /// Realtime: wake this many µs before each deadline and spin to it (0: sleep to it).
+    pub spin_us: u64,
     /// Run this long instead of the scenario's `duration_s`, s.
     pub duration_s: Option<f64>,
     /// Steps of the run (the duration x 1 kHz), for sizing the controller's histograms.
@@ -256,6 +258,8 @@ pub fn run_processes(o: &RunOptions) -> Result<Outcome> {
         .arg(&o.overrun)
         .arg("--safe-after")
         .arg(o.safe_after.to_string())
+        .arg("--spin-us")
+        .arg(o.spin_us.to_string())
         .arg("--out")
         .arg(&o.out);
     if o.pedal.is_some() {

@@ -182,6 +182,9 @@ enum Cmd {
         /// Consecutive late commands before the plant requests zero torque (safe state).
         #[arg(long, default_value_t = 20)]
         safe_after: u64,
+        /// Realtime: wake this many µs before each deadline and spin to it (0: sleep to it).
+        #[arg(long, default_value_t = 0)]
+        spin_us: u64,
         /// Watchdog: a command missing this long ends the run, ms.
         #[arg(long, default_value_t = 2000)]
         timeout_ms: u64,
@@ -331,6 +334,7 @@ fn dispatch(cli: Cli) -> Result<()> {
             duration,
             overrun,
             safe_after,
+            spin_us,
             timeout_ms,
             budgets,
             ecu,
@@ -348,6 +352,7 @@ fn dispatch(cli: Cli) -> Result<()> {
                 duration,
                 overrun: &overrun,
                 safe_after,
+                spin_us,
                 timeout_ms,
                 ecu,
                 pedal,
@@ -956,6 +961,7 @@ struct RunArgs<'a> {
     duration: Option<f64>,
     overrun: &'a str,
     safe_after: u64,
+    spin_us: u64,
     timeout_ms: u64,
     ecu: Option<String>,
     pedal: Option<String>,
@@ -1011,6 +1017,7 @@ fn run_options(a: &RunArgs, out: &Path) -> Result<(RunOptions, Scenario)> {
             timeout_ms: a.timeout_ms,
             overrun: a.overrun.to_string(),
             safe_after: a.safe_after,
+            spin_us: a.spin_us,
             duration_s: a.duration,
             steps: offline::scenario_steps(&scenario),
             out: out.to_path_buf(),
@@ -1297,6 +1304,7 @@ fn bench_run(timing: Timing, seconds: f64, dir: &Path) -> Result<Outcome> {
         timeout_ms: 2000,
         overrun: "skip".into(),
         safe_after: 20,
+        spin_us: 0,
         duration_s: Some(seconds),
         steps: (seconds / DT_S).round() as u64,
         out: dir.to_path_buf(),

@@ -3,7 +3,7 @@
 //! | spec | what |
 //! |---|---|
 //! | `socketcan:IFACE` | a Linux SocketCAN interface (real adapter, vcan); fails at open on a kernel without CAN |
-//! | `slcan:PATH[@BAUD]` | the host of an SLCAN adapter on a serial port (CANable...): sends `C`, `S8` (1 Mbit/s; `?bitrate=N` to change), `O` |
+//! | `slcan:PATH[@BITRATE][?baud=N]` | the host of an SLCAN adapter on a serial port (CANable...): sends `C`, `Sn` for the CAN bitrate (default 1 Mbit/s), `O`; `baud` is the serial line's (default 115200, ignored by USB CDC adapters) |
 //! | `slcan-pty:LINK` | a virtual SLCAN adapter: a pseudo-terminal whose slave is symlinked at `LINK`, for a host (python-can, slcand) to open |
 //! | `udp://REMOTE:PORT[?bind=LOCAL:PORT]` | cannelloni's UDP format to a cannelloni peer |
 //! | `log:FILE` | replays a candump log at its recorded timing (read-only) |
@@ -118,20 +118,20 @@ pub fn open(spec: &str) -> Result<Box<dyn Bus>, BusError> {
         return Ok(Box::new(SocketCanBus::open(iface)?));
     }
     if let Some(rest) = path.strip_prefix("slcan:") {
-        let (dev, baud) = match rest.rsplit_once('@') {
+        let (dev, bitrate) = match rest.rsplit_once('@') {
             Some((d, b)) => (
                 d,
                 b.parse::<u32>().map_err(|_| {
-                    BusError::Open(format!("{spec}: baud rate {b:?} is not a number"))
+                    BusError::Open(format!("{spec}: CAN bitrate {b:?} is not a number"))
                 })?,
             ),
-            None => (rest, 115_200),
+            None => (rest, 1_000_000),
         };
-        let bitrate = match param("bitrate") {
-            Some(b) => b
-                .parse::<u32>()
-                .map_err(|_| BusError::Open(format!("{spec}: bitrate {b:?} is not a number")))?,
-            None => 1_000_000,
+        let baud = match param("baud") {
+            Some(b) => b.parse::<u32>().map_err(|_| {
+                BusError::Open(format!("{spec}: serial baud {b:?} is not a number"))
+            })?,
+            None => 115_200,
         };
         return Ok(Box::new(SlcanHost::open(dev, baud, bitrate)?));
     }
@@ -146,7 +146,7 @@ pub fn open(spec: &str) -> Result<Box<dyn Bus>, BusError> {
         return Ok(Box::new(LogReplay::open(file)?));
     }
     Err(BusError::Open(format!(
-        "unknown bus {spec:?}: use socketcan:IFACE, slcan:/dev/ttyX[@BAUD], slcan-pty:LINK, udp://HOST:PORT[?bind=HOST:PORT] or log:FILE"
+        "unknown bus {spec:?}: use socketcan:IFACE, slcan:/dev/ttyX[@BITRATE], slcan-pty:LINK, udp://HOST:PORT[?bind=HOST:PORT] or log:FILE"
     )))
 }
 
@@ -843,6 +843,8 @@ mod tests {
             "{e}"
         );
         assert!(open("slcan:/dev/null@fast").is_err());
+        let e = open("slcan:/dev/null@123456").err().unwrap().to_string();
+        assert!(e.contains("bitrate 123456"), "{e}");
         assert!(open("udp://nohost").is_err());
     }
 

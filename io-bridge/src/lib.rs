@@ -7,7 +7,7 @@
 //!   outputs and an external ECU's torque requests (TOML, embedded default for [`dbc::BENCH_DBC`]);
 //! - [`slcan`], [`cannelloni`], [`candump`]: the Lawicel ASCII protocol, cannelloni's UDP format
 //!   and can-utils log files, as pure parsers and writers;
-//! - [`backend`]: buses chosen by a URL-like string (`socketcan:can0`, `slcan:/dev/ttyACM0@115200`,
+//! - [`backend`]: buses chosen by a URL-like string (`socketcan:can0`, `slcan:/dev/ttyACM0@500000`,
 //!   `slcan-pty:/tmp/ecu.tty`, `udp://127.0.0.1:20000?bind=127.0.0.1:20001`, `log:run.log`).
 //!
 //! ```

@@ -10,7 +10,7 @@
 //! - `virtual-pedal`: pedal frames from a scenario at the message's cycle time;
 //! - `record`: any bus to a candump log.
 //!
-//! Buses: `socketcan:IFACE`, `slcan:PATH[@BAUD]`, `slcan-pty:LINK`, `udp://HOST:PORT[?bind=..]`,
+//! Buses: `socketcan:IFACE`, `slcan:PATH[@BITRATE]`, `slcan-pty:LINK`, `udp://HOST:PORT[?bind=..]`,
 //! `log:FILE` (see `io_bridge::backend`).
 
 use std::path::{Path, PathBuf};

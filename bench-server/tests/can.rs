@@ -10,23 +10,8 @@ use std::time::Duration;
 
 use serde_json::Value;
 
-/// One process group of busy peers at a time (the runs pin cores 0 and 1).
-static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
-
-fn serial() -> std::sync::MutexGuard<'static, ()> {
-    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
-}
-
-fn exe(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_BIN_EXE_bench-server")).with_file_name(name)
-}
-
-fn scratch(name: &str) -> PathBuf {
-    let d = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(name);
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
+mod common;
+use common::{exe, scratch, serial};
 
 fn reference(script: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))

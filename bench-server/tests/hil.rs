@@ -1,40 +1,14 @@
 //! The HIL runtime: `plant`, `controller` and `recorder` processes over iceoryx2, in lockstep and
 //! realtime timing. Counts and correctness only, never wall-clock speed.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
 use serde_json::Value;
 
-/// The tests here start busy-polling process pairs pinned to cores 0 and 1; one pair at a time.
-static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
-
-fn serial() -> std::sync::MutexGuard<'static, ()> {
-    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
-}
-
-fn exe(name: &str) -> PathBuf {
-    // Cargo builds every binary of the package for its integration tests, next to each other.
-    Path::new(env!("CARGO_BIN_EXE_bench-server")).with_file_name(name)
-}
-
-fn scratch(name: &str) -> PathBuf {
-    let d = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(name);
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
-
-fn json_of(cmd: &mut Command) -> Value {
-    let out = cmd.output().unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice(&out.stdout).unwrap()
-}
+mod common;
+use common::{exe, json_of, scratch, serial};
 
 fn run_id(tag: &str) -> String {
     format!("test-{tag}-{}", std::process::id())

@@ -216,6 +216,19 @@ fn open_bus(spec: &str, wait: Duration) -> Result<Box<dyn Bus>> {
     }
 }
 
+/// Waits until frames sent on `bus` reach a peer (a virtual adapter: its host opened the
+/// channel), at most 10 s.
+fn wait_ready(bus: &mut dyn Bus) -> Result<()> {
+    let ready_by = Instant::now() + Duration::from_secs(10);
+    while !bus.ready()? {
+        if Instant::now() > ready_by {
+            bail!("{}: no peer opened the bus within 10 s", bus.describe());
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    Ok(())
+}
+
 fn dispatch(cli: Cli) -> Result<()> {
     match cli.cmd {
         Cmd::Decode { files, frame, json } => decode(&files, &frame, json),
@@ -421,14 +434,8 @@ fn bridge(a: BridgeArgs) -> Result<()> {
         .transpose()?;
     // A virtual adapter has no peer until its host opens the channel: wait for it before the
     // plant can start, so no step's state frames go nowhere.
-    let ready_by = Instant::now() + Duration::from_secs(10);
     for bus in [ecu_bus.as_mut(), pedal_bus.as_mut()].into_iter().flatten() {
-        while !bus.ready()? {
-            if Instant::now() > ready_by {
-                bail!("{}: no peer opened the bus within 10 s", bus.describe());
-            }
-            std::thread::sleep(Duration::from_millis(2));
-        }
+        wait_ready(&mut **bus)?;
     }
     let link = Link::open(&a.run_id)?;
     let mut ports = if ecu_bus.is_some() {
@@ -742,13 +749,7 @@ fn virtual_pedal(to: &str, profile: Option<&Path>, files: &DbcFiles, delay_ms: u
     let cycle_ms = mapping.pedal_cycle_ms().unwrap_or(10).max(1) as u64;
     let mut bus = open_bus(to, Duration::from_secs(10))?;
     // A virtual adapter: wait for its host (frames before that would go nowhere).
-    let ready_by = Instant::now() + Duration::from_secs(10);
-    while !bus.ready()? {
-        if Instant::now() > ready_by {
-            bail!("{}: no peer opened the bus within 10 s", bus.describe());
-        }
-        std::thread::sleep(Duration::from_millis(2));
-    }
+    wait_ready(&mut *bus)?;
     std::thread::sleep(Duration::from_millis(delay_ms));
     let start = rt::monotonic_ns();
     let mut n = 0u64;

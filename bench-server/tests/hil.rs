@@ -681,3 +681,95 @@ fn doctor_reports_the_host() {
     }
     assert!(r["cpus"].as_u64().unwrap() >= 1);
 }
+
+/// The pid of the running `name` binary whose command line mentions `needle`.
+fn find_process(name: &str, needle: &str) -> Option<u32> {
+    let want = exe(name);
+    for e in std::fs::read_dir("/proc").ok()?.flatten() {
+        let Ok(pid) = e.file_name().to_string_lossy().parse::<u32>() else {
+            continue;
+        };
+        let Ok(cmd) = std::fs::read(e.path().join("cmdline")) else {
+            continue;
+        };
+        let args: Vec<String> = cmd
+            .split(|b| *b == 0)
+            .map(|a| String::from_utf8_lossy(a).into_owned())
+            .collect();
+        if args.first().map(Path::new) == Some(want.as_path())
+            && args.iter().any(|a| a.contains(needle))
+        {
+            return Some(pid);
+        }
+    }
+    None
+}
+
+#[test]
+fn killing_the_controller_mid_run_gives_the_safe_state_a_clear_error_and_a_whole_trace() {
+    let _serial = serial();
+    let d = scratch("kill-controller");
+    let run = Command::new(exe("bench-server"))
+        .args([
+            "run",
+            "--timing",
+            "realtime",
+            "--duration",
+            "30",
+            "--json",
+            "--out",
+        ])
+        .arg(&d)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let start = std::time::Instant::now();
+    let out_dir = d.display().to_string();
+    let pid = loop {
+        // Past the tip-in at 1 s (a row is about 400 bytes): the controller is driving.
+        if let Some(p) = find_process("controller", &out_dir)
+            && std::fs::metadata(d.join("trace.csv")).map_or(0, |m| m.len()) > 1_000_000
+        {
+            break p;
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(30),
+            "the run did not start"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    assert!(
+        Command::new("kill")
+            .args(["-KILL", &pid.to_string()])
+            .status()
+            .unwrap()
+            .success()
+    );
+    let out = run.wait_with_output().unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("watchdog") && err.contains("safe state since step"),
+        "{err}"
+    );
+    let r: Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("report.json")).unwrap()).unwrap();
+    let t = &r["timing"];
+    // The plant went to the safe state before the watchdog (2 s of silence) ended the run.
+    assert!(t["safe_state_steps"].as_u64().unwrap() >= 1000, "{t}");
+    assert_eq!(r["trace_complete"], false, "an aborted run says so");
+    assert_eq!(t["samples_lost"], 0);
+    // Every executed step is on disk, and the tail is the safe state: zero torque requested.
+    let trace = bench_server::trace::Table::read_path(&d.join("trace.csv")).unwrap();
+    assert_eq!(trace.rows() as u64, t["rows"].as_u64().unwrap());
+    let rem = trace.column("torque_req_rem_nm").unwrap();
+    let safe = t["safe_state_steps"].as_u64().unwrap() as usize;
+    assert!(rem[rem.len() - safe..].iter().all(|&x| x == 0.0));
+    // Before it: the controller's last torque, held, and driving (the kill came after the tip-in).
+    assert!(
+        rem[rem.len() - safe - 1] > 10.0,
+        "{}",
+        rem[rem.len() - safe - 1]
+    );
+}

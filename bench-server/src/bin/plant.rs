@@ -146,6 +146,8 @@ struct RtState {
     late_commands: u64,
     consecutive_late: u64,
     safe_state_steps: u64,
+    /// The step the current safe-state episode began at.
+    safe_since: Option<u64>,
     periods: u64,
     log: Vec<OverrunEvent>,
     log_dropped: u64,
@@ -306,6 +308,7 @@ fn run(args: Args) -> Result<()> {
         late_commands: 0,
         consecutive_late: 0,
         safe_state_steps: 0,
+        safe_since: None,
         periods: 0,
         log: Vec::with_capacity(if realtime { OVERRUN_LOG } else { 0 }),
         log_dropped: 0,
@@ -488,6 +491,7 @@ fn run(args: Args) -> Result<()> {
                         last_cmd = command_of(&c);
                         returned_at = Some(t);
                         rt.consecutive_late = 0;
+                        rt.safe_since = None;
                         return Ok(last_cmd);
                     }
                     stale += 1;
@@ -507,19 +511,20 @@ fn run(args: Args) -> Result<()> {
                         periods_skipped: 0,
                         stage: "controller",
                     });
-                    if rt.consecutive_late >= args.safe_after {
-                        last_cmd.torque = MachineTorques::default();
-                        last_cmd.wheel_torque_req_nm = 0.0;
-                        last_cmd.parts = [0.0; hil_samples::PARTS];
-                        rt.safe_state_steps += 1;
-                    }
                     if Duration::from_nanos(rt.consecutive_late * period_ns) > timeout {
                         return Err(anyhow!(
                             "watchdog: the controller did not answer step {} within {} ms (safe state since step {})",
                             v.k,
                             timeout.as_millis(),
-                            (v.k + 1).saturating_sub(rt.safe_state_steps)
+                            rt.safe_since.unwrap_or(v.k)
                         ));
+                    }
+                    if rt.consecutive_late >= args.safe_after {
+                        rt.safe_since.get_or_insert(v.k);
+                        last_cmd.torque = MachineTorques::default();
+                        last_cmd.wheel_torque_req_nm = 0.0;
+                        last_cmd.parts = [0.0; hil_samples::PARTS];
+                        rt.safe_state_steps += 1;
                     }
                     returned_at = Some(t);
                     return Ok(last_cmd);

@@ -8,7 +8,12 @@
 //! - [`offline`]: a deterministic single-process simulation of a scenario;
 //! - [`trace`]: CSV tables, bit-exact round trips and the trace SHA-256;
 //! - [`metrics`]: the paper's drivability metrics (kick, jerk, initial bump, response time) and
-//!   validation metrics (|a|rms, |v|rel, dominant frequencies), for any trace.
+//!   validation metrics (|a|rms, |v|rel, dominant frequencies), for any trace;
+//! - [`compare`], [`plot`]: controlled vs uncontrolled, robustness grid, PNG figures;
+//! - [`hil`], [`shm`], [`rt`]: the HIL run's processes (`plant`, `controller`, `recorder`,
+//!   `io-bridge`), their iceoryx2 services and the POSIX real-time calls;
+//! - [`latency`], [`bench`](mod@bench), [`budget`], [`doctor`]: per-hop HdrHistogram files, benchmarks,
+//!   budget verdicts and the host's real-time fitness.
 //!
 //! ```
 //! use bench_server::offline::{run, ControllerKind, Drive, RunSpec};

@@ -18,6 +18,7 @@ fn bench(c: &mut Criterion) {
         accel_mps2: 1.234,
         pedal_pct: 40.0,
         machine_speed_rad_s: [0.0, 123.4, 321.0],
+        wheel_speed_rad_s: [30.1, 30.2],
         status: 0.0,
     };
     let mut frames = Vec::with_capacity(8);

@@ -4,7 +4,7 @@
 //! [`Database`]; [`DEFAULT_MAPPING_TOML`] maps the embedded [`crate::dbc::BENCH_DBC`].
 //!
 //! Plant values: `speed_mps`, `accel_mps2`, `pedal_pct`, `speed_ice_rad_s`, `speed_fem_rad_s`,
-//! `speed_rem_rad_s`, `step_counter` (the step k modulo the signal's range: the ECU echoes it in
+//! `speed_rem_rad_s`, `speed_front_wheels_rad_s`, `speed_rear_wheels_rad_s`, `step_counter` (the step k modulo the signal's range: the ECU echoes it in
 //! its torque request, so the bench knows which step a request answers) and `status` (0 running,
 //! 1 safe state, 2 end).
 //!
@@ -50,6 +50,10 @@ signals = { SpeedIce = "speed_ice_rad_s", SpeedFem = "speed_fem_rad_s" }
 message = "MachineSpeeds"
 page = 1
 signals = { SpeedRem = "speed_rem_rad_s" }
+
+[[state]]
+message = "WheelSpeeds"
+signals = { WheelSpeedFront = "speed_front_wheels_rad_s", WheelSpeedRear = "speed_rear_wheels_rad_s" }
 
 [[state]]
 message = "VehicleState"
@@ -118,6 +122,8 @@ pub enum PlantSignal {
     PedalPct,
     /// ICE, FEM, REM speed, rad/s.
     MachineSpeed(usize),
+    /// Front, rear wheel speed, rad/s.
+    WheelSpeed(usize),
     /// Step k modulo the signal's range.
     StepCounter,
     /// 0 running, 1 safe state, 2 end.
@@ -133,6 +139,8 @@ impl PlantSignal {
             "speed_ice_rad_s" => PlantSignal::MachineSpeed(0),
             "speed_fem_rad_s" => PlantSignal::MachineSpeed(1),
             "speed_rem_rad_s" => PlantSignal::MachineSpeed(2),
+            "speed_front_wheels_rad_s" => PlantSignal::WheelSpeed(0),
+            "speed_rear_wheels_rad_s" => PlantSignal::WheelSpeed(1),
             "step_counter" => PlantSignal::StepCounter,
             "status" => PlantSignal::Status,
             _ => return None,
@@ -153,6 +161,8 @@ pub struct PlantValues {
     pub pedal_pct: f64,
     /// ICE, FEM, REM, rad/s.
     pub machine_speed_rad_s: [f64; 3],
+    /// Front, rear wheels, rad/s.
+    pub wheel_speed_rad_s: [f64; 2],
     /// 0 running, 1 safe state, 2 end.
     pub status: f64,
 }
@@ -287,7 +297,7 @@ impl Mapping {
                 }
                 let ps = PlantSignal::parse(value).ok_or_else(|| {
                     MappingError(format!(
-                        "{key}.signals.{sig}: unknown plant value {value:?} (speed_mps, accel_mps2, pedal_pct, speed_ice_rad_s, speed_fem_rad_s, speed_rem_rad_s, step_counter, status)"
+                        "{key}.signals.{sig}: unknown plant value {value:?} (speed_mps, accel_mps2, pedal_pct, speed_ice_rad_s, speed_fem_rad_s, speed_rem_rad_s, speed_front_wheels_rad_s, speed_rear_wheels_rad_s, step_counter, status)"
                     ))
                 })?;
                 signals.push((s, ps));
@@ -357,6 +367,7 @@ impl Mapping {
                     PlantSignal::AccelMps2 => v.accel_mps2,
                     PlantSignal::PedalPct => v.pedal_pct,
                     PlantSignal::MachineSpeed(i) => v.machine_speed_rad_s[i],
+                    PlantSignal::WheelSpeed(i) => v.wheel_speed_rad_s[i],
                     PlantSignal::Status => v.status,
                     PlantSignal::StepCounter => {
                         let modulus = 1u64 << s.size.min(63);
@@ -414,6 +425,7 @@ impl Mapping {
                     PlantSignal::AccelMps2 => v.accel_mps2 = x,
                     PlantSignal::PedalPct => v.pedal_pct = x,
                     PlantSignal::MachineSpeed(i) => v.machine_speed_rad_s[i] = x,
+                    PlantSignal::WheelSpeed(i) => v.wheel_speed_rad_s[i] = x,
                     PlantSignal::Status => v.status = x,
                     PlantSignal::StepCounter => v.step = s.raw(&f.data),
                 }

@@ -80,6 +80,9 @@ pub struct Sample {
     pub applied: MachineTorques,
     /// Speed of each machine (ICE, FEM, REM), rad/s; 0 when not connected.
     pub machine_speed_rad_s: [f64; 3],
+    /// Front and rear wheel speeds, rad/s (series mode: the free-rolling front wheels turn with
+    /// the body).
+    pub wheel_speed_rad_s: [f64; 2],
     /// Twist of each spring in [`Topology::springs`] order, rad (b side); unused slots are 0.
     pub twist_rad: [f64; MAX_SPRINGS],
 }
@@ -120,6 +123,8 @@ pub struct Plant {
     source_node: [Option<usize>; 3],
     limits: [Limit; 3],
     body: usize,
+    // Front and rear wheel nodes (the body where a wheel is lumped into it).
+    wheel_node: [usize; 2],
     radius: f64,
     road: RoadLoad,
     full: Box<[Transition]>,
@@ -209,6 +214,12 @@ impl Plant {
             backlash,
             n_backlash,
             source_node: topo.source_node,
+            wheel_node: ["front_wheels", "rear_wheels"].map(|n| {
+                topo.nodes
+                    .iter()
+                    .position(|x| x.name == n)
+                    .unwrap_or(topo.body)
+            }),
             limits: topo.limits.clone(),
             body: topo.body,
             radius: topo.tyre_radius_m,
@@ -365,6 +376,7 @@ impl Plant {
             speed_mps: self.x[n + self.body] * self.radius,
             applied: MachineTorques::from_array(self.applied),
             machine_speed_rad_s: speeds,
+            wheel_speed_rad_s: self.wheel_node.map(|w| self.x[n + w]),
             twist_rad: twist,
         }
     }

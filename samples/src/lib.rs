@@ -106,6 +106,8 @@ pub struct PlantState {
     pub speed_mps: f64,
     /// ICE, FEM, REM speed, rad/s.
     pub machine_speed_rad_s: [f64; 3],
+    /// Front and rear wheel speed, rad/s.
+    pub wheel_speed_rad_s: [f64; 2],
     /// [`FLAG_END`].
     pub flags: u32,
     /// Explicit padding (keeps the layout identical on every target).
@@ -192,7 +194,7 @@ mod tests {
     #[test]
     fn layouts_are_fixed() {
         // 8-byte fields then two u32: no implicit padding anywhere.
-        assert_eq!(std::mem::size_of::<PlantState>(), 8 * 10 + 8);
+        assert_eq!(std::mem::size_of::<PlantState>(), 8 * 12 + 8);
         assert_eq!(
             std::mem::size_of::<TorqueCommand>(),
             8 * (3 + 3 + 1 + PARTS) + 8

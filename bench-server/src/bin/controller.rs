@@ -190,6 +190,7 @@ fn run(args: Args) -> Result<()> {
                 accel_mps2: s.accel_mps2,
                 speed_mps: s.speed_mps,
                 machine_speed_rad_s: s.machine_speed_rad_s,
+                wheel_speed_rad_s: s.wheel_speed_rad_s,
                 ..Default::default()
             },
         };

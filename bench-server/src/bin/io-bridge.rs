@@ -542,6 +542,7 @@ fn bridge(a: BridgeArgs) -> Result<()> {
                 accel_mps2: s.accel_mps2,
                 pedal_pct: s.pedal_pct,
                 machine_speed_rad_s: s.machine_speed_rad_s,
+                wheel_speed_rad_s: s.wheel_speed_rad_s,
                 status: if end { 2.0 } else { 0.0 },
             };
             frames.clear();
@@ -709,6 +710,7 @@ fn virtual_ecu(
                             accel_mps2: v.accel_mps2,
                             speed_mps: v.speed_mps,
                             machine_speed_rad_s: v.machine_speed_rad_s,
+                            wheel_speed_rad_s: v.wheel_speed_rad_s,
                             ..Default::default()
                         },
                     };

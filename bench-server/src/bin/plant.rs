@@ -215,6 +215,7 @@ fn state_of(v: &offline::StepView, t_ns: u64) -> PlantState {
         accel_mps2: v.sample.accel_mps2,
         speed_mps: v.sample.speed_mps,
         machine_speed_rad_s: v.sample.machine_speed_rad_s,
+        wheel_speed_rad_s: v.sample.wheel_speed_rad_s,
         ..Default::default()
     }
 }

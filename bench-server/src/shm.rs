@@ -1,11 +1,13 @@
-//! The iceoryx2 link between the `plant`, `controller` and `recorder` processes: three
-//! publish-subscribe services per run (`hev-hil/<run-id>/plant-state`, `.../torque-command` and
-//! `.../trace`) with explicit QoS.
+//! The iceoryx2 link between the `plant`, `controller`, `recorder` and `io-bridge` processes:
+//! publish-subscribe services per run (`hev-hil/<run-id>/plant-state`, `.../torque-command`,
+//! `.../trace`, `.../driver-input`) with explicit QoS.
 //!
-//! QoS: one publisher and at most two subscribers per service, a subscriber buffer of 16 samples
-//! (the trace: [`TRACE_BUFFER`], seconds of slack for a recorder at low priority) with safe
-//! overflow (a stalled reader loses the oldest sample, which the sequence numbers then show; the
-//! writer never blocks), no history (a late joiner must not act on an old command).
+//! QoS: one publisher and at most two subscribers per service; a subscriber buffer of 64 samples
+//! (64 ms at 1 kHz: a reader stalled by the VM, up to ~10 ms here, loses nothing; the trace:
+//! [`TRACE_BUFFER`], seconds of slack for a recorder at low priority); safe overflow (a stalled
+//! reader loses the oldest sample, which the sequence numbers then show; the writer never
+//! blocks; the lockstep trace is lossless instead, [`TraceDelivery`]); no history (a late joiner
+//! must not act on an old command).
 
 use std::time::{Duration, Instant};
 
@@ -18,7 +20,7 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 
 /// Subscriber buffer size of the control services, samples.
-pub const BUFFER: usize = 16;
+pub const BUFFER: usize = 64;
 /// Subscriber buffer size of the trace service: 8.192 s of rows at 1 kHz.
 pub const TRACE_BUFFER: usize = 8192;
 

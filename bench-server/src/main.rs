@@ -993,6 +993,11 @@ fn run_options(a: &RunArgs, out: &Path) -> Result<(RunOptions, Scenario)> {
             a.overrun
         );
     }
+    for (flag, bus) in [("--ecu", &a.ecu), ("--pedal", &a.pedal)] {
+        if let Some(b) = bus {
+            io_bridge::backend::check_spec(b).context(flag)?;
+        }
+    }
     if a.controller == OnOff::On && a.ecu.is_none() {
         if scenario.uses_wheel_torque {
             bail!(

@@ -326,3 +326,15 @@ fn compare_prints_both_sides_and_writes_json() {
     assert_eq!(on_sim["controller"], "on");
     assert_eq!(on_sim["tip_in"], m["on_tip_in"]);
 }
+
+#[test]
+fn bad_run_flags_are_named_before_anything_starts() {
+    let e = run_err(bin().args(["run", "--ecu", "can0"]));
+    assert!(e.contains("--ecu") && e.contains("socketcan:IFACE"), "{e}");
+    let e = run_err(bin().args(["run", "--pedal", "udp://"]));
+    assert!(e.contains("--pedal"), "{e}");
+    let e = run_err(bin().args(["run", "--overrun", "sometimes"]));
+    assert!(e.contains("--overrun") && e.contains("halt:N"), "{e}");
+    let e = run_err(bin().args(["run", "--duration=-1"]));
+    assert!(e.contains("--duration"), "{e}");
+}

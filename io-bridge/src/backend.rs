@@ -102,6 +102,23 @@ impl RateLimited {
     }
 }
 
+/// The bus kinds a spec can name.
+pub const SCHEMES: [&str; 5] = ["socketcan:", "slcan:", "slcan-pty:", "udp://", "log:"];
+
+/// Checks a spec's form without opening anything (for early, clear errors).
+pub fn check_spec(spec: &str) -> Result<(), BusError> {
+    if SCHEMES
+        .iter()
+        .any(|s| spec.starts_with(s) && spec.len() > s.len())
+    {
+        Ok(())
+    } else {
+        Err(BusError::Open(format!(
+            "unknown bus {spec:?}: use socketcan:IFACE, slcan:/dev/ttyX[@BITRATE], slcan-pty:LINK, udp://HOST:PORT[?bind=HOST:PORT] or log:FILE"
+        )))
+    }
+}
+
 /// Opens a bus from its spec (module docs).
 pub fn open(spec: &str) -> Result<Box<dyn Bus>, BusError> {
     let (path, query) = match spec.split_once('?') {

@@ -757,19 +757,24 @@ fn killing_the_controller_mid_run_gives_the_safe_state_a_clear_error_and_a_whole
         serde_json::from_str(&std::fs::read_to_string(d.join("report.json")).unwrap()).unwrap();
     let t = &r["timing"];
     // The plant went to the safe state before the watchdog (2 s of silence) ended the run.
-    assert!(t["safe_state_steps"].as_u64().unwrap() >= 1000, "{t}");
+    assert!(t["safe_state_steps"].as_u64().unwrap() >= 1900, "{t}");
     assert_eq!(r["trace_complete"], false, "an aborted run says so");
     assert_eq!(t["samples_lost"], 0);
     // Every executed step is on disk, and the tail is the safe state: zero torque requested.
     let trace = bench_server::trace::Table::read_path(&d.join("trace.csv")).unwrap();
     assert_eq!(trace.rows() as u64, t["rows"].as_u64().unwrap());
     let rem = trace.column("torque_req_rem_nm").unwrap();
-    let safe = t["safe_state_steps"].as_u64().unwrap() as usize;
-    assert!(rem[rem.len() - safe..].iter().all(|&x| x == 0.0));
+    // The error names the step the last safe-state episode began at (row index = step: the
+    // skip policy does not number skipped periods); an earlier episode (a stalled start) may
+    // also be in the count.
+    let since: usize = err
+        .split("safe state since step ")
+        .nth(1)
+        .and_then(|s| s.split(|c: char| !c.is_ascii_digit()).next())
+        .and_then(|s| s.parse().ok())
+        .unwrap_or_else(|| panic!("{err}"));
+    assert!(t["safe_state_steps"].as_u64().unwrap() as usize >= rem.len() - since);
+    assert!(rem[since..].iter().all(|&x| x == 0.0));
     // Before it: the controller's last torque, held, and driving (the kill came after the tip-in).
-    assert!(
-        rem[rem.len() - safe - 1] > 10.0,
-        "{}",
-        rem[rem.len() - safe - 1]
-    );
+    assert!(rem[since - 1] > 10.0, "{}", rem[since - 1]);
 }

@@ -130,16 +130,22 @@ impl Link {
         Ok(self.trace.as_ref().expect("just opened"))
     }
 
+    fn driver_service(
+        &self,
+    ) -> Result<
+        iceoryx2::service::port_factory::publish_subscribe::PortFactory<
+            ipc::Service,
+            DriverInput,
+            (),
+        >,
+        ShmError,
+    > {
+        open_service::<DriverInput>(&self.node, &self.run_id, TOPIC_DRIVER_INPUT, BUFFER, true)
+    }
+
     /// The plant's live driver input (from io-bridge).
     pub fn driver_inbox(&self) -> Result<Inbox<DriverInput>, ShmError> {
-        let svc = open_service::<DriverInput>(
-            &self.node,
-            &self.run_id,
-            TOPIC_DRIVER_INPUT,
-            BUFFER,
-            true,
-        )?;
-        let s = svc.subscriber_builder().create();
+        let s = self.driver_service()?.subscriber_builder().create();
         let mut inbox = Inbox::new(s.map_err(err("driver-input subscriber"))?);
         inbox.joins_late = true;
         Ok(inbox)
@@ -147,14 +153,7 @@ impl Link {
 
     /// io-bridge's driver-input output.
     pub fn driver_outbox(&self) -> Result<Outbox<DriverInput>, ShmError> {
-        let svc = open_service::<DriverInput>(
-            &self.node,
-            &self.run_id,
-            TOPIC_DRIVER_INPUT,
-            BUFFER,
-            true,
-        )?;
-        let p = svc.publisher_builder().create();
+        let p = self.driver_service()?.publisher_builder().create();
         Ok(Outbox::new(p.map_err(err("driver-input publisher"))?))
     }
 

@@ -76,34 +76,7 @@ enum Cmd {
         json: bool,
     },
     /// Bridge a run's shared memory and CAN (started by bench-server run).
-    Bridge {
-        /// Run id.
-        #[arg(long)]
-        run_id: String,
-        /// Bus of an external ECU: state frames out, torque requests in.
-        #[arg(long)]
-        ecu: Option<String>,
-        /// Bus of a pedal: pedal frames in, driver input out.
-        #[arg(long)]
-        pedal: Option<String>,
-        #[command(flatten)]
-        files: DbcFiles,
-        /// Pin to this core.
-        #[arg(long)]
-        core: Option<usize>,
-        /// Output directory (latency files of the CAN round trip, summary).
-        #[arg(long)]
-        out: Option<PathBuf>,
-        /// Steps of the run (sizes the histogram intervals).
-        #[arg(long, default_value_t = 10_000)]
-        steps: u64,
-        /// Record every frame in and out to this candump log.
-        #[arg(long)]
-        record: Option<PathBuf>,
-        /// Give up when no plant state arrives for this long, ms.
-        #[arg(long, default_value_t = 10_000)]
-        timeout_ms: u64,
-    },
+    Bridge(BridgeArgs),
     /// The drivability controller as an external ECU on a bus.
     VirtualEcu {
         /// The bus (e.g. slcan:/tmp/run/ecu.tty, the bridge's virtual adapter).
@@ -238,27 +211,7 @@ fn dispatch(cli: Cli) -> Result<()> {
             signals,
             json,
         } => encode(&files, &message, &signals, json),
-        Cmd::Bridge {
-            run_id,
-            ecu,
-            pedal,
-            files,
-            core,
-            out,
-            steps,
-            record,
-            timeout_ms,
-        } => bridge(BridgeArgs {
-            run_id,
-            ecu,
-            pedal,
-            files,
-            core,
-            out,
-            steps,
-            record,
-            timeout_ms,
-        }),
+        Cmd::Bridge(a) => bridge(a),
         Cmd::VirtualEcu {
             bus,
             mode,
@@ -380,15 +333,34 @@ fn encode(files: &DbcFiles, message: &str, signals: &[String], json: bool) -> Re
     Ok(())
 }
 
+/// The `bridge` subcommand's flags.
+#[derive(clap::Args)]
 struct BridgeArgs {
+    /// Run id.
+    #[arg(long)]
     run_id: String,
+    /// Bus of an external ECU: state frames out, torque requests in.
+    #[arg(long)]
     ecu: Option<String>,
+    /// Bus of a pedal: pedal frames in, driver input out.
+    #[arg(long)]
     pedal: Option<String>,
+    #[command(flatten)]
     files: DbcFiles,
+    /// Pin to this core.
+    #[arg(long)]
     core: Option<usize>,
+    /// Output directory (latency files of the CAN round trip, summary).
+    #[arg(long)]
     out: Option<PathBuf>,
+    /// Steps of the run (sizes the histogram intervals).
+    #[arg(long, default_value_t = 10_000)]
     steps: u64,
+    /// Record every frame in and out to this candump log.
+    #[arg(long)]
     record: Option<PathBuf>,
+    /// Give up when no plant state arrives for this long, ms.
+    #[arg(long, default_value_t = 10_000)]
     timeout_ms: u64,
 }
 

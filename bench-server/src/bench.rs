@@ -7,104 +7,14 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use hdrhistogram::Histogram;
+use crossbeam_utils::Backoff;
+use hil_runtime::latency::{Percentiles, hgrm, latency_histogram};
+use hil_runtime::rt::{cpu_count, pin_to_core};
+use hil_runtime::shm::{Link, ShmError};
 use hil_samples::{FLAG_END, PlantState, TorqueCommand};
 
-use crate::shm::{Backoff, Link, ShmError};
-
-/// Percentiles of a latency histogram, ns.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct Percentiles {
-    /// Samples recorded.
-    pub count: u64,
-    /// ns.
-    pub min: u64,
-    /// ns.
-    pub p50: u64,
-    /// ns.
-    pub p90: u64,
-    /// ns.
-    pub p99: u64,
-    /// ns.
-    pub p999: u64,
-    /// ns.
-    pub max: u64,
-}
-
-impl Percentiles {
-    /// From a histogram.
-    pub fn of(h: &Histogram<u64>) -> Percentiles {
-        Percentiles {
-            count: h.len(),
-            min: h.min(),
-            p50: h.value_at_quantile(0.50),
-            p90: h.value_at_quantile(0.90),
-            p99: h.value_at_quantile(0.99),
-            p999: h.value_at_quantile(0.999),
-            max: h.max(),
-        }
-    }
-}
-
-/// A latency histogram for 1 ns .. 10 s at 3 significant digits, allocated up front.
-pub fn latency_histogram() -> Histogram<u64> {
-    Histogram::new_with_bounds(1, 10_000_000_000, 3).expect("valid bounds")
-}
-
-/// The histogram as HdrHistogram's percentile-distribution text (`.hgrm`, as written by
-/// `outputPercentileDistribution` and read by its plotter), values divided by `scale` (1000 for
-/// microseconds from nanoseconds), five ticks per half distance.
-pub fn hgrm(h: &Histogram<u64>, scale: f64) -> String {
-    use std::fmt::Write;
-    let mut s = String::new();
-    let _ = writeln!(
-        s,
-        "{:>12} {:>14} {:>10} {:>14}\n",
-        "Value", "Percentile", "TotalCount", "1/(1-Percentile)"
-    );
-    let mut total = 0u64;
-    for v in h.iter_quantiles(5) {
-        total += v.count_since_last_iteration();
-        let q = v.quantile_iterated_to();
-        let inv = if q < 1.0 {
-            format!("{:14.2}", 1.0 / (1.0 - q))
-        } else {
-            format!("{:>14}", "inf")
-        };
-        let _ = writeln!(
-            s,
-            "{:12.3} {:2.12} {:10} {}",
-            h.highest_equivalent(v.value_iterated_to()) as f64 / scale,
-            q,
-            total,
-            inv
-        );
-    }
-    let _ = writeln!(
-        s,
-        "#[Mean    = {:12.3}, StdDeviation   = {:12.3}]",
-        h.mean() / scale,
-        h.stdev() / scale
-    );
-    let _ = writeln!(
-        s,
-        "#[Max     = {:12.3}, Total count    = {:12}]",
-        h.max() as f64 / scale,
-        h.len()
-    );
-    // Sub-buckets per bucket: the power of two that holds 2 x 10^sigfig (2048 at 3 digits).
-    let sub_buckets = (2.0 * 10f64.powi(h.sigfig() as i32)).log2().ceil().exp2() as u64;
-    let _ = writeln!(
-        s,
-        "#[Buckets = {:12}, SubBuckets     = {:12}]",
-        h.buckets(),
-        sub_buckets
-    );
-    s
-}
-
 /// Result of the IPC floor benchmark.
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
 pub struct IpcFloor {
     /// Sample size sent each way, bytes.
     pub sample_bytes: usize,
@@ -121,28 +31,6 @@ pub struct IpcFloor {
     pub rtt_hgrm: String,
 }
 
-/// Pins the calling thread to CPU `index`; returns whether it worked. (By CPU number, not by
-/// position in the inherited affinity mask: a child of a pinned parent can still move.)
-pub fn pin_to_core(index: usize) -> bool {
-    core_affinity::set_for_current(core_affinity::CoreId { id: index })
-}
-
-/// Number of CPUs of the machine (not of the inherited affinity mask).
-pub fn cpu_count() -> usize {
-    std::fs::read_to_string("/sys/devices/system/cpu/online")
-        .ok()
-        .and_then(|s| {
-            s.trim()
-                .split(',')
-                .map(|r| match r.split_once('-') {
-                    Some((a, b)) => Some(b.parse::<usize>().ok()? - a.parse::<usize>().ok()? + 1),
-                    None => r.parse::<usize>().ok().map(|_| 1),
-                })
-                .sum::<Option<usize>>()
-        })
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
-}
-
 /// The echo side of the IPC benchmark: answers every plant state with a command for the same k,
 /// until the end flag. Runs in the child process `bench-server bench-pong`.
 pub fn pong(run_id: &str, core: usize) -> Result<(), ShmError> {
@@ -151,7 +39,7 @@ pub fn pong(run_id: &str, core: usize) -> Result<(), ShmError> {
     let mut ports = link.controller_ports()?;
     link.wait_for_peer(false, Duration::from_secs(10))?;
     let mut last = Instant::now();
-    let mut backoff = Backoff::default();
+    let backoff = Backoff::new();
     loop {
         match ports.try_receive()? {
             Some(s) if s.flags & FLAG_END != 0 => return Ok(()),
@@ -208,7 +96,7 @@ fn ipc_ping(exe: &Path, n: u64) -> Result<IpcFloor, ShmError> {
             ..Default::default()
         })?;
         let deadline = t0 + Duration::from_secs(5);
-        let mut backoff = Backoff::default();
+        let backoff = Backoff::new();
         loop {
             if let Some(c) = ports.try_receive()? {
                 if c.k == k {
@@ -242,39 +130,47 @@ fn ipc_ping(exe: &Path, n: u64) -> Result<IpcFloor, ShmError> {
     })
 }
 
+/// Wake-up latency percentiles from `cyclictest -h` histogram output (1 µs buckets), ns.
+pub fn cyclictest_percentiles(text: &str) -> Option<Percentiles> {
+    let mut h = latency_histogram();
+    let mut overflows = 0u64;
+    let mut max_us = 0u64;
+    for l in text.lines() {
+        if let Some(v) = l.strip_prefix("# Histogram Overflows:") {
+            overflows = v.split_whitespace().next()?.parse().ok()?;
+        } else if let Some(v) = l.strip_prefix("# Max Latencies:") {
+            max_us = v.split_whitespace().next()?.parse().ok()?;
+        } else if !l.starts_with('#') {
+            let mut f = l.split_whitespace();
+            let (Some(b), Some(c)) = (f.next(), f.next()) else {
+                continue;
+            };
+            let (Ok(bucket), Ok(count)) = (b.parse::<u64>(), c.parse::<u64>()) else {
+                continue;
+            };
+            if count > 0 {
+                // The bucket is [us, us+1): record its middle.
+                h.record_n(bucket * 1000 + 500, count).ok()?;
+            }
+        }
+    }
+    if overflows > 0 {
+        h.record_n(max_us.max(1) * 1000, overflows).ok()?;
+    }
+    (!h.is_empty()).then(|| Percentiles::of(&h))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
 
     #[test]
-    fn hgrm_has_the_standard_layout_and_totals() {
-        let mut h = latency_histogram();
-        for v in 1..=1000u64 {
-            h.record(v * 1000).unwrap(); // 1..1000 us in ns
-        }
-        let text = hgrm(&h, 1000.0);
-        let mut lines = text.lines();
-        let header = lines.next().unwrap();
-        assert!(
-            header.contains("Value")
-                && header.contains("Percentile")
-                && header.contains("TotalCount")
-        );
-        let rows: Vec<Vec<&str>> = text
-            .lines()
-            .filter(|l| !l.trim().is_empty() && !l.starts_with('#') && !l.contains("Value"))
-            .map(|l| l.split_whitespace().collect())
-            .collect();
-        let last = rows.last().unwrap();
-        assert_eq!(last[2], "1000", "the last row counts every sample");
-        assert_eq!(last[3], "inf");
-        let median = rows
-            .iter()
-            .find(|r| r[1].parse::<f64>().unwrap() >= 0.5)
-            .unwrap();
-        let v: f64 = median[0].parse().unwrap();
-        assert!((v - 500.0).abs() < 1.0, "median {v} us");
-        assert!(text.contains("#[Max     =") && text.contains("Total count    =         1000"));
-        assert!(text.contains("SubBuckets     =         2048"), "{text}");
+    fn cyclictest_histogram_gives_percentiles_with_overflows() {
+        let text = "# /dev/cpu_dma_latency set to 0us\n000018 000000\n000019 000500\n000020 000490\n000030 000009\n# Total: 000001000\n# Min Latencies: 00019\n# Avg Latencies: 00020\n# Max Latencies: 05000\n# Histogram Overflows: 00001\n";
+        let p = cyclictest_percentiles(text).unwrap();
+        assert_eq!(p.count, 1000);
+        assert!((19_000..20_100).contains(&p.p50), "{p:?}");
+        assert!(p.max >= 4_990_000, "the overflow is the max: {p:?}");
+        assert!(cyclictest_percentiles("# nothing\n").is_none());
     }
 }

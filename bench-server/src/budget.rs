@@ -2,8 +2,9 @@
 //!
 //! ```toml
 //! [[budget]]
-//! name = "round_trip_p99_ns"   # <hop>_<p50|p90|p99|p999|max>_ns, or deadline_misses,
-//! limit = 20000                # late_commands, samples_lost; pass when value <= limit
+//! name = "round_trip_p99_ns"   # <hop>_<p50|p90|p99|p999|max>_ns for every hop of the report,
+//! limit = 20000                # or deadline_misses, late_commands, safe_state_steps,
+//!                              # samples_lost; pass when value <= limit
 //! ```
 //!
 //! A budget file given on the command line is enforced (a failing budget makes `bench-server run`
@@ -11,7 +12,10 @@
 //! `doctor` finds the host real-time capable, and otherwise reported.
 
 use serde::Deserialize;
-use serde_json::Value;
+
+use hil_runtime::latency::{Hop, Percentiles};
+
+use crate::report::{Counts, RunReport};
 
 /// The embedded defaults.
 pub const DEFAULT_BUDGETS_TOML: &str = r#"# Budgets for a 1 kHz loop on a PREEMPT_RT host with isolated cores.
@@ -51,7 +55,7 @@ pub struct BudgetFile {
 }
 
 /// A budget's verdict.
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
 pub struct Verdict {
     /// Metric key.
     pub name: String,
@@ -70,9 +74,13 @@ pub struct Verdict {
 #[error("{0}")]
 pub struct BudgetError(pub String);
 
-const HOPS: [&str; 4] = ["wake_up", "round_trip", "plant_compute", "period_jitter"];
 const STATS: [&str; 5] = ["p50", "p90", "p99", "p999", "max"];
-const COUNTS: [&str; 3] = ["deadline_misses", "late_commands", "samples_lost"];
+const COUNTS: [&str; 4] = [
+    "deadline_misses",
+    "late_commands",
+    "safe_state_steps",
+    "samples_lost",
+];
 
 impl BudgetFile {
     /// Parses and checks the metric names.
@@ -80,8 +88,9 @@ impl BudgetFile {
         let f: BudgetFile = toml::from_str(text).map_err(|e| BudgetError(e.to_string()))?;
         for (i, b) in f.budget.iter().enumerate() {
             if lookup_key(&b.name).is_none() {
+                let hops: Vec<&str> = Hop::ALL.iter().map(|h| h.as_str()).collect();
                 return Err(BudgetError(format!(
-                    "budget[{i}].name: unknown metric {:?} (use <hop>_<stat>_ns with hop in {HOPS:?}, stat in {STATS:?}, or one of {COUNTS:?})",
+                    "budget[{i}].name: unknown metric {:?} (use <hop>_<stat>_ns with hop in {hops:?}, stat in {STATS:?}, or one of {COUNTS:?})",
                     b.name
                 )));
             }
@@ -100,14 +109,52 @@ impl BudgetFile {
         BudgetFile::from_toml_str(DEFAULT_BUDGETS_TOML).expect("embedded budgets are valid")
     }
 
-    /// Judges a run report's `timing` and `latency` objects.
-    pub fn judge(&self, timing: &Value, latency: &Value, enforced: bool) -> Vec<Verdict> {
+    /// Checks a user's file against the run: a budget on a hop the run cannot measure (a latency
+    /// in lockstep, the CAN round trip without an ECU) is an error naming it.
+    pub fn check_hops(&self, hops: &[Hop], what: &str) -> Result<(), BudgetError> {
+        for (i, b) in self.budget.iter().enumerate() {
+            if let Some(Key::Latency(h, _)) = lookup_key(&b.name)
+                && !hops.contains(&h)
+            {
+                return Err(BudgetError(format!(
+                    "budget[{i}].name: {:?}: this run ({what}) does not measure the hop {h} (it measures {:?})",
+                    b.name,
+                    hops.iter().map(|h| h.as_str()).collect::<Vec<_>>()
+                )));
+            }
+        }
+        Ok(())
+    }
+
+    /// Keeps only the budgets the run can measure (the embedded defaults on a lockstep run).
+    pub fn only_hops(mut self, hops: &[Hop]) -> BudgetFile {
+        self.budget.retain(|b| match lookup_key(&b.name) {
+            Some(Key::Latency(h, _)) => hops.contains(&h),
+            _ => true,
+        });
+        self
+    }
+
+    /// Judges a run report's timing counts and latencies.
+    pub fn judge(&self, report: &RunReport, enforced: bool) -> Vec<Verdict> {
+        self.judge_parts(&report.timing.counts(), &report.latency, enforced)
+    }
+
+    /// Judges counts and latencies.
+    pub fn judge_parts(
+        &self,
+        counts: &Counts,
+        latency: &std::collections::BTreeMap<Hop, Percentiles>,
+        enforced: bool,
+    ) -> Vec<Verdict> {
         self.budget
             .iter()
             .map(|b| {
                 let value = match lookup_key(&b.name) {
-                    Some(Key::Count(c)) => timing[c].as_f64(),
-                    Some(Key::Latency(hop, stat)) => latency[hop][stat].as_f64(),
+                    Some(Key::Count(c)) => Some(counts.get(c) as f64),
+                    Some(Key::Latency(hop, stat)) => {
+                        latency.get(&hop).map(|p| stat_of(p, stat) as f64)
+                    }
                     None => None,
                 };
                 Verdict {
@@ -122,9 +169,19 @@ impl BudgetFile {
     }
 }
 
+fn stat_of(p: &Percentiles, stat: &str) -> u64 {
+    match stat {
+        "p50" => p.p50,
+        "p90" => p.p90,
+        "p99" => p.p99,
+        "p999" => p.p999,
+        _ => p.max,
+    }
+}
+
 enum Key {
     Count(&'static str),
-    Latency(&'static str, &'static str),
+    Latency(Hop, &'static str),
 }
 
 fn lookup_key(name: &str) -> Option<Key> {
@@ -132,7 +189,7 @@ fn lookup_key(name: &str) -> Option<Key> {
         return Some(Key::Count(c));
     }
     let rest = name.strip_suffix("_ns")?;
-    for hop in HOPS {
+    for hop in Hop::ALL {
         for stat in STATS {
             if rest == format!("{hop}_{stat}") {
                 return Some(Key::Latency(hop, stat));
@@ -145,28 +202,46 @@ fn lookup_key(name: &str) -> Option<Key> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use serde_json::json;
 
     #[test]
     fn judges_counts_and_latencies_and_rejects_unknown_keys() {
         let f = BudgetFile::from_toml_str(
-            "[[budget]]\nname = \"round_trip_p99_ns\"\nlimit = 5000\n[[budget]]\nname = \"deadline_misses\"\nlimit = 0\n",
+            "[[budget]]\nname = \"round_trip_p99_ns\"\nlimit = 5000\n[[budget]]\nname = \"deadline_misses\"\nlimit = 0\n[[budget]]\nname = \"can_round_trip_max_ns\"\nlimit = 1\n",
         )
         .unwrap();
-        let v = f.judge(
-            &json!({"deadline_misses": 3}),
-            &json!({"round_trip": {"p99": 4000}}),
-            true,
-        );
+        let counts = Counts {
+            deadline_misses: 3,
+            ..Default::default()
+        };
+        let p = Percentiles {
+            count: 1,
+            min: 1,
+            p50: 1,
+            p90: 1,
+            p99: 4000,
+            p999: 1,
+            max: 1,
+        };
+        let lat = [(Hop::RoundTrip, p)].into_iter().collect();
+        let v = f.judge_parts(&counts, &lat, true);
         assert!(v[0].pass && !v[1].pass);
         assert_eq!(v[1].value, Some(3.0));
-        let v = f.judge(&json!({"deadline_misses": 0}), &Value::Null, true);
         assert!(
-            !v[0].pass && v[0].value.is_none(),
+            !v[2].pass && v[2].value.is_none(),
             "no latency measured: not a pass"
         );
         let e = BudgetFile::from_toml_str("[[budget]]\nname = \"rtt\"\nlimit = 1\n").unwrap_err();
         assert!(e.0.contains("budget[0].name"), "{e}");
         assert_eq!(BudgetFile::defaults().budget.len(), 5);
+        // Every hop of the report can be budgeted; one the run cannot measure is refused.
+        for h in Hop::ALL {
+            assert!(lookup_key(&format!("{h}_p99_ns")).is_some(), "{h}");
+        }
+        let e = f.check_hops(&[Hop::RoundTrip], "realtime").unwrap_err();
+        assert!(e.0.contains("can_round_trip"), "{e}");
+        assert!(
+            f.check_hops(&[Hop::RoundTrip, Hop::CanRoundTrip], "realtime")
+                .is_ok()
+        );
     }
 }

@@ -6,8 +6,9 @@ use controller::ControllerConfig;
 use plant::{Mode, Params};
 
 use crate::metrics::TipMetrics;
-use crate::offline::{ControllerKind, Drive, Run, RunError, RunSpec, run};
-use crate::scenario::Scenario;
+use crate::offline::{Drive, Run, RunError, RunSpec, run};
+use controller::ControllerSpec;
+use hil_runtime::scenario::Scenario;
 
 /// One mode's comparison.
 #[derive(Debug, Clone, serde::Serialize)]
@@ -108,10 +109,8 @@ pub fn run_pair(
         scenario: scenario.clone(),
         drive,
     };
-    let off = run(&mk(Drive::Scenario(ControllerKind::Off)))?;
-    let on = run(&mk(Drive::Scenario(ControllerKind::On(Box::new(
-        cfg.clone(),
-    )))))?;
+    let off = run(&mk(Drive::Scenario(ControllerSpec::Uncontrolled {})))?;
+    let on = run(&mk(Drive::Scenario(ControllerSpec::Paper(cfg.clone()))))?;
     Ok((off, on))
 }
 
@@ -312,7 +311,7 @@ pub fn robustness(
                         params: p.clone(),
                         mode,
                         scenario: scenario.clone(),
-                        drive: Drive::Scenario(ControllerKind::Off),
+                        drive: Drive::Scenario(ControllerSpec::Uncontrolled {}),
                     })?;
                     // The controller is designed on the nominal vehicle: build it from `params`
                     // by running the controlled case with a plant of `p`.

@@ -1,9 +1,9 @@
 //! `bench-server doctor`: the host's real-time fitness, as a report and in every run's metadata.
 
-use crate::rt;
+use hil_runtime::rt;
 
 /// What the host offers a 1 kHz real-time loop.
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
 pub struct Doctor {
     /// `uname -r`.
     pub kernel_release: String,
@@ -46,10 +46,10 @@ pub fn inspect() -> Doctor {
     let release = read("/proc/sys/kernel/osrelease");
     let version = read("/proc/sys/kernel/version");
     let preempt_rt = read("/sys/kernel/realtime") == "1" || version.contains("PREEMPT_RT");
-    let rtprio = rt::rlimit(libc::RLIMIT_RTPRIO).map(|l| l.0);
-    let memlock = rt::rlimit(libc::RLIMIT_MEMLOCK).map(|l| l.0);
+    let rtprio = rt::rlimit(nix::sys::resource::Resource::RLIMIT_RTPRIO).map(|l| l.0);
+    let memlock = rt::rlimit(nix::sys::resource::Resource::RLIMIT_MEMLOCK).map(|l| l.0);
     let root = rt::euid() == 0;
-    let cpus = crate::bench::cpu_count();
+    let cpus = rt::cpu_count();
     let mut findings = Vec::new();
     if !preempt_rt {
         findings.push(format!(

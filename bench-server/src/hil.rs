@@ -1,6 +1,6 @@
 //! Orchestration of a HIL run: starts the `recorder`, `controller` and `plant` processes (binaries
-//! next to `bench-server`), pins them, supervises them, forwards SIGINT/SIGTERM, and collects their
-//! JSON summaries into one [`Outcome`].
+//! next to `bench-server`) with the run's plan, supervises them, forwards SIGINT/SIGTERM, and
+//! reads their typed summaries into one [`Outcome`].
 //!
 //! Cores: the plant on core 0, the controller on core 1; the recorder on core 2 where the host has
 //! one, else on core 0 beside the plant, which sleeps most of each period (SCHED_OTHER, so the
@@ -12,83 +12,28 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
-use serde_json::Value;
+use nix::sys::signal::Signal;
 
-use crate::bench::cpu_count;
-use crate::rt;
-
-/// How a HIL run is timed.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Timing {
-    /// Deterministic, as fast as possible, bit-identical to `simulate`.
-    Lockstep,
-    /// 1 kHz on absolute deadlines.
-    Realtime,
-}
-
-impl Timing {
-    /// The processes' `--timing` value.
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Timing::Lockstep => "lockstep",
-            Timing::Realtime => "realtime",
-        }
-    }
-}
-
-/// Everything a run needs.
-#[derive(Debug, Clone)]
-pub struct RunOptions {
-    /// Operating mode.
-    pub mode: plant::Mode,
-    /// Drivability controller in the loop.
-    pub controller_on: bool,
-    /// Parameter file.
-    pub params: Option<PathBuf>,
-    /// Scenario file.
-    pub scenario: Option<PathBuf>,
-    /// Controller file.
-    pub controller_config: Option<PathBuf>,
-    /// Timing.
-    pub timing: Timing,
-    /// Watchdog, ms.
-    pub timeout_ms: u64,
-    /// Overrun policy (`skip`, `catch-up`, `halt:N`).
-    pub overrun: String,
-    /// Consecutive late commands before the safe state.
-    pub safe_after: u64,
-    /// Realtime: wake this many µs before each deadline and spin to it (0: sleep to it).
-    pub spin_us: u64,
-    /// Run this long instead of the scenario's `duration_s`, s.
-    pub duration_s: Option<f64>,
-    /// Steps of the run (the duration x 1 kHz), for sizing the controller's histograms.
-    pub steps: u64,
-    /// Output directory.
-    pub out: PathBuf,
-    /// An external ECU on this bus replaces the internal controller (io-bridge).
-    pub ecu: Option<String>,
-    /// A pedal on this bus replaces the scenario's pedal (io-bridge).
-    pub pedal: Option<String>,
-    /// DBC and mapping of the io-bridge (default: embedded).
-    pub dbc: Option<PathBuf>,
-    /// Mapping TOML of the io-bridge.
-    pub mapping: Option<PathBuf>,
-}
+use hil_runtime::plan::{CanPlan, CommandSource, CorePlan, OverrunPolicy, RunPlan, Timing};
+use hil_runtime::rt;
+use hil_runtime::summary::{
+    BridgeSummary, ControllerSummary, PlantSummary, RecorderSummary, read_summary,
+};
 
 /// What the processes reported.
 #[derive(Debug, Clone)]
 pub struct Outcome {
-    /// The run id.
-    pub run_id: String,
-    /// The plant's summary.
-    pub plant: Value,
-    /// The controller's summary (Null if it printed none, or an external ECU replaced it).
-    pub controller: Value,
-    /// The io-bridge's summary (Null without an ECU or pedal bus).
-    pub bridge: Value,
-    /// The recorder's summary (Null if it printed none).
-    pub recorder: Value,
-    /// Failures, one line per process that failed.
+    /// The plan the run ran.
+    pub plan: RunPlan,
+    /// The plant's summary (None: it wrote none; `failures` says why).
+    pub plant: Option<PlantSummary>,
+    /// The controller's summary (None with an external ECU, or when it wrote none).
+    pub controller: Option<ControllerSummary>,
+    /// The io-bridge's summary (None without a CAN bus, or when it wrote none).
+    pub bridge: Option<BridgeSummary>,
+    /// The recorder's summary (None when it wrote none).
+    pub recorder: Option<RecorderSummary>,
+    /// Failures, one line per process that failed or wrote no summary.
     pub failures: Vec<String>,
     /// A stop was requested by SIGINT/SIGTERM.
     pub interrupted: bool,
@@ -120,7 +65,6 @@ pub fn new_run_id() -> String {
 struct Proc {
     name: &'static str,
     child: Child,
-    stdout: PathBuf,
     status: Option<std::process::ExitStatus>,
 }
 
@@ -130,13 +74,6 @@ impl Proc {
             self.status = self.child.try_wait()?;
         }
         Ok(self.status.is_some())
-    }
-
-    fn summary(&self) -> Value {
-        std::fs::read_to_string(&self.stdout)
-            .ok()
-            .and_then(|s| s.lines().rev().find_map(|l| serde_json::from_str(l).ok()))
-            .unwrap_or(Value::Null)
     }
 
     fn wait_or_kill(&mut self, grace: Duration) -> Result<()> {
@@ -153,10 +90,10 @@ impl Proc {
     }
 }
 
-fn spawn(name: &'static str, mut cmd: Command, out: &Path) -> Result<Proc> {
-    let stdout = out.join(format!("{name}.json"));
-    let f =
-        std::fs::File::create(&stdout).with_context(|| format!("creating {}", stdout.display()))?;
+fn spawn(name: &'static str, exe: &str, args: &[&str], plan: &Path, log: &Path) -> Result<Proc> {
+    let mut cmd = Command::new(sibling_exe(exe)?);
+    cmd.args(args).arg("--plan").arg(plan);
+    let f = std::fs::File::create(log).with_context(|| format!("creating {}", log.display()))?;
     cmd.stdout(Stdio::from(f));
     let child = cmd
         .spawn()
@@ -164,118 +101,58 @@ fn spawn(name: &'static str, mut cmd: Command, out: &Path) -> Result<Proc> {
     Ok(Proc {
         name,
         child,
-        stdout,
         status: None,
     })
 }
 
-/// Runs one HIL run through the three processes and collects their summaries. SIGINT/SIGTERM to
-/// this process (install [`rt::install_stop_handler`] first) is forwarded to the processes,
-/// which finish the step, flush and exit.
-pub fn run_processes(o: &RunOptions) -> Result<Outcome> {
-    let cores = cpu_count();
-    let two_cores = cores >= 2;
-    std::fs::create_dir_all(&o.out)
-        .with_context(|| format!("creating output directory {}", o.out.display()))?;
-    let run_id = new_run_id();
-    let common = |c: &mut Command, with_scenario: bool| {
-        c.args(["--run-id", &run_id, "--mode", o.mode.as_str()]);
-        if let Some(p) = &o.params {
-            c.arg("--params").arg(p);
-        }
-        if with_scenario && let Some(p) = &o.scenario {
-            c.arg("--scenario").arg(p);
-        }
-        if with_scenario && let Some(d) = o.duration_s {
-            c.arg("--duration-s").arg(d.to_string());
-        }
-    };
-    let mut rec = Command::new(sibling_exe("recorder")?);
-    common(&mut rec, true);
-    rec.arg("--out")
-        .arg(&o.out)
-        .args(["--timing", o.timing.as_str()]);
-    if cores >= 3 {
-        rec.args(["--core", "2"]);
-    } else if two_cores {
-        rec.args(["--core", "0"]);
+fn collect<T: serde::de::DeserializeOwned>(
+    dir: &Path,
+    name: &str,
+    failures: &mut Vec<String>,
+) -> Option<T> {
+    read_summary::<T>(dir, name)
+        .map_err(|e| failures.push(e.to_string()))
+        .ok()
+}
+
+/// Runs one HIL run through its processes and collects their typed summaries. The plan is
+/// written into its directory first; every process reads it. SIGINT/SIGTERM to this process
+/// (install [`rt::install_stop_handler`] first) is forwarded to the processes, which finish the
+/// step, flush and exit.
+pub fn run_processes(plan: &RunPlan) -> Result<Outcome> {
+    let out = &plan.out;
+    std::fs::create_dir_all(out)
+        .with_context(|| format!("creating output directory {}", out.display()))?;
+    let plan_path = plan
+        .write()
+        .with_context(|| format!("writing the run plan into {}", out.display()))?;
+    let log = |name: &str| out.join(format!("{name}.log"));
+    let mut procs = vec![spawn(
+        "recorder",
+        "recorder",
+        &[],
+        &plan_path,
+        &log("recorder"),
+    )?];
+    if plan.ecu().is_none() {
+        procs.push(spawn(
+            "controller",
+            "controller",
+            &[],
+            &plan_path,
+            &log("controller"),
+        )?);
     }
-    let mut ctl = Command::new(sibling_exe("controller")?);
-    common(&mut ctl, false);
-    ctl.arg("--controller")
-        .arg(if o.controller_on { "on" } else { "off" })
-        .args(["--timing", o.timing.as_str()])
-        .arg("--steps")
-        .arg(o.steps.to_string())
-        .arg("--out")
-        .arg(&o.out);
-    if let Some(p) = &o.controller_config {
-        ctl.arg("--controller-config").arg(p);
+    if plan.can.is_some() {
+        procs.push(spawn(
+            "io-bridge",
+            "io-bridge",
+            &["bridge"],
+            &plan_path,
+            &log("io-bridge"),
+        )?);
     }
-    if two_cores {
-        ctl.args(["--core", "1"]);
-    }
-    let bridge = if o.ecu.is_some() || o.pedal.is_some() {
-        let mut b = Command::new(sibling_exe("io-bridge")?);
-        b.args(["bridge", "--run-id", &run_id])
-            .arg("--steps")
-            .arg(o.steps.to_string())
-            .arg("--out")
-            .arg(&o.out)
-            .arg("--record")
-            .arg(o.out.join("can.log"));
-        if let Some(e) = &o.ecu {
-            b.arg("--ecu").arg(e);
-        }
-        if let Some(p) = &o.pedal {
-            b.arg("--pedal").arg(p);
-        }
-        if let Some(p) = &o.dbc {
-            b.arg("--dbc").arg(p);
-        }
-        if let Some(p) = &o.mapping {
-            b.arg("--mapping").arg(p);
-        }
-        // Never in the plant's way: on a third core where there is one, else on core 1 (the
-        // plant spins on core 0 while it waits for each answer, at SCHED_FIFO), which it shares
-        // with the controller or an external ECU: it blocks in poll instead of spinning.
-        if cores >= 3 {
-            b.args(["--core", "2"]);
-        } else if two_cores {
-            b.args(["--core", "1"]);
-        }
-        Some(b)
-    } else {
-        None
-    };
-    let mut plant = Command::new(sibling_exe("plant")?);
-    common(&mut plant, true);
-    plant
-        .args(["--timing", o.timing.as_str()])
-        .arg("--timeout-ms")
-        .arg(o.timeout_ms.to_string())
-        .arg("--overrun")
-        .arg(&o.overrun)
-        .arg("--safe-after")
-        .arg(o.safe_after.to_string())
-        .arg("--spin-us")
-        .arg(o.spin_us.to_string())
-        .arg("--out")
-        .arg(&o.out);
-    if o.pedal.is_some() {
-        plant.arg("--live-driver");
-    }
-    if two_cores {
-        plant.args(["--core", "0"]);
-    }
-    let mut procs = vec![spawn("recorder", rec, &o.out)?];
-    if o.ecu.is_none() {
-        procs.push(spawn("controller", ctl, &o.out)?);
-    }
-    if let Some(b) = bridge {
-        procs.push(spawn("io-bridge", b, &o.out)?);
-    }
-    procs.push(spawn("plant", plant, &o.out)?);
+    procs.push(spawn("plant", "plant", &[], &plan_path, &log("plant"))?);
     let plant_i = procs.len() - 1;
     // Supervise: until the plant ends; forward a stop once.
     let mut forwarded = false;
@@ -285,7 +162,7 @@ pub fn run_processes(o: &RunOptions) -> Result<Outcome> {
         }
         if rt::stop_requested() && !forwarded {
             for p in &procs {
-                rt::send_signal(p.child.id(), libc::SIGTERM);
+                rt::send_signal(p.child.id(), Signal::SIGTERM);
             }
             forwarded = true;
         }
@@ -295,8 +172,8 @@ pub fn run_processes(o: &RunOptions) -> Result<Outcome> {
     // The plant tells the others the run is over; give them time to flush, then make sure. A
     // pedal-only bridge has no plant state to see the end in: tell it.
     for p in &procs {
-        if p.name == "io-bridge" && o.ecu.is_none() {
-            rt::send_signal(p.child.id(), libc::SIGTERM);
+        if p.name == "io-bridge" && plan.ecu().is_none() {
+            rt::send_signal(p.child.id(), Signal::SIGTERM);
         }
     }
     procs[0].wait_or_kill(Duration::from_secs(20))?;
@@ -311,19 +188,140 @@ pub fn run_processes(o: &RunOptions) -> Result<Outcome> {
             failures.push(format!("{} exited with {st}", p.name));
         }
     }
-    let summary_of = |name: &str| {
-        procs
-            .iter()
-            .find(|p| p.name == name)
-            .map_or(Value::Null, |p| p.summary())
-    };
+    // A process that ran and wrote no (valid) summary is a failure that names it.
+    let names: Vec<&str> = procs.iter().map(|p| p.name).collect();
+    let read = |name: &str| -> Option<String> { names.contains(&name).then(|| name.to_string()) };
+    let plant = read("plant").and_then(|n| collect::<PlantSummary>(out, &n, &mut failures));
+    let controller =
+        read("controller").and_then(|n| collect::<ControllerSummary>(out, &n, &mut failures));
+    let bridge = read("io-bridge").and_then(|n| collect::<BridgeSummary>(out, &n, &mut failures));
+    let recorder =
+        read("recorder").and_then(|n| collect::<RecorderSummary>(out, &n, &mut failures));
     Ok(Outcome {
-        run_id,
-        plant: summary_of("plant"),
-        controller: summary_of("controller"),
-        bridge: summary_of("io-bridge"),
-        recorder: summary_of("recorder"),
+        plan: plan.clone(),
+        plant,
+        controller,
+        bridge,
+        recorder,
         failures,
         interrupted: rt::stop_requested(),
     })
+}
+
+/// What a run is made of, before it is planned: the command line's choices (tests and `bench`
+/// fill one too).
+#[derive(Debug, Clone)]
+pub struct PlanArgs {
+    /// Operating mode (None: the parameter file's).
+    pub mode: Option<plant::Mode>,
+    /// Parameter TOML (None: embedded).
+    pub params: Option<PathBuf>,
+    /// Scenario TOML (None: embedded).
+    pub scenario: Option<PathBuf>,
+    /// The controller in the loop (ignored with an ECU).
+    pub controller: controller::ControllerSpec,
+    /// Timing.
+    pub timing: Timing,
+    /// Run this long instead of the scenario's duration, s.
+    pub duration_s: Option<f64>,
+    /// Realtime overrun policy.
+    pub overrun: OverrunPolicy,
+    /// Late commands in a row before the safe state.
+    pub safe_after_steps: u64,
+    /// Realtime spin before each deadline, µs.
+    pub spin_us: u64,
+    /// Watchdog, ms.
+    pub timeout_ms: u64,
+    /// ECU-in-the-loop bus.
+    pub ecu: Option<String>,
+    /// Pedal bus.
+    pub pedal: Option<String>,
+    /// DBC of the buses.
+    pub dbc: Option<PathBuf>,
+    /// Mapping of the buses.
+    pub mapping: Option<PathBuf>,
+    /// The run's directory.
+    pub out: PathBuf,
+}
+
+impl PlanArgs {
+    /// The defaults of `bench-server run` (lockstep here: tests and benchmarks say realtime).
+    pub fn new(out: &Path) -> PlanArgs {
+        PlanArgs {
+            mode: None,
+            params: None,
+            scenario: None,
+            controller: controller::ControllerSpec::default(),
+            timing: Timing::Lockstep,
+            duration_s: None,
+            overrun: OverrunPolicy::Skip,
+            safe_after_steps: 20,
+            spin_us: 0,
+            timeout_ms: 2000,
+            ecu: None,
+            pedal: None,
+            dbc: None,
+            mapping: None,
+            out: out.to_path_buf(),
+        }
+    }
+}
+
+/// Plans a run: every input checked and the controller designed before any process starts.
+pub fn plan(a: &PlanArgs) -> Result<(RunPlan, hil_runtime::scenario::Scenario)> {
+    let params = hil_runtime::files::params(a.params.as_deref())?;
+    let mode = a.mode.unwrap_or(params.mode);
+    let mut scenario = hil_runtime::files::scenario(a.scenario.as_deref())?;
+    if let Some(d) = a.duration_s {
+        if !(d.is_finite() && d > 0.0 && d <= 86_400.0) {
+            bail!("--duration must be a number of seconds in (0, 86400] (got {d})");
+        }
+        scenario.duration_s = d;
+    }
+    for (flag, bus) in [("--ecu", &a.ecu), ("--pedal", &a.pedal)] {
+        if let Some(b) = bus {
+            io_bridge::backend::check_spec(b).context(flag)?;
+        }
+    }
+    let (commands, signals) = match &a.ecu {
+        Some(bus) => (CommandSource::Ecu { bus: bus.clone() }, Vec::new()),
+        None => {
+            let signals = crate::offline::signals_of(&a.controller, &params, mode)
+                .context("designing the controller")?;
+            (
+                CommandSource::Process {
+                    spec: a.controller.clone(),
+                },
+                signals,
+            )
+        }
+    };
+    let topology = plant::Topology::new(&params, mode);
+    let plan = RunPlan {
+        run_id: new_run_id(),
+        mode,
+        timing: a.timing,
+        overrun: a.overrun,
+        safe_after_steps: a.safe_after_steps,
+        spin_us: a.spin_us,
+        timeout_ms: a.timeout_ms,
+        controller_lead_us: 150,
+        steps: hil_runtime::stepper::scenario_steps(&scenario),
+        duration_s: a.duration_s,
+        params: a.params.clone(),
+        scenario: a.scenario.clone(),
+        trace_columns: hil_runtime::stepper::trace_columns(&topology, &signals),
+        signals,
+        commands,
+        can: (a.ecu.is_some() || a.pedal.is_some()).then(|| CanPlan {
+            ecu: a.ecu.clone(),
+            pedal: a.pedal.clone(),
+            dbc: a.dbc.clone(),
+            mapping: a.mapping.clone(),
+            record: a.out.join("can.log"),
+        }),
+        cores: CorePlan::for_cpus(rt::cpu_count()),
+        out: a.out.clone(),
+    };
+    Ok((plan, scenario))
 }

@@ -73,7 +73,7 @@ pub enum Tip {
 
 /// Metrics of one tip-in or tip-out. `None` where the signal does not have the feature (no
 /// oscillation, never reaches the threshold).
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
 pub struct TipMetrics {
     /// Input time, s.
     pub t0_s: f64,

@@ -228,6 +228,44 @@ pub fn render(
     Ok(())
 }
 
+/// Renders the percentile plot of several hops' `.hgrm` curves (x: percentile as "nines",
+/// log10(1/(1-p)): 1 = p90, 2 = p99, 3 = p99.9; y: log10 of the latency in µs) to a PNG.
+pub fn plot_percentiles(
+    path: &Path,
+    title: &str,
+    curves: &[(String, Vec<(f64, f64)>)],
+) -> std::io::Result<()> {
+    let series = curves
+        .iter()
+        .enumerate()
+        .filter(|(_, (_, c))| !c.is_empty())
+        .map(|(i, (name, c))| {
+            let pts: Vec<(f64, f64)> = c
+                .iter()
+                .filter(|(q, v)| *q < 1.0 && *v > 0.0)
+                .map(|(q, v)| ((1.0 / (1.0 - q)).log10(), v.log10()))
+                .collect();
+            Series {
+                label: name.clone(),
+                x: pts.iter().map(|p| p.0).collect(),
+                y: pts.iter().map(|p| p.1).collect(),
+                color: PALETTE[i % PALETTE.len()],
+                dashed: i >= PALETTE.len(),
+            }
+        })
+        .collect();
+    render(
+        path,
+        title,
+        "percentile as nines: log10(1/(1-p)); 1 = p90, 2 = p99, 3 = p99.9, 4 = p99.99",
+        &[Panel {
+            title: "latency: log10(us) (0 = 1 us, 1 = 10 us, 2 = 100 us, 3 = 1 ms)".into(),
+            series,
+        }],
+        900,
+    )
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -271,10 +271,10 @@ w.stop()
         String::from_utf8_lossy(&run.stderr)
     );
     let r: Value = serde_json::from_slice(&run.stdout).unwrap();
-    assert_eq!(r["timing"]["samples_lost"], 0, "{}", r["timing"]);
-    let b = &r["can"]["bridge"]["stats"];
+    assert_eq!(r["timing"]["samples_lost"]["total"], 0, "{}", r["timing"]);
+    let b = &r["can"]["bridge"]["counters"];
     assert_eq!(b["pedal_frames"], 200, "{b}");
-    let trace = bench_server::trace::Table::read_path(&d.join("run/trace.csv")).unwrap();
+    let trace = hil_runtime::trace::Table::read_path(&d.join("run/trace.csv")).unwrap();
     let pedal = trace.column("pedal_pct").unwrap();
     // The live pedal, not the scenario's (whose tip-in is 40 % at 1 s): 45 % reached.
     assert!(
@@ -418,7 +418,7 @@ fn ecu_in_the_loop_over_an_slcan_pty_matches_the_internal_controller() {
         .unwrap();
     let sim: Value = serde_json::from_slice(&sim.stdout).unwrap();
     assert_eq!(r["trace_complete"], true);
-    assert_eq!(r["timing"]["samples_lost"], 0);
+    assert_eq!(r["timing"]["samples_lost"]["total"], 0);
     assert_eq!(ecu["steps"], 9001, "{ecu}");
     let rtt = &r["latency"]["can_round_trip"];
     assert_eq!(rtt["count"], 9001, "{rtt}");
@@ -456,12 +456,12 @@ fn ecu_in_the_loop_in_realtime_counts_every_period_and_reports_the_can_round_tri
         9000,
         "{t}"
     );
-    assert_eq!(t["samples_lost"], 0);
+    assert_eq!(t["samples_lost"]["total"], 0);
     let rtt = &r["latency"]["can_round_trip"];
     assert!(rtt["count"].as_u64().unwrap() > 8000, "{rtt}");
     assert!(d.join("run/latency/can_round_trip.hgrm").is_file());
     // Every torque request either answered its step or was counted stale.
-    let b = &r["can"]["bridge"]["stats"];
+    let b = &r["can"]["bridge"]["counters"];
     assert_eq!(
         b["torque_requests"].as_u64().unwrap(),
         b["commands_published"].as_u64().unwrap() + b["stale_torque_requests"].as_u64().unwrap()

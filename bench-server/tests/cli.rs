@@ -37,6 +37,20 @@ fn run_err(cmd: &mut Command) -> String {
     String::from_utf8(out.stderr).unwrap()
 }
 
+/// `validate --json`: its JSON, with the exit code checked against the verdict (non-zero and
+/// "NOT VALID" on stderr exactly when the model is not valid).
+fn json_of_validate(cmd: &mut Command) -> Value {
+    let out: Output = cmd.output().unwrap();
+    let v: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let valid = v["valid"].as_bool().unwrap();
+    assert_eq!(out.status.success(), valid, "{v}");
+    assert_eq!(
+        String::from_utf8_lossy(&out.stderr).contains("NOT VALID"),
+        !valid
+    );
+    v
+}
+
 fn simulate(dir: &Path, extra: &[&str]) -> Value {
     let s = run_ok(
         bin()
@@ -53,7 +67,7 @@ fn simulate_reports_metrics_and_a_reproducible_trace_across_processes() {
     let d2 = scratch("sim2");
     let r1 = simulate(&d1, &["--mode", "cd", "--controller", "off"]);
     let r2 = simulate(&d2, &["--mode", "cd", "--controller", "off"]);
-    assert_eq!(r1["controller"], "off");
+    assert_eq!(r1["controller"], "uncontrolled");
     for tip in ["tip_in", "tip_out"] {
         for key in ["kick_mps2", "jerk_mps2", "bump_deg", "response_time_s"] {
             assert!(
@@ -71,7 +85,7 @@ fn simulate_reports_metrics_and_a_reproducible_trace_across_processes() {
     );
     // The hash is the hash of the file written.
     let bytes = std::fs::read(d1.join("trace.csv")).unwrap();
-    assert_eq!(bench_server::trace::sha256_hex(&bytes), sha);
+    assert_eq!(hil_runtime::trace::sha256_hex(&bytes), sha);
     let report: Value =
         serde_json::from_str(&std::fs::read_to_string(d1.join("report.json")).unwrap()).unwrap();
     assert_eq!(report["trace_sha256"], r1["trace_sha256"]);
@@ -79,8 +93,8 @@ fn simulate_reports_metrics_and_a_reproducible_trace_across_processes() {
     let inproc = bench_server::offline::run(&bench_server::offline::RunSpec {
         params: plant::Params::default(),
         mode: plant::Mode::ChargeDepleting,
-        scenario: bench_server::scenario::Scenario::default_scenario(),
-        drive: bench_server::offline::Drive::Scenario(bench_server::offline::ControllerKind::Off),
+        scenario: hil_runtime::scenario::Scenario::default_scenario(),
+        drive: bench_server::offline::Drive::Scenario(controller::ControllerSpec::Uncontrolled {}),
     })
     .unwrap();
     assert_eq!(inproc.trace_sha256, sha);
@@ -162,28 +176,40 @@ fn validate_own_trace_is_exact_and_a_changed_model_is_detected() {
     );
     let pf = d.join("soft.toml");
     std::fs::write(&pf, params).unwrap();
-    let v2: Value = serde_json::from_str(&run_ok(
+    let v2 = json_of_validate(
         bin()
             .args(["validate", "--json", "--measured"])
             .arg(&trace)
             .arg("--params")
             .arg(&pf),
-    ))
-    .unwrap();
+    );
     assert!(v2["a_rms_mps2"].as_f64().unwrap() > 0.05, "{v2}");
     assert!(v2["simulated_freq_hz"].as_f64().unwrap() < f - 1.0, "{v2}");
     // --simulated compares two files directly.
     let d2 = scratch("validate-other");
     simulate(&d2, &["--mode", "cd"]);
-    let v3: Value = serde_json::from_str(&run_ok(
+    let v3 = json_of_validate(
         bin()
             .args(["validate", "--json", "--measured"])
             .arg(&trace)
             .arg("--simulated")
             .arg(d2.join("trace.csv")),
-    ))
-    .unwrap();
+    );
     assert!(v3["a_rms_mps2"].as_f64().unwrap() > 0.01, "{v3}");
+    // A model far off the measurement is NOT VALID, and the command says so by its exit code.
+    let mut t = hil_runtime::trace::Table::read_path(&trace).unwrap();
+    let i = t.names.iter().position(|n| n == "accel_mps2").unwrap();
+    for a in &mut t.cols[i] {
+        *a += 1.0;
+    }
+    let shifted = d.join("shifted.csv");
+    std::fs::write(&shifted, t.to_csv()).unwrap();
+    let v4 = json_of_validate(
+        bin()
+            .args(["validate", "--json", "--measured"])
+            .arg(&shifted),
+    );
+    assert_eq!(v4["valid"], false, "{v4}");
     // Without torque columns and without --simulated there is nothing to drive the model.
     let f = d.join("no-torque.csv");
     std::fs::write(&f, "t_s,accel_mps2\n0,0\n0.1,1\n0.2,1\n0.3,1\n").unwrap();
@@ -300,7 +326,7 @@ fn scenario_csv_and_defaults_round_trip() {
     let params = run_ok(bin().args(["defaults", "params"]));
     plant::Params::from_toml_str(&params).unwrap();
     let sc = run_ok(bin().args(["defaults", "scenario"]));
-    bench_server::scenario::Scenario::from_toml_str(&sc, None).unwrap();
+    hil_runtime::scenario::Scenario::from_toml_str(&sc, None).unwrap();
 }
 
 #[test]
@@ -323,7 +349,7 @@ fn compare_prints_both_sides_and_writes_json() {
     assert_eq!(m["kick_ratio"].as_f64().unwrap(), off / on);
     assert!(d.join("compare.json").exists() && d.join("trace-cs-series-on.csv").exists());
     let on_sim = simulate(&scratch("compare-sim"), &["--mode", "cs-series"]);
-    assert_eq!(on_sim["controller"], "on");
+    assert_eq!(on_sim["controller"], "paper");
     assert_eq!(on_sim["tip_in"], m["on_tip_in"]);
 }
 

@@ -8,33 +8,8 @@ use std::time::Duration;
 use serde_json::Value;
 
 mod common;
-use common::{exe, json_of, scratch, serial};
-
-fn run_id(tag: &str) -> String {
-    format!("test-{tag}-{}", std::process::id())
-}
-
-/// A recorder for a lockstep run `id` writing into `dir` (the plant waits for it before its
-/// first step).
-fn recorder(id: &str, dir: &Path) -> std::process::Child {
-    recorder_timed(id, dir, "lockstep")
-}
-
-fn recorder_timed(id: &str, dir: &Path, timing: &str) -> std::process::Child {
-    Command::new(exe("recorder"))
-        .args(["--run-id", id, "--mode", "cs-series", "--timing", timing])
-        .arg("--out")
-        .arg(dir)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap()
-}
-
-fn summary_of(child: std::process::Child) -> Value {
-    let out = child.wait_with_output().unwrap();
-    serde_json::from_slice(&out.stdout).unwrap_or(Value::Null)
-}
+use common::{child, exe, json_of, scratch, serial, summary, write_plan};
+use hil_runtime::plan::{OverrunPolicy, Timing};
 
 #[test]
 fn lockstep_processes_equal_offline_simulate_bit_for_bit() {
@@ -71,7 +46,7 @@ fn lockstep_processes_equal_offline_simulate_bit_for_bit() {
                     .arg(d.join("sim")),
             );
             assert_eq!(run["trace_sha256"], sim["trace_sha256"], "{mode} {ctl}");
-            assert_eq!(run["timing"]["samples_lost"], 0);
+            assert_eq!(run["timing"]["samples_lost"]["total"], 0);
             assert_eq!(run["timing"]["steps"], 9000);
             assert_eq!(run["timing"]["rows"], 9001);
             assert_eq!(run["trace_complete"], true);
@@ -115,22 +90,13 @@ fn two_runs_at_once_do_not_cross() {
 #[test]
 fn silent_controller_trips_the_watchdog_and_the_partial_trace_is_kept() {
     let _serial = serial();
-    use bench_server::shm::Link;
+    use hil_runtime::shm::Link;
     use hil_samples::{FLAG_END, TorqueCommand};
     let d = scratch("watchdog");
-    let id = run_id("watchdog");
-    let rec = recorder(&id, &d);
-    let plant = Command::new(exe("plant"))
-        .args([
-            "--run-id",
-            &id,
-            "--mode",
-            "cs-series",
-            "--timeout-ms",
-            "300",
-            "--out",
-        ])
-        .arg(&d)
+    let (plan, pp) = write_plan(&d, |a| a.timeout_ms = 300);
+    let id = plan.run_id.clone();
+    let rec = child("recorder", &pp).spawn().unwrap();
+    let plant = child("plant", &pp)
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
         .spawn()
@@ -160,13 +126,16 @@ fn silent_controller_trips_the_watchdog_and_the_partial_trace_is_kept() {
         err.contains("watchdog") && err.contains("step 500"),
         "{err}"
     );
-    let r = summary_of(rec);
-    let trace = bench_server::trace::Table::read_path(&d.join("trace.csv")).unwrap();
+    assert!(rec.wait_with_output().unwrap().status.success());
+    let r = summary(&d, "recorder");
+    let trace = hil_runtime::trace::Table::read_path(&d.join("trace.csv")).unwrap();
     assert_eq!(trace.rows(), 500, "the trace holds every completed step");
     assert_eq!(r["rows"], 500);
     assert_eq!(r["aborted"], true, "{r}");
     assert_eq!(r["complete"], false);
-    assert_eq!(r["samples_lost"], 0);
+    assert_eq!(r["rows_lost"], 0);
+    let p = summary(&d, "plant");
+    assert!(p["error"].as_str().unwrap().contains("watchdog"), "{p}");
     assert_eq!(ports.lost(), 0);
 }
 
@@ -174,10 +143,9 @@ fn silent_controller_trips_the_watchdog_and_the_partial_trace_is_kept() {
 fn a_run_starts_cleanly_after_a_killed_one_left_its_resources() {
     let _serial = serial();
     let d = scratch("stale");
-    let id = run_id("stale");
+    let (_plan, pp) = write_plan(&d, |_| {});
     // A controller that dies hard (SIGKILL) with its node and services still registered.
-    let mut dead = Command::new(exe("controller"))
-        .args(["--run-id", &id, "--mode", "cs-series"])
+    let mut dead = child("controller", &pp)
         .stderr(Stdio::null())
         .spawn()
         .unwrap();
@@ -186,28 +154,22 @@ fn a_run_starts_cleanly_after_a_killed_one_left_its_resources() {
     dead.wait().unwrap();
     // The same run id again: the dead node is cleaned up (Link::open and iceoryx2 itself) and the
     // run is normal.
-    let ctl = Command::new(exe("controller"))
-        .args(["--run-id", &id, "--mode", "cs-series"])
-        .stdout(Stdio::null())
-        .spawn()
-        .unwrap();
-    let rec = recorder(&id, &d);
-    let plant = json_of(
-        Command::new(exe("plant"))
-            .args(["--run-id", &id, "--mode", "cs-series", "--out"])
-            .arg(&d),
-    );
+    let ctl = child("controller", &pp).spawn().unwrap();
+    let rec = child("recorder", &pp).spawn().unwrap();
+    assert!(child("plant", &pp).status().unwrap().success());
+    let plant = summary(&d, "plant");
     let status = ctl.wait_with_output().unwrap().status;
     assert!(status.success());
-    assert_eq!(plant["samples_lost"], 0);
-    let summary = summary_of(rec);
+    assert!(rec.wait_with_output().unwrap().status.success());
+    assert_eq!(plant["commands_lost"], 0);
+    let summary = summary(&d, "recorder");
     let sim = json_of(
         Command::new(exe("bench-server"))
             .args(["simulate", "--json", "--mode", "cs-series", "--out"])
             .arg(d.join("sim")),
     );
     assert_eq!(summary["trace_sha256"], sim["trace_sha256"]);
-    assert_eq!(summary["samples_lost"], 0);
+    assert_eq!(summary["rows_lost"], 0);
 }
 
 #[test]
@@ -232,8 +194,8 @@ fn realtime_run_counts_every_period_and_loses_no_sample() {
     // Counts, not speed: executed steps plus skipped periods are exactly the run's periods.
     let steps = r["steps"].as_u64().unwrap();
     assert_eq!(steps + t["deadline_misses"].as_u64().unwrap(), 2000, "{t}");
-    assert_eq!(t["samples_lost"], 0);
-    let trace = bench_server::trace::Table::read_path(&d.join("out/trace.csv")).unwrap();
+    assert_eq!(t["samples_lost"]["total"], 0);
+    let trace = hil_runtime::trace::Table::read_path(&d.join("out/trace.csv")).unwrap();
     assert_eq!(trace.rows() as u64, steps);
     assert_eq!(r["trace_complete"], true);
     for hop in [
@@ -276,43 +238,27 @@ fn realtime_run_counts_every_period_and_loses_no_sample() {
     }
 }
 
-/// Spawns recorder, controller and plant of a realtime run by hand (the test needs the plant's
-/// pid); returns (plant, controller, recorder).
+/// Spawns recorder, controller and plant of a 2 s realtime run by hand (the test needs the
+/// plant's pid); returns (plant, controller, recorder).
 fn realtime_trio(
-    id: &str,
     d: &Path,
-    plant_args: &[&str],
+    f: impl FnOnce(&mut bench_server::hil::PlanArgs),
 ) -> (
     std::process::Child,
     std::process::Child,
     std::process::Child,
 ) {
-    let rec = recorder_timed(id, d, "realtime");
-    let ctl = Command::new(exe("controller"))
-        .args([
-            "--run-id",
-            id,
-            "--mode",
-            "cs-series",
-            "--timing",
-            "realtime",
-        ])
-        .args(["--core", "1"])
+    let (_plan, pp) = write_plan(d, |a| {
+        a.timing = Timing::Realtime;
+        a.duration_s = Some(2.0);
+        f(a);
+    });
+    let rec = child("recorder", &pp).spawn().unwrap();
+    let ctl = child("controller", &pp)
         .stdout(Stdio::null())
         .spawn()
         .unwrap();
-    let plant = Command::new(exe("plant"))
-        .args([
-            "--run-id",
-            id,
-            "--mode",
-            "cs-series",
-            "--timing",
-            "realtime",
-        ])
-        .args(["--core", "0", "--duration-s", "2", "--out"])
-        .arg(d)
-        .args(plant_args)
+    let plant = child("plant", &pp)
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
@@ -342,13 +288,14 @@ fn overrun_policies_skip_catch_up_and_halt() {
     let _serial = serial();
     for policy in ["skip", "catch-up", "halt:1"] {
         let d = scratch(&format!("overrun-{}", policy.replace(':', "-")));
-        let id = run_id(&format!("overrun-{}", policy.replace(':', "-")));
-        let (plant, ctl, rec) = realtime_trio(&id, &d, &["--overrun", policy]);
+        let (plant, ctl, rec) =
+            realtime_trio(&d, |a| a.overrun = policy.parse::<OverrunPolicy>().unwrap());
         stall(plant.id(), 40);
         let out = plant.wait_with_output().unwrap();
         let _ = ctl.wait_with_output();
-        let r = summary_of(rec);
-        let p: Value = serde_json::from_slice(&out.stdout).unwrap();
+        let _ = rec.wait_with_output();
+        let r = summary(&d, "recorder");
+        let p = summary(&d, "plant");
         let t = &p["timing"];
         let log = std::fs::read_to_string(d.join("overruns.csv")).unwrap();
         let misses: Vec<&str> = log
@@ -366,7 +313,7 @@ fn overrun_policies_skip_catch_up_and_halt() {
         );
         let rows = p["rows"].as_u64().unwrap();
         assert_eq!(r["rows"].as_u64().unwrap(), rows, "{policy}: recorder rows");
-        assert_eq!(r["samples_lost"], 0);
+        assert_eq!(r["rows_lost"], 0);
         match policy {
             "skip" => {
                 // A 40 ms stall skips about 40 periods; executed + skipped = all periods.
@@ -448,12 +395,12 @@ fn sigterm_stops_a_run_cleanly_with_files_flushed() {
         serde_json::from_str(&std::fs::read_to_string(d.join("report.json")).unwrap()).unwrap();
     assert_eq!(r["interrupted"], true);
     // The trace on disk is whole: every executed step, and the recorder saw the plant's end.
-    let trace = bench_server::trace::Table::read_path(&d.join("trace.csv")).unwrap();
+    let trace = hil_runtime::trace::Table::read_path(&d.join("trace.csv")).unwrap();
     let rows = r["timing"]["rows"].as_u64().unwrap();
     assert_eq!(trace.rows() as u64, rows);
     assert!(rows > 100 && rows < 60_000);
     assert_eq!(r["trace_complete"], true);
-    assert_eq!(r["timing"]["samples_lost"], 0);
+    assert_eq!(r["timing"]["samples_lost"]["total"], 0);
     assert!(d.join("latency/wake_up.hgrm").is_file());
 }
 
@@ -490,16 +437,16 @@ fn bench_reports_the_ipc_floor_and_the_lockstep_ratio() {
     assert!(p("min") <= p("p50") && p("p50") <= p("p99") && p("p99") <= p("max") && p("min") > 0);
     assert!(ipc["round_trips_per_s"].as_f64().unwrap() > 0.0);
     let l = &r["lockstep"];
-    assert_eq!(l["steps"], 2000.0);
-    assert_eq!(l["samples_lost"], 0);
+    assert_eq!(l["steps"], 2000);
+    assert_eq!(l["samples_lost"]["total"], 0);
     assert!(l["ratio_to_ipc_floor"].as_f64().unwrap() > 0.0);
     let rt = &r["realtime"];
-    assert_eq!(rt["samples_lost"], 0);
+    assert_eq!(rt["samples_lost"]["total"], 0);
     let steps = rt["steps"].as_u64().unwrap();
     assert_eq!(steps + rt["deadline_misses"].as_u64().unwrap(), 2000);
     assert!(rt["latency_ns"]["wake_up"]["count"].as_u64().unwrap() > 0);
     // cyclictest beside it where installed (tests/run.sh installs rt-tests when it can).
-    match rt["cyclictest"].get("wake_up_ns") {
+    match rt["cyclictest"].get("wake_up_ns").filter(|c| !c.is_null()) {
         Some(c) => {
             assert!(c["count"].as_u64().unwrap() >= 1900, "{c}");
             assert!(rt["wake_up_p99_ratio_to_cyclictest"].as_f64().unwrap() > 0.0);
@@ -514,35 +461,31 @@ fn bench_reports_the_ipc_floor_and_the_lockstep_ratio() {
     }
     let m = &r["memory"];
     for who in ["plant", "controller", "recorder"] {
-        assert!(m["peak_rss_kib"][who].as_u64().unwrap() > 0, "{who}");
+        assert!(
+            m[format!("peak_rss_kib_{who}")].as_u64().unwrap() > 0,
+            "{who}"
+        );
     }
     for who in ["plant", "controller"] {
-        let s = &m["steady_state_allocations"][who];
+        let s = &m[format!("steady_state_{who}")];
         assert_eq!(s["own_allocations_per_step"], 0.0, "{who}: {s}");
     }
 }
 
 #[test]
 fn realtime_plant_goes_to_zero_torque_when_the_controller_falls_silent() {
-    use bench_server::shm::Link;
+    use hil_runtime::shm::Link;
     use hil_samples::TorqueCommand;
     let _serial = serial();
     let d = scratch("safe-state");
-    let id = run_id("safe");
-    let rec = recorder_timed(&id, &d, "realtime");
-    let plant = Command::new(exe("plant"))
-        .args([
-            "--run-id",
-            &id,
-            "--mode",
-            "cs-series",
-            "--timing",
-            "realtime",
-            "--safe-after",
-            "20",
-        ])
-        .args(["--timeout-ms", "300", "--out"])
-        .arg(&d)
+    let (plan, pp) = write_plan(&d, |a| {
+        a.timing = Timing::Realtime;
+        a.safe_after_steps = 20;
+        a.timeout_ms = 300;
+    });
+    let id = plan.run_id.clone();
+    let rec = child("recorder", &pp).spawn().unwrap();
+    let plant = child("plant", &pp)
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
         .spawn()
@@ -567,8 +510,8 @@ fn realtime_plant_goes_to_zero_torque_when_the_controller_falls_silent() {
     let out = plant.wait_with_output().unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && err.contains("watchdog"), "{err}");
-    let _ = summary_of(rec);
-    let trace = bench_server::trace::Table::read_path(&d.join("trace.csv")).unwrap();
+    let _ = rec.wait_with_output();
+    let trace = hil_runtime::trace::Table::read_path(&d.join("trace.csv")).unwrap();
     let rem = trace.column("torque_req_rem_nm").unwrap();
     // Timing decides which early commands arrive in time (late ones are held), so the checks are
     // on structure: the controller's torque reached the plant, and once it fell silent the plant
@@ -759,9 +702,9 @@ fn killing_the_controller_mid_run_gives_the_safe_state_a_clear_error_and_a_whole
     // The plant went to the safe state before the watchdog (2 s of silence) ended the run.
     assert!(t["safe_state_steps"].as_u64().unwrap() >= 1900, "{t}");
     assert_eq!(r["trace_complete"], false, "an aborted run says so");
-    assert_eq!(t["samples_lost"], 0);
+    assert_eq!(t["samples_lost"]["total"], 0);
     // Every executed step is on disk, and the tail is the safe state: zero torque requested.
-    let trace = bench_server::trace::Table::read_path(&d.join("trace.csv")).unwrap();
+    let trace = hil_runtime::trace::Table::read_path(&d.join("trace.csv")).unwrap();
     assert_eq!(trace.rows() as u64, t["rows"].as_u64().unwrap());
     let rem = trace.column("torque_req_rem_nm").unwrap();
     // The error names the step the last safe-state episode began at (row index = step: the

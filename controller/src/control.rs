@@ -72,7 +72,7 @@ fast_limit_hz = 500.0  # poles and zeros of Gn above this are removed before inv
 "#;
 
 /// Feedforward section.
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Deserialize, serde::Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct FeedforwardSpec {
     /// Q/Gn on (off: the static inverse 1/Gn(0)).
@@ -84,7 +84,7 @@ pub struct FeedforwardSpec {
 }
 
 /// Shaping section.
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Deserialize, serde::Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct ShapingSpec {
     /// Shape the reference (off: a_ref = a_d).
@@ -96,7 +96,7 @@ pub struct ShapingSpec {
 }
 
 /// Disturbance observer section.
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Deserialize, serde::Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct DobSpec {
     /// DOB on.
@@ -109,7 +109,7 @@ pub struct DobSpec {
 }
 
 /// PD section.
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Deserialize, serde::Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct PdSpec {
     /// PD on.
@@ -124,7 +124,7 @@ pub struct PdSpec {
 
 /// Active damping section: an inner loop on each axle's speed difference between the machine
 /// (through its gear) and the vehicle (through the tyre radius), zero in steady driving.
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Deserialize, serde::Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct DampingSpec {
     /// Active damping on.
@@ -138,7 +138,7 @@ pub struct DampingSpec {
 }
 
 /// Design section.
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Deserialize, serde::Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct DesignSpec {
     /// Tustin prewarp frequency, Hz (0: dominant mode).
@@ -148,7 +148,7 @@ pub struct DesignSpec {
 }
 
 /// An explicit pedal map: `accel_mps2[i][j]` at `pedal_pct[i]`, `speed_mps[j]`.
-#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[derive(Debug, Clone, Deserialize, serde::Serialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct PedalMapSpec {
     /// Breakpoints, %, increasing.
@@ -160,7 +160,7 @@ pub struct PedalMapSpec {
 }
 
 /// The controller file.
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Deserialize, serde::Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct ControllerConfig {
     /// Feedforward.

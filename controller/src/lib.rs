@@ -18,10 +18,15 @@
 
 pub mod control;
 pub mod design;
+pub mod drive;
 pub mod filter;
+pub mod pi;
 
 pub use control::{Controller, ControllerConfig, DEFAULT_CONTROLLER_TOML, PedalMap};
 pub use design::{DesignError, GnDesign};
+pub use drive::{
+    ControllerSpec, DriveCommand, DriveController, PAPER_SIGNALS, PaperController, Uncontrolled,
+};
 
 /// What the controller reads at step `k`.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
@@ -36,6 +41,9 @@ pub struct ControllerInput {
     pub speed_mps: f64,
     /// Machine speeds (ICE, FEM, REM), rad/s, for the torque limits.
     pub machine_speed_rad_s: [f64; 3],
+    /// The scenario's wheel-torque request, Nm, where it bypasses the pedal map (the uncontrolled
+    /// pass-through applies it; the paper's controller ignores it).
+    pub wheel_torque_req_nm: Option<f64>,
 }
 
 /// What the controller commands for step `k`, with its parts (Fig. 17-18 of the paper).

@@ -20,7 +20,17 @@ use crate::slcan::{Chunk, Line, LineSplitter};
 use crate::{CanFrame, candump, cannelloni, slcan};
 
 /// Counters of a bus.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    Default,
+    PartialEq,
+    Eq,
+    serde::Serialize,
+    serde::Deserialize,
+    schemars::JsonSchema,
+)]
 pub struct BusStats {
     /// Frames received.
     pub frames_in: u64,

@@ -4,7 +4,17 @@ use std::fmt;
 use std::str::FromStr;
 
 /// Operating mode; fixed for a whole run (paper §3.2.1: the car stays in one mode).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Hash,
+    serde::Serialize,
+    serde::Deserialize,
+    schemars::JsonSchema,
+)]
 pub enum Mode {
     /// Charge-sustaining series: REM only, front powertrain declutched (3 DOF).
     #[serde(rename = "cs-series")]

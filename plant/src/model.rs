@@ -453,6 +453,11 @@ impl Topology {
         }
     }
 
+    /// The spring-dampers, in twist-column order.
+    pub fn springs(&self) -> &[Spring] {
+        &self.springs
+    }
+
     /// Number of nodes (degrees of freedom).
     pub fn n(&self) -> usize {
         self.nodes.len()

@@ -317,6 +317,22 @@ impl Plant {
         }
     }
 
+    /// The torques the plant would apply for `input` now (each request within its machine's
+    /// limit at the machine's current speed), without stepping: the last trace row's.
+    pub fn limited_torques(&self, input: &PlantInput) -> MachineTorques {
+        let topo = self.topology();
+        let n = topo.n();
+        let x = self.state();
+        let req = input.torque_request.to_array();
+        let mut out = [0.0; 3];
+        for s in 0..3 {
+            if let Some(node) = topo.source_node[s] {
+                out[s] = topo.limits[s].apply(req[s], x[n + node]);
+            }
+        }
+        MachineTorques::from_array(out)
+    }
+
     /// Advances one step of `dt` with `input` held constant. Machine torques are clamped to
     /// their limits at the speed at the start of the step; non-finite inputs count as rejected
     /// and are replaced by zero. Returns the torques applied.

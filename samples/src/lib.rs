@@ -26,7 +26,7 @@ pub const TOPIC_TRACE: &str = "trace";
 pub const TOPIC_DRIVER_INPUT: &str = "driver-input";
 
 /// Most columns a [`TraceRow`] carries.
-pub const TRACE_MAX_COLUMNS: usize = 48;
+pub const TRACE_MAX_COLUMNS: usize = 64;
 
 /// The service name of `topic` in run `run_id`.
 pub fn service_name(run_id: &str, topic: &str) -> String {
@@ -38,8 +38,9 @@ pub const FLAG_END: u32 = 1;
 /// Flag, with [`FLAG_END`]: the run ended on a failure (watchdog, overrun policy), not at its end.
 pub const FLAG_ABORTED: u32 = 2;
 
-/// Number of controller parts carried in a [`TorqueCommand`] (see [`TorqueCommand::parts`]).
-pub const PARTS: usize = 8;
+/// Most controller-internal signals a [`TorqueCommand`] carries (see
+/// [`TorqueCommand::signals`]); their names travel in the run plan.
+pub const MAX_SIGNALS: usize = 16;
 
 /// A sample with a sequence number (set by the publishing port) and a step index.
 pub trait Sequenced {
@@ -128,13 +129,13 @@ pub struct TorqueCommand {
     pub torque_nm: [f64; 3],
     /// Wheel-torque request before the limits, Nm (the trace's `wheel_torque_req_nm`).
     pub wheel_torque_req_nm: f64,
-    /// Controller parts in the trace's column order: desired and reference acceleration, u_ff,
-    /// u_dob, u_pd, u_damp, u_total, u_applied (zeros when uncontrolled).
-    pub parts: [f64; PARTS],
+    /// The controller's internal signals, in the order the run plan names them (first
+    /// `n_signals` used).
+    pub signals: [f64; MAX_SIGNALS],
+    /// Signals used.
+    pub n_signals: u32,
     /// Flags (none defined yet).
     pub flags: u32,
-    /// Explicit padding.
-    pub reserved: u32,
 }
 
 /// One row of the run's trace (the plant's [`TraceRow::values`] in the trace's column order),
@@ -197,7 +198,7 @@ mod tests {
         assert_eq!(std::mem::size_of::<PlantState>(), 8 * 12 + 8);
         assert_eq!(
             std::mem::size_of::<TorqueCommand>(),
-            8 * (3 + 3 + 1 + PARTS) + 8
+            8 * (3 + 3 + 1 + MAX_SIGNALS) + 8
         );
         assert_eq!(std::mem::align_of::<PlantState>(), 8);
         assert_eq!(

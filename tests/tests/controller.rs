@@ -1,9 +1,10 @@
 //! The drivability controller in closed loop with the plant.
 
 use bench_server::compare::compare_mode;
-use bench_server::offline::{ControllerKind, Drive, RunSpec, run};
-use bench_server::scenario::Scenario;
+use bench_server::offline::{Drive, RunSpec, run};
+use controller::ControllerSpec;
 use controller::{Controller, ControllerConfig, ControllerInput};
+use hil_runtime::scenario::Scenario;
 use plant::{Mode, Params, Plant, PlantInput};
 
 fn cfg_with(edit: impl Fn(&mut ControllerConfig)) -> ControllerConfig {
@@ -33,6 +34,7 @@ fn closed_loop(
             accel_mps2: y.accel_mps2,
             speed_mps: y.speed_mps,
             machine_speed_rad_s: y.machine_speed_rad_s,
+            wheel_torque_req_nm: None,
         });
         let model = q.process(o.accel_ref_mps2);
         out.push((y.accel_mps2, model, o.accel_ref_mps2));
@@ -115,7 +117,7 @@ fn closed_loop_runs_are_bit_identical() {
             params: Params::default(),
             mode,
             scenario: Scenario::default_scenario(),
-            drive: Drive::Scenario(ControllerKind::On(Box::default())),
+            drive: Drive::Scenario(ControllerSpec::default()),
         };
         let a = run(&spec).unwrap();
         let b = run(&spec).unwrap();
@@ -272,6 +274,7 @@ fn discrete_closed_loop_is_stable_with_zero_and_one_sample_delay() {
                 accel_mps2: w[0],
                 speed_mps: w[1],
                 machine_speed_rad_s: [w[2], w[3], w[4]],
+                wheel_torque_req_nm: None,
             });
             (ctl.state_vector(), o.torque.to_array())
         };

@@ -1,7 +1,8 @@
 //! Same scenario and seed give bit-identical traces, in one process and across processes.
 
-use bench_server::offline::{ControllerKind, Drive, RunSpec, run};
-use bench_server::scenario::Scenario;
+use bench_server::offline::{Drive, RunSpec, run};
+use controller::ControllerSpec;
+use hil_runtime::scenario::Scenario;
 use plant::{Mode, Params, Plant, PlantInput};
 
 fn spec(mode: Mode) -> RunSpec {
@@ -9,7 +10,7 @@ fn spec(mode: Mode) -> RunSpec {
         params: Params::default(),
         mode,
         scenario: Scenario::default_scenario(),
-        drive: Drive::Scenario(ControllerKind::Off),
+        drive: Drive::Scenario(ControllerSpec::Uncontrolled {}),
     }
 }
 

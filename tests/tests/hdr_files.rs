@@ -5,7 +5,7 @@
 use std::process::Command;
 use std::time::{Duration, SystemTime};
 
-use bench_server::latency::Hop;
+use hil_runtime::latency::{Hop, HopRecorder};
 
 #[test]
 fn hlog_files_read_back_in_hdrhistogram_python() {
@@ -15,7 +15,7 @@ fn hlog_files_read_back_in_hdrhistogram_python() {
     let dir = hil_tests::scratch_dir("hdr-files");
     // A skewed, wide distribution over 7.5 s of 1 ms periods: 1 µs .. 5 ms.
     let periods = 7500u64;
-    let mut hop = Hop::new("wake_up", periods, 1000);
+    let mut hop = HopRecorder::new(Hop::WakeUp, periods, 1000);
     let mut x = 12345u64;
     for k in 0..periods {
         x = x

@@ -85,6 +85,7 @@ fn step_and_measure_do_not_allocate() {
                 accel_mps2: y.accel_mps2,
                 speed_mps: y.speed_mps,
                 machine_speed_rad_s: y.machine_speed_rad_s,
+                wheel_torque_req_nm: None,
             });
             plant.step(&PlantInput {
                 torque_request: o.torque,

@@ -9,9 +9,10 @@
 
 use std::process::Command;
 
-use bench_server::offline::{ControllerKind, DT_S, Drive, RunSpec, run};
-use bench_server::scenario::Scenario;
-use bench_server::trace::Table;
+use bench_server::offline::{DT_S, Drive, RunSpec, run};
+use controller::ControllerSpec;
+use hil_runtime::scenario::Scenario;
+use hil_runtime::trace::Table;
 use hil_tests::{reference_python, scratch_dir, workspace_root};
 use plant::{Mode, Params, Plant, PlantInput, Topology};
 
@@ -65,7 +66,7 @@ fn integrator_matches_scipy_radau_reference_in_every_mode() {
             params: params.clone(),
             mode,
             scenario: scenario.clone(),
-            drive: Drive::Scenario(ControllerKind::Off),
+            drive: Drive::Scenario(ControllerSpec::Uncontrolled {}),
         })
         .unwrap();
         let dir = scratch_dir(&format!("reference-{mode}"));

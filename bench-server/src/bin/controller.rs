@@ -1,11 +1,11 @@
-//! `controller`: the controller process of a HIL run. It answers every plant state it receives
-//! over iceoryx2 with a torque command: the drivability controller (`--controller on`) or the
-//! uncontrolled input path (`off`). Started by `bench-server run`.
+//! `controller`: the controller process of a HIL run (started by `bench-server run --plan`). It
+//! answers every plant state with a command for the same step from the plan's controller (any
+//! [`controller::DriveController`]: the paper's, the uncontrolled pass-through, a PI, ...).
 //!
-//! In `realtime` it runs SCHED_FIFO with locked memory (when permitted) and sleeps to an absolute
-//! wake-up just before the next state is due (the plant's publish time + one period - `--lead-us`)
-//! instead of spinning the whole period, so a real-time priority never starves its core. It
-//! records the plant-to-controller one-way latency and its own compute time.
+//! In realtime it runs SCHED_FIFO with locked memory (when permitted) and sleeps to an absolute
+//! wake-up just before the next state is due (the plant's publish time + one period - the plan's
+//! lead) instead of spinning the whole period, so a real-time priority never starves its core.
+//! It records the plant-to-controller one-way latency and its own compute time.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -13,14 +13,15 @@ use std::time::{Duration, Instant, SystemTime};
 
 use anyhow::{Context, Result, bail};
 use clap::Parser;
-use serde_json::json;
+use crossbeam_utils::Backoff;
 
-use bench_server::latency::Hop;
-use bench_server::offline::{self, DT_S, StepView};
-use bench_server::rt;
-use bench_server::shm::{Backoff, Link};
-use hil_samples::{FLAG_END, TorqueCommand};
-use plant::{Mode, Sample, Topology};
+use hil_runtime::latency::{Hop, HopRecorder};
+use hil_runtime::plan::{CONTROLLER_PRIORITY, CommandSource, RunPlan};
+use hil_runtime::shm::{Link, command_sample, view_of};
+use hil_runtime::stepper::Command;
+use hil_runtime::summary::{ControllerSummary, Memory, write_summary};
+use hil_runtime::{DT_S, files, rt};
+use hil_samples::FLAG_END;
 
 /// Counts allocations, so the summary can say how many the steady-state loop made (zero).
 #[global_allocator]
@@ -32,42 +33,9 @@ static ALLOC: rt::CountingAlloc = rt::CountingAlloc;
     about = "Controller process of a HIL run (started by bench-server run)"
 )]
 struct Args {
-    /// Run id that scopes the shared-memory services.
+    /// The run plan (`plan.json` in the run directory).
     #[arg(long)]
-    run_id: String,
-    /// Operating mode.
-    #[arg(long)]
-    mode: String,
-    /// `on`: drivability controller; `off`: uncontrolled input path.
-    #[arg(long, default_value = "on")]
-    controller: String,
-    /// Parameter TOML the controller is designed on (default: embedded).
-    #[arg(long)]
-    params: Option<PathBuf>,
-    /// Controller TOML (default: embedded).
-    #[arg(long)]
-    controller_config: Option<PathBuf>,
-    /// Give up when no plant state arrives for this long, ms.
-    #[arg(long, default_value_t = 10_000)]
-    timeout_ms: u64,
-    /// Pin the process to this core (index in the OS's list).
-    #[arg(long)]
-    core: Option<usize>,
-    /// `lockstep` or `realtime`.
-    #[arg(long, default_value = "lockstep")]
-    timing: String,
-    /// SCHED_FIFO priority in realtime (when permitted).
-    #[arg(long, default_value_t = 79)]
-    rt_priority: i32,
-    /// Realtime: wake this long before the next state is due, µs.
-    #[arg(long, default_value_t = 150)]
-    lead_us: u64,
-    /// Output directory for the latency files (realtime).
-    #[arg(long)]
-    out: Option<PathBuf>,
-    /// Steps of the run (sizes the latency intervals).
-    #[arg(long, default_value_t = 10_000)]
-    steps: u64,
+    plan: PathBuf,
 }
 
 fn main() -> ExitCode {
@@ -80,60 +48,54 @@ fn main() -> ExitCode {
     }
 }
 
+/// Give up when no plant state arrives for this long.
+const NO_STATE_TIMEOUT: Duration = Duration::from_secs(10);
+
 fn run(args: Args) -> Result<()> {
     rt::install_stop_handler().map_err(anyhow::Error::msg)?;
-    let mode: Mode = args.mode.parse()?;
-    let params = bench_server::files::params(args.params.as_deref())?;
-    let on = match args.controller.as_str() {
-        "on" => true,
-        "off" => false,
-        other => bail!("--controller must be on or off (got {other:?})"),
+    let plan = RunPlan::read(&args.plan)?;
+    let CommandSource::Process { spec } = &plan.commands else {
+        bail!("the plan's commands come from an ECU, not from a controller process");
     };
-    let realtime = match args.timing.as_str() {
-        "lockstep" => false,
-        "realtime" => true,
-        other => bail!("--timing must be lockstep or realtime (got {other:?})"),
-    };
-    let cfg = bench_server::files::controller(args.controller_config.as_deref())?;
-    let mut ctl = if on {
-        Some(controller::Controller::new(&params, mode, &cfg, DT_S)?)
-    } else {
-        None
-    };
-    let topo = Topology::new(&params, mode);
-    let pinned = args.core.map(bench_server::bench::pin_to_core);
-    let mut degraded = Vec::new();
-    // Held (file open) until the process ends.
-    let mut _dma_latency = None;
-    if realtime {
-        match rt::hold_cpu_dma_latency(0) {
-            Ok(f) => _dma_latency = Some(f),
-            Err(e) => degraded.push(e),
-        }
-        if let Err(e) = rt::lock_memory() {
-            degraded.push(e);
-        }
-        if let Err(e) = rt::set_fifo(args.rt_priority) {
-            degraded.push(e);
-        }
+    let params = files::params(plan.params.as_deref())?;
+    let mut ctl = spec
+        .build(&params, plan.mode, DT_S)
+        .context("designing the controller")?;
+    if ctl.signal_names() != plan.signals.as_slice() {
+        bail!(
+            "the controller's signals {:?} are not the plan's {:?}",
+            ctl.signal_names(),
+            plan.signals
+        );
     }
-    let link = Link::open(&args.run_id)?;
+    let n_signals = plan.signals.len();
+    let realtime = plan.realtime();
+    let pinned = plan.cores.controller.map(rt::pin_to_core);
+    let mut degraded = Vec::new();
+    let _dma = realtime.then(|| {
+        rt::hold_cpu_dma_latency(0)
+            .map_err(|e| degraded.push(e))
+            .ok()
+    });
+    if realtime {
+        degraded.extend(rt::lock_memory().err());
+        degraded.extend(rt::set_fifo(CONTROLLER_PRIORITY).err());
+    }
+    let link = Link::open(&plan.run_id)?;
     let mut ports = link.controller_ports()?;
     link.wait_for_peer(false, Duration::from_secs(10))?;
     let start_wall = SystemTime::now();
-    let mut p2c = Hop::new("plant_to_controller", args.steps + 1, 1000);
-    let mut compute = Hop::new("controller_compute", args.steps + 1, 1000);
-    let period_ns = (DT_S * 1e9).round() as u64;
-    let lead_ns = args.lead_us * 1000;
-    let timeout = Duration::from_millis(args.timeout_ms);
+    let mut p2c = HopRecorder::new(Hop::PlantToController, plan.steps + 1, 1000);
+    let mut compute = HopRecorder::new(Hop::ControllerCompute, plan.steps + 1, 1000);
+    let period_ns = plan.period_ns();
+    let lead_ns = plan.controller_lead_us * 1000;
+    let mut probe = rt::AllocProbe::new(1000.min(plan.steps / 2));
     let mut states = 0u64;
-    let mut alloc_warm: Option<(u64, u64, u64)> = None;
-    let mut alloc_last = (0u64, 0u64, 0u64);
     let mut last = Instant::now();
     let mut next_due: Option<u64> = None;
     // Realtime: spin (at real-time priority) until this time, then poll with short sleeps.
     let mut spin_until = 0u64;
-    let mut backoff = Backoff::default();
+    let backoff = Backoff::new();
     let mut stopped_by_signal = false;
     loop {
         if let Some(due) = next_due.take() {
@@ -143,10 +105,10 @@ fn run(args: Args) -> Result<()> {
             spin_until = due + period_ns / 2;
         }
         let Some(s) = ports.try_receive()? else {
-            if last.elapsed() > timeout {
+            if last.elapsed() > NO_STATE_TIMEOUT {
                 bail!(
                     "no plant state for {} ms: the plant stopped",
-                    timeout.as_millis()
+                    NO_STATE_TIMEOUT.as_millis()
                 );
             }
             if rt::stop_requested() && last.elapsed() > Duration::from_secs(1) {
@@ -154,16 +116,13 @@ fn run(args: Args) -> Result<()> {
                 stopped_by_signal = true;
                 break;
             }
-            if realtime {
-                let now = rt::monotonic_ns();
-                if now > spin_until {
-                    // A late state: do not spin at real-time priority; re-poll every 20 µs.
-                    rt::sleep_until_ns(now + 20_000);
-                } else {
-                    std::hint::spin_loop();
-                }
-            } else {
+            if !realtime {
                 backoff.snooze();
+            } else if rt::monotonic_ns() > spin_until {
+                // A late state: do not spin at real-time priority; re-poll every 20 µs.
+                rt::sleep_until_ns(rt::monotonic_ns() + 20_000);
+            } else {
+                std::hint::spin_loop();
             }
             continue;
         };
@@ -173,40 +132,10 @@ fn run(args: Args) -> Result<()> {
         if s.flags & FLAG_END != 0 {
             break;
         }
-        alloc_last = (
-            states,
-            rt::allocations(),
-            bench_server::shm::ipc_allocations(),
-        );
-        if states == 1000.min(args.steps / 2) {
-            alloc_warm = Some(alloc_last);
-        }
-        let view = StepView {
-            k: s.k,
-            pedal_pct: s.pedal_pct,
-            wheel_torque_req_nm: (!s.wheel_torque_req_nm.is_nan()).then_some(s.wheel_torque_req_nm),
-            sample: Sample {
-                k: s.k,
-                accel_mps2: s.accel_mps2,
-                speed_mps: s.speed_mps,
-                machine_speed_rad_s: s.machine_speed_rad_s,
-                wheel_speed_rad_s: s.wheel_speed_rad_s,
-                ..Default::default()
-            },
-        };
-        let cmd = match ctl.as_mut() {
-            Some(c) => offline::controlled_command(c, &view),
-            None => offline::uncontrolled_command(&topo, &params, &view),
-        };
+        probe.mark(states);
+        let cmd = Command::from_controller(ctl.as_mut(), &view_of(&s), n_signals);
         let sent = if realtime { rt::monotonic_ns() } else { 0 };
-        ports.send(TorqueCommand {
-            k: s.k,
-            t_ns: sent,
-            torque_nm: cmd.torque.to_array(),
-            wheel_torque_req_nm: cmd.wheel_torque_req_nm,
-            parts: cmd.parts,
-            ..Default::default()
-        })?;
+        ports.send(command_sample(s.k, sent, &cmd, n_signals))?;
         if realtime {
             if s.t_ns > 0 {
                 p2c.record(states, received.saturating_sub(s.t_ns));
@@ -216,41 +145,30 @@ fn run(args: Args) -> Result<()> {
         }
         states += 1;
     }
-    let mut latency = json!({});
+    let mut latency = Default::default();
     if realtime {
-        if let Some(dir) = &args.out {
-            let lat_dir = dir.join("latency");
-            for h in [&p2c, &compute] {
-                h.write_files(&lat_dir, start_wall, Duration::from_nanos(period_ns))
-                    .with_context(|| format!("writing {}", lat_dir.display()))?;
-            }
+        let lat_dir = plan.out.join("latency");
+        for h in [&p2c, &compute] {
+            h.write_files(&lat_dir, start_wall, Duration::from_nanos(period_ns))
+                .with_context(|| format!("writing {}", lat_dir.display()))?;
         }
-        latency["plant_to_controller"] = serde_json::to_value(p2c.percentiles())?;
-        latency["controller_compute"] = serde_json::to_value(compute.percentiles())?;
+        latency = [&p2c, &compute]
+            .iter()
+            .map(|h| (h.hop(), h.percentiles()))
+            .collect();
     }
-    let steady = alloc_warm.map(|(k0, a0, i0)| {
-        let n = (alloc_last.0 - k0).max(1) as f64;
-        let (all, ipc) = (alloc_last.1 - a0, alloc_last.2 - i0);
-        json!({
-            "from_state": k0,
-            "to_state": alloc_last.0,
-            "allocations": all,
-            "allocations_per_step": all as f64 / n,
-            "in_iceoryx2_loan_per_step": ipc as f64 / n,
-            "own_allocations_per_step": (all - ipc) as f64 / n,
-        })
-    });
-    println!(
-        "{}",
-        json!({
-            "states": states,
-            "samples_lost": ports.lost(),
-            "pinned": pinned,
-            "degraded_reasons": degraded,
-            "latency_ns": latency,
-            "stopped_by_signal": stopped_by_signal,
-            "memory": { "peak_rss_kib": rt::peak_rss_kib(), "steady_state": steady },
-        })
-    );
-    Ok(())
+    let summary = ControllerSummary {
+        kind: spec.kind().to_string(),
+        states,
+        states_lost: ports.lost(),
+        pinned,
+        degraded_reasons: degraded,
+        latency,
+        stopped_by_signal,
+        memory: Memory {
+            peak_rss_kib: rt::peak_rss_kib(),
+            steady_state: probe.report(),
+        },
+    };
+    write_summary(&plan.out, "controller", &summary).context("writing the controller's summary")
 }

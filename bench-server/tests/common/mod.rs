@@ -37,3 +37,37 @@ pub fn json_of(cmd: &mut Command) -> Value {
     );
     serde_json::from_slice(&out.stdout).unwrap()
 }
+
+/// Plans a cs-series run into `dir` (lockstep unless `f` says otherwise) and writes its plan;
+/// returns the plan and its path.
+pub fn write_plan(
+    dir: &Path,
+    f: impl FnOnce(&mut bench_server::hil::PlanArgs),
+) -> (hil_runtime::plan::RunPlan, PathBuf) {
+    let mut a = bench_server::hil::PlanArgs::new(dir);
+    a.mode = Some(plant::Mode::CsSeries);
+    f(&mut a);
+    let (plan, _) = bench_server::hil::plan(&a).unwrap();
+    std::fs::create_dir_all(dir).unwrap();
+    let p = plan.write().unwrap();
+    (plan, p)
+}
+
+/// A process of the run planned at `plan`.
+pub fn child(name: &str, plan: &Path) -> Command {
+    let mut c = Command::new(exe(name));
+    if name == "io-bridge" {
+        c.arg("bridge");
+    }
+    c.arg("--plan").arg(plan);
+    c
+}
+
+/// A process's summary in `dir`, as JSON.
+pub fn summary(dir: &Path, name: &str) -> Value {
+    let p = dir.join(format!("{name}.summary.json"));
+    serde_json::from_str(
+        &std::fs::read_to_string(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display())),
+    )
+    .unwrap()
+}

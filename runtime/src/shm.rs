@@ -404,32 +404,62 @@ where
     }
 }
 
-/// Waiting for a sample without blocking: spin briefly (the answer is usually a microsecond
-/// away), then yield the core on every poll so that two busy peers sharing one core (a loaded
-/// machine, a CI runner) still make progress at scheduler speed instead of by timeslice.
-#[derive(Debug, Default)]
-pub struct Backoff {
-    spins: u32,
+/// The sample the plant publishes for step `v`, stamped `t_ns` (0 in lockstep).
+pub fn state_sample(v: &crate::stepper::StepView, t_ns: u64) -> PlantState {
+    PlantState {
+        k: v.k,
+        t_ns,
+        pedal_pct: v.pedal_pct,
+        wheel_torque_req_nm: v.wheel_torque_req_nm.unwrap_or(f64::NAN),
+        accel_mps2: v.sample.accel_mps2,
+        speed_mps: v.sample.speed_mps,
+        machine_speed_rad_s: v.sample.machine_speed_rad_s,
+        wheel_speed_rad_s: v.sample.wheel_speed_rad_s,
+        ..Default::default()
+    }
 }
 
-impl Backoff {
-    /// Spins before yielding.
-    pub const SPINS: u32 = 2000;
-
-    /// One idle poll.
-    #[inline]
-    pub fn snooze(&mut self) {
-        if self.spins < Self::SPINS {
-            self.spins += 1;
-            std::hint::spin_loop();
-        } else {
-            std::thread::yield_now();
-        }
+/// What the controller side knows of a received state.
+pub fn view_of(s: &PlantState) -> crate::stepper::StepView {
+    crate::stepper::StepView {
+        k: s.k,
+        pedal_pct: s.pedal_pct,
+        brake_torque_nm: 0.0,
+        wheel_torque_req_nm: (!s.wheel_torque_req_nm.is_nan()).then_some(s.wheel_torque_req_nm),
+        sample: plant::Sample {
+            k: s.k,
+            accel_mps2: s.accel_mps2,
+            speed_mps: s.speed_mps,
+            machine_speed_rad_s: s.machine_speed_rad_s,
+            wheel_speed_rad_s: s.wheel_speed_rad_s,
+            ..Default::default()
+        },
     }
+}
 
-    /// A sample arrived: spin again next time.
-    #[inline]
-    pub fn reset(&mut self) {
-        self.spins = 0;
+/// The command a received sample stands for.
+pub fn command_of(c: &TorqueCommand) -> crate::stepper::Command {
+    crate::stepper::Command {
+        wheel_torque_req_nm: c.wheel_torque_req_nm,
+        torque: plant::MachineTorques::from_array(c.torque_nm),
+        signals: c.signals,
+    }
+}
+
+/// The sample of a command for step `k`, stamped `t_ns`, with its first `n_signals` signals.
+pub fn command_sample(
+    k: u64,
+    t_ns: u64,
+    cmd: &crate::stepper::Command,
+    n_signals: usize,
+) -> TorqueCommand {
+    TorqueCommand {
+        k,
+        t_ns,
+        torque_nm: cmd.torque.to_array(),
+        wheel_torque_req_nm: cmd.wheel_torque_req_nm,
+        signals: cmd.signals,
+        n_signals: n_signals as u32,
+        ..Default::default()
     }
 }

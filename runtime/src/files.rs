@@ -1,5 +1,5 @@
 //! Loading the run's input files (or their embedded defaults), shared by `bench-server` and the
-//! `plant` and `controller` processes.
+//! processes, and writing files atomically.
 
 use std::path::Path;
 
@@ -42,4 +42,38 @@ pub fn controller(path: Option<&Path>) -> Result<controller::ControllerConfig, L
         Some(p) => controller::ControllerConfig::from_toml_str(&read("controller", p)?)
             .map_err(|e| LoadError(format!("controller file {}: {e}", p.display()))),
     }
+}
+
+/// Controller file (kind and configuration), embedded default (the paper's controller) without
+/// a path.
+pub fn controller_spec(path: Option<&Path>) -> Result<controller::ControllerSpec, LoadError> {
+    match path {
+        None => Ok(controller::ControllerSpec::default()),
+        Some(p) => controller::ControllerSpec::from_toml_str(&read("controller", p)?)
+            .map_err(|e| LoadError(format!("controller file {}: {e}", p.display()))),
+    }
+}
+
+/// Writes `bytes` to `path` atomically: into a temporary file beside it, flushed to disk, then
+/// renamed over `path`, so a reader (or a crash) sees the old file or the new one, never half.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    use std::io::Write;
+    let name = path
+        .file_name()
+        .ok_or_else(|| std::io::Error::other(format!("{} has no file name", path.display())))?;
+    let tmp = path.with_file_name(format!(
+        ".{}.tmp-{}",
+        name.to_string_lossy(),
+        std::process::id()
+    ));
+    let r = (|| {
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+        std::fs::rename(&tmp, path)
+    })();
+    if r.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    r
 }

@@ -181,8 +181,73 @@ pub fn push_csv_row(s: &mut String, row: &[f64]) {
 
 /// Hex SHA-256 of bytes.
 pub fn sha256_hex(bytes: &[u8]) -> String {
-    let d = Sha256::digest(bytes);
-    d.iter().map(|b| format!("{b:02x}")).collect()
+    hex(&Sha256::digest(bytes))
+}
+
+/// Lower-case hex of a digest.
+pub fn hex(bytes: &[u8]) -> String {
+    use std::fmt::Write;
+    bytes
+        .iter()
+        .fold(String::with_capacity(2 * bytes.len()), |mut s, b| {
+            let _ = write!(s, "{b:02x}");
+            s
+        })
+}
+
+/// A trace file written as rows arrive: whole rows only, hashed exactly as written.
+pub struct TraceWriter {
+    file: std::io::BufWriter<std::fs::File>,
+    hash: Sha256,
+    buf: String,
+    path: std::path::PathBuf,
+}
+
+impl TraceWriter {
+    /// Creates `path` and writes the header.
+    pub fn create(path: &Path, columns: &[String]) -> std::io::Result<TraceWriter> {
+        let file = std::fs::File::create(path)?;
+        let mut w = TraceWriter {
+            file: std::io::BufWriter::with_capacity(1 << 20, file),
+            hash: Sha256::new(),
+            buf: String::with_capacity(1 << 17),
+            path: path.to_path_buf(),
+        };
+        push_csv_header(&mut w.buf, columns);
+        Ok(w)
+    }
+
+    /// Appends a row (buffered; whole rows reach the file).
+    pub fn push(&mut self, row: &[f64]) -> std::io::Result<()> {
+        push_csv_row(&mut self.buf, row);
+        if self.buf.len() > (1 << 16) {
+            self.flush_rows()?;
+        }
+        Ok(())
+    }
+
+    /// Hands the buffered rows to the file.
+    pub fn flush_rows(&mut self) -> std::io::Result<()> {
+        use std::io::Write;
+        self.hash.update(self.buf.as_bytes());
+        self.file.write_all(self.buf.as_bytes())?;
+        self.buf.clear();
+        Ok(())
+    }
+
+    /// Flushes everything to disk and returns the SHA-256 of the bytes written.
+    pub fn finish(mut self) -> std::io::Result<String> {
+        use std::io::Write;
+        self.flush_rows()?;
+        self.file.flush()?;
+        self.file.get_ref().sync_all()?;
+        Ok(hex(&self.hash.finalize()))
+    }
+
+    /// The file.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
 }
 
 #[cfg(test)]

@@ -1,0 +1,290 @@
+//! The command line's schema: one struct per subcommand, shared argument groups flattened in.
+
+use std::path::PathBuf;
+
+use clap::{Args, Parser, Subcommand, ValueEnum};
+
+use bench_server::metrics::MetricsConfig;
+use hil_runtime::plan::{OverrunPolicy, Timing};
+use plant::Mode;
+
+#[derive(Parser)]
+#[command(
+    name = "bench-server",
+    version,
+    about = "HEV drivability HIL bench (Jauch et al. 2018)"
+)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub cmd: Cmd,
+}
+
+/// Operating mode (default: the parameter file's `mode`).
+#[derive(Args, Clone, Copy)]
+pub struct ModeArg {
+    /// Operating mode (default: the parameter file's `mode`).
+    #[arg(long, value_parser = parse_mode)]
+    pub mode: Option<Mode>,
+}
+
+fn parse_mode(s: &str) -> Result<Mode, String> {
+    s.parse().map_err(|e: plant::UnknownMode| e.to_string())
+}
+
+/// The parameter file.
+#[derive(Args, Clone)]
+pub struct ParamsArg {
+    /// Parameter TOML (default: embedded Malibu-class PHEV).
+    #[arg(long)]
+    pub params: Option<PathBuf>,
+}
+
+/// `--json`.
+#[derive(Args, Clone, Copy)]
+pub struct JsonArg {
+    /// Print JSON instead of text.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Whether the configured controller is in the loop.
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum OnOff {
+    /// The controller file's controller (default: the paper's).
+    On,
+    /// The uncontrolled vehicle (pass-through).
+    Off,
+}
+
+/// The input files of a run; each defaults to its embedded version.
+#[derive(Args, Clone)]
+pub struct RunFiles {
+    /// Controller TOML: `kind` (paper, uncontrolled, pi) and its keys (default: embedded paper
+    /// controller; `bench-server defaults controller`).
+    #[arg(long)]
+    pub controller_config: Option<PathBuf>,
+    /// Scenario TOML (default: embedded tip-in at 1 s, tip-out at 6 s, end at 9 s).
+    #[arg(long)]
+    pub scenario: Option<PathBuf>,
+    #[command(flatten)]
+    pub params: ParamsArg,
+    #[command(flatten)]
+    pub mode: ModeArg,
+}
+
+/// The timing flags of `run`.
+#[derive(Args, Clone)]
+pub struct TimingArgs {
+    /// `realtime`: 1 kHz on absolute deadlines, SCHED_FIFO and mlockall when permitted;
+    /// `lockstep`: deterministic, as fast as possible, bit-identical to `simulate`.
+    #[arg(long, value_parser = parse_timing, default_value = "realtime")]
+    pub timing: Timing,
+    /// Run this long instead of the scenario's duration_s, s (inputs hold their last value).
+    #[arg(long)]
+    pub duration: Option<f64>,
+    /// Realtime overrun policy: skip (missed periods are counted, not executed), catch-up
+    /// (executed back to back), halt:N (fail at the N-th overrun).
+    #[arg(long, default_value = "skip")]
+    pub overrun: OverrunPolicy,
+    /// Consecutive late commands before the plant requests zero torque (safe state).
+    #[arg(long, default_value_t = 20)]
+    pub safe_after: u64,
+    /// Realtime: wake this many µs before each deadline and spin to it (0: sleep to it).
+    #[arg(long, default_value_t = 0)]
+    pub spin_us: u64,
+    /// Watchdog: a command missing this long ends the run, ms.
+    #[arg(long, default_value_t = 2000)]
+    pub timeout_ms: u64,
+}
+
+fn parse_timing(s: &str) -> Result<Timing, String> {
+    match s {
+        "lockstep" => Ok(Timing::Lockstep),
+        "realtime" => Ok(Timing::Realtime),
+        _ => Err(format!("expected lockstep or realtime (got {s:?})")),
+    }
+}
+
+/// The CAN flags of `run`.
+#[derive(Args, Clone)]
+pub struct CanArgs {
+    /// ECU-in-the-loop: torque requests from an external ECU on this CAN bus replace the
+    /// internal controller (socketcan:IFACE, slcan:PATH, slcan-pty:LINK, udp://HOST:PORT).
+    #[arg(long)]
+    pub ecu: Option<String>,
+    /// A pedal on this CAN bus replaces the scenario's pedal.
+    #[arg(long)]
+    pub pedal: Option<String>,
+    /// DBC of the CAN buses (default: the bench's embedded DBC).
+    #[arg(long)]
+    pub dbc: Option<PathBuf>,
+    /// Signal mapping TOML of the CAN buses (default: embedded).
+    #[arg(long)]
+    pub mapping: Option<PathBuf>,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum BenchArg {
+    Ipc,
+    Lockstep,
+    Realtime,
+    Memory,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+pub enum TipArg {
+    In,
+    Out,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+pub enum DefaultsArg {
+    Params,
+    Scenario,
+    Controller,
+    Budgets,
+}
+
+#[derive(Subcommand)]
+pub enum Cmd {
+    /// Simulate a scenario offline (single process, deterministic) and report its drivability.
+    Simulate {
+        /// `on`: the controller file's controller; `off`: the uncontrolled vehicle.
+        #[arg(long, value_enum, default_value = "on")]
+        controller: OnOff,
+        #[command(flatten)]
+        files: RunFiles,
+        /// Output directory for trace.csv and report.json.
+        #[arg(long, default_value = "out")]
+        out: PathBuf,
+        #[command(flatten)]
+        json: JsonArg,
+    },
+    /// Drivability metrics of any trace (columns t_s, accel_mps2).
+    Metrics {
+        /// Trace CSV.
+        #[arg(long)]
+        trace: PathBuf,
+        /// Time of the input (tip-in or tip-out), s.
+        #[arg(long)]
+        t0: f64,
+        /// End of the evaluation window, s (default: end of trace).
+        #[arg(long)]
+        t_end: Option<f64>,
+        /// Which tip.
+        #[arg(long, value_enum, default_value = "in")]
+        tip: TipArg,
+        /// Smallest oscillation that counts, m/s^2.
+        #[arg(long, default_value_t = MetricsConfig::default().prominence_mps2)]
+        prominence: f64,
+        #[command(flatten)]
+        json: JsonArg,
+    },
+    /// Validate the model against a measured trace: |a|rms (eq. 15), |v|rel (eq. 16), frequencies.
+    Validate {
+        /// Measured trace: t_s, accel_mps2, optional speed_mps, and torque columns
+        /// (torque_ice_nm, torque_fem_nm, torque_rem_nm; optional brake_torque_nm, grade_pct) when
+        /// --simulated is not given.
+        #[arg(long)]
+        measured: PathBuf,
+        /// Simulated trace to compare (default: simulate the model driven by the measured torques).
+        #[arg(long)]
+        simulated: Option<PathBuf>,
+        #[command(flatten)]
+        mode: ModeArg,
+        #[command(flatten)]
+        params: ParamsArg,
+        #[command(flatten)]
+        json: JsonArg,
+    },
+    /// The linear model (A, B, C, D) and its oscillating modes.
+    Model {
+        #[command(flatten)]
+        mode: ModeArg,
+        #[command(flatten)]
+        params: ParamsArg,
+        #[command(flatten)]
+        json: JsonArg,
+    },
+    /// Run the plant, controller and recorder as separate processes over iceoryx2 shared memory.
+    Run {
+        /// `on`: the controller file's controller; `off`: the uncontrolled vehicle.
+        #[arg(long, value_enum, default_value = "on")]
+        controller: OnOff,
+        #[command(flatten)]
+        files: RunFiles,
+        #[command(flatten)]
+        timing: TimingArgs,
+        /// Budget TOML, enforced (default: embedded PREEMPT_RT budgets, enforced only on a host
+        /// `doctor` finds real-time capable).
+        #[arg(long)]
+        budgets: Option<PathBuf>,
+        #[command(flatten)]
+        can: CanArgs,
+        /// Output directory for trace.csv, report.json, plan.json, latency/ and overruns.csv.
+        #[arg(long, default_value = "out")]
+        out: PathBuf,
+        #[command(flatten)]
+        json: JsonArg,
+    },
+    /// The host's real-time fitness: kernel, PREEMPT_RT, isolated cores, limits, clocksource.
+    Doctor {
+        #[command(flatten)]
+        json: JsonArg,
+    },
+    /// Uncontrolled vs controlled per mode: kick, jerk, bump, response time, the controller's
+    /// targets.
+    Compare {
+        /// Also run the robustness grid: stiffness, damping, inertia, mass each at -x, 0, +x.
+        #[arg(long)]
+        robustness: bool,
+        /// Spread of the robustness grid (fraction).
+        #[arg(long, default_value_t = 0.2)]
+        spread: f64,
+        #[command(flatten)]
+        files: RunFiles,
+        /// Output directory for compare.json and the traces.
+        #[arg(long, default_value = "out/compare")]
+        out: PathBuf,
+        #[command(flatten)]
+        json: JsonArg,
+    },
+    /// Benchmarks of the runtime: `ipc` (raw iceoryx2 ping-pong floor), `lockstep` (the real
+    /// processes, as fast as possible), `realtime` (a 1 kHz run beside cyclictest), `memory`
+    /// (peak RSS, steady-state allocations); all when none is named.
+    Bench {
+        /// Which benchmarks.
+        #[arg(value_enum)]
+        which: Vec<BenchArg>,
+        /// Round trips of the IPC benchmark.
+        #[arg(long, default_value_t = 200_000)]
+        round_trips: u64,
+        /// Simulated seconds of the lockstep benchmark (one step per ms).
+        #[arg(long, default_value_t = 120.0)]
+        lockstep_seconds: f64,
+        /// Wall-clock seconds of the realtime benchmark (and of cyclictest after it).
+        #[arg(long, default_value_t = 30.0)]
+        realtime_seconds: f64,
+        /// Output directory: bench.json and the round-trip histogram ipc_rtt.hgrm.
+        #[arg(long, default_value = "out/bench")]
+        out: PathBuf,
+        #[command(flatten)]
+        json: JsonArg,
+    },
+    /// The echo side of `bench ipc` (internal).
+    #[command(hide = true)]
+    BenchPong {
+        #[arg(long)]
+        run_id: String,
+        #[arg(long, default_value_t = 1)]
+        core: usize,
+    },
+    /// Print an embedded default file to start editing from.
+    Defaults {
+        /// Which file.
+        #[arg(value_enum)]
+        what: DefaultsArg,
+    },
+    /// Print the JSON Schema of `report.json` (generated from the report's types).
+    Schema,
+}

@@ -1,0 +1,167 @@
+//! `compare`: uncontrolled vs controlled per mode, the controller's targets, the robustness
+//! grid; exits non-zero when a target fails.
+
+use std::path::Path;
+
+use anyhow::{Context, Result, bail};
+use serde_json::{Value, json};
+
+use bench_server::metrics::{MetricsConfig, TipMetrics};
+use plant::Mode;
+
+use super::render::fmt_opt;
+use crate::cli::RunFiles;
+
+pub fn run(robust: bool, spread: f64, files: &RunFiles, out: &Path, json: bool) -> Result<()> {
+    use bench_server::compare;
+    if !(spread.is_finite() && spread > 0.0 && spread < 0.9) {
+        bail!("--spread must be within (0, 0.9) (got {spread})");
+    }
+    let params = hil_runtime::files::params(files.params.params.as_deref())?;
+    let scenario = hil_runtime::files::scenario(files.scenario.as_deref())?;
+    // compare rates the paper's controller against the uncontrolled vehicle.
+    let cfg = match hil_runtime::files::controller_spec(files.controller_config.as_deref())? {
+        controller::ControllerSpec::Paper(c) => c,
+        other => bail!(
+            "compare rates the paper's controller; the controller file is of kind {:?}",
+            other.kind()
+        ),
+    };
+    let modes: Vec<Mode> = match files.mode.mode {
+        Some(m) => vec![m],
+        None => Mode::ALL.to_vec(),
+    };
+    std::fs::create_dir_all(out)
+        .with_context(|| format!("creating output directory {}", out.display()))?;
+    let mut results = Vec::new();
+    let mut robust_results = Vec::new();
+    for &m in &modes {
+        let c = compare::compare_mode(&params, m, &scenario, &cfg)
+            .with_context(|| format!("mode {m}"))?;
+        let (off, on) = compare::run_pair(&params, m, &scenario, &cfg)?;
+        for (name, r) in [("off", &off), ("on", &on)] {
+            let p = out.join(format!("trace-{m}-{name}.csv"));
+            std::fs::write(&p, &r.csv).with_context(|| format!("writing {}", p.display()))?;
+        }
+        let fig = out.join(format!("compare-{m}.png"));
+        compare::write_figure(&fig, m, &scenario, &off, &on)
+            .with_context(|| format!("writing {}", fig.display()))?;
+        results.push(c);
+        if robust {
+            robust_results.push(
+                compare::robustness(&params, m, &scenario, &cfg, spread)
+                    .with_context(|| format!("robustness, mode {m}"))?,
+            );
+        }
+    }
+    let all_pass = results.iter().all(|c| c.targets.iter().all(|t| t.pass))
+        && robust_results.iter().all(|r| r.pass);
+    let report = json!({
+        "command": "compare",
+        "modes": results,
+        "robustness": if robust { json!(robust_results) } else { Value::Null },
+        "all_targets_met": all_pass,
+    });
+    let path = super::write_out(out, "compare.json", super::pretty(&report)?.as_bytes())?;
+    if json {
+        print!("{}", super::pretty(&report)?);
+        return verdict(all_pass, &path);
+    }
+    let f = |v: Option<f64>, p: usize| fmt_opt(v, p);
+    println!(
+        "{:<12} {:<8} {:>10} {:>10} {:>9} {:>11}",
+        "mode", "tip-in", "kick m/s2", "jerk m/s2", "bump deg", "response s"
+    );
+    for c in &results {
+        for (name, m) in [("off", &c.off_tip_in), ("on", &c.on_tip_in)] {
+            let g = |f: fn(&TipMetrics) -> Option<f64>| m.as_ref().and_then(f);
+            // A controlled response with no oscillation at the default prominence: what is left
+            // at the fine one, or "<" that one when nothing is.
+            let fine = |v: Option<f64>, found: Option<f64>| match (found, v) {
+                (Some(x), _) => format!("{x:.3}"),
+                (None, Some(x)) if x <= bench_server::compare::FINE_PROMINENCE_MPS2 => {
+                    format!("<{x:.3}")
+                }
+                (None, Some(x)) => format!("{x:.4}"),
+                (None, None) => "-".into(),
+            };
+            let (kick, jerk) = if name == "on" {
+                (
+                    fine(c.on_kick_mps2, g(|m| m.kick_mps2)),
+                    fine(c.on_jerk_mps2, g(|m| m.jerk_mps2)),
+                )
+            } else {
+                (f(g(|m| m.kick_mps2), 3), f(g(|m| m.jerk_mps2), 3))
+            };
+            println!(
+                "{:<12} {:<8} {:>10} {:>10} {:>9} {:>11}",
+                c.mode.as_str(),
+                name,
+                kick,
+                jerk,
+                f(g(|m| m.bump_deg), 2),
+                f(g(|m| m.response_time_s), 3)
+            );
+        }
+        println!(
+            "{:<12} {:<8} {:>9}x {:>9}x {:>+9.2} {:>+11.3}   peak torque {:.0} % of limit{}",
+            "",
+            if c.on_tip_in.as_ref().and_then(|m| m.kick_mps2).is_none() {
+                "ratio >="
+            } else {
+                "ratio"
+            },
+            f(c.kick_ratio, 1),
+            f(c.jerk_ratio, 1),
+            c.bump_delta_deg.unwrap_or(f64::NAN),
+            c.response_delta_s.unwrap_or(f64::NAN),
+            100.0 * c.peak_torque_fraction,
+            if c.on_tip_in.as_ref().and_then(|m| m.kick_mps2).is_none() {
+                format!(
+                    " (controlled: nothing above the {} m/s2 prominence; measured again at {} m/s2, an upper bound: ratios are lower bounds)",
+                    MetricsConfig::default().prominence_mps2,
+                    bench_server::compare::FINE_PROMINENCE_MPS2
+                )
+            } else {
+                String::new()
+            }
+        );
+        for t in &c.targets {
+            println!(
+                "{:<21} {:<26} {:>10} (limit {})  {}",
+                "",
+                t.name,
+                f(t.value, 3),
+                t.limit,
+                if t.pass { "PASS" } else { "FAIL" }
+            );
+        }
+    }
+    for r in &robust_results {
+        println!(
+            "robustness {:<12} {} cases, all stable: {}, worst kick / nominal uncontrolled kick {:.3} (< 0.25) at {:?}, worst jerk ratio {:.2} (>= 4) at {:?}  {}",
+            r.mode.as_str(),
+            r.cases,
+            r.all_stable,
+            r.worst_kick_vs_nominal_uncontrolled,
+            r.worst_kick_case.factors,
+            r.worst_jerk_ratio,
+            r.worst_jerk_case.factors,
+            if r.pass { "PASS" } else { "FAIL" }
+        );
+    }
+    println!(
+        "report {}, figures {}/compare-MODE.png",
+        path.display(),
+        out.display()
+    );
+    verdict(all_pass, &path)
+}
+
+/// compare exits non-zero when a target fails.
+fn verdict(all_pass: bool, path: &Path) -> Result<()> {
+    if !all_pass {
+        bail!("a target failed (see the table, or {})", path.display());
+    }
+    Ok(())
+}

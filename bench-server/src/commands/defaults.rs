@@ -1,0 +1,26 @@
+//! `defaults` and `schema`: the embedded files and the report's JSON Schema.
+
+use anyhow::Result;
+
+use crate::cli::DefaultsArg;
+
+pub fn run(what: DefaultsArg) -> Result<()> {
+    print!(
+        "{}",
+        match what {
+            DefaultsArg::Params => plant::params::DEFAULT_PARAMS_TOML,
+            DefaultsArg::Scenario => hil_runtime::scenario::DEFAULT_SCENARIO_TOML,
+            DefaultsArg::Controller => controller::DEFAULT_CONTROLLER_TOML,
+            DefaultsArg::Budgets => bench_server::budget::DEFAULT_BUDGETS_TOML,
+        }
+    );
+    Ok(())
+}
+
+pub fn schema() -> Result<()> {
+    print!(
+        "{}",
+        super::pretty(&bench_server::report::RunReport::schema())?
+    );
+    Ok(())
+}

@@ -1,0 +1,239 @@
+//! `run`: a HIL run through the plant, controller (or io-bridge and an ECU) and recorder
+//! processes. Plans the run, supervises it, merges the typed summaries into the report, judges
+//! the budgets, draws the latency plot, renders.
+
+use std::path::Path;
+
+use anyhow::{Context, Result, bail};
+
+use bench_server::budget::{BudgetFile, Verdict};
+use bench_server::hil::{PlanArgs, run_processes};
+use bench_server::report::{CommandedBy, RunReport};
+use hil_runtime::latency::Hop;
+use hil_runtime::plan::RunPlan;
+use hil_runtime::rt;
+
+use super::render::print_tip_table;
+use super::{controller_spec, design, inputs, pretty, write_out};
+use crate::cli::{CanArgs, OnOff, RunFiles, TimingArgs};
+
+/// Builds the plan from the command line.
+fn plan(
+    on: OnOff,
+    files: &RunFiles,
+    t: &TimingArgs,
+    can: &CanArgs,
+    out: &Path,
+) -> Result<(RunPlan, hil_runtime::scenario::Scenario)> {
+    let inp = inputs(files)?;
+    let controller = match &can.ecu {
+        Some(_) => controller::ControllerSpec::Uncontrolled {},
+        None => {
+            let spec = controller_spec(on, files, &inp)?;
+            design(&spec, files, &inp)?;
+            spec
+        }
+    };
+    bench_server::hil::plan(&PlanArgs {
+        mode: Some(inp.mode),
+        params: files.params.params.clone(),
+        scenario: files.scenario.clone(),
+        controller,
+        timing: t.timing,
+        duration_s: t.duration,
+        overrun: t.overrun,
+        safe_after_steps: t.safe_after,
+        spin_us: t.spin_us,
+        timeout_ms: t.timeout_ms,
+        ecu: can.ecu.clone(),
+        pedal: can.pedal.clone(),
+        dbc: can.dbc.clone(),
+        mapping: can.mapping.clone(),
+        out: out.to_path_buf(),
+    })
+}
+
+pub fn run(
+    on: OnOff,
+    files: &RunFiles,
+    t: &TimingArgs,
+    budgets: Option<&Path>,
+    can: &CanArgs,
+    out: &Path,
+    json: bool,
+) -> Result<()> {
+    rt::install_stop_handler().map_err(anyhow::Error::msg)?;
+    let host = bench_server::doctor::inspect();
+    let (plan, scenario) = plan(on, files, t, can, out)?;
+    let hops = plan.hops();
+    let (budget_file, enforced) = match budgets {
+        Some(p) => {
+            let text = std::fs::read_to_string(p)
+                .with_context(|| format!("reading budget file {}", p.display()))?;
+            let f = BudgetFile::from_toml_str(&text)
+                .and_then(|f| f.check_hops(&hops, plan.timing.as_str()).map(|_| f))
+                .with_context(|| format!("budget file {}", p.display()))?;
+            (f, true)
+        }
+        None => (
+            BudgetFile::defaults().only_hops(&hops),
+            host.realtime_capable,
+        ),
+    };
+    let outcome = run_processes(&plan)?;
+    let mut report = RunReport::new(&outcome, &scenario, host);
+    report.budgets = budget_file.judge(&report, enforced);
+    report.budgets_enforced = enforced;
+    let curves: Vec<(Hop, Vec<(f64, f64)>)> = hops
+        .iter()
+        .filter_map(|h| {
+            let t = std::fs::read_to_string(out.join("latency").join(format!("{h}.hgrm"))).ok()?;
+            Some((*h, hil_runtime::latency::parse_hgrm(&t)))
+        })
+        .collect();
+    if !curves.is_empty() {
+        let png = out.join("latency.png");
+        let named: Vec<(String, Vec<(f64, f64)>)> = curves
+            .into_iter()
+            .map(|(h, c)| (h.to_string(), c))
+            .collect();
+        bench_server::plot::plot_percentiles(
+            &png,
+            &format!(
+                "latency per hop, realtime run {} ({} steps)",
+                plan.run_id, report.steps
+            ),
+            &named,
+        )
+        .with_context(|| format!("writing {}", png.display()))?;
+        report.latency_png = Some(png);
+    }
+    let report_path = write_out(out, "report.json", pretty(&report)?.as_bytes())?;
+    if json {
+        print!("{}", pretty(&report)?);
+    } else {
+        render(&report);
+    }
+    if !outcome.failures.is_empty() {
+        let why = report
+            .plant_error
+            .as_deref()
+            .map(|e| format!(": {e}"))
+            .unwrap_or_default();
+        bail!(
+            "the run failed ({}){why}; report {}",
+            outcome.failures.join(", "),
+            report_path.display()
+        );
+    }
+    if report.interrupted {
+        bail!(
+            "interrupted by a signal after {} steps; trace and report flushed ({})",
+            report.steps,
+            report_path.display()
+        );
+    }
+    let failed: Vec<&str> = report
+        .budgets
+        .iter()
+        .filter(|v| v.enforced && !v.pass)
+        .map(|v| v.name.as_str())
+        .collect();
+    if !failed.is_empty() {
+        bail!("enforced budgets failed: {}", failed.join(", "));
+    }
+    Ok(())
+}
+
+fn render(r: &RunReport) {
+    let t = &r.timing;
+    let by = match &r.commanded_by {
+        CommandedBy::Controller { kind } => format!("controller {kind}"),
+        CommandedBy::Ecu { bus } => format!("external ECU on {bus}"),
+    };
+    println!(
+        "run ({}, plant, controller/io-bridge and recorder processes over iceoryx2): mode {}, {by}, {} steps{}",
+        t.mode.as_str(),
+        r.mode,
+        r.steps,
+        if t.degraded {
+            format!(" (DEGRADED: {:?})", t.degraded_reasons)
+        } else {
+            String::new()
+        }
+    );
+    let l = &t.samples_lost;
+    println!(
+        "timing: deadline misses {} (overruns {}, policy {}), late commands {}, safe-state steps {}, samples lost {} (commands {}, states {}, trace rows {}, driver inputs {})",
+        t.deadline_misses,
+        t.overruns,
+        t.overrun_policy.map_or("-".to_string(), |p| p.to_string()),
+        t.late_commands,
+        t.safe_state_steps,
+        l.total,
+        l.commands,
+        l.states,
+        l.trace_rows,
+        l.driver_inputs
+    );
+    if !r.latency.is_empty() {
+        println!(
+            "{:<20} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>9}",
+            "latency (us)", "count", "min", "p50", "p90", "p99", "p99.9", "max"
+        );
+        for (hop, p) in &r.latency {
+            let us = |v: u64| v as f64 / 1000.0;
+            println!(
+                "{:<20} {:>8} {:>8.1} {:>8.1} {:>8.1} {:>8.1} {:>8.1} {:>9.1}",
+                hop.as_str(),
+                p.count,
+                us(p.min),
+                us(p.p50),
+                us(p.p90),
+                us(p.p99),
+                us(p.p999),
+                us(p.max)
+            );
+        }
+    }
+    print_tip_table(&[("tip-in", &r.tip_in), ("tip-out", &r.tip_out)]);
+    println!(
+        "trace   {} (sha256 {}){}",
+        r.trace_csv
+            .as_ref()
+            .map_or("-".into(), |p| p.display().to_string()),
+        r.trace_sha256.as_deref().unwrap_or("-"),
+        if r.trace_complete { "" } else { " INCOMPLETE" }
+    );
+    if let Some(png) = &r.latency_png {
+        println!(
+            "latency {}, per-hop .hgrm/.hlog in latency/, overruns in overruns.csv",
+            png.display()
+        );
+    }
+    render_budgets(&r.budgets, r.budgets_enforced);
+}
+
+fn render_budgets(verdicts: &[Verdict], enforced: bool) {
+    println!(
+        "budgets ({}):",
+        if enforced {
+            "enforced"
+        } else {
+            "reported only: this host is not real-time capable (see bench-server doctor); the defaults are sized for PREEMPT_RT"
+        }
+    );
+    for v in verdicts {
+        println!(
+            "  {:<24} limit {:>10} value {:>10}  {}",
+            v.name,
+            v.limit,
+            v.value.map_or("-".to_string(), |x| format!("{x}")),
+            match (v.value, v.pass) {
+                (None, _) => "n/a",
+                (_, true) => "PASS",
+                _ => "FAIL",
+            }
+        );
+    }
+}

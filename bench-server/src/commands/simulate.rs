@@ -1,0 +1,77 @@
+//! `simulate`: the scenario offline, in one process, deterministic.
+
+use std::path::Path;
+
+use anyhow::{Context, Result};
+use serde::Serialize;
+
+use bench_server::metrics::TipMetrics;
+use bench_server::offline::{self, DT_S, Drive, RunSpec};
+
+use super::render::print_tip_table;
+use super::{controller_spec, design, inputs, pretty, write_out};
+use crate::cli::{OnOff, RunFiles};
+
+/// `report.json` of `simulate`.
+#[derive(Serialize)]
+struct SimulateReport {
+    command: &'static str,
+    mode: plant::Mode,
+    controller: &'static str,
+    scenario: String,
+    dt_s: f64,
+    steps: u64,
+    substepped_steps: u64,
+    tip_in: Option<TipMetrics>,
+    tip_out: Option<TipMetrics>,
+    trace_sha256: String,
+    trace_csv: String,
+}
+
+pub fn run(on: OnOff, files: &RunFiles, out: &Path, json: bool) -> Result<()> {
+    let inp = inputs(files)?;
+    let spec = controller_spec(on, files, &inp)?;
+    design(&spec, files, &inp)?;
+    let kind = spec.kind();
+    let run = offline::run(&RunSpec {
+        params: inp.params.clone(),
+        mode: inp.mode,
+        scenario: inp.scenario.clone(),
+        drive: Drive::Scenario(spec),
+    })
+    .context("building the plant and controller")?;
+    let trace_path = write_out(out, "trace.csv", run.csv.as_bytes())?;
+    let report = SimulateReport {
+        command: "simulate",
+        mode: inp.mode,
+        controller: kind,
+        scenario: inp.scenario.name.clone(),
+        dt_s: DT_S,
+        steps: run.steps,
+        substepped_steps: run.substepped_steps,
+        tip_in: run.tip_in.clone(),
+        tip_out: run.tip_out.clone(),
+        trace_sha256: run.trace_sha256.clone(),
+        trace_csv: trace_path.display().to_string(),
+    };
+    let report_path = write_out(out, "report.json", pretty(&report)?.as_bytes())?;
+    if json {
+        print!("{}", pretty(&report)?);
+        return Ok(());
+    }
+    println!(
+        "simulate: mode {}, controller {kind}, scenario {:?}, {} steps of {} ms",
+        inp.mode,
+        inp.scenario.name,
+        run.steps,
+        DT_S * 1e3
+    );
+    print_tip_table(&[("tip-in", &run.tip_in), ("tip-out", &run.tip_out)]);
+    println!(
+        "trace   {} (sha256 {})",
+        trace_path.display(),
+        run.trace_sha256
+    );
+    println!("report  {}", report_path.display());
+    Ok(())
+}

@@ -1,0 +1,325 @@
+//! The run report: one struct, built from the processes' typed summaries, that `report.json`
+//! and `run --json` serialize and the text table renders. Its JSON Schema
+//! (`bench-server schema`, generated from these types) is published as
+//! `docs/report.schema.json`.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+
+use serde::{Deserialize, Serialize};
+
+use hil_runtime::latency::{Hop, Percentiles};
+use hil_runtime::plan::{CommandSource, OverrunPolicy, RunPlan, Timing};
+use hil_runtime::summary::{BridgeSummary, Memory};
+
+use crate::budget::Verdict;
+use crate::doctor::Doctor;
+use crate::hil::Outcome;
+use crate::metrics::TipMetrics;
+
+/// Who commanded the machines.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+#[serde(rename_all = "snake_case", tag = "source")]
+pub enum CommandedBy {
+    /// The controller process, with a controller of this kind.
+    Controller {
+        /// `paper`, `uncontrolled`, `pi`, ...
+        kind: String,
+    },
+    /// An external ECU on a CAN bus.
+    Ecu {
+        /// The bus.
+        bus: String,
+    },
+}
+
+/// Samples lost, per stream; each lost sample counted once.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+pub struct SamplesLost {
+    /// Commands missing at the plant.
+    pub commands: u64,
+    /// States missing at the controller (or at the io-bridge, ECU-in-the-loop).
+    pub states: u64,
+    /// Trace rows the plant sent that the trace does not hold.
+    pub trace_rows: u64,
+    /// Live driver inputs missing at the plant.
+    pub driver_inputs: u64,
+    /// The sum.
+    pub total: u64,
+}
+
+impl SamplesLost {
+    fn new(commands: u64, states: u64, trace_rows: u64, driver_inputs: u64) -> SamplesLost {
+        SamplesLost {
+            commands,
+            states,
+            trace_rows,
+            driver_inputs,
+            total: commands + states + trace_rows + driver_inputs,
+        }
+    }
+}
+
+/// The run's timing counters.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+pub struct TimingReport {
+    /// Lockstep or realtime.
+    pub mode: Timing,
+    /// Steps integrated.
+    pub steps: u64,
+    /// Rows in the trace.
+    pub rows: u64,
+    /// Periods of the run (realtime).
+    pub periods: Option<u64>,
+    /// Periods whose deadline passed before the loop reached them.
+    pub deadline_misses: u64,
+    /// Overrun events.
+    pub overruns: u64,
+    /// The overrun policy (realtime).
+    pub overrun_policy: Option<OverrunPolicy>,
+    /// Commands not back in time (the last one was held).
+    pub late_commands: u64,
+    /// Steps at zero torque because the commands stopped.
+    pub safe_state_steps: u64,
+    /// Answers to an earlier step (ignored).
+    pub stale_commands: u64,
+    /// Samples lost.
+    pub samples_lost: SamplesLost,
+    /// The realtime setup is not what it should be.
+    pub degraded: bool,
+    /// Why.
+    pub degraded_reasons: Vec<String>,
+}
+
+/// The counts a budget can limit.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Counts {
+    /// Deadline misses.
+    pub deadline_misses: u64,
+    /// Late commands.
+    pub late_commands: u64,
+    /// Safe-state steps.
+    pub safe_state_steps: u64,
+    /// Samples lost (total).
+    pub samples_lost: u64,
+}
+
+impl Counts {
+    /// A count by its budget name.
+    pub fn get(&self, name: &str) -> u64 {
+        match name {
+            "deadline_misses" => self.deadline_misses,
+            "late_commands" => self.late_commands,
+            "safe_state_steps" => self.safe_state_steps,
+            _ => self.samples_lost,
+        }
+    }
+}
+
+impl TimingReport {
+    /// The counts budgets limit.
+    pub fn counts(&self) -> Counts {
+        Counts {
+            deadline_misses: self.deadline_misses,
+            late_commands: self.late_commands,
+            safe_state_steps: self.safe_state_steps,
+            samples_lost: self.samples_lost.total,
+        }
+    }
+}
+
+/// Memory of each process.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+pub struct MemoryReport {
+    /// The plant.
+    pub plant: Option<Memory>,
+    /// The controller.
+    pub controller: Option<Memory>,
+    /// The recorder's peak RSS, KiB.
+    pub recorder_peak_rss_kib: Option<u64>,
+}
+
+/// The CAN side of a run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+pub struct CanReport {
+    /// The ECU's bus.
+    pub ecu: Option<String>,
+    /// The pedal's bus.
+    pub pedal: Option<String>,
+    /// The candump log of every frame.
+    pub log: PathBuf,
+    /// The bridge's summary.
+    pub bridge: Option<BridgeSummary>,
+}
+
+/// The report of one `bench-server run`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+pub struct RunReport {
+    /// Always `run`.
+    pub command: String,
+    /// Operating mode.
+    pub mode: plant::Mode,
+    /// Who commanded the machines.
+    pub commanded_by: CommandedBy,
+    /// The scenario's name.
+    pub scenario: String,
+    /// Duration, s.
+    pub duration_s: f64,
+    /// Scopes the shared-memory services.
+    pub run_id: String,
+    /// The step, s.
+    pub dt_s: f64,
+    /// Steps integrated.
+    pub steps: u64,
+    /// Tip-in metrics, from the trace on disk (None: no tip-in in the scenario, or no trace).
+    pub tip_in: Option<TipMetrics>,
+    /// Tip-out metrics.
+    pub tip_out: Option<TipMetrics>,
+    /// SHA-256 of the trace file.
+    pub trace_sha256: Option<String>,
+    /// The trace file.
+    pub trace_csv: Option<PathBuf>,
+    /// Every row of the run is in the trace.
+    pub trace_complete: bool,
+    /// Stopped by SIGINT/SIGTERM.
+    pub interrupted: bool,
+    /// Timing counters.
+    pub timing: TimingReport,
+    /// Latency percentiles per hop, ns (realtime).
+    pub latency: BTreeMap<Hop, Percentiles>,
+    /// Memory per process.
+    pub memory: MemoryReport,
+    /// The CAN side (None without a bus).
+    pub can: Option<CanReport>,
+    /// Process failures, one line each.
+    pub failures: Vec<String>,
+    /// Why the plant stopped early.
+    pub plant_error: Option<String>,
+    /// The host, as `doctor` sees it.
+    pub host: Doctor,
+    /// Budget verdicts.
+    pub budgets: Vec<Verdict>,
+    /// Whether a failing budget fails the run.
+    pub budgets_enforced: bool,
+    /// The latency plot.
+    pub latency_png: Option<PathBuf>,
+}
+
+/// The tip metrics of the trace the recorder wrote, read back from disk.
+fn trace_metrics(
+    o: &Outcome,
+    scenario: &hil_runtime::scenario::Scenario,
+) -> (Option<TipMetrics>, Option<TipMetrics>) {
+    let Some(rec) = &o.recorder else {
+        return (None, None);
+    };
+    let Ok(t) = hil_runtime::trace::Table::read_path(&rec.trace_csv) else {
+        return (None, None);
+    };
+    match (t.column("t_s"), t.column("accel_mps2")) {
+        (Ok(ts), Ok(a)) if ts.len() >= 3 => crate::offline::tip_pair(scenario, ts, a),
+        _ => (None, None),
+    }
+}
+
+impl RunReport {
+    /// Merges the processes' summaries (budgets are judged afterwards).
+    pub fn new(o: &Outcome, scenario: &hil_runtime::scenario::Scenario, host: Doctor) -> RunReport {
+        let plan: &RunPlan = &o.plan;
+        let p = o.plant.as_ref();
+        let rec = o.recorder.as_ref();
+        let rt = p.and_then(|p| p.timing.as_ref());
+        let mut latency = BTreeMap::new();
+        for l in [
+            p.map(|p| &p.latency),
+            o.controller.as_ref().map(|c| &c.latency),
+            o.bridge.as_ref().map(|b| &b.latency),
+        ]
+        .into_iter()
+        .flatten()
+        {
+            latency.extend(l.iter().map(|(h, v)| (*h, *v)));
+        }
+        let trace_rows_lost = match (p, rec) {
+            (Some(p), Some(r)) => p.rows_sent.saturating_sub(r.rows),
+            _ => 0,
+        };
+        let states_lost = o.controller.as_ref().map_or(0, |c| c.states_lost)
+            + o.bridge.as_ref().map_or(0, |b| b.states_lost);
+        let lost = SamplesLost::new(
+            p.map_or(0, |p| p.commands_lost),
+            states_lost,
+            trace_rows_lost,
+            p.map_or(0, |p| p.driver_inputs_lost),
+        );
+        let mut degraded_reasons: Vec<String> =
+            p.map(|p| p.degraded_reasons.clone()).unwrap_or_default();
+        if let Some(c) = &o.controller {
+            degraded_reasons.extend(
+                c.degraded_reasons
+                    .iter()
+                    .map(|d| format!("controller: {d}")),
+            );
+        }
+        let (tip_in, tip_out) = trace_metrics(o, scenario);
+        RunReport {
+            command: "run".into(),
+            mode: plan.mode,
+            commanded_by: match &plan.commands {
+                CommandSource::Process { spec } => CommandedBy::Controller {
+                    kind: spec.kind().into(),
+                },
+                CommandSource::Ecu { bus } => CommandedBy::Ecu { bus: bus.clone() },
+            },
+            scenario: scenario.name.clone(),
+            duration_s: scenario.duration_s,
+            run_id: plan.run_id.clone(),
+            dt_s: hil_runtime::DT_S,
+            steps: p.map_or(0, |p| p.steps),
+            tip_in,
+            tip_out,
+            trace_sha256: rec.map(|r| r.trace_sha256.clone()),
+            trace_csv: rec.map(|r| r.trace_csv.clone()),
+            trace_complete: rec.is_some_and(|r| r.complete) && trace_rows_lost == 0,
+            interrupted: o.interrupted || p.is_some_and(|p| p.interrupted),
+            timing: TimingReport {
+                mode: plan.timing,
+                steps: p.map_or(0, |p| p.steps),
+                rows: rec.map_or(0, |r| r.rows),
+                periods: rt.map(|t| t.periods),
+                deadline_misses: rt.map_or(0, |t| t.deadline_misses),
+                overruns: rt.map_or(0, |t| t.overruns),
+                overrun_policy: rt.map(|t| t.overrun_policy),
+                late_commands: rt.map_or(0, |t| t.late_commands),
+                safe_state_steps: rt.map_or(0, |t| t.safe_state_steps),
+                stale_commands: p.map_or(0, |p| p.stale_commands),
+                samples_lost: lost,
+                degraded: plan.realtime() && !degraded_reasons.is_empty(),
+                degraded_reasons,
+            },
+            latency,
+            memory: MemoryReport {
+                plant: p.map(|p| p.memory),
+                controller: o.controller.as_ref().map(|c| c.memory),
+                recorder_peak_rss_kib: rec.and_then(|r| r.peak_rss_kib),
+            },
+            can: plan.can.as_ref().map(|c| CanReport {
+                ecu: c.ecu.clone(),
+                pedal: c.pedal.clone(),
+                log: c.record.clone(),
+                bridge: o.bridge.clone(),
+            }),
+            failures: o.failures.clone(),
+            plant_error: p.and_then(|p| p.error.clone()),
+            host,
+            budgets: Vec::new(),
+            budgets_enforced: false,
+            latency_png: None,
+        }
+    }
+
+    /// The JSON Schema of `report.json`.
+    pub fn schema() -> schemars::Schema {
+        schemars::schema_for!(RunReport)
+    }
+}

@@ -1,0 +1,315 @@
+//! The POSIX real-time calls the bench needs, over `nix`, `signal-hook`, `thread-priority` and
+//! `core_affinity`: the monotonic clock, sleeping until an absolute deadline
+//! (`clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME)`), `mlockall`, `SCHED_FIFO`, the PM QoS
+//! request, nice and timer slack, pinning, a SIGINT/SIGTERM flag for a clean stop, peak RSS, and a
+//! counting allocator that proves a loop allocates nothing.
+//!
+//! Every call that can be refused returns a message saying what failed: the callers mark a run
+//! degraded instead of aborting it (an unprivileged user still gets a run, and its report says
+//! why its timing is not real-time).
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicI32, AtomicU64, Ordering};
+
+use nix::sys::time::TimeSpec;
+use nix::time::{ClockId, ClockNanosleepFlags, clock_gettime, clock_nanosleep};
+
+/// CLOCK_MONOTONIC, ns.
+#[inline]
+pub fn monotonic_ns() -> u64 {
+    // CLOCK_MONOTONIC always exists on Linux: a failure is impossible, 0 keeps the loop going.
+    clock_gettime(ClockId::CLOCK_MONOTONIC)
+        .map(|t| t.tv_sec() as u64 * 1_000_000_000 + t.tv_nsec() as u64)
+        .unwrap_or(0)
+}
+
+/// Sleeps until the absolute CLOCK_MONOTONIC time `deadline_ns` (returns at once if it passed).
+/// Interrupted sleeps are resumed.
+pub fn sleep_until_ns(deadline_ns: u64) {
+    let ts = TimeSpec::new(
+        (deadline_ns / 1_000_000_000) as _,
+        (deadline_ns % 1_000_000_000) as _,
+    );
+    while let Err(nix::errno::Errno::EINTR) = clock_nanosleep(
+        ClockId::CLOCK_MONOTONIC,
+        ClockNanosleepFlags::TIMER_ABSTIME,
+        &ts,
+    ) {}
+}
+
+/// Locks all current and future pages in memory (no page faults in the loop).
+pub fn lock_memory() -> Result<(), String> {
+    use nix::sys::mman::{MlockAllFlags, mlockall};
+    mlockall(MlockAllFlags::MCL_CURRENT | MlockAllFlags::MCL_FUTURE)
+        .map_err(|e| format!("mlockall: {}", e.desc()))
+}
+
+/// Switches the calling thread to SCHED_FIFO at `priority` (1-99).
+pub fn set_fifo(priority: u8) -> Result<(), String> {
+    use thread_priority::unix::{
+        RealtimeThreadSchedulePolicy, ThreadSchedulePolicy, set_thread_priority_and_policy,
+        thread_native_id,
+    };
+    let p = thread_priority::ThreadPriority::from_posix(thread_priority::ScheduleParams {
+        sched_priority: priority as i32,
+    });
+    set_thread_priority_and_policy(
+        thread_native_id(),
+        p,
+        ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo),
+    )
+    .map_err(|e| format!("SCHED_FIFO priority {priority}: {e:?}"))
+}
+
+/// Asks the kernel's PM QoS to keep every CPU out of idle states slower than `us` to leave
+/// (`/dev/cpu_dma_latency`, as cyclictest does by default): the request holds while the returned
+/// file stays open. Without it a sleeping loop pays the idle-exit latency at every wake-up (on
+/// this VM: p50 wake-up 31 µs instead of 20 µs).
+pub fn hold_cpu_dma_latency(us: i32) -> Result<std::fs::File, String> {
+    use std::io::Write;
+    let mut f = std::fs::OpenOptions::new()
+        .write(true)
+        .open("/dev/cpu_dma_latency")
+        .map_err(|e| format!("/dev/cpu_dma_latency: {e}"))?;
+    f.write_all(&us.to_ne_bytes())
+        .map_err(|e| format!("/dev/cpu_dma_latency: {e}"))?;
+    Ok(f)
+}
+
+/// Sets the calling thread's timer slack (how late the kernel may fire its timers to batch
+/// wake-ups; 50 µs by default for SCHED_OTHER): short polling sleeps need it small.
+pub fn set_timer_slack_ns(ns: u64) -> Result<(), String> {
+    nix::sys::prctl::set_timerslack(ns).map_err(|e| format!("PR_SET_TIMERSLACK: {}", e.desc()))
+}
+
+/// Lowers the calling process's priority to `nice` (0-19; SCHED_OTHER): for the recorder, which
+/// must never take a core from the loop.
+pub fn set_nice(nice: i32) -> Result<(), String> {
+    // nix has no setpriority; `nice(2)` adds to the current value, which is 0 for a fresh child.
+    let now = nix::errno::Errno::result(nix_nice(0)).map_err(|e| e.desc().to_string())?;
+    nix::errno::Errno::result(nix_nice(nice - now))
+        .map(|_| ())
+        .map_err(|e| format!("nice({nice}): {}", e.desc()))
+}
+
+#[allow(unsafe_code)]
+fn nix_nice(inc: i32) -> i32 {
+    // SAFETY: nice(2) takes an integer and touches no memory of ours.
+    unsafe { nix::libc::nice(inc) }
+}
+
+/// A resource limit `(soft, hard)`; `u64::MAX` for unlimited.
+pub fn rlimit(resource: nix::sys::resource::Resource) -> Option<(u64, u64)> {
+    nix::sys::resource::getrlimit(resource).ok()
+}
+
+/// Free bytes of the filesystem at `path`.
+pub fn free_bytes(path: &str) -> Option<u64> {
+    let st = nix::sys::statvfs::statvfs(path).ok()?;
+    Some(st.blocks_available() as u64 * st.fragment_size() as u64)
+}
+
+/// Effective user id.
+pub fn euid() -> u32 {
+    nix::unistd::geteuid().as_raw()
+}
+
+/// Pins the calling thread to CPU `index`; returns whether it worked. (By CPU number, not by
+/// position in the inherited affinity mask: a child of a pinned parent can still move.)
+pub fn pin_to_core(index: usize) -> bool {
+    core_affinity::set_for_current(core_affinity::CoreId { id: index })
+}
+
+/// Number of CPUs of the machine (not of the inherited affinity mask).
+pub fn cpu_count() -> usize {
+    std::fs::read_to_string("/sys/devices/system/cpu/online")
+        .ok()
+        .and_then(|s| {
+            s.trim()
+                .split(',')
+                .map(|r| match r.split_once('-') {
+                    Some((a, b)) => Some(b.parse::<usize>().ok()? - a.parse::<usize>().ok()? + 1),
+                    None => r.parse::<usize>().ok().map(|_| 1),
+                })
+                .sum::<Option<usize>>()
+        })
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+}
+
+/// The stop flag, raised by SIGINT or SIGTERM (signal-hook: the handler only stores atomics).
+static STOP: std::sync::OnceLock<(Arc<AtomicBool>, Arc<AtomicBool>)> = std::sync::OnceLock::new();
+static STOP_SIGNAL: AtomicI32 = AtomicI32::new(0);
+
+/// Installs SIGINT and SIGTERM handlers that only raise a flag ([`stop_requested`]): the loops
+/// finish their step, flush their files and exit instead of dying mid-write.
+pub fn install_stop_handler() -> Result<(), String> {
+    let flags = STOP.get_or_init(|| {
+        (
+            Arc::new(AtomicBool::new(false)),
+            Arc::new(AtomicBool::new(false)),
+        )
+    });
+    for (sig, flag) in [
+        (signal_hook::consts::SIGINT, &flags.0),
+        (signal_hook::consts::SIGTERM, &flags.1),
+    ] {
+        signal_hook::flag::register(sig, Arc::clone(flag))
+            .map_err(|e| format!("installing the handler of signal {sig}: {e}"))?;
+    }
+    Ok(())
+}
+
+/// Whether SIGINT or SIGTERM arrived since [`install_stop_handler`].
+#[inline]
+pub fn stop_requested() -> bool {
+    STOP.get().is_some_and(|(int, term)| {
+        let (i, t) = (int.load(Ordering::Acquire), term.load(Ordering::Acquire));
+        if (i || t) && STOP_SIGNAL.load(Ordering::Relaxed) == 0 {
+            let sig = if t {
+                signal_hook::consts::SIGTERM
+            } else {
+                signal_hook::consts::SIGINT
+            };
+            STOP_SIGNAL.store(sig, Ordering::Relaxed);
+        }
+        i || t
+    })
+}
+
+/// The signal that requested the stop (0: none).
+pub fn stop_signal() -> i32 {
+    stop_requested();
+    STOP_SIGNAL.load(Ordering::Relaxed)
+}
+
+/// Sends `sig` to process `pid` (forwarding a stop to child processes); false if it is gone.
+pub fn send_signal(pid: u32, sig: nix::sys::signal::Signal) -> bool {
+    nix::sys::signal::kill(nix::unistd::Pid::from_raw(pid as i32), sig).is_ok()
+}
+
+/// Peak resident set size of this process (`VmHWM`), KiB.
+pub fn peak_rss_kib() -> Option<u64> {
+    let s = std::fs::read_to_string("/proc/self/status").ok()?;
+    s.lines()
+        .find_map(|l| l.strip_prefix("VmHWM:"))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
+}
+
+static ALLOCATIONS: AtomicU64 = AtomicU64::new(0);
+
+/// The system allocator, counting allocations (install it with `#[global_allocator]` in a
+/// binary; [`allocations`] reads the count). One relaxed atomic add per allocation.
+pub struct CountingAlloc;
+
+// SAFETY: every call is forwarded unchanged to the system allocator.
+#[allow(unsafe_code)]
+unsafe impl std::alloc::GlobalAlloc for CountingAlloc {
+    unsafe fn alloc(&self, layout: std::alloc::Layout) -> *mut u8 {
+        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        // SAFETY: forwarded with the caller's layout.
+        unsafe { std::alloc::System.alloc(layout) }
+    }
+    unsafe fn alloc_zeroed(&self, layout: std::alloc::Layout) -> *mut u8 {
+        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        // SAFETY: forwarded with the caller's layout.
+        unsafe { std::alloc::System.alloc_zeroed(layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: std::alloc::Layout, new: usize) -> *mut u8 {
+        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        // SAFETY: forwarded; `ptr` came from this allocator with `layout`.
+        unsafe { std::alloc::System.realloc(ptr, layout, new) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: std::alloc::Layout) {
+        // SAFETY: forwarded; `ptr` came from this allocator with `layout`.
+        unsafe { std::alloc::System.dealloc(ptr, layout) }
+    }
+}
+
+/// Allocations (including reallocations) made so far through [`CountingAlloc`] (0 when it is
+/// not the global allocator).
+#[inline]
+pub fn allocations() -> u64 {
+    ALLOCATIONS.load(Ordering::Relaxed)
+}
+
+/// Steady-state allocation bookkeeping of a loop: marks the count at a warm-up step and at the
+/// top of every step after it, so a summary can say how many allocations per step the loop made
+/// (its own, and inside iceoryx2's loans, counted apart).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct AllocProbe {
+    warm_at: u64,
+    warm: Option<(u64, u64, u64)>,
+    last: (u64, u64, u64),
+}
+
+impl AllocProbe {
+    /// A probe that starts counting at step `warm_at`.
+    pub fn new(warm_at: u64) -> AllocProbe {
+        AllocProbe {
+            warm_at,
+            ..Default::default()
+        }
+    }
+
+    /// Call at the top of step `k` (no allocation, two atomic loads).
+    #[inline]
+    pub fn mark(&mut self, k: u64) {
+        self.last = (k, allocations(), crate::shm::ipc_allocations());
+        if k == self.warm_at {
+            self.warm = Some(self.last);
+        }
+    }
+
+    /// The steady-state figures (None when the loop never reached the warm-up step).
+    pub fn report(&self) -> Option<crate::summary::SteadyState> {
+        let (k0, a0, i0) = self.warm?;
+        let (k1, a1, i1) = self.last;
+        let n = (k1 - k0).max(1) as f64;
+        let (all, ipc) = (a1 - a0, i1 - i0);
+        Some(crate::summary::SteadyState {
+            from_step: k0,
+            to_step: k1,
+            allocations: all,
+            allocations_per_step: all as f64 / n,
+            in_iceoryx2_loan_per_step: ipc as f64 / n,
+            own_allocations_per_step: (all - ipc) as f64 / n,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn absolute_sleep_does_not_return_early() {
+        let start = monotonic_ns();
+        let deadline = start + 2_000_000;
+        sleep_until_ns(deadline);
+        assert!(monotonic_ns() >= deadline);
+        // A past deadline returns at once (no assertion on how fast: no timed tests).
+        sleep_until_ns(start);
+    }
+
+    #[test]
+    fn peak_rss_is_read() {
+        let kib = peak_rss_kib().expect("VmHWM in /proc/self/status");
+        assert!(kib > 100, "{kib} KiB");
+    }
+
+    #[test]
+    fn stop_flag_is_raised_by_sigterm() {
+        install_stop_handler().unwrap();
+        assert!(!stop_requested());
+        assert!(send_signal(
+            std::process::id(),
+            nix::sys::signal::Signal::SIGTERM
+        ));
+        let t = std::time::Instant::now();
+        while !stop_requested() && t.elapsed() < std::time::Duration::from_secs(5) {
+            std::thread::yield_now();
+        }
+        assert!(stop_requested());
+        assert_eq!(stop_signal(), signal_hook::consts::SIGTERM);
+    }
+}

@@ -1,0 +1,324 @@
+//! The bench's fixed-step engine as a pull API: [`Stepper::view`] gives what the plant side knows
+//! at step `k` (the driver's input and the measurement), [`Stepper::apply`] integrates `[k, k+1)`
+//! with a command and returns the step's trace row. Whoever drives it (the offline loop, the
+//! plant process in lockstep or in real time) owns the loop and its timing; the engine reads no
+//! clock and allocates nothing after [`Stepper::new`], so every way of running the bench gives
+//! the same rows, bit for bit.
+//!
+//! ```
+//! use hil_runtime::scenario::Scenario;
+//! use hil_runtime::stepper::{Command, Stepper};
+//! use plant::{Mode, Params};
+//!
+//! let mut s = Stepper::new(&Params::default(), Mode::CsSeries, &Scenario::default_scenario(), 0)?;
+//! while !s.done() {
+//!     let v = s.view(None);
+//!     let row = s.apply(&Command::wheel_only(v.pedal_pct * 10.0, s.split(v.pedal_pct * 10.0)));
+//!     assert_eq!(row.len(), s.columns().len());
+//! }
+//! assert_eq!(s.end().rows, 9001);
+//! # Ok::<(), plant::ModelError>(())
+//! ```
+
+use hil_samples::MAX_SIGNALS;
+use plant::{MachineTorques, Mode, Params, Plant, PlantInput, Source};
+
+use crate::DT_S;
+use crate::scenario::{Scenario, Signal};
+
+/// What the plant side knows at step `k`, handed to whoever decides the command.
+#[derive(Debug, Clone, Copy)]
+pub struct StepView {
+    /// Step index.
+    pub k: u64,
+    /// Pedal at `k`, %.
+    pub pedal_pct: f64,
+    /// Brake torque at `k`, Nm.
+    pub brake_torque_nm: f64,
+    /// The scenario's wheel-torque request at `k` when it has one (then the pedal map is bypassed).
+    pub wheel_torque_req_nm: Option<f64>,
+    /// The measurement at `k`.
+    pub sample: plant::Sample,
+}
+
+impl StepView {
+    /// The controller's input of this step.
+    pub fn controller_input(&self) -> controller::ControllerInput {
+        controller::ControllerInput {
+            k: self.k,
+            pedal_pct: self.pedal_pct,
+            accel_mps2: self.sample.accel_mps2,
+            speed_mps: self.sample.speed_mps,
+            machine_speed_rad_s: self.sample.machine_speed_rad_s,
+            wheel_torque_req_nm: self.wheel_torque_req_nm,
+        }
+    }
+}
+
+/// The command for one step: machine torque requests, the wheel-torque request they stand for,
+/// and the controller's internal signals (first `n` of [`MAX_SIGNALS`] used, `n` fixed per run).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Command {
+    /// Wheel-torque request before the limits, Nm (NaN when driven by machine torques).
+    pub wheel_torque_req_nm: f64,
+    /// Machine torque requests.
+    pub torque: MachineTorques,
+    /// The controller's internal signals, in the run's signal order.
+    pub signals: [f64; MAX_SIGNALS],
+}
+
+impl Command {
+    /// A command without internal signals.
+    pub fn wheel_only(wheel_torque_req_nm: f64, torque: MachineTorques) -> Command {
+        Command {
+            wheel_torque_req_nm,
+            torque,
+            signals: [0.0; MAX_SIGNALS],
+        }
+    }
+
+    /// Zero torque (the safe state).
+    pub fn zero() -> Command {
+        Command::wheel_only(0.0, MachineTorques::default())
+    }
+
+    /// One controller step at `v`, as a command.
+    pub fn from_controller(
+        c: &mut dyn controller::DriveController,
+        v: &StepView,
+        n_signals: usize,
+    ) -> Command {
+        let mut cmd = Command::zero();
+        let d = c.step(&v.controller_input(), &mut cmd.signals[..n_signals]);
+        cmd.torque = d.torque;
+        cmd.wheel_torque_req_nm = d.wheel_torque_req_nm;
+        cmd
+    }
+}
+
+/// Trace column names for a plant topology and a controller's signals: inputs, requests, applied
+/// torques, outputs, twists, then the controller's internal signals.
+pub fn trace_columns(topology: &plant::Topology, signals: &[String]) -> Vec<String> {
+    let mut c: Vec<String> = [
+        "t_s",
+        "pedal_pct",
+        "wheel_torque_req_nm",
+        "brake_torque_nm",
+        "grade_pct",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    for s in Source::ALL {
+        c.push(format!("torque_req_{}_nm", s.as_str()));
+    }
+    for s in Source::ALL {
+        c.push(format!("torque_{}_nm", s.as_str()));
+    }
+    c.push("accel_mps2".into());
+    c.push("speed_mps".into());
+    for s in Source::ALL {
+        c.push(format!("speed_{}_rad_s", s.as_str()));
+    }
+    for sp in topology.springs() {
+        c.push(format!("twist_{}_rad", sp.name));
+    }
+    c.extend(signals.iter().cloned());
+    c
+}
+
+/// Steps of a scenario: `round` keeps t = k dt on the grid for durations like 9.0 that are not
+/// exact in binary.
+pub fn scenario_steps(scenario: &Scenario) -> u64 {
+    (scenario.duration_s / DT_S).round() as u64
+}
+
+/// How far a run got.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct LoopEnd {
+    /// Rows produced.
+    pub rows: u64,
+    /// Steps integrated.
+    pub steps: u64,
+    /// Steps that took the sub-stepped path (backlash events).
+    pub substepped_steps: u64,
+}
+
+/// The driver's input of one step (from the scenario; a live pedal may replace it).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DriverStep {
+    /// Pedal, %.
+    pub pedal_pct: f64,
+    /// Brake torque, Nm.
+    pub brake_torque_nm: f64,
+}
+
+/// The fixed-step engine of one run.
+pub struct Stepper {
+    plant: Plant,
+    scenario: Scenario,
+    columns: Vec<String>,
+    n_signals: usize,
+    steps: u64,
+    k: u64,
+    view: Option<StepView>,
+    grade_pct: f64,
+    row: Vec<f64>,
+    end: LoopEnd,
+}
+
+impl Stepper {
+    /// The engine of `scenario` on the vehicle `params` in `mode`, for a controller with
+    /// `n_signals` internal signals.
+    pub fn new(
+        params: &Params,
+        mode: Mode,
+        scenario: &Scenario,
+        n_signals: usize,
+    ) -> Result<Stepper, plant::ModelError> {
+        Self::with_signals(params, mode, scenario, &vec![String::new(); n_signals])
+    }
+
+    /// As [`Stepper::new`], with the signals' names (the trace's last columns).
+    pub fn with_signals(
+        params: &Params,
+        mode: Mode,
+        scenario: &Scenario,
+        signals: &[String],
+    ) -> Result<Stepper, plant::ModelError> {
+        assert!(
+            signals.len() <= MAX_SIGNALS,
+            "at most {MAX_SIGNALS} signals"
+        );
+        let mut plant = Plant::new(params, mode, DT_S)?;
+        plant.set_initial_speed(scenario.initial_speed_mps);
+        let columns = trace_columns(plant.topology(), signals);
+        Ok(Stepper {
+            row: vec![0.0; columns.len()],
+            columns,
+            n_signals: signals.len(),
+            steps: scenario_steps(scenario),
+            scenario: scenario.clone(),
+            plant,
+            k: 0,
+            view: None,
+            grade_pct: 0.0,
+            end: LoopEnd::default(),
+        })
+    }
+
+    /// The trace's columns.
+    pub fn columns(&self) -> &[String] {
+        &self.columns
+    }
+
+    /// The plant's topology.
+    pub fn topology(&self) -> &plant::Topology {
+        self.plant.topology()
+    }
+
+    /// The uncontrolled split of a wheel-torque request in this mode.
+    pub fn split(&self, wheel_torque_nm: f64) -> MachineTorques {
+        self.plant.topology().split_wheel_torque(wheel_torque_nm)
+    }
+
+    /// Steps of the run (rows are one more: the final sample has its own row).
+    pub fn steps(&self) -> u64 {
+        self.steps
+    }
+
+    /// The next step's index.
+    pub fn k(&self) -> u64 {
+        self.k
+    }
+
+    /// Every row produced.
+    pub fn done(&self) -> bool {
+        self.k > self.steps
+    }
+
+    /// How far the run got.
+    pub fn end(&self) -> LoopEnd {
+        LoopEnd {
+            substepped_steps: self.plant.substepped_steps(),
+            ..self.end
+        }
+    }
+
+    /// What the plant side knows at the current step: the scenario's input (or `live`'s, a
+    /// pedal's) and the measurement. Call once per step, before [`Stepper::apply`].
+    pub fn view(&mut self, live: Option<DriverStep>) -> StepView {
+        let t = self.k as f64 * DT_S;
+        let sc = &self.scenario;
+        let d = live.unwrap_or(DriverStep {
+            pedal_pct: sc.at(Signal::PedalPct, t),
+            brake_torque_nm: sc.at(Signal::BrakeTorqueNm, t),
+        });
+        self.grade_pct = sc.at(Signal::GradePct, t);
+        let v = StepView {
+            k: self.k,
+            pedal_pct: d.pedal_pct,
+            brake_torque_nm: d.brake_torque_nm,
+            wheel_torque_req_nm: sc
+                .uses_wheel_torque
+                .then(|| sc.at(Signal::WheelTorqueNm, t)),
+            sample: self.plant.measure(),
+        };
+        self.view = Some(v);
+        v
+    }
+
+    /// Integrates the current step with `cmd` (the last row records the final sample; no step
+    /// follows it) and returns its trace row, in [`Stepper::columns`] order.
+    pub fn apply(&mut self, cmd: &Command) -> &[f64] {
+        let v = self
+            .view
+            .take()
+            .expect("Stepper::view before Stepper::apply");
+        let input = PlantInput {
+            torque_request: cmd.torque,
+            brake_torque_nm: v.brake_torque_nm,
+            grade_rad: (self.grade_pct / 100.0).atan(),
+        };
+        let applied = if self.k < self.steps {
+            self.end.steps += 1;
+            self.plant.step(&input)
+        } else {
+            self.plant.limited_torques(&input)
+        };
+        let y = v.sample;
+        let n_springs = self.plant.topology().springs().len();
+        let wheel_req = cmd.wheel_torque_req_nm;
+        let mut j = 0;
+        let row = &mut self.row;
+        let mut put = |x: f64| {
+            row[j] = x;
+            j += 1;
+        };
+        put(self.k as f64 * DT_S);
+        put(v.pedal_pct);
+        put(if wheel_req.is_nan() { 0.0 } else { wheel_req });
+        put(v.brake_torque_nm);
+        put(self.grade_pct);
+        for x in cmd.torque.to_array() {
+            put(x);
+        }
+        for x in applied.to_array() {
+            put(x);
+        }
+        put(y.accel_mps2);
+        put(y.speed_mps);
+        for x in y.machine_speed_rad_s {
+            put(x);
+        }
+        for x in &y.twist_rad[..n_springs] {
+            put(*x);
+        }
+        for x in &cmd.signals[..self.n_signals] {
+            put(*x);
+        }
+        self.k += 1;
+        self.end.rows += 1;
+        &self.row
+    }
+}

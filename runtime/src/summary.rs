@@ -1,0 +1,255 @@
+//! What each process of a run reports: one serde struct per process, written atomically to
+//! `<name>.summary.json` in the run directory and read back as that type by `bench-server`
+//! ([`read_summary`]). A summary that is missing or does not parse is an error that names the
+//! process, never a default.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::latency::{Hop, Percentiles};
+use crate::plan::OverrunPolicy;
+
+/// Latency percentiles per hop, ns.
+pub type Latencies = BTreeMap<Hop, Percentiles>;
+
+/// Allocations of a loop after its warm-up.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+pub struct SteadyState {
+    /// First step counted.
+    pub from_step: u64,
+    /// Last step counted.
+    pub to_step: u64,
+    /// Allocations in between (all).
+    pub allocations: u64,
+    /// Per step (all).
+    pub allocations_per_step: f64,
+    /// Per step inside iceoryx2's `loan_uninit` (upstream eclipse-iceoryx/iceoryx2#101).
+    pub in_iceoryx2_loan_per_step: f64,
+    /// Per step in the bench's own code (must be 0).
+    pub own_allocations_per_step: f64,
+}
+
+/// Memory figures of a process.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+pub struct Memory {
+    /// Peak resident set size, KiB.
+    pub peak_rss_kib: Option<u64>,
+    /// Steady-state allocations (None: the loop ran too short, or the process has no counter).
+    pub steady_state: Option<SteadyState>,
+}
+
+/// The realtime plant's timing counters.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+pub struct PlantTiming {
+    /// Periods of the run (duration x 1 kHz).
+    pub periods: u64,
+    /// Periods executed.
+    pub executed_periods: u64,
+    /// Periods whose deadline passed before the loop reached them.
+    pub deadline_misses: u64,
+    /// Overrun events (a step starting more than half a period late).
+    pub overruns: u64,
+    /// The policy.
+    pub overrun_policy: OverrunPolicy,
+    /// Events in `overruns.csv`.
+    pub overruns_logged: u64,
+    /// Events beyond the log's capacity (counted, not logged).
+    pub overruns_not_logged: u64,
+    /// Commands not back half a period after the deadline (the last one was held).
+    pub late_commands: u64,
+    /// Steps at zero torque because the controller fell silent.
+    pub safe_state_steps: u64,
+}
+
+/// The plant process's summary.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+pub struct PlantSummary {
+    /// Trace rows produced.
+    pub rows: u64,
+    /// Steps integrated.
+    pub steps: u64,
+    /// Steps that took the sub-stepped path (backlash events).
+    pub substepped_steps: u64,
+    /// Trace rows handed to shared memory.
+    pub rows_sent: u64,
+    /// Commands missing from the received sequence.
+    pub commands_lost: u64,
+    /// Live driver inputs missing from the received sequence.
+    pub driver_inputs_lost: u64,
+    /// Answers to an earlier step (ignored).
+    pub stale_commands: u64,
+    /// The loop's wall time, first state to last command, s.
+    pub loop_s: f64,
+    /// Pinned to its core.
+    pub pinned: Option<bool>,
+    /// Stopped by SIGINT/SIGTERM.
+    pub interrupted: bool,
+    /// The signal that stopped it (0: none).
+    pub stop_signal: i32,
+    /// Realtime counters (None in lockstep).
+    pub timing: Option<PlantTiming>,
+    /// Why the realtime setup is not what it should be (no SCHED_FIFO, not pinned, ...).
+    pub degraded_reasons: Vec<String>,
+    /// Latency per hop (realtime).
+    pub latency: Latencies,
+    /// Memory.
+    pub memory: Memory,
+    /// Why the run failed (watchdog, overrun policy, shared memory).
+    pub error: Option<String>,
+}
+
+/// The controller process's summary.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+pub struct ControllerSummary {
+    /// The controller's kind.
+    pub kind: String,
+    /// States answered.
+    pub states: u64,
+    /// States missing from the received sequence.
+    pub states_lost: u64,
+    /// Pinned to its core.
+    pub pinned: Option<bool>,
+    /// Why the realtime setup is not what it should be.
+    pub degraded_reasons: Vec<String>,
+    /// Latency per hop (realtime).
+    pub latency: Latencies,
+    /// Stopped by SIGINT/SIGTERM.
+    pub stopped_by_signal: bool,
+    /// Memory.
+    pub memory: Memory,
+}
+
+/// The recorder process's summary.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+pub struct RecorderSummary {
+    /// The trace file.
+    pub trace_csv: PathBuf,
+    /// SHA-256 of its bytes.
+    pub trace_sha256: String,
+    /// Rows written.
+    pub rows: u64,
+    /// Rows missing from the received sequence.
+    pub rows_lost: u64,
+    /// Rows of the wrong width (ignored).
+    pub wrong_width_rows: u64,
+    /// The plant ended the run normally and no row is missing.
+    pub complete: bool,
+    /// The plant's end-of-run row arrived.
+    pub ended_by_plant: bool,
+    /// That row said the run failed.
+    pub aborted: bool,
+    /// Pinned to its core.
+    pub pinned: Option<bool>,
+    /// Why the recorder could not lower its priority.
+    pub nice_error: Option<String>,
+    /// Peak RSS, KiB.
+    pub peak_rss_kib: Option<u64>,
+    /// Why the trace is incomplete.
+    pub error: Option<String>,
+}
+
+/// The io-bridge's counters.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+pub struct BridgeCounters {
+    /// Plant states seen.
+    pub states: u64,
+    /// State frames sent to the ECU.
+    pub state_frames_out: u64,
+    /// Torque request frames from the ECU.
+    pub torque_requests: u64,
+    /// Commands published to the plant.
+    pub commands_published: u64,
+    /// Torque requests for an earlier step or with a wrong counter.
+    pub stale_torque_requests: u64,
+    /// Pedal frames.
+    pub pedal_frames: u64,
+    /// Mode request frames (decoded, counted).
+    pub mode_requests: u64,
+    /// Frames that failed to decode.
+    pub rejected_frames: u64,
+    /// Decoded values outside their range (clamped, flagged).
+    pub flagged_values: u64,
+    /// Plant values clamped to their signal's range on the way out.
+    pub clamped_state_values: u64,
+    /// Frames with an id the mapping does not use.
+    pub unknown_ids: u64,
+}
+
+/// The io-bridge process's summary.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+pub struct BridgeSummary {
+    /// The plant's end of run arrived.
+    pub ended_by_plant: bool,
+    /// Pinned to its core.
+    pub pinned: Option<bool>,
+    /// Loop wall time, s.
+    pub loop_s: f64,
+    /// Frames in and out per second.
+    pub frames_per_s: f64,
+    /// Counters.
+    pub counters: BridgeCounters,
+    /// States missing from the received sequence.
+    pub states_lost: u64,
+    /// The ECU bus's own counters.
+    pub ecu_bus: Option<io_bridge::backend::BusStats>,
+    /// The pedal bus's own counters.
+    pub pedal_bus: Option<io_bridge::backend::BusStats>,
+    /// Latency per hop (the CAN round trip).
+    pub latency: Latencies,
+}
+
+/// The file a process's summary goes to.
+pub fn summary_path(dir: &Path, process: &str) -> PathBuf {
+    dir.join(format!("{process}.summary.json"))
+}
+
+/// Writes a summary atomically (temporary file, then rename).
+pub fn write_summary<T: Serialize>(dir: &Path, process: &str, s: &T) -> std::io::Result<()> {
+    let text = serde_json::to_string_pretty(s)?;
+    crate::files::write_atomic(&summary_path(dir, process), text.as_bytes())
+}
+
+/// A summary that cannot be had.
+#[derive(Debug, thiserror::Error)]
+pub enum SummaryError {
+    /// The process wrote none (it died, or failed before its end).
+    #[error("the {process} process wrote no summary ({path}): {why}")]
+    Missing {
+        /// Which process.
+        process: String,
+        /// Where it should be.
+        path: String,
+        /// The read error.
+        why: String,
+    },
+    /// It does not parse as the process's summary type.
+    #[error("the {process} process's summary {path} is not a valid summary: {why}")]
+    Invalid {
+        /// Which process.
+        process: String,
+        /// The file.
+        path: String,
+        /// The parse error.
+        why: String,
+    },
+}
+
+/// Reads a process's summary as its type.
+pub fn read_summary<T: serde::de::DeserializeOwned>(
+    dir: &Path,
+    process: &str,
+) -> Result<T, SummaryError> {
+    let path = summary_path(dir, process);
+    let text = std::fs::read_to_string(&path).map_err(|e| SummaryError::Missing {
+        process: process.into(),
+        path: path.display().to_string(),
+        why: e.to_string(),
+    })?;
+    serde_json::from_str(&text).map_err(|e| SummaryError::Invalid {
+        process: process.into(),
+        path: path.display().to_string(),
+        why: e.to_string(),
+    })
+}

@@ -7,10 +7,9 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use crossbeam_utils::Backoff;
 use hil_runtime::latency::{Percentiles, hgrm, latency_histogram};
 use hil_runtime::rt::{cpu_count, pin_to_core};
-use hil_runtime::shm::{Link, ShmError};
+use hil_runtime::shm::{Backoff, Link, ShmError};
 use hil_samples::{FLAG_END, PlantState, TorqueCommand};
 
 /// Result of the IPC floor benchmark.
@@ -39,7 +38,7 @@ pub fn pong(run_id: &str, core: usize) -> Result<(), ShmError> {
     let mut ports = link.controller_ports()?;
     link.wait_for_peer(false, Duration::from_secs(10))?;
     let mut last = Instant::now();
-    let backoff = Backoff::new();
+    let mut backoff = Backoff::default();
     loop {
         match ports.try_receive()? {
             Some(s) if s.flags & FLAG_END != 0 => return Ok(()),
@@ -96,7 +95,7 @@ fn ipc_ping(exe: &Path, n: u64) -> Result<IpcFloor, ShmError> {
             ..Default::default()
         })?;
         let deadline = t0 + Duration::from_secs(5);
-        let backoff = Backoff::new();
+        let mut backoff = Backoff::default();
         loop {
             if let Some(c) = ports.try_receive()? {
                 if c.k == k {

@@ -135,6 +135,17 @@ impl BudgetFile {
         self
     }
 
+    /// The latency budgets: (name, hop, limit ns), for drawing them.
+    pub fn latency_limits(&self) -> Vec<(String, Hop, f64)> {
+        self.budget
+            .iter()
+            .filter_map(|b| match lookup_key(&b.name) {
+                Some(Key::Latency(h, _)) => Some((b.name.clone(), h, b.limit)),
+                _ => None,
+            })
+            .collect()
+    }
+
     /// Judges a run report's timing counts and latencies.
     pub fn judge(&self, report: &RunReport, enforced: bool) -> Vec<Verdict> {
         self.judge_parts(&report.timing.counts(), &report.latency, enforced)

@@ -290,6 +290,18 @@ pub fn robustness(
     cfg: &ControllerConfig,
     spread: f64,
 ) -> Result<Robustness, RunError> {
+    robustness_with(params, mode, scenario, cfg, spread, &mut |_, _| {})
+}
+
+/// [`robustness`], calling `progress(done, of)` after each case (for a progress bar).
+pub fn robustness_with(
+    params: &Params,
+    mode: Mode,
+    scenario: &Scenario,
+    cfg: &ControllerConfig,
+    spread: f64,
+    progress: &mut dyn FnMut(usize, usize),
+) -> Result<Robustness, RunError> {
     let (off_nominal, _) = run_pair(params, mode, scenario, cfg)?;
     let nominal_kick = off_nominal
         .tip_in
@@ -330,6 +342,7 @@ pub fn robustness(
                         },
                         stable: settled(&on, window),
                     });
+                    progress(cases.len(), levels.len().pow(4));
                 }
             }
         }
@@ -369,8 +382,9 @@ pub fn robustness(
 }
 
 /// Writes the comparison figure of one mode (like the paper's Figs. 17-18): tip-in and tip-out
-/// acceleration (reference, uncontrolled, controlled), the controller's torque components and the
-/// machine torques of the controlled run.
+/// acceleration (reference, uncontrolled, controlled), the controller's torque components at the
+/// tip-in, and the machine torques of both runs at the tip-in and the tip-out. Legends name the
+/// trace columns (`off:` the uncontrolled trace, `on:` the controlled one).
 pub fn write_figure(
     path: &std::path::Path,
     mode: Mode,
@@ -381,24 +395,36 @@ pub fn write_figure(
     use crate::plot::{PALETTE, Panel, Series, render};
     let (tin, tout) = scenario.tip_windows();
     let window = |w: Option<(f64, f64)>| w.map(|(t0, t1)| (t0 - 0.05, (t0 + 0.6).min(t1)));
-    let cut = |r: &Run, col: &str, w: (f64, f64)| -> (Vec<f64>, Vec<f64>) {
-        let t = r.trace.column("t_s").expect("own column");
-        let v = r.trace.column(col).expect("own column");
-        t.iter()
-            .zip(v)
-            .filter(|(ti, _)| **ti >= w.0 && **ti <= w.1)
-            .map(|(a, b)| (*a, *b))
-            .unzip()
-    };
-    let series = |r: &Run, col: &str, w, label: &str, color, dashed| {
-        let (x, y) = cut(r, col, w);
+    let series = |r: &Run, tag: &str, col: &str, w: (f64, f64), color, dashed| {
+        let (x, y) = match (r.trace.column("t_s"), r.trace.column(col)) {
+            (Ok(t), Ok(v)) => t
+                .iter()
+                .zip(v)
+                .filter(|(ti, _)| **ti >= w.0 && **ti <= w.1)
+                .map(|(a, b)| (*a, *b))
+                .unzip(),
+            _ => (Vec::new(), Vec::new()),
+        };
         Series {
-            label: label.to_string(),
+            label: format!("{tag}: {col}"),
             x,
             y,
             color,
             dashed,
         }
+    };
+    let machines = |w: (f64, f64)| -> Vec<Series> {
+        let mut v = Vec::new();
+        for (i, m) in ["ice", "fem", "rem"].iter().enumerate() {
+            let col = format!("torque_{m}_nm");
+            for (r, tag, dashed) in [(on, "on", false), (off, "off", true)] {
+                let s = series(r, tag, &col, w, PALETTE[i], dashed);
+                if s.y.iter().any(|v| *v != 0.0) {
+                    v.push(s);
+                }
+            }
+        }
+        v
     };
     let mut panels = Vec::new();
     for (name, w) in [("tip-in", window(tin)), ("tip-out", window(tout))] {
@@ -406,59 +432,43 @@ pub fn write_figure(
         panels.push(Panel {
             title: format!("{name}: vehicle acceleration (m/s2)"),
             series: vec![
-                series(on, "accel_ref_mps2", w, "reference", PALETTE[5], true),
-                series(off, "accel_mps2", w, "uncontrolled", PALETTE[1], false),
-                series(on, "accel_mps2", w, "controlled", PALETTE[0], false),
+                series(on, "on", "accel_ref_mps2", w, PALETTE[5], true),
+                series(off, "off", "accel_mps2", w, PALETTE[1], false),
+                series(on, "on", "accel_mps2", w, PALETTE[0], false),
             ],
+            ..Default::default()
         });
     }
     if let Some(w) = window(tin) {
         panels.push(Panel {
             title: "tip-in, controlled: torque components at the wheels (Nm)".into(),
             series: vec![
-                series(on, "u_ff_nm", w, "u_d (Q/Gn)", PALETTE[0], false),
-                series(on, "u_dob_nm", w, "u_comp (DOB)", PALETTE[3], false),
-                series(on, "u_pd_nm", w, "u_pd", PALETTE[2], false),
-                series(on, "u_damp_nm", w, "u_damp", PALETTE[4], false),
-                series(on, "u_applied_nm", w, "applied", PALETTE[5], true),
+                series(on, "on", "u_ff_nm", w, PALETTE[0], false),
+                series(on, "on", "u_dob_nm", w, PALETTE[3], false),
+                series(on, "on", "u_pd_nm", w, PALETTE[2], false),
+                series(on, "on", "u_damp_nm", w, PALETTE[4], false),
+                series(on, "on", "u_applied_nm", w, PALETTE[5], true),
             ],
+            ..Default::default()
         });
-        let mut machines = Vec::new();
-        for (i, m) in ["ice", "fem", "rem"].iter().enumerate() {
-            let col = format!("torque_{m}_nm");
-            let s = series(
-                on,
-                &col,
-                w,
-                &format!("{} controlled", m.to_uppercase()),
-                PALETTE[i],
-                false,
-            );
-            if s.y.iter().any(|v| *v != 0.0) {
-                machines.push(s);
-            }
-            let s = series(
-                off,
-                &col,
-                w,
-                &format!("{} uncontrolled", m.to_uppercase()),
-                PALETTE[i],
-                true,
-            );
-            if s.y.iter().any(|v| *v != 0.0) {
-                machines.push(s);
-            }
-        }
         panels.push(Panel {
             title: "tip-in: machine torques (Nm, within limits)".into(),
-            series: machines,
+            series: machines(w),
+            ..Default::default()
+        });
+    }
+    if let Some(w) = window(tout) {
+        panels.push(Panel {
+            title: "tip-out: machine torques (Nm, within limits)".into(),
+            series: machines(w),
+            ..Default::default()
         });
     }
     render(
         path,
-        &format!("{mode}: uncontrolled vs controlled"),
+        &format!("{mode}: uncontrolled (off) vs controlled (on)"),
         "time (s)",
         &panels,
-        1000,
+        1200,
     )
 }

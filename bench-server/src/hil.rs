@@ -120,6 +120,15 @@ fn collect<T: serde::de::DeserializeOwned>(
 /// (install [`rt::install_stop_handler`] first) is forwarded to the processes, which finish the
 /// step, flush and exit.
 pub fn run_processes(plan: &RunPlan) -> Result<Outcome> {
+    run_processes_with(plan, None)
+}
+
+/// [`run_processes`], calling `progress` with the plant's progress samples as they come (about
+/// ten a second in realtime; for a progress bar).
+pub fn run_processes_with(
+    plan: &RunPlan,
+    mut progress: Option<&mut dyn FnMut(&hil_samples::Progress)>,
+) -> Result<Outcome> {
     let out = &plan.out;
     std::fs::create_dir_all(out)
         .with_context(|| format!("creating output directory {}", out.display()))?;
@@ -154,11 +163,21 @@ pub fn run_processes(plan: &RunPlan) -> Result<Outcome> {
     }
     procs.push(spawn("plant", "plant", &[], &plan_path, &log("plant"))?);
     let plant_i = procs.len() - 1;
+    let link = match progress {
+        Some(_) => Some(hil_runtime::shm::Link::open(&plan.run_id)?),
+        None => None,
+    };
+    let mut progress_in = link.as_ref().map(|l| l.progress_inbox()).transpose()?;
     // Supervise: until the plant ends; forward a stop once.
     let mut forwarded = false;
     loop {
         if procs[plant_i].poll()? {
             break;
+        }
+        if let (Some(inbox), Some(f)) = (progress_in.as_mut(), progress.as_mut()) {
+            while let Ok(Some(p)) = inbox.try_receive() {
+                f(&p);
+            }
         }
         if rt::stop_requested() && !forwarded {
             for p in &procs {

@@ -1,15 +1,29 @@
-//! Line plots to PNG with no system dependency: a small rasteriser, an embedded 8x8 bitmap font
-//! (`font8x8`, public domain) and the `png` encoder. Enough for the bench's trace figures (time
-//! series in stacked panels with axes, ticks, legends); not a general plotting library.
+//! The bench's figures, drawn with `plotters` on its bitmap backend with an embedded TrueType font
+//! (Ubuntu Light, from `epaint_default_fonts`; no system font is needed):
+//!
+//! - [`render`]: stacked time-series panels (the trace and compare figures), each panel's legend
+//!   in a column to the right of its plot, never over the curves;
+//! - [`plot_percentiles`]: the latency percentile plot of a realtime run, percentiles as "nines"
+//!   with p50 .. p99.99 tick labels, microseconds on a log axis, the period and every budget limit
+//!   drawn, one fixed colour per hop;
+//! - [`trace_figure`]: a run's acceleration, machine torques and pedal, with the tip windows
+//!   and their metrics marked.
 
 use std::path::Path;
 
-use font8x8::UnicodeFonts;
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use plotters::style::{FontStyle, register_font};
+
+use hil_runtime::latency::Hop;
+use hil_runtime::trace::Table;
+
+use crate::metrics::TipMetrics;
 
 /// RGB colour.
 pub type Rgb = [u8; 3];
 
-/// A distinguishable palette.
+/// A distinguishable palette (matplotlib's tab10).
 pub const PALETTE: [Rgb; 6] = [
     [31, 119, 180],
     [214, 39, 40],
@@ -34,97 +48,101 @@ pub struct Series {
     pub dashed: bool,
 }
 
-/// One panel (shared x axis label below the last one).
+/// A shaded x interval of a panel with a note (a tip window and its metrics).
 #[derive(Debug, Clone)]
+pub struct Mark {
+    /// Start, x units.
+    pub x0: f64,
+    /// End, x units.
+    pub x1: f64,
+    /// Written at the top of the interval.
+    pub note: String,
+}
+
+/// One panel (shared x axis label below the last one).
+#[derive(Debug, Clone, Default)]
 pub struct Panel {
     /// Title above the panel.
     pub title: String,
     /// Lines.
     pub series: Vec<Series>,
+    /// Shaded intervals.
+    pub marks: Vec<Mark>,
 }
 
-struct Canvas {
-    w: usize,
-    h: usize,
-    px: Vec<u8>,
-}
+const FONT: &str = "sans-serif";
 
-impl Canvas {
-    fn new(w: usize, h: usize) -> Canvas {
-        Canvas {
-            w,
-            h,
-            px: vec![255; w * h * 3],
-        }
-    }
-    fn set(&mut self, x: i64, y: i64, c: Rgb) {
-        if x >= 0 && y >= 0 && (x as usize) < self.w && (y as usize) < self.h {
-            let i = (y as usize * self.w + x as usize) * 3;
-            self.px[i..i + 3].copy_from_slice(&c);
-        }
-    }
-    #[allow(clippy::too_many_arguments)] // two points, a colour and a style: all needed
-    fn line(&mut self, x0: f64, y0: f64, x1: f64, y1: f64, c: Rgb, thick: i64, dashed: bool) {
-        let n = ((x1 - x0).abs().max((y1 - y0).abs()).ceil() as i64).max(1);
-        for i in 0..=n {
-            if dashed && (i / 6) % 2 == 1 {
-                continue;
-            }
-            let f = i as f64 / n as f64;
-            let x = (x0 + f * (x1 - x0)).round() as i64;
-            let y = (y0 + f * (y1 - y0)).round() as i64;
-            for dx in 0..thick {
-                for dy in 0..thick {
-                    self.set(x + dx, y + dy, c);
-                }
-            }
-        }
-    }
-    fn text(&mut self, x: i64, y: i64, s: &str, c: Rgb) {
-        for (i, ch) in s.chars().enumerate() {
-            if let Some(glyph) = font8x8::BASIC_FONTS.get(ch) {
-                for (row, bits) in glyph.iter().enumerate() {
-                    for col in 0..8 {
-                        if bits & (1 << col) != 0 {
-                            self.set(x + 8 * i as i64 + col, y + row as i64, c);
-                        }
-                    }
-                }
-            }
-        }
+fn font_ready() -> std::io::Result<()> {
+    static ONCE: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    let ok = *ONCE.get_or_init(|| {
+        register_font(FONT, FontStyle::Normal, epaint_default_fonts::UBUNTU_LIGHT).is_ok()
+    });
+    if ok {
+        Ok(())
+    } else {
+        Err(std::io::Error::other("the embedded font did not load"))
     }
 }
 
-/// "Nice" tick values covering `[lo, hi]`.
-fn ticks(lo: f64, hi: f64, target: usize) -> Vec<f64> {
-    let span = (hi - lo).max(1e-12);
-    let raw = span / target as f64;
-    let mag = 10f64.powf(raw.log10().floor());
-    let step = [1.0, 2.0, 5.0, 10.0]
-        .iter()
-        .map(|m| m * mag)
-        .find(|s| span / s <= target as f64)
-        .unwrap_or(10.0 * mag);
-    let mut v = (lo / step).ceil() * step;
+fn err<E: std::fmt::Display>(e: E) -> std::io::Error {
+    std::io::Error::other(e.to_string())
+}
+
+fn rgb(c: Rgb) -> RGBColor {
+    RGBColor(c[0], c[1], c[2])
+}
+
+/// A dashed copy of a polyline: every other `dash`-long piece (in data units of x).
+fn dashes(pts: &[(f64, f64)], dash: f64) -> Vec<Vec<(f64, f64)>> {
     let mut out = Vec::new();
-    while v <= hi + 1e-9 * step {
-        out.push(if v.abs() < 1e-12 * step { 0.0 } else { v });
-        v += step;
+    let mut cur = Vec::new();
+    let mut on = true;
+    let mut start = pts.first().map_or(0.0, |p| p.0);
+    for &p in pts {
+        if p.0 - start > dash {
+            if on && !cur.is_empty() {
+                cur.push(p);
+                out.push(std::mem::take(&mut cur));
+            }
+            on = !on;
+            start = p.0;
+            cur.clear();
+        }
+        if on {
+            cur.push(p);
+        }
+    }
+    if on && cur.len() > 1 {
+        out.push(cur);
     }
     out
 }
 
-fn fmt_tick(v: f64) -> String {
-    if v.abs() >= 1000.0 || v == v.round() {
-        format!("{v:.0}")
-    } else if (v * 10.0).round() == v * 10.0 {
-        format!("{v:.1}")
-    } else {
-        format!("{v:.2}")
+/// The legend column of one panel.
+fn legend(
+    area: &DrawingArea<BitMapBackend<'_>, Shift>,
+    entries: &[(String, Rgb, bool)],
+) -> std::io::Result<()> {
+    let style = (FONT, 14).into_font().color(&BLACK);
+    for (i, (label, color, dashed)) in entries.iter().enumerate() {
+        let y = 30 + 20 * i as i32;
+        let c = rgb(*color).stroke_width(2);
+        if *dashed {
+            for x0 in [6, 18] {
+                area.draw(&PathElement::new(vec![(x0, y), (x0 + 8, y)], c))
+                    .map_err(err)?;
+            }
+        } else {
+            area.draw(&PathElement::new(vec![(6, y), (32, y)], c))
+                .map_err(err)?;
+        }
+        area.draw(&Text::new(label.clone(), (40, y - 8), style.clone()))
+            .map_err(err)?;
     }
+    Ok(())
 }
 
-/// Renders stacked panels to a PNG file.
+/// Renders stacked panels to a PNG file; `width` in pixels.
 pub fn render(
     path: &Path,
     title: &str,
@@ -132,181 +150,307 @@ pub fn render(
     panels: &[Panel],
     width: usize,
 ) -> std::io::Result<()> {
-    let panel_h = 260;
-    let top = 28;
-    let height = top + panels.len() * panel_h + 30;
-    let mut cv = Canvas::new(width, height);
-    cv.text(10, 8, title, [0, 0, 0]);
-    let (left, right) = (70.0, width as f64 - 20.0);
-    for (pi, panel) in panels.iter().enumerate() {
-        let y_top = (top + pi * panel_h) as f64 + 22.0;
-        let y_bot = (top + (pi + 1) * panel_h) as f64 - 24.0;
-        cv.text(left as i64, y_top as i64 - 16, &panel.title, [0, 0, 0]);
+    font_ready()?;
+    let panel_h = 280u32;
+    let height = 40 + panels.len().max(1) as u32 * panel_h + 30;
+    let root = BitMapBackend::new(path, (width as u32, height)).into_drawing_area();
+    root.fill(&WHITE).map_err(err)?;
+    let root = root.titled(title, (FONT, 20).into_font()).map_err(err)?;
+    let (body, foot) = root.split_vertically(root.dim_in_pixel().1 - 24);
+    foot.draw(&Text::new(
+        x_label.to_string(),
+        ((width as i32) / 2 - 4 * x_label.len() as i32, 2),
+        (FONT, 15).into_font(),
+    ))
+    .map_err(err)?;
+    let rows = body.split_evenly((panels.len().max(1), 1));
+    let legend_w = 250;
+    for (panel, area) in panels.iter().zip(rows) {
+        let (plot, side) = area.split_horizontally(width as u32 - legend_w);
         let finite = |v: &&f64| v.is_finite();
         let xs = panel.series.iter().flat_map(|s| s.x.iter()).filter(finite);
         let (x_lo, x_hi) = xs.fold((f64::MAX, f64::MIN), |(a, b), &v| (a.min(v), b.max(v)));
         let ys = panel.series.iter().flat_map(|s| s.y.iter()).filter(finite);
-        let (mut y_lo, mut y_hi) = ys.fold((f64::MAX, f64::MIN), |(a, b), &v| (a.min(v), b.max(v)));
-        if x_hi.partial_cmp(&x_lo) != Some(std::cmp::Ordering::Greater) || y_lo > y_hi {
+        let (y_lo, y_hi) = ys.fold((f64::MAX, f64::MIN), |(a, b), &v| (a.min(v), b.max(v)));
+        if x_hi <= x_lo || y_lo > y_hi {
             continue;
         }
-        let pad = 0.05 * (y_hi - y_lo).max(1e-6);
-        y_lo -= pad;
-        y_hi += pad;
-        let sx = |x: f64| left + (x - x_lo) / (x_hi - x_lo) * (right - left);
-        let sy = |y: f64| y_bot - (y - y_lo) / (y_hi - y_lo) * (y_bot - y_top);
-        for t in ticks(y_lo, y_hi, 5) {
-            let y = sy(t);
-            cv.line(left, y, right, y, [225, 225, 225], 1, false);
-            let s = fmt_tick(t);
-            cv.text(
-                left as i64 - 6 - 8 * s.len() as i64,
-                y as i64 - 4,
-                &s,
-                [60, 60, 60],
-            );
+        let pad = 0.06 * (y_hi - y_lo).max(1e-6);
+        let mut chart = ChartBuilder::on(&plot)
+            .caption(&panel.title, (FONT, 15))
+            .margin(8)
+            .x_label_area_size(28)
+            .y_label_area_size(64)
+            .build_cartesian_2d(x_lo..x_hi, (y_lo - pad)..(y_hi + pad))
+            .map_err(err)?;
+        chart
+            .configure_mesh()
+            .light_line_style(RGBColor(238, 238, 238))
+            .bold_line_style(RGBColor(215, 215, 215))
+            .label_style((FONT, 13))
+            .draw()
+            .map_err(err)?;
+        let (y0, y1) = (y_lo - pad, y_hi + pad);
+        for m in &panel.marks {
+            chart
+                .draw_series(std::iter::once(Rectangle::new(
+                    [(m.x0.max(x_lo), y0), (m.x1.min(x_hi), y1)],
+                    RGBColor(255, 236, 200).filled(),
+                )))
+                .map_err(err)?;
+            chart
+                .draw_series(std::iter::once(Text::new(
+                    m.note.clone(),
+                    (m.x0.max(x_lo), y1 - 0.02 * (y1 - y0)),
+                    (FONT, 13).into_font(),
+                )))
+                .map_err(err)?;
         }
-        for t in ticks(x_lo, x_hi, 8) {
-            let x = sx(t);
-            cv.line(x, y_top, x, y_bot, [235, 235, 235], 1, false);
-            let s = fmt_tick(t);
-            cv.text(
-                x as i64 - 4 * s.len() as i64,
-                y_bot as i64 + 6,
-                &s,
-                [60, 60, 60],
-            );
-        }
-        cv.line(left, y_top, left, y_bot, [0, 0, 0], 1, false);
-        cv.line(left, y_bot, right, y_bot, [0, 0, 0], 1, false);
-        cv.line(right, y_top, right, y_bot, [0, 0, 0], 1, false);
-        cv.line(left, y_top, right, y_top, [0, 0, 0], 1, false);
+        let dash = (x_hi - x_lo) / 120.0;
         for s in &panel.series {
-            let mut prev: Option<(f64, f64)> = None;
-            for (x, y) in s.x.iter().zip(&s.y) {
-                if !(x.is_finite() && y.is_finite()) {
-                    prev = None;
-                    continue;
+            let pts: Vec<(f64, f64)> =
+                s.x.iter()
+                    .zip(&s.y)
+                    .filter(|(x, y)| x.is_finite() && y.is_finite())
+                    .map(|(x, y)| (*x, *y))
+                    .collect();
+            let style = rgb(s.color).stroke_width(2);
+            if s.dashed {
+                for piece in dashes(&pts, dash) {
+                    chart
+                        .draw_series(LineSeries::new(piece, style))
+                        .map_err(err)?;
                 }
-                let p = (sx(*x), sy(*y));
-                if let Some(q) = prev {
-                    cv.line(q.0, q.1, p.0, p.1, s.color, 2, s.dashed);
-                }
-                prev = Some(p);
+            } else {
+                chart
+                    .draw_series(LineSeries::new(pts, style))
+                    .map_err(err)?;
             }
         }
-        // Legend, top right.
-        let lw = panel
+        let entries: Vec<(String, Rgb, bool)> = panel
             .series
             .iter()
-            .map(|s| s.label.len())
-            .max()
-            .unwrap_or(0) as f64
-            * 8.0
-            + 40.0;
-        let lx = right - lw - 6.0;
-        for (i, s) in panel.series.iter().enumerate() {
-            let ly = y_top + 8.0 + 12.0 * i as f64;
-            cv.line(lx, ly + 3.0, lx + 24.0, ly + 3.0, s.color, 2, s.dashed);
-            cv.text(lx as i64 + 30, ly as i64 - 1, &s.label, [0, 0, 0]);
-        }
+            .map(|s| (s.label.clone(), s.color, s.dashed))
+            .collect();
+        legend(&side, &entries)?;
     }
-    cv.text(
-        (width as i64) / 2 - 4 * x_label.len() as i64,
-        height as i64 - 14,
-        x_label,
-        [0, 0, 0],
-    );
-    let file = std::fs::File::create(path)?;
-    let mut enc = png::Encoder::new(std::io::BufWriter::new(file), width as u32, height as u32);
-    enc.set_color(png::ColorType::Rgb);
-    enc.set_depth(png::BitDepth::Eight);
-    let mut writer = enc.write_header().map_err(std::io::Error::other)?;
-    writer
-        .write_image_data(&cv.px)
-        .map_err(std::io::Error::other)?;
-    Ok(())
+    root.present().map_err(err)
 }
 
-/// Renders the percentile plot of several hops' `.hgrm` curves (x: percentile as "nines",
-/// log10(1/(1-p)): 1 = p90, 2 = p99, 3 = p99.9; y: log10 of the latency in µs) to a PNG.
+/// The fixed colour of each hop (the same in every run's plot).
+pub fn hop_color(h: Hop) -> Rgb {
+    match h {
+        Hop::WakeUp => [31, 119, 180],
+        Hop::PeriodJitter => [127, 127, 127],
+        Hop::PlantToController => [44, 160, 44],
+        Hop::ControllerCompute => [188, 189, 34],
+        Hop::ControllerToPlant => [23, 190, 207],
+        Hop::RoundTrip => [214, 39, 40],
+        Hop::PlantCompute => [148, 103, 189],
+        Hop::CanRoundTrip => [255, 127, 14],
+    }
+}
+
+/// A horizontal line of the percentile plot: a budget limit or the period, µs.
+#[derive(Debug, Clone)]
+pub struct Limit {
+    /// What it is (`round_trip_p99_ns <= 20 us`, `period 1 ms`).
+    pub label: String,
+    /// The hop it limits (its colour), or None for the period.
+    pub hop: Option<Hop>,
+    /// Value, µs.
+    pub us: f64,
+}
+
+/// Renders the percentile plot of several hops' `.hgrm` curves `(percentile 0..1, value µs)`:
+/// x is the percentile as "nines", log10(1/(1-p)), labelled p50 .. p99.99; y is the latency in
+/// µs on a log axis; `limits` are drawn as dashed lines in their hop's colour.
 pub fn plot_percentiles(
     path: &Path,
     title: &str,
-    curves: &[(String, Vec<(f64, f64)>)],
+    curves: &[(Hop, Vec<(f64, f64)>)],
+    limits: &[Limit],
 ) -> std::io::Result<()> {
-    let series = curves
+    font_ready()?;
+    let (w, h) = (1100u32, 620u32);
+    let root = BitMapBackend::new(path, (w, h)).into_drawing_area();
+    root.fill(&WHITE).map_err(err)?;
+    let root = root.titled(title, (FONT, 19).into_font()).map_err(err)?;
+    let (plot, side) = root.split_horizontally(w - 300);
+    let nines = |q: f64| (1.0 / (1.0 - q)).log10();
+    let pts: Vec<(Hop, Vec<(f64, f64)>)> = curves
         .iter()
-        .enumerate()
-        .filter(|(_, (_, c))| !c.is_empty())
-        .map(|(i, (name, c))| {
-            let pts: Vec<(f64, f64)> = c
+        .map(|(hop, c)| {
+            let p = c
                 .iter()
                 .filter(|(q, v)| *q < 1.0 && *v > 0.0)
-                .map(|(q, v)| ((1.0 / (1.0 - q)).log10(), v.log10()))
+                .map(|(q, v)| (nines(*q), *v))
                 .collect();
-            Series {
-                label: name.clone(),
-                x: pts.iter().map(|p| p.0).collect(),
-                y: pts.iter().map(|p| p.1).collect(),
-                color: PALETTE[i % PALETTE.len()],
-                dashed: i >= PALETTE.len(),
+            (*hop, p)
+        })
+        .collect();
+    let all_y = pts.iter().flat_map(|(_, p)| p.iter().map(|x| x.1));
+    let all_y = all_y.chain(limits.iter().map(|l| l.us));
+    let (y_lo, y_hi) = all_y.fold((f64::MAX, f64::MIN), |(a, b), v| (a.min(v), b.max(v)));
+    let (y_lo, y_hi) = if y_lo <= y_hi {
+        (
+            // Below 0.1 µs is clock resolution, not latency.
+            10f64.powf(y_lo.max(0.1).log10().floor()),
+            10f64.powf(y_hi.log10().ceil()),
+        )
+    } else {
+        (0.1, 1e4)
+    };
+    let x_hi = pts
+        .iter()
+        .flat_map(|(_, p)| p.iter().map(|x| x.0))
+        .fold(4.0f64, f64::max)
+        .min(6.0)
+        .ceil()
+        + 0.3;
+    let mut chart = ChartBuilder::on(&plot)
+        .margin(12)
+        .x_label_area_size(44)
+        .y_label_area_size(72)
+        .build_cartesian_2d(0.0..x_hi, (y_lo..y_hi).log_scale())
+        .map_err(err)?;
+    let tick = |x: &f64| {
+        let named = [
+            (0.30103, "p50"),
+            (1.0, "p90"),
+            (2.0, "p99"),
+            (3.0, "p99.9"),
+            (4.0, "p99.99"),
+            (5.0, "p99.999"),
+        ];
+        named
+            .iter()
+            .find(|(v, _)| (x - v).abs() < 0.02)
+            .map_or(String::new(), |(_, s)| s.to_string())
+    };
+    chart
+        .configure_mesh()
+        .x_desc("percentile")
+        .y_desc("latency (µs, log)")
+        .x_labels(60)
+        .x_label_formatter(&tick)
+        .y_label_formatter(&|v| {
+            if *v >= 1.0 {
+                format!("{v:.0}")
+            } else {
+                format!("{v}")
+            }
+        })
+        .light_line_style(RGBColor(240, 240, 240))
+        .bold_line_style(RGBColor(215, 215, 215))
+        .label_style((FONT, 14))
+        .axis_desc_style((FONT, 15))
+        .draw()
+        .map_err(err)?;
+    // Vertical guides at the named percentiles.
+    for x in [0.30103, 1.0, 2.0, 3.0, 4.0, 5.0]
+        .into_iter()
+        .filter(|x| *x <= x_hi)
+    {
+        chart
+            .draw_series(LineSeries::new(
+                vec![(x, y_lo), (x, y_hi)],
+                RGBColor(200, 200, 200),
+            ))
+            .map_err(err)?;
+    }
+    let mut entries = Vec::new();
+    for (hop, p) in &pts {
+        let c = hop_color(*hop);
+        chart
+            .draw_series(LineSeries::new(p.clone(), rgb(c).stroke_width(2)))
+            .map_err(err)?;
+        entries.push((hop.as_str().to_string(), c, false));
+    }
+    for l in limits {
+        let c = l.hop.map_or([0, 0, 0], hop_color);
+        let line: Vec<(f64, f64)> = (0..=240).map(|i| (x_hi * i as f64 / 240.0, l.us)).collect();
+        for piece in dashes(&line, x_hi / 80.0) {
+            chart
+                .draw_series(LineSeries::new(piece, rgb(c).stroke_width(1)))
+                .map_err(err)?;
+        }
+        entries.push((l.label.clone(), c, true));
+    }
+    legend(&side, &entries)?;
+    root.present().map_err(err)
+}
+
+/// A run's trace figure: vehicle acceleration (and the controller's desired and reference
+/// acceleration where the trace has them), machine torques, pedal; the tip-in and tip-out
+/// windows shaded, their kick and jerk written in.
+pub fn trace_figure(
+    path: &Path,
+    title: &str,
+    trace: &Table,
+    tips: &[(&str, (f64, f64), Option<&TipMetrics>)],
+) -> std::io::Result<()> {
+    font_ready()?;
+    let t = trace.column("t_s").map_err(err)?;
+    let col = |name: &str| trace.column(name).ok();
+    let series = |name: &str, color: Rgb, dashed: bool| {
+        col(name).map(|y| Series {
+            label: name.to_string(),
+            x: t.to_vec(),
+            y: y.to_vec(),
+            color,
+            dashed,
+        })
+    };
+    let accel: Vec<Series> = [
+        series("accel_desired_mps2", PALETTE[5], true),
+        series("accel_ref_mps2", PALETTE[3], true),
+        series("accel_mps2", PALETTE[0], false),
+    ]
+    .into_iter()
+    .flatten()
+    .collect();
+    let torques: Vec<Series> = ["ice", "fem", "rem"]
+        .iter()
+        .enumerate()
+        .filter_map(|(i, m)| series(&format!("torque_{m}_nm"), PALETTE[i + 1], false))
+        .filter(|s| s.y.iter().any(|v| *v != 0.0))
+        .collect();
+    let pedal: Vec<Series> = series("pedal_pct", PALETTE[4], false).into_iter().collect();
+    let marks: Vec<Mark> = tips
+        .iter()
+        .map(|(name, (t0, t1), m)| {
+            let drop = |v: Option<f64>| v.map_or("<0.05".to_string(), |x| format!("{x:.3}"));
+            Mark {
+                x0: *t0,
+                x1: *t1,
+                note: match m {
+                    Some(m) => format!(
+                        "{name}: kick {} jerk {} m/s2",
+                        drop(m.kick_mps2),
+                        drop(m.jerk_mps2)
+                    ),
+                    None => format!("{name}: no metrics"),
+                },
             }
         })
         .collect();
-    render(
-        path,
-        title,
-        "percentile as nines: log10(1/(1-p)); 1 = p90, 2 = p99, 3 = p99.9, 4 = p99.99",
-        &[Panel {
-            title: "latency: log10(us) (0 = 1 us, 1 = 10 us, 2 = 100 us, 3 = 1 ms)".into(),
-            series,
-        }],
-        900,
-    )
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn ticks_are_nice_and_cover_the_range() {
-        assert_eq!(
-            ticks(0.0, 1.0, 5),
-            vec![0.0, 0.2, 0.4, 0.6000000000000001, 0.8, 1.0]
-        );
-        let t = ticks(-1234.0, 5678.0, 5);
-        assert!(t.windows(2).all(|w| (w[1] - w[0] - 2000.0).abs() < 1e-9));
-    }
-
-    #[test]
-    fn renders_a_png_with_lines_where_the_data_is() {
-        let dir = std::env::temp_dir().join(format!("plot-test-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let path = dir.join("t.png");
-        let x: Vec<f64> = (0..100).map(|i| i as f64 * 0.01).collect();
-        let y: Vec<f64> = x.iter().map(|v| v * 2.0).collect();
-        let panel = Panel {
-            title: "ramp".into(),
-            series: vec![Series {
-                label: "y".into(),
-                x,
-                y,
-                color: [255, 0, 0],
-                dashed: false,
-            }],
-        };
-        render(&path, "test", "t (s)", &[panel], 400).unwrap();
-        let bytes = std::fs::read(&path).unwrap();
-        assert_eq!(&bytes[1..4], b"PNG");
-        let dec = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(&path).unwrap()));
-        let mut reader = dec.read_info().unwrap();
-        let mut buf = vec![0; reader.output_buffer_size().unwrap()];
-        let info = reader.next_frame(&mut buf).unwrap();
-        assert_eq!(info.width, 400);
-        let red = buf.chunks(3).filter(|p| p == &[255, 0, 0]).count();
-        assert!(red > 200, "the red line is drawn: {red} pixels");
-        std::fs::remove_dir_all(&dir).ok();
-    }
+    let panels = [
+        Panel {
+            title: "vehicle acceleration (m/s2)".into(),
+            series: accel,
+            marks,
+        },
+        Panel {
+            title: "machine torques, applied (Nm)".into(),
+            series: torques,
+            marks: Vec::new(),
+        },
+        Panel {
+            title: "accelerator pedal (%)".into(),
+            series: pedal,
+            marks: Vec::new(),
+        },
+    ];
+    render(path, title, "time (s)", &panels, 1200)
 }

@@ -35,6 +35,7 @@ pub enum CommandedBy {
 
 /// Samples lost, per stream; each lost sample counted once.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+#[serde(deny_unknown_fields)]
 pub struct SamplesLost {
     /// Commands missing at the plant.
     pub commands: u64,
@@ -62,6 +63,7 @@ impl SamplesLost {
 
 /// The run's timing counters.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+#[serde(deny_unknown_fields)]
 pub struct TimingReport {
     /// Lockstep or realtime.
     pub mode: Timing,
@@ -130,6 +132,7 @@ impl TimingReport {
 
 /// Memory of each process.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+#[serde(deny_unknown_fields)]
 pub struct MemoryReport {
     /// The plant.
     pub plant: Option<Memory>,
@@ -141,6 +144,7 @@ pub struct MemoryReport {
 
 /// The CAN side of a run.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+#[serde(deny_unknown_fields)]
 pub struct CanReport {
     /// The ECU's bus.
     pub ecu: Option<String>,
@@ -154,6 +158,7 @@ pub struct CanReport {
 
 /// The report of one `bench-server run`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+#[serde(deny_unknown_fields)]
 pub struct RunReport {
     /// Always `run`.
     pub command: String,
@@ -203,6 +208,8 @@ pub struct RunReport {
     pub budgets_enforced: bool,
     /// The latency plot.
     pub latency_png: Option<PathBuf>,
+    /// The trace plot.
+    pub trace_png: Option<PathBuf>,
 }
 
 /// The tip metrics of the trace the recorder wrote, read back from disk.
@@ -315,6 +322,7 @@ impl RunReport {
             budgets: Vec::new(),
             budgets_enforced: false,
             latency_png: None,
+            trace_png: None,
         }
     }
 

@@ -122,9 +122,8 @@ fn reports_validate_against_the_published_schema() {
         std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs/report.schema.json"),
     )
     .unwrap();
-    assert_eq!(
-        String::from_utf8_lossy(&schema.stdout),
-        published,
+    assert!(
+        String::from_utf8_lossy(&schema.stdout) == published,
         "docs/report.schema.json is stale: bench-server schema > docs/report.schema.json"
     );
     let sc = d.join("s.toml");
@@ -216,4 +215,46 @@ fn a_budget_on_a_hop_the_run_cannot_measure_is_refused_before_the_run() {
     );
     assert_eq!(r["budgets"][0]["name"], "controller_compute_max_ns");
     assert_eq!(r["budgets"][0]["pass"], true, "{}", r["budgets"]);
+}
+
+#[test]
+fn progress_shows_on_a_terminal_and_nowhere_else() {
+    let _serial = serial();
+    let d = scratch("progress");
+    // On a pseudo-terminal (util-linux `script`): elapsed, steps done of the total, counters.
+    let typescript = d.join("typescript");
+    let cmd = format!(
+        "{} run --duration 1 --out {}",
+        exe("bench-server").display(),
+        d.join("tty").display()
+    );
+    let st = Command::new("script")
+        .args(["-qec", &cmd])
+        .arg(&typescript)
+        .stdout(std::process::Stdio::null())
+        .status()
+        .unwrap();
+    assert!(st.success());
+    let shown = String::from_utf8_lossy(&std::fs::read(&typescript).unwrap()).to_string();
+    assert!(
+        shown.contains("/1000 steps") && shown.contains("late "),
+        "{shown}"
+    );
+    // Piped (not a terminal), and with --json: nothing but the report.
+    for json in [false, true] {
+        let mut c = Command::new(exe("bench-server"));
+        c.args(["run", "--duration", "1", "--out"])
+            .arg(d.join("pipe"));
+        if json {
+            c.arg("--json");
+        }
+        let out = c.output().unwrap();
+        assert!(out.status.success());
+        assert!(
+            out.stderr.is_empty(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        assert!(!String::from_utf8_lossy(&out.stdout).contains("/1000 steps"));
+    }
 }

@@ -18,7 +18,7 @@
 
 use std::time::{Duration, Instant};
 
-use crossbeam_utils::Backoff;
+use crate::shm::Backoff;
 use hil_samples::TorqueCommand;
 
 use crate::latency::{Hop, HopRecorder};
@@ -65,6 +65,10 @@ pub trait Pacer {
     fn answer(&mut self, k: u64, ports: &mut PlantPorts) -> Result<Answer, Stop>;
     /// Answers to earlier steps seen (ignored).
     fn stale_commands(&self) -> u64;
+    /// The counters so far, for a progress sample (`steps` is filled by the caller).
+    fn progress(&self) -> hil_samples::Progress {
+        hil_samples::Progress::default()
+    }
 }
 
 /// Deterministic pacing: no clock but the watchdog's.
@@ -93,7 +97,7 @@ impl Pacer for Lockstep {
 
     fn answer(&mut self, k: u64, ports: &mut PlantPorts) -> Result<Answer, Stop> {
         let start = Instant::now();
-        let backoff = Backoff::new();
+        let mut backoff = Backoff::default();
         loop {
             if let Some(c) = ports.try_receive()? {
                 if c.k == k {
@@ -353,7 +357,7 @@ impl Pacer for Realtime {
             OverrunPolicy::CatchUp => self.woke.max(self.deadline),
             _ => self.deadline,
         } + self.period_ns / 2;
-        let backoff = Backoff::new();
+        let mut spins = 0u32;
         loop {
             if let Some(c) = ports.try_receive()? {
                 if c.k == k {
@@ -398,16 +402,28 @@ impl Pacer for Realtime {
                 self.returned_at = Some(t);
                 return Ok(Answer::Late { safe });
             }
-            // Spin: the answer is microseconds away and this core is the plant's.
-            if backoff.is_completed() {
+            // Spin: the answer is microseconds away and this core is the plant's (at SCHED_FIFO a
+            // yield would only run a peer of the same priority; after a while, let one run).
+            spins += 1;
+            if spins < Backoff::SPINS {
                 std::hint::spin_loop();
             } else {
-                backoff.spin();
+                std::thread::yield_now();
             }
         }
     }
 
     fn stale_commands(&self) -> u64 {
         self.stale
+    }
+
+    fn progress(&self) -> hil_samples::Progress {
+        hil_samples::Progress {
+            periods: self.period,
+            deadline_misses: self.timing.deadline_misses,
+            late_commands: self.timing.late_commands,
+            safe_state_steps: self.timing.safe_state_steps,
+            ..Default::default()
+        }
     }
 }

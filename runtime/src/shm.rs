@@ -12,8 +12,8 @@
 use std::time::{Duration, Instant};
 
 use hil_samples::{
-    DriverInput, PlantState, Sequenced, TOPIC_DRIVER_INPUT, TOPIC_PLANT_STATE,
-    TOPIC_TORQUE_COMMAND, TOPIC_TRACE, TorqueCommand, TraceRow, service_name,
+    DriverInput, PlantState, Progress, Sequenced, TOPIC_DRIVER_INPUT, TOPIC_PLANT_STATE,
+    TOPIC_PROGRESS, TOPIC_TORQUE_COMMAND, TOPIC_TRACE, TorqueCommand, TraceRow, service_name,
 };
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
@@ -141,6 +141,23 @@ impl Link {
         ShmError,
     > {
         open_service::<DriverInput>(&self.node, &self.run_id, TOPIC_DRIVER_INPUT, BUFFER, true)
+    }
+
+    /// The plant's progress output (a reader that falls behind loses the oldest; the plant never
+    /// waits).
+    pub fn progress_outbox(&self) -> Result<Outbox<Progress>, ShmError> {
+        let svc = open_service::<Progress>(&self.node, &self.run_id, TOPIC_PROGRESS, 4, true)?;
+        let p = svc.publisher_builder().create();
+        Ok(Outbox::new(p.map_err(err("progress publisher"))?))
+    }
+
+    /// The supervisor's progress input.
+    pub fn progress_inbox(&self) -> Result<Inbox<Progress>, ShmError> {
+        let svc = open_service::<Progress>(&self.node, &self.run_id, TOPIC_PROGRESS, 4, true)?;
+        let s = svc.subscriber_builder().create();
+        let mut inbox = Inbox::new(s.map_err(err("progress subscriber"))?);
+        inbox.joins_late = true;
+        Ok(inbox)
     }
 
     /// The plant's live driver input (from io-bridge).
@@ -461,5 +478,39 @@ pub fn command_sample(
         signals: cmd.signals,
         n_signals: n_signals as u32,
         ..Default::default()
+    }
+}
+
+/// Waiting for a sample without blocking: spin for about the time an answer takes (a few µs),
+/// then yield the core on every poll, so that two busy peers sharing one core (a loaded
+/// machine, a CI runner) still make progress at scheduler speed instead of by timeslice.
+///
+/// Not `crossbeam_utils::Backoff`: it yields after about 127 spins, and measured side by side
+/// (`bench-server bench ipc lockstep`, three runs each) its early `sched_yield` calls cost
+/// 15-30 % of the lockstep loop's steps per second on this machine.
+#[derive(Debug, Default)]
+pub struct Backoff {
+    spins: u32,
+}
+
+impl Backoff {
+    /// Spins before yielding.
+    pub const SPINS: u32 = 2000;
+
+    /// One idle poll.
+    #[inline]
+    pub fn snooze(&mut self) {
+        if self.spins < Self::SPINS {
+            self.spins += 1;
+            std::hint::spin_loop();
+        } else {
+            std::thread::yield_now();
+        }
+    }
+
+    /// A sample arrived: spin again next time.
+    #[inline]
+    pub fn reset(&mut self) {
+        self.spins = 0;
     }
 }

@@ -16,6 +16,7 @@ pub type Latencies = BTreeMap<Hop, Percentiles>;
 
 /// Allocations of a loop after its warm-up.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+#[serde(deny_unknown_fields)]
 pub struct SteadyState {
     /// First step counted.
     pub from_step: u64,
@@ -33,6 +34,7 @@ pub struct SteadyState {
 
 /// Memory figures of a process.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+#[serde(deny_unknown_fields)]
 pub struct Memory {
     /// Peak resident set size, KiB.
     pub peak_rss_kib: Option<u64>,
@@ -42,6 +44,7 @@ pub struct Memory {
 
 /// The realtime plant's timing counters.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+#[serde(deny_unknown_fields)]
 pub struct PlantTiming {
     /// Periods of the run (duration x 1 kHz).
     pub periods: u64,
@@ -65,6 +68,7 @@ pub struct PlantTiming {
 
 /// The plant process's summary.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+#[serde(deny_unknown_fields)]
 pub struct PlantSummary {
     /// Trace rows produced.
     pub rows: u64,
@@ -102,6 +106,7 @@ pub struct PlantSummary {
 
 /// The controller process's summary.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+#[serde(deny_unknown_fields)]
 pub struct ControllerSummary {
     /// The controller's kind.
     pub kind: String,
@@ -123,6 +128,7 @@ pub struct ControllerSummary {
 
 /// The recorder process's summary.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+#[serde(deny_unknown_fields)]
 pub struct RecorderSummary {
     /// The trace file.
     pub trace_csv: PathBuf,
@@ -152,6 +158,7 @@ pub struct RecorderSummary {
 
 /// The io-bridge's counters.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+#[serde(deny_unknown_fields)]
 pub struct BridgeCounters {
     /// Plant states seen.
     pub states: u64,
@@ -179,6 +186,7 @@ pub struct BridgeCounters {
 
 /// The io-bridge process's summary.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+#[serde(deny_unknown_fields)]
 pub struct BridgeSummary {
     /// The plant's end of run arrived.
     pub ended_by_plant: bool,

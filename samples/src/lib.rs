@@ -24,6 +24,8 @@ pub const TOPIC_TORQUE_COMMAND: &str = "torque-command";
 pub const TOPIC_TRACE: &str = "trace";
 /// Topic of [`DriverInput`] (a pedal or an external source to the plant).
 pub const TOPIC_DRIVER_INPUT: &str = "driver-input";
+/// Topic of [`Progress`] (the plant to whoever shows the run's progress).
+pub const TOPIC_PROGRESS: &str = "progress";
 
 /// Most columns a [`TraceRow`] carries.
 pub const TRACE_MAX_COLUMNS: usize = 64;
@@ -69,6 +71,15 @@ impl Sequenced for TraceRow {
 }
 
 impl Sequenced for DriverInput {
+    fn seq(&self) -> u64 {
+        self.seq
+    }
+    fn set_seq(&mut self, seq: u64) {
+        self.seq = seq;
+    }
+}
+
+impl Sequenced for Progress {
     fn seq(&self) -> u64 {
         self.seq
     }
@@ -187,6 +198,28 @@ pub struct DriverInput {
     /// Explicit padding.
     pub reserved: u32,
 }
+
+/// How far a run is, published by the plant every [`PROGRESS_EVERY`] steps (never waited for:
+/// a reader that misses some sees the next one).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+pub struct Progress {
+    /// Sequence number of this publisher's samples.
+    pub seq: u64,
+    /// Steps executed.
+    pub steps: u64,
+    /// Periods gone by (realtime: executed + skipped).
+    pub periods: u64,
+    /// Deadline misses so far.
+    pub deadline_misses: u64,
+    /// Late commands so far.
+    pub late_commands: u64,
+    /// Safe-state steps so far.
+    pub safe_state_steps: u64,
+}
+
+/// Steps between two [`Progress`] samples (10 per second in realtime).
+pub const PROGRESS_EVERY: u64 = 100;
 
 #[cfg(test)]
 mod tests {

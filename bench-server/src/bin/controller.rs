@@ -13,11 +13,10 @@ use std::time::{Duration, Instant, SystemTime};
 
 use anyhow::{Context, Result, bail};
 use clap::Parser;
-use crossbeam_utils::Backoff;
 
 use hil_runtime::latency::{Hop, HopRecorder};
 use hil_runtime::plan::{CONTROLLER_PRIORITY, CommandSource, RunPlan};
-use hil_runtime::shm::{Link, command_sample, view_of};
+use hil_runtime::shm::{Backoff, Link, command_sample, view_of};
 use hil_runtime::stepper::Command;
 use hil_runtime::summary::{ControllerSummary, Memory, write_summary};
 use hil_runtime::{DT_S, files, rt};
@@ -95,7 +94,7 @@ fn run(args: Args) -> Result<()> {
     let mut next_due: Option<u64> = None;
     // Realtime: spin (at real-time priority) until this time, then poll with short sleeps.
     let mut spin_until = 0u64;
-    let backoff = Backoff::new();
+    let mut backoff = Backoff::default();
     let mut stopped_by_signal = false;
     loop {
         if let Some(due) = next_due.take() {

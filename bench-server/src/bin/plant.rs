@@ -68,6 +68,7 @@ fn run(args: Args) -> Result<()> {
         TraceDelivery::Lossless
     };
     let mut trace_out = link.trace_outbox(delivery)?;
+    let mut progress = link.progress_outbox()?;
     let mut driver_in = plan
         .live_driver()
         .then(|| link.driver_inbox())
@@ -113,6 +114,13 @@ fn run(args: Args) -> Result<()> {
         }
         let k = stepper.k();
         probe.mark(k);
+        if k % hil_samples::PROGRESS_EVERY == 0 {
+            // Never waited for (safe overflow); a lost progress sample is no loss.
+            let _ = progress.send(hil_samples::Progress {
+                steps: k,
+                ..pacer.progress()
+            });
+        }
         let t_ns = match pacer.start(k) {
             Ok(t) => t,
             Err(s) => break Some(s),

@@ -146,15 +146,38 @@ pub fn run(which: &[BenchArg], o: &Opts, out: &Path, json: bool) -> Result<()> {
     let want = |b: BenchArg| which.is_empty() || which.contains(&b);
     let me = std::env::current_exe().context("locating the bench-server executable")?;
     let mut report = BenchReport::default();
+    let phases = [BenchArg::Ipc, BenchArg::Lockstep, BenchArg::Realtime]
+        .iter()
+        .filter(|b| want(**b))
+        .count()
+        + usize::from(want(BenchArg::Realtime));
+    let bar = super::run::progress_bar(json, phases as u64, "phases");
+    let phase = |msg: &str| {
+        if let Some(b) = &bar {
+            b.set_message(msg.to_string());
+        }
+    };
+    let done = || {
+        if let Some(b) = &bar {
+            b.inc(1);
+        }
+    };
+    if let Some(b) = &bar {
+        b.enable_steady_tick(std::time::Duration::from_millis(200));
+    }
     // The lockstep ratio needs the floor measured in the same invocation.
     if want(BenchArg::Ipc) || want(BenchArg::Lockstep) {
+        phase("ipc floor");
         let f = bench::ipc_floor(&me, o.round_trips)?;
+        done();
         super::write_out(out, "ipc_rtt.hgrm", f.rtt_hgrm.as_bytes())?;
         report.ipc = Some(f);
     }
     let mut memory_from: Option<(&'static str, Outcome)> = None;
     if want(BenchArg::Lockstep) || want(BenchArg::Memory) {
+        phase("lockstep run");
         let (oc, r) = bench_run(Timing::Lockstep, o.lockstep_seconds, &out.join("lockstep"))?;
+        done();
         let p = oc
             .plant
             .as_ref()
@@ -179,12 +202,16 @@ pub fn run(which: &[BenchArg], o: &Opts, out: &Path, json: bool) -> Result<()> {
         memory_from = Some(("lockstep", oc));
     }
     if want(BenchArg::Realtime) {
+        phase("realtime run");
         let (oc, r) = bench_run(Timing::Realtime, o.realtime_seconds, &out.join("realtime"))?;
+        done();
+        phase("cyclictest");
         let c = cyclictest(o.realtime_seconds).unwrap_or(Cyclictest {
             command: "cyclictest",
             wake_up_ns: None,
             error: Some("cyclictest not installed (Debian: apt-get install rt-tests)".into()),
         });
+        done();
         let ours = r.latency.get(&Hop::WakeUp).map(|p| p.p99 as f64);
         let ratio = ours
             .zip(c.wake_up_ns.map(|p| p.p99 as f64))
@@ -213,6 +240,9 @@ pub fn run(which: &[BenchArg], o: &Opts, out: &Path, json: bool) -> Result<()> {
             steady_state_plant: oc.plant.as_ref().and_then(|p| p.memory.steady_state),
             steady_state_controller: oc.controller.as_ref().and_then(|c| c.memory.steady_state),
         });
+    }
+    if let Some(b) = &bar {
+        b.finish_and_clear();
     }
     super::write_out(out, "bench.json", super::pretty(&report)?.as_bytes())?;
     if json {

@@ -33,6 +33,8 @@ pub fn run(robust: bool, spread: f64, files: &RunFiles, out: &Path, json: bool) 
     };
     std::fs::create_dir_all(out)
         .with_context(|| format!("creating output directory {}", out.display()))?;
+    let cases = if robust { 81 } else { 0 };
+    let bar = super::run::progress_bar(json, (modes.len() * (1 + cases)) as u64, "runs");
     let mut results = Vec::new();
     let mut robust_results = Vec::new();
     for &m in &modes {
@@ -47,12 +49,23 @@ pub fn run(robust: bool, spread: f64, files: &RunFiles, out: &Path, json: bool) 
         compare::write_figure(&fig, m, &scenario, &off, &on)
             .with_context(|| format!("writing {}", fig.display()))?;
         results.push(c);
+        if let Some(b) = &bar {
+            b.inc(1);
+        }
         if robust {
             robust_results.push(
-                compare::robustness(&params, m, &scenario, &cfg, spread)
-                    .with_context(|| format!("robustness, mode {m}"))?,
+                compare::robustness_with(&params, m, &scenario, &cfg, spread, &mut |_, _| {
+                    if let Some(b) = &bar {
+                        b.inc(1);
+                        b.set_message(format!("robustness {m}"));
+                    }
+                })
+                .with_context(|| format!("robustness, mode {m}"))?,
             );
         }
+    }
+    if let Some(b) = &bar {
+        b.finish_and_clear();
     }
     let all_pass = results.iter().all(|c| c.targets.iter().all(|t| t.pass))
         && robust_results.iter().all(|r| r.pass);

@@ -7,7 +7,8 @@ use std::path::Path;
 use anyhow::{Context, Result, bail};
 
 use bench_server::budget::{BudgetFile, Verdict};
-use bench_server::hil::{PlanArgs, run_processes};
+use bench_server::hil::{PlanArgs, run_processes_with};
+use bench_server::plot::Limit;
 use bench_server::report::{CommandedBy, RunReport};
 use hil_runtime::latency::Hop;
 use hil_runtime::plan::RunPlan;
@@ -80,7 +81,24 @@ pub fn run(
             host.realtime_capable,
         ),
     };
-    let outcome = run_processes(&plan)?;
+    let bar = progress_bar(json, plan.steps, "steps");
+    let mut show = |p: &hil_samples::Progress| {
+        if let Some(b) = &bar {
+            b.set_position(p.steps);
+            b.set_message(format!(
+                "late {} miss {} safe {}",
+                p.late_commands, p.deadline_misses, p.safe_state_steps
+            ));
+        }
+    };
+    let outcome = run_processes_with(
+        &plan,
+        bar.is_some()
+            .then_some(&mut show as &mut dyn FnMut(&hil_samples::Progress)),
+    )?;
+    if let Some(b) = &bar {
+        b.finish_and_clear();
+    }
     let mut report = RunReport::new(&outcome, &scenario, host);
     report.budgets = budget_file.judge(&report, enforced);
     report.budgets_enforced = enforced;
@@ -93,20 +111,52 @@ pub fn run(
         .collect();
     if !curves.is_empty() {
         let png = out.join("latency.png");
-        let named: Vec<(String, Vec<(f64, f64)>)> = curves
-            .into_iter()
-            .map(|(h, c)| (h.to_string(), c))
-            .collect();
+        let mut limits = vec![Limit {
+            label: "period 1 ms".into(),
+            hop: None,
+            us: plan.period_ns() as f64 / 1000.0,
+        }];
+        limits.extend(
+            budget_file
+                .latency_limits()
+                .into_iter()
+                .map(|(name, hop, ns)| Limit {
+                    label: format!("{name} <= {} us", ns / 1000.0),
+                    hop: Some(hop),
+                    us: ns / 1000.0,
+                }),
+        );
         bench_server::plot::plot_percentiles(
             &png,
             &format!(
                 "latency per hop, realtime run {} ({} steps)",
                 plan.run_id, report.steps
             ),
-            &named,
+            &curves,
+            &limits,
         )
         .with_context(|| format!("writing {}", png.display()))?;
         report.latency_png = Some(png);
+    }
+    if let Some(csv) = &report.trace_csv
+        && let Ok(trace) = hil_runtime::trace::Table::read_path(csv)
+        && trace.rows() >= 2
+    {
+        let png = out.join("trace.png");
+        super::simulate::trace_figure(
+            &png,
+            &format!(
+                "run {} ({}, {}): trace",
+                plan.run_id,
+                plan.mode,
+                plan.timing.as_str()
+            ),
+            &trace,
+            &scenario,
+            report.tip_in.as_ref(),
+            report.tip_out.as_ref(),
+        )?;
+        report.trace_png = Some(png);
     }
     let report_path = write_out(out, "report.json", pretty(&report)?.as_bytes())?;
     if json {
@@ -143,6 +193,22 @@ pub fn run(
         bail!("enforced budgets failed: {}", failed.join(", "));
     }
     Ok(())
+}
+
+/// A progress bar on stderr when it is a terminal and the output is text (none otherwise).
+pub fn progress_bar(json: bool, len: u64, unit: &str) -> Option<indicatif::ProgressBar> {
+    use std::io::IsTerminal;
+    if json || !std::io::stderr().is_terminal() {
+        return None;
+    }
+    let b = indicatif::ProgressBar::new(len);
+    b.set_style(
+        indicatif::ProgressStyle::with_template(&format!(
+            "{{elapsed_precise}} [{{bar:40}}] {{pos}}/{{len}} {unit} {{msg}}"
+        ))
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    Some(b)
 }
 
 fn render(r: &RunReport) {

@@ -54,6 +54,15 @@ pub fn run(on: OnOff, files: &RunFiles, out: &Path, json: bool) -> Result<()> {
         trace_sha256: run.trace_sha256.clone(),
         trace_csv: trace_path.display().to_string(),
     };
+    let png = out.join("trace.png");
+    trace_figure(
+        &png,
+        &format!("simulate: {} , controller {kind}: trace", inp.mode),
+        &run.trace,
+        &inp.scenario,
+        run.tip_in.as_ref(),
+        run.tip_out.as_ref(),
+    )?;
     let report_path = write_out(out, "report.json", pretty(&report)?.as_bytes())?;
     if json {
         print!("{}", pretty(&report)?);
@@ -72,6 +81,29 @@ pub fn run(on: OnOff, files: &RunFiles, out: &Path, json: bool) -> Result<()> {
         trace_path.display(),
         run.trace_sha256
     );
+    println!("figure  {}", png.display());
     println!("report  {}", report_path.display());
     Ok(())
+}
+
+/// The trace figure of a run (`trace.png`): its tip windows marked with their metrics.
+pub fn trace_figure(
+    png: &Path,
+    title: &str,
+    trace: &hil_runtime::trace::Table,
+    scenario: &hil_runtime::scenario::Scenario,
+    tip_in: Option<&TipMetrics>,
+    tip_out: Option<&TipMetrics>,
+) -> Result<()> {
+    let (tin, tout) = scenario.tip_windows();
+    let mut tips = Vec::new();
+    // The first second after each tip: where kick, jerk and bump live.
+    if let Some((t0, t1)) = tin {
+        tips.push(("tip-in", (t0, (t0 + 1.0).min(t1)), tip_in));
+    }
+    if let Some((t0, t1)) = tout {
+        tips.push(("tip-out", (t0, (t0 + 1.0).min(t1)), tip_out));
+    }
+    bench_server::plot::trace_figure(png, title, trace, &tips)
+        .with_context(|| format!("writing {}", png.display()))
 }

@@ -316,7 +316,7 @@ pub fn plot_percentiles(
         .map_err(err)?;
     let tick = |x: &f64| {
         let named = [
-            (0.30103, "p50"),
+            (std::f64::consts::LOG10_2, "p50"),
             (1.0, "p90"),
             (2.0, "p99"),
             (3.0, "p99.9"),
@@ -348,7 +348,7 @@ pub fn plot_percentiles(
         .draw()
         .map_err(err)?;
     // Vertical guides at the named percentiles.
-    for x in [0.30103, 1.0, 2.0, 3.0, 4.0, 5.0]
+    for x in [std::f64::consts::LOG10_2, 1.0, 2.0, 3.0, 4.0, 5.0]
         .into_iter()
         .filter(|x| *x <= x_hi)
     {

@@ -252,18 +252,7 @@ pub fn tip_metrics(
 }
 
 /// Linear interpolation of `(xs, ys)` at `x`, clamped at the ends; `xs` increasing.
-pub fn interp(xs: &[f64], ys: &[f64], x: f64) -> f64 {
-    let n = xs.len();
-    if x <= xs[0] {
-        return ys[0];
-    }
-    if x >= xs[n - 1] {
-        return ys[n - 1];
-    }
-    let j = xs.partition_point(|&v| v <= x);
-    let (x0, x1) = (xs[j - 1], xs[j]);
-    ys[j - 1] + (ys[j] - ys[j - 1]) * (x - x0) / (x1 - x0)
-}
+pub use plant::model::interp_clamped as interp;
 
 /// Result of a model validation (paper §5).
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]

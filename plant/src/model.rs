@@ -200,7 +200,8 @@ impl Limit {
     }
 }
 
-/// Piecewise-linear interpolation of `ys` over increasing `xs`, constant beyond the ends.
+/// Piecewise-linear interpolation of `ys` over increasing `xs`, constant beyond the ends: the
+/// workspace's one linear interpolation (engine maps, pedal maps, traces on another time axis).
 pub fn interp_clamped(xs: &[f64], ys: &[f64], x: f64) -> f64 {
     let n = xs.len();
     if x <= xs[0] {
@@ -209,11 +210,8 @@ pub fn interp_clamped(xs: &[f64], ys: &[f64], x: f64) -> f64 {
     if x >= xs[n - 1] {
         return ys[n - 1];
     }
-    // Maps are short (a dozen points): a linear scan beats a binary search here.
-    let mut j = 1;
-    while xs[j] < x {
-        j += 1;
-    }
+    // The first breakpoint at or above x (at a breakpoint, the segment that ends there).
+    let j = xs.partition_point(|&v| v < x);
     let f = (x - xs[j - 1]) / (xs[j] - xs[j - 1]);
     ys[j - 1] + f * (ys[j] - ys[j - 1])
 }

@@ -42,53 +42,69 @@ impl Table {
         Table::parse(&text, &path.display().to_string())
     }
 
-    /// Parses CSV text; `source` names it in messages.
+    /// Parses CSV text (the `csv` crate: a header row, `#` comment lines and blank lines
+    /// skipped, cells trimmed); `source` names it in messages, with the line and the column.
     pub fn parse(text: &str, source: &str) -> Result<Table, TableError> {
-        let mut lines = text
+        let mut rdr = csv::ReaderBuilder::new()
+            .comment(Some(b'#'))
+            .trim(csv::Trim::All)
+            .flexible(true)
+            .from_reader(text.as_bytes());
+        let header_err = |e: csv::Error| TableError(format!("{source}: header: {e}"));
+        let names: Vec<String> = rdr
+            .headers()
+            .map_err(header_err)?
+            .iter()
+            .map(str::to_string)
+            .collect();
+        if names.is_empty() || (names.len() == 1 && names[0].is_empty()) {
+            return Err(TableError(format!("{source}: empty file (no header row)")));
+        }
+        let header_line = text
             .lines()
-            .enumerate()
-            .filter(|(_, l)| !l.trim().is_empty() && !l.trim_start().starts_with('#'));
-        let (_, header) = lines
-            .next()
-            .ok_or_else(|| TableError(format!("{source}: empty file (no header row)")))?;
-        let names: Vec<String> = header.split(',').map(|s| s.trim().to_string()).collect();
+            .position(|l| !l.trim().is_empty() && !l.trim_start().starts_with('#'))
+            .map_or(1, |i| i + 1);
         for (i, n) in names.iter().enumerate() {
             if n.is_empty() {
                 return Err(TableError(format!(
-                    "{source}: line 1: column {} has no name",
+                    "{source}: line {header_line}: column {} has no name",
                     i + 1
                 )));
             }
             if names[..i].contains(n) {
                 return Err(TableError(format!(
-                    "{source}: line 1: duplicate column `{n}`"
+                    "{source}: line {header_line}: duplicate column `{n}`"
                 )));
             }
         }
         let mut cols: Vec<Vec<f64>> = names.iter().map(|_| Vec::new()).collect();
-        for (lineno, line) in lines {
-            let cells: Vec<&str> = line.split(',').collect();
-            if cells.len() != names.len() {
+        let mut rec = csv::StringRecord::new();
+        loop {
+            match rdr.read_record(&mut rec) {
+                Ok(false) => break,
+                Ok(true) => {}
+                Err(e) => return Err(TableError(format!("{source}: {e}"))),
+            }
+            let line = rec
+                .position()
+                .map_or(0, |p| line_of(text, p.byte() as usize));
+            if rec.len() != names.len() {
                 return Err(TableError(format!(
-                    "{source}: line {}: {} fields, the header has {}",
-                    lineno + 1,
-                    cells.len(),
+                    "{source}: line {line}: {} fields, the header has {}",
+                    rec.len(),
                     names.len()
                 )));
             }
-            for (j, cell) in cells.iter().enumerate() {
-                let cell = cell.trim();
+            for (j, cell) in rec.iter().enumerate() {
                 let v: f64 = cell.parse().map_err(|_| {
                     TableError(format!(
-                        "{source}: line {}: column `{}`: not a number: `{cell}`",
-                        lineno + 1,
+                        "{source}: line {line}: column `{}`: not a number: `{cell}`",
                         names[j]
                     ))
                 })?;
                 if !v.is_finite() {
                     return Err(TableError(format!(
-                        "{source}: line {}: column `{}`: not finite: `{cell}`",
-                        lineno + 1,
+                        "{source}: line {line}: column `{}`: not finite: `{cell}`",
                         names[j]
                     )));
                 }
@@ -158,6 +174,21 @@ impl Table {
         }
         s
     }
+}
+
+/// The 1-based line of the record that starts at or after `byte`: the csv crate counts neither
+/// blank nor comment lines, and a record's offset is where the skipping began.
+fn line_of(text: &str, byte: usize) -> usize {
+    let mut b = byte.min(text.len());
+    while let Some(rest) = text.get(b..) {
+        let end = rest.find('\n').map_or(rest.len(), |i| i + 1);
+        let l = rest[..end].trim();
+        if !(l.is_empty() || l.starts_with('#')) || end == 0 {
+            break;
+        }
+        b += end;
+    }
+    text.as_bytes()[..b].iter().filter(|&&c| c == b'\n').count() + 1
 }
 
 /// Appends the CSV header line (the one format of every trace the bench writes).
@@ -263,6 +294,15 @@ mod tests {
         for (a, b) in t.cols[1].iter().zip(&back.cols[1]) {
             assert_eq!(a.to_bits(), b.to_bits());
         }
+    }
+
+    #[test]
+    fn comments_and_blank_lines_are_skipped_and_lines_still_counted() {
+        let t = Table::parse("# made by hand\nt_s, a\n\n0,1\n# note\n0.1, 2\n", "f.csv").unwrap();
+        assert_eq!(t.names, ["t_s", "a"]);
+        assert_eq!(t.column("a").unwrap(), [1.0, 2.0]);
+        let e = Table::parse("# c\nt_s,a\n0,1\n\n0.1,x\n", "f.csv").unwrap_err();
+        assert!(e.0.contains("line 5"), "{e}");
     }
 
     #[test]

@@ -31,7 +31,7 @@
 use serde::Deserialize;
 
 use plant::model::{Limit, interp_clamped};
-use plant::{LinearModel, MachineTorques, Mode, Params, Topology};
+use plant::{LinearModel, MachineTorques, Mode, Params, PerSource, Source, Topology};
 
 use crate::design::{DesignError, GnDesign, gn_design};
 use crate::filter::{Cascade, Zpk, bessel_lowpass};
@@ -244,23 +244,24 @@ impl PedalMap {
     pub fn derived(params: &Params, topo: &Topology, gn_dc: f64) -> PedalMap {
         let pedal: Vec<f64> = (0..=10).map(|i| 10.0 * i as f64).collect();
         let speed: Vec<f64> = vec![0.0, 2.0, 5.0, 10.0, 15.0, 20.0, 25.0, 30.0, 40.0, 50.0];
-        let r = topo.tyre_radius_m;
+        let r = topo.tyre_radius_m();
         let accel = pedal
             .iter()
             .map(|p| {
                 speed
                     .iter()
                     .map(|&v| {
-                        let avail: f64 = (0..3)
-                            .filter_map(|s| {
-                                topo.source_node[s].map(|_| {
-                                    let w = v / r * topo.wheel_ratio[s];
-                                    topo.limits[s].bounds(w).1 * topo.wheel_ratio[s]
-                                })
+                        let ratio = topo.wheel_ratios();
+                        let avail: f64 = Source::ALL
+                            .into_iter()
+                            .filter(|&s| topo.connected(s))
+                            .map(|s| {
+                                let w = v / r * ratio[s];
+                                topo.limits()[s].bounds(w).1 * ratio[s]
                             })
                             .sum();
                         let t = (p / 100.0 * params.full_pedal_wheel_torque_nm).min(avail);
-                        let load = topo.road.body_torque_nm(v, r, 0.0, 0.0);
+                        let load = topo.road().body_torque_nm(v, r, 0.0, 0.0);
                         gn_dc * (t + load)
                     })
                     .collect()
@@ -326,10 +327,13 @@ pub struct Controller {
     damp_rear: Cascade,
     radius: f64,
     prewarp_hz: f64,
-    split: [f64; 3],
-    connected: [bool; 3],
-    wheel_ratio: [f64; 3],
-    limits: [Limit; 3],
+    split: PerSource<f64>,
+    connected: PerSource<bool>,
+    wheel_ratio: PerSource<f64>,
+    limits: PerSource<Limit>,
+    // The machine on each axle (the front one only where the front axle is connected).
+    front_machine: Option<Source>,
+    rear_machine: Source,
     u_applied_prev: f64,
 }
 
@@ -450,10 +454,7 @@ impl Controller {
             Some(spec) => PedalMap::new(spec.clone())?,
             None => PedalMap::derived(params, &topo, gn_dc),
         };
-        let mut connected = [false; 3];
-        for s in 0..3 {
-            connected[s] = topo.source_node[s].is_some();
-        }
+        let connected = PerSource::from_fn(|s| topo.connected(s));
         Ok(Controller {
             mode,
             dt: dt_s,
@@ -468,12 +469,14 @@ impl Controller {
             deriv,
             damp_front,
             damp_rear,
-            radius: topo.tyre_radius_m,
+            radius: topo.tyre_radius_m(),
             prewarp_hz,
-            split: topo.split,
+            split: *topo.split(),
             connected,
-            wheel_ratio: topo.wheel_ratio,
-            limits: topo.limits.clone(),
+            wheel_ratio: *topo.wheel_ratios(),
+            limits: topo.limits().clone(),
+            front_machine: topo.axles().front.map(|a| a.machine),
+            rear_machine: topo.axles().rear.machine,
             u_applied_prev: 0.0,
             gn,
         })
@@ -584,21 +587,23 @@ impl Controller {
         u_wheel_nm: f64,
         machine_speed_rad_s: &[f64; 3],
     ) -> (MachineTorques, f64) {
-        let mut lo = [0.0; 3];
-        let mut hi = [0.0; 3];
-        let mut t = [0.0; 3];
-        for s in 0..3 {
+        let speed = PerSource::from_fn(|s| machine_speed_rad_s[s as usize]);
+        let mut lo = PerSource::<f64>::default();
+        let mut hi = PerSource::<f64>::default();
+        let mut t = PerSource::<f64>::default();
+        for s in Source::ALL {
             if self.connected[s] {
-                let (l, h) = self.limits[s].bounds(machine_speed_rad_s[s]);
+                let (l, h) = self.limits[s].bounds(speed[s]);
                 lo[s] = l * self.wheel_ratio[s];
                 hi[s] = h * self.wheel_ratio[s];
                 t[s] = (self.split[s] * u_wheel_nm).clamp(lo[s], hi[s]);
             }
         }
-        let residual = u_wheel_nm - (t[0] + t[1] + t[2]);
+        let sum = |v: &PerSource<f64>| v.ice + v.fem + v.rem;
+        let residual = u_wheel_nm - sum(&t);
         if residual != 0.0 {
-            let mut head = [0.0; 3];
-            for s in 0..3 {
+            let mut head = PerSource::<f64>::default();
+            for s in Source::ALL {
                 if self.connected[s] {
                     head[s] = if residual > 0.0 {
                         hi[s] - t[s]
@@ -607,21 +612,22 @@ impl Controller {
                     };
                 }
             }
-            let total = head[0] + head[1] + head[2];
+            let total = sum(&head);
             if total != 0.0 {
                 let f = (residual / total).clamp(0.0, 1.0);
-                for s in 0..3 {
+                for s in Source::ALL {
                     t[s] = (t[s] + f * head[s]).clamp(lo[s], hi[s]);
                 }
             }
         }
-        let mut m = [0.0; 3];
-        for s in 0..3 {
+        let m = PerSource::from_fn(|s| {
             if self.connected[s] {
-                m[s] = t[s] / self.wheel_ratio[s];
+                t[s] / self.wheel_ratio[s]
+            } else {
+                0.0
             }
-        }
-        (MachineTorques::from_array(m), t[0] + t[1] + t[2])
+        });
+        (MachineTorques::from_per_source(m), sum(&t))
     }
 
     /// One control step. Non-finite measurements are treated as the last good value would be:
@@ -676,30 +682,34 @@ impl Controller {
         let mut u_damp = 0.0;
         if self.cfg.damping.enabled {
             let w_wheel = speed / self.radius;
-            let mut t = torque.to_array();
-            for (src, gain, filt) in [
+            let mut t = torque.per_source();
+            let speed = PerSource::from_fn(|s| speeds[s as usize]);
+            for (machine, gain, filt) in [
                 (
-                    1usize,
+                    self.front_machine,
                     self.cfg.damping.front_nm_s_per_rad,
                     &mut self.damp_front,
                 ),
                 (
-                    2usize,
+                    Some(self.rear_machine),
                     self.cfg.damping.rear_nm_s_per_rad,
                     &mut self.damp_rear,
                 ),
             ] {
-                if !self.connected[src] || gain == 0.0 {
+                let Some(src) = machine.filter(|m| self.connected[*m]) else {
+                    continue;
+                };
+                if gain == 0.0 {
                     continue;
                 }
-                let dw = filt.process(speeds[src] / self.wheel_ratio[src] - w_wheel);
+                let dw = filt.process(speed[src] / self.wheel_ratio[src] - w_wheel);
                 let want = -gain * dw; // Nm at the wheels
-                let (lo, hi) = self.limits[src].bounds(speeds[src]);
+                let (lo, hi) = self.limits[src].bounds(speed[src]);
                 let before = t[src];
                 t[src] = (t[src] + want / self.wheel_ratio[src]).clamp(lo, hi);
                 u_damp += (t[src] - before) * self.wheel_ratio[src];
             }
-            torque = MachineTorques::from_array(t);
+            torque = MachineTorques::from_per_source(t);
         }
         let applied = outer_applied + u_damp;
         // The DOB sees the outer loop's applied torque: the damped axles are part of the plant

@@ -44,7 +44,7 @@ pub mod sim;
 pub use error::{ModelError, ParamsError};
 pub use linear::{LinearModel, OscillatingMode};
 pub use mode::{Mode, UnknownMode};
-pub use model::{MachineTorques, Source, Topology};
+pub use model::{Axle, Axles, MachineTorques, PerSource, Source, Topology, TopologyParts};
 pub use nalgebra;
 pub use params::Params;
 pub use sim::{Plant, PlantInput, Sample};

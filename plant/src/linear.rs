@@ -73,14 +73,14 @@ impl LinearModel {
         let e = topo.e_matrix();
         let inputs: Vec<Source> = Source::ALL
             .into_iter()
-            .filter(|s| topo.source_node[*s as usize].is_some())
+            .filter(|s| topo.source_node[*s].is_some())
             .collect();
         let mut b = DMatrix::zeros(2 * n, inputs.len());
         let mut b_req = DVector::zeros(inputs.len());
         for (col, s) in inputs.iter().enumerate() {
-            let node = topo.source_node[*s as usize].expect("filtered");
+            let node = topo.source_node[*s].expect("filtered");
             b.set_column(col, &e.column(node));
-            b_req[col] = topo.split[*s as usize] / topo.wheel_ratio[*s as usize];
+            b_req[col] = topo.split[*s] / topo.wheel_ratio[*s];
         }
         let r = topo.tyre_radius_m;
         let vb = n + topo.body;

@@ -76,6 +76,62 @@ impl Source {
     }
 }
 
+/// One value per source (ICE, FEM, REM): what the three crates index by [`Source`] instead of an
+/// array and `0..3`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct PerSource<T> {
+    /// The ICE's.
+    pub ice: T,
+    /// The FEM's.
+    pub fem: T,
+    /// The REM's.
+    pub rem: T,
+}
+
+impl<T> PerSource<T> {
+    /// One value per source from `f`, called in [`Source::ALL`] order.
+    pub fn from_fn(mut f: impl FnMut(Source) -> T) -> PerSource<T> {
+        PerSource {
+            ice: f(Source::Ice),
+            fem: f(Source::Fem),
+            rem: f(Source::Rem),
+        }
+    }
+
+    /// `(source, value)` in [`Source::ALL`] order.
+    pub fn iter(&self) -> impl Iterator<Item = (Source, &T)> {
+        Source::ALL.into_iter().map(move |s| (s, &self[s]))
+    }
+
+    /// Each value mapped.
+    pub fn map<U>(&self, mut f: impl FnMut(Source, &T) -> U) -> PerSource<U> {
+        PerSource::from_fn(|s| f(s, &self[s]))
+    }
+}
+
+impl<T> std::ops::Index<Source> for PerSource<T> {
+    type Output = T;
+    #[inline]
+    fn index(&self, s: Source) -> &T {
+        match s {
+            Source::Ice => &self.ice,
+            Source::Fem => &self.fem,
+            Source::Rem => &self.rem,
+        }
+    }
+}
+
+impl<T> std::ops::IndexMut<Source> for PerSource<T> {
+    #[inline]
+    fn index_mut(&mut self, s: Source) -> &mut T {
+        match s {
+            Source::Ice => &mut self.ice,
+            Source::Fem => &mut self.fem,
+            Source::Rem => &mut self.rem,
+        }
+    }
+}
+
 /// One torque per source (ICE, FEM, REM), Nm at the machine shaft.
 #[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
 pub struct MachineTorques {
@@ -91,6 +147,22 @@ impl MachineTorques {
     /// As an array in [`Source::ALL`] order.
     pub fn to_array(self) -> [f64; 3] {
         [self.ice_nm, self.fem_nm, self.rem_nm]
+    }
+    /// Per source.
+    pub fn per_source(self) -> PerSource<f64> {
+        PerSource {
+            ice: self.ice_nm,
+            fem: self.fem_nm,
+            rem: self.rem_nm,
+        }
+    }
+    /// From per-source values.
+    pub fn from_per_source(p: PerSource<f64>) -> Self {
+        MachineTorques {
+            ice_nm: p.ice,
+            fem_nm: p.fem,
+            rem_nm: p.rem,
+        }
     }
     /// From an array in [`Source::ALL`] order.
     pub fn from_array(a: [f64; 3]) -> Self {
@@ -250,9 +322,34 @@ impl RoadLoad {
     }
 }
 
-/// One operating mode's structure and parameters.
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
-pub struct Topology {
+/// An axle's place in the topology: its wheels' node, the machine that drives it through its
+/// gear (whose speed difference to the wheels the controller damps), its half-shaft.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+pub struct Axle {
+    /// The wheels' node.
+    pub wheels: usize,
+    /// The machine on this axle.
+    pub machine: Source,
+    /// That machine's node.
+    pub machine_node: usize,
+    /// The half-shaft spring (index into the springs).
+    pub half_shaft: usize,
+}
+
+/// The axles of a topology.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+pub struct Axles {
+    /// The front axle, where it is connected (declutched in series mode: its wheels roll with
+    /// the body).
+    pub front: Option<Axle>,
+    /// The rear axle.
+    pub rear: Axle,
+}
+
+/// Everything a [`Topology`] is made of, for a topology built by hand (tests, a new mode):
+/// [`Topology::from_parts`] checks that the indices fit.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TopologyParts {
     /// Operating mode.
     pub mode: Mode,
     /// Inertias; node `i` has states `x[i]` (angle) and `x[n + i]` (speed).
@@ -261,51 +358,85 @@ pub struct Topology {
     pub springs: Vec<Spring>,
     /// Index of the body node.
     pub body: usize,
-    /// Node of each source (ICE, FEM, REM) in this mode, if connected.
-    pub source_node: [Option<usize>; 3],
+    /// The axles.
+    pub axles: Axles,
+    /// Node of each source in this mode, if connected.
+    pub source_node: PerSource<Option<usize>>,
     /// Torque limit of each source.
-    pub limits: [Limit; 3],
+    pub limits: PerSource<Limit>,
     /// Wheel torque per unit machine torque for each source (overall ratio to the wheels).
-    pub wheel_ratio: [f64; 3],
+    pub wheel_ratio: PerSource<f64>,
     /// Dynamic tyre radius, m.
     pub tyre_radius_m: f64,
     /// Road loads on the body.
     pub road: RoadLoad,
     /// Share of a wheel-torque request each source takes in this mode (sums to 1).
-    pub split: [f64; 3],
+    pub split: PerSource<f64>,
 }
 
-impl Topology {
-    /// Builds the reduced model of `mode` from validated parameters.
-    pub fn new(p: &Params, mode: Mode) -> Topology {
+/// One operating mode's structure and parameters, read through its accessors.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct Topology {
+    pub(crate) mode: Mode,
+    pub(crate) nodes: Vec<Node>,
+    pub(crate) springs: Vec<Spring>,
+    pub(crate) body: usize,
+    pub(crate) axles: Axles,
+    pub(crate) source_node: PerSource<Option<usize>>,
+    pub(crate) limits: PerSource<Limit>,
+    pub(crate) wheel_ratio: PerSource<f64>,
+    pub(crate) tyre_radius_m: f64,
+    pub(crate) road: RoadLoad,
+    pub(crate) split: PerSource<f64>,
+}
+
+/// Why hand-made parts are not a topology.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("topology parts: {0}")]
+pub struct PartsError(pub String);
+
+/// The nodes and springs every mode shares: the rear axle (REM, rear wheels, body).
+struct Builder<'a> {
+    p: &'a Params,
+    nodes: Vec<Node>,
+    springs: Vec<Spring>,
+}
+
+impl Builder<'_> {
+    fn node(&mut self, n: Node) -> usize {
+        self.nodes.push(n);
+        self.nodes.len() - 1
+    }
+
+    fn spring(&mut self, s: Spring) -> usize {
+        self.springs.push(s);
+        self.springs.len() - 1
+    }
+
+    /// REM, rear wheels and the body, with the rear half-shaft and tyre. In series mode the
+    /// free-rolling front wheels and the AMT output turn with the body. Returns the axle and the
+    /// body node.
+    fn rear_axle(&mut self, series: bool) -> (Axle, usize) {
+        let p = self.p;
         let r = p.tyre_radius_m;
-        let j_body_translational = p.mass_kg * r * r;
         let wheel_eps = p.standstill_speed_mps / r;
-        let mut nodes = Vec::new();
-        let mut springs = Vec::new();
-        let mut add = |n: Node| {
-            nodes.push(n);
-            nodes.len() - 1
-        };
-        let rem = add(Node {
+        let rem = self.node(Node {
             name: "rem",
             inertia_kgm2: p.rem.rotor_inertia_kgm2,
             viscous_nm_s_per_rad: p.rem.viscous_friction_nm_s_per_rad,
             coulomb_nm: p.rem.coulomb_friction_nm,
             coulomb_speed_rad_s: 1.0,
         });
-        let wr = add(Node {
+        let wr = self.node(Node {
             name: "rear_wheels",
             inertia_kgm2: p.rear_wheels_inertia_kgm2,
             viscous_nm_s_per_rad: p.rear_viscous_nm_s_per_rad,
             coulomb_nm: p.rear_coulomb_nm,
             coulomb_speed_rad_s: wheel_eps,
         });
-        let series = mode == Mode::CsSeries;
-        let body = add(Node {
+        let body = self.node(Node {
             name: "body",
-            // Series: the free-rolling front wheels and AMT output turn with the body.
-            inertia_kgm2: j_body_translational
+            inertia_kgm2: p.mass_kg * r * r
                 + if series {
                     p.front_wheels_inertia_kgm2
                 } else {
@@ -319,7 +450,7 @@ impl Topology {
             coulomb_nm: if series { p.front_coulomb_nm } else { 0.0 },
             coulomb_speed_rad_s: wheel_eps,
         });
-        springs.push(Spring {
+        let half_shaft = self.spring(Spring {
             name: "rear_half_shaft",
             a: rem,
             b: wr,
@@ -328,7 +459,7 @@ impl Topology {
             damping_nm_s_per_rad: p.rear_half_shaft.damping_nm_s_per_rad,
             backlash_half_rad: p.rear_half_shaft.backlash_rad / 2.0,
         });
-        springs.push(Spring {
+        self.spring(Spring {
             name: "rear_tyre",
             a: wr,
             b: body,
@@ -337,107 +468,146 @@ impl Topology {
             damping_nm_s_per_rad: p.rear_tyre.damping_nm_s_per_rad,
             backlash_half_rad: 0.0,
         });
-        let mut source_node = [None, None, Some(rem)];
-        if !series {
-            let inp = add(Node {
-                name: "amt_input",
-                inertia_kgm2: p.input_inertia_kgm2,
-                viscous_nm_s_per_rad: 0.0,
-                coulomb_nm: 0.0,
-                coulomb_speed_rad_s: 1.0,
-            });
-            let fem = add(Node {
-                name: "fem",
-                inertia_kgm2: p.fem.rotor_inertia_kgm2,
-                viscous_nm_s_per_rad: p.fem.viscous_friction_nm_s_per_rad,
-                coulomb_nm: p.fem.coulomb_friction_nm,
-                coulomb_speed_rad_s: 1.0,
-            });
-            let wf = add(Node {
-                name: "front_wheels",
-                inertia_kgm2: p.front_wheels_inertia_kgm2,
-                viscous_nm_s_per_rad: p.front_viscous_nm_s_per_rad,
-                coulomb_nm: p.front_coulomb_nm,
-                coulomb_speed_rad_s: wheel_eps,
-            });
-            let ib = p.belt_ratio;
-            springs.push(Spring {
-                name: "fem_shaft",
-                a: fem,
-                b: inp,
-                ratio: ib,
-                // Table 1 values are physical (rotor side); refer them to the AMT input side.
-                stiffness_nm_per_rad: p.fem_shaft.stiffness_nm_per_rad * ib * ib,
-                damping_nm_s_per_rad: p.fem_shaft.damping_nm_s_per_rad * ib * ib,
-                backlash_half_rad: 0.0,
-            });
-            springs.push(Spring {
-                name: "front_half_shaft",
-                a: inp,
-                b: wf,
-                ratio: p.front_overall_ratio(),
-                stiffness_nm_per_rad: p.front_half_shaft.stiffness_nm_per_rad,
-                damping_nm_s_per_rad: p.front_half_shaft.damping_nm_s_per_rad,
-                backlash_half_rad: p.front_half_shaft.backlash_rad / 2.0,
-            });
-            springs.push(Spring {
-                name: "front_tyre",
-                a: wf,
-                b: body,
-                ratio: 1.0,
-                stiffness_nm_per_rad: p.front_tyre.stiffness_nm_per_rad,
-                damping_nm_s_per_rad: p.front_tyre.damping_nm_s_per_rad,
-                backlash_half_rad: 0.0,
-            });
-            source_node[Source::Fem as usize] = Some(fem);
-            if mode == Mode::CsParallel {
-                let ice = add(Node {
-                    name: "ice",
-                    inertia_kgm2: p.ice.inertia_kgm2,
-                    viscous_nm_s_per_rad: p.ice.viscous_friction_nm_s_per_rad,
-                    coulomb_nm: 0.0,
-                    coulomb_speed_rad_s: 1.0,
-                });
-                springs.push(Spring {
-                    name: "clutch_shaft",
-                    a: ice,
-                    b: inp,
-                    ratio: 1.0,
-                    stiffness_nm_per_rad: p.clutch_shaft.stiffness_nm_per_rad,
-                    damping_nm_s_per_rad: p.clutch_shaft.damping_nm_s_per_rad,
-                    backlash_half_rad: 0.0,
-                });
-                source_node[Source::Ice as usize] = Some(ice);
-            }
-        }
+        (
+            Axle {
+                wheels: wr,
+                machine: Source::Rem,
+                machine_node: rem,
+                half_shaft,
+            },
+            body,
+        )
+    }
+
+    /// The AMT input, the FEM on its belt, the front wheels, with the FEM shaft, front half-shaft
+    /// and tyre. Returns the axle and the AMT input node.
+    fn front_axle(&mut self, body: usize) -> (Axle, usize) {
+        let p = self.p;
+        let wheel_eps = p.standstill_speed_mps / p.tyre_radius_m;
+        let inp = self.node(Node {
+            name: "amt_input",
+            inertia_kgm2: p.input_inertia_kgm2,
+            viscous_nm_s_per_rad: 0.0,
+            coulomb_nm: 0.0,
+            coulomb_speed_rad_s: 1.0,
+        });
+        let fem = self.node(Node {
+            name: "fem",
+            inertia_kgm2: p.fem.rotor_inertia_kgm2,
+            viscous_nm_s_per_rad: p.fem.viscous_friction_nm_s_per_rad,
+            coulomb_nm: p.fem.coulomb_friction_nm,
+            coulomb_speed_rad_s: 1.0,
+        });
+        let wf = self.node(Node {
+            name: "front_wheels",
+            inertia_kgm2: p.front_wheels_inertia_kgm2,
+            viscous_nm_s_per_rad: p.front_viscous_nm_s_per_rad,
+            coulomb_nm: p.front_coulomb_nm,
+            coulomb_speed_rad_s: wheel_eps,
+        });
+        let ib = p.belt_ratio;
+        self.spring(Spring {
+            name: "fem_shaft",
+            a: fem,
+            b: inp,
+            ratio: ib,
+            // Table 1 values are physical (rotor side); refer them to the AMT input side.
+            stiffness_nm_per_rad: p.fem_shaft.stiffness_nm_per_rad * ib * ib,
+            damping_nm_s_per_rad: p.fem_shaft.damping_nm_s_per_rad * ib * ib,
+            backlash_half_rad: 0.0,
+        });
+        let half_shaft = self.spring(Spring {
+            name: "front_half_shaft",
+            a: inp,
+            b: wf,
+            ratio: p.front_overall_ratio(),
+            stiffness_nm_per_rad: p.front_half_shaft.stiffness_nm_per_rad,
+            damping_nm_s_per_rad: p.front_half_shaft.damping_nm_s_per_rad,
+            backlash_half_rad: p.front_half_shaft.backlash_rad / 2.0,
+        });
+        self.spring(Spring {
+            name: "front_tyre",
+            a: wf,
+            b: body,
+            ratio: 1.0,
+            stiffness_nm_per_rad: p.front_tyre.stiffness_nm_per_rad,
+            damping_nm_s_per_rad: p.front_tyre.damping_nm_s_per_rad,
+            backlash_half_rad: 0.0,
+        });
+        (
+            Axle {
+                wheels: wf,
+                machine: Source::Fem,
+                machine_node: fem,
+                half_shaft,
+            },
+            inp,
+        )
+    }
+
+    /// The ICE clutched to the AMT input. Returns its node.
+    fn engine(&mut self, input: usize) -> usize {
+        let p = self.p;
+        let ice = self.node(Node {
+            name: "ice",
+            inertia_kgm2: p.ice.inertia_kgm2,
+            viscous_nm_s_per_rad: p.ice.viscous_friction_nm_s_per_rad,
+            coulomb_nm: 0.0,
+            coulomb_speed_rad_s: 1.0,
+        });
+        self.spring(Spring {
+            name: "clutch_shaft",
+            a: ice,
+            b: input,
+            ratio: 1.0,
+            stiffness_nm_per_rad: p.clutch_shaft.stiffness_nm_per_rad,
+            damping_nm_s_per_rad: p.clutch_shaft.damping_nm_s_per_rad,
+            backlash_half_rad: 0.0,
+        });
+        ice
+    }
+
+    /// The topology of these nodes and springs, with the machines' limits, ratios and the road.
+    fn finish(
+        self,
+        mode: Mode,
+        (rear, body): (Axle, usize),
+        front: Option<Axle>,
+        ice: Option<usize>,
+        split: [f64; 3],
+    ) -> Topology {
+        let p = self.p;
         let electric = |m: &crate::params::Machine| Limit::Electric {
             peak_torque_nm: m.peak_torque_nm,
             peak_power_w: m.peak_power_w,
             max_speed_rad_s: m.max_speed_rad_s,
         };
-        let front = p.front_overall_ratio();
-        let split = match mode {
-            Mode::CsSeries => [0.0, 0.0, 1.0],
-            Mode::ChargeDepleting => [0.0, 1.0 - p.cd_rear_share, p.cd_rear_share],
-            Mode::CsParallel => p.parallel_shares,
+        let front_ratio = p.front_overall_ratio();
+        let source_node = PerSource {
+            ice,
+            fem: front.map(|a| a.machine_node),
+            rem: Some(rear.machine_node),
         };
         Topology {
             mode,
-            nodes,
-            springs,
             body,
+            axles: Axles { front, rear },
             source_node,
-            limits: [
-                Limit::Engine {
+            limits: PerSource {
+                ice: Limit::Engine {
                     map_speed_rad_s: p.ice.map_speed_rad_s.clone(),
                     map_max_torque_nm: p.ice.map_max_torque_nm.clone(),
                     max_drag_torque_nm: p.ice.max_drag_torque_nm,
                 },
-                electric(&p.fem),
-                electric(&p.rem),
-            ],
-            wheel_ratio: [front, front * p.belt_ratio, p.rear_gear_ratio],
-            tyre_radius_m: r,
+                fem: electric(&p.fem),
+                rem: electric(&p.rem),
+            },
+            wheel_ratio: PerSource {
+                ice: front_ratio,
+                fem: front_ratio * p.belt_ratio,
+                rem: p.rear_gear_ratio,
+            },
+            tyre_radius_m: p.tyre_radius_m,
             road: RoadLoad {
                 mass_kg: p.mass_kg,
                 drag_n_s2_per_m2: 0.5
@@ -447,8 +617,182 @@ impl Topology {
                 rolling_coefficient: p.rolling_resistance_coefficient,
                 standstill_speed_mps: p.standstill_speed_mps,
             },
-            split,
+            split: PerSource {
+                ice: split[0],
+                fem: split[1],
+                rem: split[2],
+            },
+            nodes: self.nodes,
+            springs: self.springs,
         }
+    }
+}
+
+impl Topology {
+    /// Builds the reduced model of `mode` from validated parameters: one builder per mode.
+    pub fn new(p: &Params, mode: Mode) -> Topology {
+        match mode {
+            Mode::CsSeries => Topology::series(p),
+            Mode::ChargeDepleting => Topology::charge_depleting(p),
+            Mode::CsParallel => Topology::parallel(p),
+        }
+    }
+
+    /// Charge-sustaining series (3 DOF): the REM drives the rear axle; the front powertrain is
+    /// declutched, so the front wheels and the AMT output turn with the body.
+    pub fn series(p: &Params) -> Topology {
+        let mut b = Builder {
+            p,
+            nodes: Vec::new(),
+            springs: Vec::new(),
+        };
+        let rear = b.rear_axle(true);
+        b.finish(Mode::CsSeries, rear, None, None, [0.0, 0.0, 1.0])
+    }
+
+    /// Charge depleting (6 DOF): the FEM drives the front axle through the belt and the AMT, the
+    /// REM the rear; the ICE is declutched. Torque split k.
+    pub fn charge_depleting(p: &Params) -> Topology {
+        let mut b = Builder {
+            p,
+            nodes: Vec::new(),
+            springs: Vec::new(),
+        };
+        let rear = b.rear_axle(false);
+        let (front, _input) = b.front_axle(rear.1);
+        let k = p.cd_rear_share;
+        b.finish(
+            Mode::ChargeDepleting,
+            rear,
+            Some(front),
+            None,
+            [0.0, 1.0 - k, k],
+        )
+    }
+
+    /// Charge-sustaining parallel (7 DOF): as charge depleting, with the ICE clutched to the AMT
+    /// input. Torque split b.
+    pub fn parallel(p: &Params) -> Topology {
+        let mut b = Builder {
+            p,
+            nodes: Vec::new(),
+            springs: Vec::new(),
+        };
+        let rear = b.rear_axle(false);
+        let (front, input) = b.front_axle(rear.1);
+        let ice = b.engine(input);
+        b.finish(
+            Mode::CsParallel,
+            rear,
+            Some(front),
+            Some(ice),
+            p.parallel_shares,
+        )
+    }
+
+    /// A topology from hand-made parts (its indices checked).
+    pub fn from_parts(t: TopologyParts) -> Result<Topology, PartsError> {
+        let n = t.nodes.len();
+        let bad = |what: String| Err(PartsError(what));
+        if t.body >= n {
+            return bad(format!("body node {} of {n}", t.body));
+        }
+        for (i, sp) in t.springs.iter().enumerate() {
+            if sp.a >= n || sp.b >= n {
+                return bad(format!(
+                    "spring {i} ({}) joins nodes {} and {} of {n}",
+                    sp.name, sp.a, sp.b
+                ));
+            }
+        }
+        for (s, node) in t.source_node.iter() {
+            if node.is_some_and(|x| x >= n) {
+                return bad(format!("{} on node {node:?} of {n}", s.as_str()));
+            }
+        }
+        for axle in t.axles.front.iter().chain([&t.axles.rear]) {
+            if axle.wheels >= n || axle.machine_node >= n || axle.half_shaft >= t.springs.len() {
+                return bad(format!("axle {axle:?} outside the nodes or springs"));
+            }
+        }
+        Ok(Topology {
+            mode: t.mode,
+            nodes: t.nodes,
+            springs: t.springs,
+            body: t.body,
+            axles: t.axles,
+            source_node: t.source_node,
+            limits: t.limits,
+            wheel_ratio: t.wheel_ratio,
+            tyre_radius_m: t.tyre_radius_m,
+            road: t.road,
+            split: t.split,
+        })
+    }
+
+    /// Operating mode.
+    pub fn mode(&self) -> Mode {
+        self.mode
+    }
+
+    /// The inertias; node `i` has states `x[i]` (angle) and `x[n + i]` (speed).
+    pub fn nodes(&self) -> &[Node] {
+        &self.nodes
+    }
+
+    /// The body node (the vehicle's translation, as a rotation at the tyre radius).
+    pub fn body(&self) -> usize {
+        self.body
+    }
+
+    /// The axles.
+    pub fn axles(&self) -> &Axles {
+        &self.axles
+    }
+
+    /// The node of each source, if connected in this mode.
+    pub fn source_nodes(&self) -> &PerSource<Option<usize>> {
+        &self.source_node
+    }
+
+    /// Whether a source is connected in this mode.
+    pub fn connected(&self, s: Source) -> bool {
+        self.source_node[s].is_some()
+    }
+
+    /// The torque limit of each source.
+    pub fn limits(&self) -> &PerSource<Limit> {
+        &self.limits
+    }
+
+    /// Wheel torque per unit machine torque for each source.
+    pub fn wheel_ratios(&self) -> &PerSource<f64> {
+        &self.wheel_ratio
+    }
+
+    /// The share of a wheel-torque request each source takes (sums to 1).
+    pub fn split(&self) -> &PerSource<f64> {
+        &self.split
+    }
+
+    /// Dynamic tyre radius, m.
+    pub fn tyre_radius_m(&self) -> f64 {
+        self.tyre_radius_m
+    }
+
+    /// Road loads on the body.
+    pub fn road(&self) -> &RoadLoad {
+        &self.road
+    }
+
+    /// The torques each source applies for `request` at the machines' `speeds` (rad/s): each
+    /// request within its machine's limit; 0 for a source not connected.
+    pub fn limited(&self, request: MachineTorques, speeds: &PerSource<f64>) -> MachineTorques {
+        let req = request.per_source();
+        MachineTorques::from_per_source(PerSource::from_fn(|s| match self.source_node[s] {
+            Some(_) => self.limits[s].apply(req[s], speeds[s]),
+            None => 0.0,
+        }))
     }
 
     /// The spring-dampers, in twist-column order.
@@ -465,19 +809,17 @@ impl Topology {
     /// torque requests by this mode's split (series: all REM; cd: k REM, 1 - k FEM; parallel: b).
     /// Machine limits are applied by the plant, not here.
     pub fn split_wheel_torque(&self, wheel_torque_nm: f64) -> MachineTorques {
-        let mut t = [0.0; 3];
-        for s in 0..3 {
-            if self.source_node[s].is_some() {
-                t[s] = self.split[s] * wheel_torque_nm / self.wheel_ratio[s];
-            }
-        }
-        MachineTorques::from_array(t)
+        MachineTorques::from_per_source(PerSource::from_fn(|s| match self.source_node[s] {
+            Some(_) => self.split[s] * wheel_torque_nm / self.wheel_ratio[s],
+            None => 0.0,
+        }))
     }
 
     /// Largest wheel torque the connected sources can deliver together at standstill, Nm.
     pub fn max_wheel_torque_nm(&self) -> f64 {
-        (0..3)
-            .filter(|&s| self.source_node[s].is_some())
+        Source::ALL
+            .into_iter()
+            .filter(|&s| self.connected(s))
             .map(|s| self.limits[s].bounds(0.0).1 * self.wheel_ratio[s])
             .sum()
     }

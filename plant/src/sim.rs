@@ -45,6 +45,7 @@
 
 use crate::error::ModelError;
 use crate::mode::Mode;
+use crate::model::Source;
 use crate::model::{
     Limit, MAX_BACKLASH, MAX_NODES, MAX_SPRINGS, MAX_STATES, MachineTorques, RoadLoad, Topology,
     sat_sign,
@@ -213,14 +214,14 @@ impl Plant {
             n_springs: topo.springs.len(),
             backlash,
             n_backlash,
-            source_node: topo.source_node,
-            wheel_node: ["front_wheels", "rear_wheels"].map(|n| {
-                topo.nodes
-                    .iter()
-                    .position(|x| x.name == n)
-                    .unwrap_or(topo.body)
-            }),
-            limits: topo.limits.clone(),
+            // The hot loop keeps plain arrays in Source::ALL order.
+            source_node: Source::ALL.map(|s| topo.source_node[s]),
+            // The body where a wheel set is lumped into it (series: the front).
+            wheel_node: [
+                topo.axles.front.map_or(topo.body, |a| a.wheels),
+                topo.axles.rear.wheels,
+            ],
+            limits: Source::ALL.map(|s| topo.limits[s].clone()),
             body: topo.body,
             radius: topo.tyre_radius_m,
             road: topo.road,
@@ -322,15 +323,10 @@ impl Plant {
     pub fn limited_torques(&self, input: &PlantInput) -> MachineTorques {
         let topo = self.topology();
         let n = topo.n();
-        let x = self.state();
-        let req = input.torque_request.to_array();
-        let mut out = [0.0; 3];
-        for s in 0..3 {
-            if let Some(node) = topo.source_node[s] {
-                out[s] = topo.limits[s].apply(req[s], x[n + node]);
-            }
-        }
-        MachineTorques::from_array(out)
+        let speeds = topo
+            .source_nodes()
+            .map(|_, node| node.map_or(0.0, |i| self.x[n + i]));
+        topo.limited(input.torque_request, &speeds)
     }
 
     /// Advances one step of `dt` with `input` held constant. Machine torques are clamped to

@@ -1,8 +1,9 @@
 //! The linear model: consistency with the nonlinear equations, analytic cases, and the paper's
 //! reported frequencies for the default vehicle.
 
-use plant::model::{Limit, Node, RoadLoad, Spring, Topology};
+use plant::model::{Limit, Node, RoadLoad, Spring, Topology, TopologyParts};
 use plant::nalgebra::{DMatrix, DVector};
+use plant::{Axle, Axles, PerSource, Source};
 use plant::{LinearModel, MachineTorques, Mode, Params, Plant, PlantInput};
 
 /// Deterministic pseudo-random numbers in [-1, 1) (xorshift), so the tests need no crate.
@@ -97,7 +98,7 @@ fn nonlinear_trajectory_equals_discretised_linear_model() {
 }
 
 fn two_mass(c: f64, d: f64, ratio: f64, j1: f64, j2: f64) -> Topology {
-    let mut t = Topology::new(&Params::default(), Mode::CsSeries);
+    let base = Topology::new(&Params::default(), Mode::CsSeries);
     let node = |name, j| Node {
         name,
         inertia_kgm2: j,
@@ -105,30 +106,81 @@ fn two_mass(c: f64, d: f64, ratio: f64, j1: f64, j2: f64) -> Topology {
         coulomb_nm: 0.0,
         coulomb_speed_rad_s: 1.0,
     };
-    t.nodes = vec![node("a", j1), node("body", j2)];
-    t.springs = vec![Spring {
-        name: "s",
-        a: 0,
-        b: 1,
-        ratio,
-        stiffness_nm_per_rad: c,
-        damping_nm_s_per_rad: d,
-        backlash_half_rad: 0.0,
-    }];
-    t.body = 1;
-    t.source_node = [None, None, Some(0)];
-    t.road = RoadLoad {
-        mass_kg: 1.0,
-        drag_n_s2_per_m2: 0.0,
-        rolling_coefficient: 0.0,
-        standstill_speed_mps: 1.0,
-    };
-    t.limits[2] = Limit::Electric {
+    let electric = Limit::Electric {
         peak_torque_nm: 1e9,
         peak_power_w: 1e12,
         max_speed_rad_s: 1e9,
     };
-    t
+    Topology::from_parts(TopologyParts {
+        mode: Mode::CsSeries,
+        nodes: vec![node("a", j1), node("body", j2)],
+        springs: vec![Spring {
+            name: "s",
+            a: 0,
+            b: 1,
+            ratio,
+            stiffness_nm_per_rad: c,
+            damping_nm_s_per_rad: d,
+            backlash_half_rad: 0.0,
+        }],
+        body: 1,
+        axles: Axles {
+            front: None,
+            rear: Axle {
+                wheels: 1,
+                machine: Source::Rem,
+                machine_node: 0,
+                half_shaft: 0,
+            },
+        },
+        source_node: PerSource {
+            ice: None,
+            fem: None,
+            rem: Some(0),
+        },
+        limits: PerSource {
+            ice: base.limits().ice.clone(),
+            fem: electric.clone(),
+            rem: electric,
+        },
+        wheel_ratio: *base.wheel_ratios(),
+        tyre_radius_m: base.tyre_radius_m(),
+        road: RoadLoad {
+            mass_kg: 1.0,
+            drag_n_s2_per_m2: 0.0,
+            rolling_coefficient: 0.0,
+            standstill_speed_mps: 1.0,
+        },
+        split: *base.split(),
+    })
+    .unwrap()
+}
+
+#[test]
+fn parts_with_indices_out_of_range_are_refused() {
+    let base = Topology::new(&Params::default(), Mode::CsSeries);
+    let parts = |body: usize, rem: usize| TopologyParts {
+        mode: Mode::CsSeries,
+        nodes: base.nodes().to_vec(),
+        springs: base.springs().to_vec(),
+        body,
+        axles: *base.axles(),
+        source_node: PerSource {
+            ice: None,
+            fem: None,
+            rem: Some(rem),
+        },
+        limits: base.limits().clone(),
+        wheel_ratio: *base.wheel_ratios(),
+        tyre_radius_m: base.tyre_radius_m(),
+        road: *base.road(),
+        split: *base.split(),
+    };
+    assert!(Topology::from_parts(parts(base.body(), 0)).is_ok());
+    let e = Topology::from_parts(parts(7, 0)).unwrap_err();
+    assert!(e.to_string().contains("body node 7"), "{e}");
+    let e = Topology::from_parts(parts(base.body(), 9)).unwrap_err();
+    assert!(e.to_string().contains("rem"), "{e}");
 }
 
 #[test]

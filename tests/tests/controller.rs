@@ -261,9 +261,9 @@ fn discrete_closed_loop_is_stable_with_zero_and_one_sample_delay() {
             m[(0, j)] = lin.c[(0, j)];
             m[(1, j)] = lin.c[(1, j)];
         }
-        for s in 0..3 {
-            if let Some(node) = topo.source_node[s] {
-                m[(2 + s, n + node)] = 1.0;
+        for (s, node) in topo.source_nodes().iter() {
+            if let Some(node) = node {
+                m[(2 + s as usize, n + node)] = 1.0;
             }
         }
         let probe = |ctl: &mut Controller, state: &[f64], w: [f64; 5]| {

@@ -79,6 +79,7 @@ impl Table {
         }
         let mut cols: Vec<Vec<f64>> = names.iter().map(|_| Vec::new()).collect();
         let mut rec = csv::StringRecord::new();
+        let mut at = (0usize, 1usize);
         loop {
             match rdr.read_record(&mut rec) {
                 Ok(false) => break,
@@ -87,7 +88,7 @@ impl Table {
             }
             let line = rec
                 .position()
-                .map_or(0, |p| line_of(text, p.byte() as usize));
+                .map_or(0, |p| line_of(text, p.byte() as usize, &mut at));
             if rec.len() != names.len() {
                 return Err(TableError(format!(
                     "{source}: line {line}: {} fields, the header has {}",
@@ -177,9 +178,10 @@ impl Table {
 }
 
 /// The 1-based line of the record that starts at or after `byte`: the csv crate counts neither
-/// blank nor comment lines, and a record's offset is where the skipping began.
-fn line_of(text: &str, byte: usize) -> usize {
-    let mut b = byte.min(text.len());
+/// blank nor comment lines, and a record's offset is where the skipping began. `from` is the
+/// last `(byte, line)` found (the records come in order), so a whole file costs one pass.
+fn line_of(text: &str, byte: usize, from: &mut (usize, usize)) -> usize {
+    let mut b = byte.min(text.len()).max(from.0);
     while let Some(rest) = text.get(b..) {
         let end = rest.find('\n').map_or(rest.len(), |i| i + 1);
         let l = rest[..end].trim();
@@ -188,7 +190,13 @@ fn line_of(text: &str, byte: usize) -> usize {
         }
         b += end;
     }
-    text.as_bytes()[..b].iter().filter(|&&c| c == b'\n').count() + 1
+    let line = from.1
+        + text.as_bytes()[from.0..b]
+            .iter()
+            .filter(|&&c| c == b'\n')
+            .count();
+    *from = (b, line);
+    line
 }
 
 /// Appends the CSV header line (the one format of every trace the bench writes).

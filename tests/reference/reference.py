@@ -34,7 +34,8 @@ class Model:
         self.springs = topo["springs"]
         self.n = len(self.nodes)
         self.body = topo["body"]
-        self.src = topo["source_node"]
+        # Per machine, in the trace's order (ICE, FEM, REM); None where not connected.
+        self.src = [topo["source_node"][m] for m in ("ice", "fem", "rem")]
         self.r = topo["tyre_radius_m"]
         road = topo["road"]
         self.mass = road["mass_kg"]

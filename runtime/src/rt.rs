@@ -114,6 +114,30 @@ pub fn euid() -> u32 {
     nix::unistd::geteuid().as_raw()
 }
 
+/// What a real-time loop holds while it runs: the PM QoS request (released when dropped), and
+/// why its setup is short of real time (each refused call, said in words).
+#[derive(Debug, Default)]
+pub struct RealtimeSetup {
+    _dma_latency: Option<std::fs::File>,
+    /// Why the setup is degraded (empty: SCHED_FIFO, locked memory, no slow idle states).
+    pub degraded: Vec<String>,
+}
+
+impl RealtimeSetup {
+    /// Enters real time for the calling thread: `cpu_dma_latency` held at 0, memory locked,
+    /// SCHED_FIFO at `priority`. Nothing is fatal: a refused call is a reason in `degraded`.
+    pub fn enter(priority: u8) -> RealtimeSetup {
+        let mut degraded = Vec::new();
+        let dma = hold_cpu_dma_latency(0).map_err(|e| degraded.push(e)).ok();
+        degraded.extend(lock_memory().err());
+        degraded.extend(set_fifo(priority).err());
+        RealtimeSetup {
+            _dma_latency: dma,
+            degraded,
+        }
+    }
+}
+
 /// Pins the calling thread to CPU `index`; returns whether it worked. (By CPU number, not by
 /// position in the inherited affinity mask: a child of a pinned parent can still move.)
 pub fn pin_to_core(index: usize) -> bool {

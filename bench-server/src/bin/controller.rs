@@ -70,16 +70,11 @@ fn run(args: Args) -> Result<()> {
     let n_signals = plan.signals.len();
     let realtime = plan.realtime();
     let pinned = plan.cores.controller.map(rt::pin_to_core);
-    let mut degraded = Vec::new();
-    let _dma = realtime.then(|| {
-        rt::hold_cpu_dma_latency(0)
-            .map_err(|e| degraded.push(e))
-            .ok()
-    });
-    if realtime {
-        degraded.extend(rt::lock_memory().err());
-        degraded.extend(rt::set_fifo(CONTROLLER_PRIORITY).err());
-    }
+    // Held until the process ends (the PM QoS request is released with it).
+    let mut setup = match realtime {
+        true => rt::RealtimeSetup::enter(CONTROLLER_PRIORITY),
+        false => rt::RealtimeSetup::default(),
+    };
     let link = Link::open(&plan.run_id)?;
     let mut ports = link.controller_ports()?;
     link.wait_for_peer(false, Duration::from_secs(10))?;
@@ -161,7 +156,7 @@ fn run(args: Args) -> Result<()> {
         states,
         states_lost: ports.lost(),
         pinned,
-        degraded_reasons: degraded,
+        degraded_reasons: std::mem::take(&mut setup.degraded),
         latency,
         stopped_by_signal,
         memory: Memory {

@@ -75,18 +75,13 @@ fn run(args: Args) -> Result<()> {
         .transpose()?;
     link.wait_for_peer(true, Duration::from_secs(10))?;
     link.wait_for_recorder(Duration::from_secs(10))?;
-    let mut degraded = Vec::new();
-    let _dma = realtime.then(|| {
-        rt::hold_cpu_dma_latency(0)
-            .map_err(|e| degraded.push(e))
-            .ok()
-    });
-    if realtime {
-        degraded.extend(rt::lock_memory().err());
-        degraded.extend(rt::set_fifo(PLANT_PRIORITY).err());
-        if pinned != Some(true) {
-            degraded.push("not pinned to a core".into());
-        }
+    // Held until the process ends (the PM QoS request is released with it).
+    let mut setup = match realtime {
+        true => rt::RealtimeSetup::enter(PLANT_PRIORITY),
+        false => rt::RealtimeSetup::default(),
+    };
+    if realtime && pinned != Some(true) {
+        setup.degraded.push("not pinned to a core".into());
     }
     let start_wall = SystemTime::now();
     let (mut lockstep, mut rt_pacer) = if realtime {
@@ -183,7 +178,7 @@ fn run(args: Args) -> Result<()> {
         interrupted: matches!(stop, Some(Stop::Signal)),
         stop_signal: rt::stop_signal(),
         timing: None,
-        degraded_reasons: if realtime { degraded } else { Vec::new() },
+        degraded_reasons: std::mem::take(&mut setup.degraded),
         latency: Default::default(),
         memory: Memory {
             peak_rss_kib: rt::peak_rss_kib(),

@@ -129,6 +129,10 @@ pub fn run_processes_with(
     plan: &RunPlan,
     mut progress: Option<&mut dyn FnMut(&hil_samples::Progress)>,
 ) -> Result<Outcome> {
+    let plan = &RunPlan {
+        progress: progress.is_some(),
+        ..plan.clone()
+    };
     let out = &plan.out;
     std::fs::create_dir_all(out)
         .with_context(|| format!("creating output directory {}", out.display()))?;
@@ -341,6 +345,7 @@ pub fn plan(a: &PlanArgs) -> Result<(RunPlan, hil_runtime::scenario::Scenario)> 
         }),
         cores: CorePlan::for_cpus(rt::cpu_count()),
         out: a.out.clone(),
+        progress: false,
     };
     Ok((plan, scenario))
 }

@@ -179,6 +179,9 @@ pub struct RunPlan {
     pub cores: CorePlan,
     /// The run's directory (every file of the run goes here).
     pub out: PathBuf,
+    /// The plant publishes progress samples (someone shows a progress bar); off, it publishes
+    /// none, so a benchmark or a `--json` run pays nothing for them.
+    pub progress: bool,
 }
 
 /// A plan that cannot be read.

@@ -9,7 +9,7 @@
 //! why its timing is not real-time).
 
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicI32, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 
 use nix::sys::time::TimeSpec;
 use nix::time::{ClockId, ClockNanosleepFlags, clock_gettime, clock_nanosleep};
@@ -160,24 +160,17 @@ pub fn cpu_count() -> usize {
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
 }
 
-/// The stop flag, raised by SIGINT or SIGTERM (signal-hook: the handler only stores atomics).
-static STOP: std::sync::OnceLock<(Arc<AtomicBool>, Arc<AtomicBool>)> = std::sync::OnceLock::new();
-static STOP_SIGNAL: AtomicI32 = AtomicI32::new(0);
+/// The stop flag: 0, or the number of the signal (SIGINT or SIGTERM) that asked for the stop
+/// (signal-hook's handler only stores it: async-signal-safe). One atomic, because the loops read
+/// it on every idle poll.
+static STOP: std::sync::OnceLock<Arc<AtomicUsize>> = std::sync::OnceLock::new();
 
 /// Installs SIGINT and SIGTERM handlers that only raise a flag ([`stop_requested`]): the loops
 /// finish their step, flush their files and exit instead of dying mid-write.
 pub fn install_stop_handler() -> Result<(), String> {
-    let flags = STOP.get_or_init(|| {
-        (
-            Arc::new(AtomicBool::new(false)),
-            Arc::new(AtomicBool::new(false)),
-        )
-    });
-    for (sig, flag) in [
-        (signal_hook::consts::SIGINT, &flags.0),
-        (signal_hook::consts::SIGTERM, &flags.1),
-    ] {
-        signal_hook::flag::register(sig, Arc::clone(flag))
+    let flag = STOP.get_or_init(|| Arc::new(AtomicUsize::new(0)));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register_usize(sig, Arc::clone(flag), sig as usize)
             .map_err(|e| format!("installing the handler of signal {sig}: {e}"))?;
     }
     Ok(())
@@ -186,24 +179,13 @@ pub fn install_stop_handler() -> Result<(), String> {
 /// Whether SIGINT or SIGTERM arrived since [`install_stop_handler`].
 #[inline]
 pub fn stop_requested() -> bool {
-    STOP.get().is_some_and(|(int, term)| {
-        let (i, t) = (int.load(Ordering::Acquire), term.load(Ordering::Acquire));
-        if (i || t) && STOP_SIGNAL.load(Ordering::Relaxed) == 0 {
-            let sig = if t {
-                signal_hook::consts::SIGTERM
-            } else {
-                signal_hook::consts::SIGINT
-            };
-            STOP_SIGNAL.store(sig, Ordering::Relaxed);
-        }
-        i || t
-    })
+    stop_signal() != 0
 }
 
 /// The signal that requested the stop (0: none).
+#[inline]
 pub fn stop_signal() -> i32 {
-    stop_requested();
-    STOP_SIGNAL.load(Ordering::Relaxed)
+    STOP.get().map_or(0, |f| f.load(Ordering::Relaxed) as i32)
 }
 
 /// Sends `sig` to process `pid` (forwarding a stop to child processes); false if it is gone.

@@ -41,8 +41,10 @@ pub const FLAG_END: u32 = 1;
 pub const FLAG_ABORTED: u32 = 2;
 
 /// Most controller-internal signals a [`TorqueCommand`] carries (see
-/// [`TorqueCommand::signals`]); their names travel in the run plan.
-pub const MAX_SIGNALS: usize = 16;
+/// [`TorqueCommand::signals`]); their names travel in the run plan. 14 keeps the command in the
+/// three cache lines the fixed 8 took (184 of 192 bytes): one more line per step, crossing cores,
+/// cost the lockstep loop about 4 % in `bench-server bench lockstep`.
+pub const MAX_SIGNALS: usize = 14;
 
 /// A sample with a sequence number (set by the publishing port) and a step index.
 pub trait Sequenced {

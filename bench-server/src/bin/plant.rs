@@ -68,7 +68,7 @@ fn run(args: Args) -> Result<()> {
         TraceDelivery::Lossless
     };
     let mut trace_out = link.trace_outbox(delivery)?;
-    let mut progress = link.progress_outbox()?;
+    let mut progress = plan.progress.then(|| link.progress_outbox()).transpose()?;
     let mut driver_in = plan
         .live_driver()
         .then(|| link.driver_inbox())
@@ -109,7 +109,9 @@ fn run(args: Args) -> Result<()> {
         }
         let k = stepper.k();
         probe.mark(k);
-        if k % hil_samples::PROGRESS_EVERY == 0 {
+        if let Some(progress) = progress.as_mut()
+            && k % hil_samples::PROGRESS_EVERY == 0
+        {
             // Never waited for (safe overflow); a lost progress sample is no loss.
             let _ = progress.send(hil_samples::Progress {
                 steps: k,

@@ -21,20 +21,7 @@ fn reference(script: &str) -> PathBuf {
 
 /// The interpreter with python-can and cantools, or None when HIL_SKIP_REFERENCE=1.
 fn python() -> Option<String> {
-    if std::env::var("HIL_SKIP_REFERENCE").as_deref() == Ok("1") {
-        eprintln!("HIL_SKIP_REFERENCE=1: CAN peer test skipped");
-        return None;
-    }
-    let py = std::env::var("HIL_PYTHON").unwrap_or_else(|_| "python3".into());
-    let ok = Command::new(&py)
-        .args(["-c", "import can, cantools, serial"])
-        .status()
-        .is_ok_and(|s| s.success());
-    assert!(
-        ok,
-        "{py} cannot import python-can and cantools: run tests/run.sh, or HIL_SKIP_REFERENCE=1"
-    );
-    Some(py)
+    common::python_with("can, cantools, serial")
 }
 
 fn json_out(c: Child) -> Value {

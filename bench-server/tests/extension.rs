@@ -92,23 +92,6 @@ fn a_pi_controller_from_one_file_runs_offline_and_in_lockstep_processes() {
     assert!(!d.join("bad/plan.json").exists(), "nothing started");
 }
 
-fn python_with_jsonschema() -> Option<String> {
-    if std::env::var("HIL_SKIP_REFERENCE").as_deref() == Ok("1") {
-        eprintln!("HIL_SKIP_REFERENCE=1: schema validation skipped");
-        return None;
-    }
-    let py = std::env::var("HIL_PYTHON").unwrap_or_else(|_| "python3".into());
-    let ok = Command::new(&py)
-        .args(["-c", "import jsonschema"])
-        .status()
-        .is_ok_and(|s| s.success());
-    assert!(
-        ok,
-        "{py} cannot import jsonschema: run tests/run.sh, or HIL_SKIP_REFERENCE=1"
-    );
-    Some(py)
-}
-
 #[test]
 fn reports_validate_against_the_published_schema() {
     let _serial = serial();
@@ -141,7 +124,7 @@ fn reports_validate_against_the_published_schema() {
                 .arg("--out")
                 .arg(&out),
         );
-        let Some(py) = python_with_jsonschema() else {
+        let Some(py) = common::python_with("jsonschema") else {
             return;
         };
         let check = Command::new(&py)

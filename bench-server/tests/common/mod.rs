@@ -71,3 +71,23 @@ pub fn summary(dir: &Path, name: &str) -> Value {
     )
     .unwrap()
 }
+
+/// The interpreter of the third-party peers (tests/run.sh's virtualenv, `HIL_PYTHON`) when it
+/// imports `modules`; None when HIL_SKIP_REFERENCE=1 (the test says it skipped). A missing
+/// module fails the test: a peer check never passes by not running.
+pub fn python_with(modules: &str) -> Option<String> {
+    if std::env::var("HIL_SKIP_REFERENCE").as_deref() == Ok("1") {
+        eprintln!("HIL_SKIP_REFERENCE=1: peer check with {modules} skipped");
+        return None;
+    }
+    let py = std::env::var("HIL_PYTHON").unwrap_or_else(|_| "python3".into());
+    let ok = Command::new(&py)
+        .args(["-c", &format!("import {modules}")])
+        .status()
+        .is_ok_and(|s| s.success());
+    assert!(
+        ok,
+        "{py} cannot import {modules}: run tests/run.sh, or HIL_SKIP_REFERENCE=1"
+    );
+    Some(py)
+}

@@ -4,13 +4,22 @@
 use std::path::Path;
 
 use anyhow::{Context, Result, bail};
-use serde_json::{Value, json};
+use serde::Serialize;
 
 use bench_server::metrics::{MetricsConfig, TipMetrics};
 use plant::Mode;
 
 use super::render::fmt_opt;
 use crate::cli::RunFiles;
+
+/// `compare.json` and `compare --json`.
+#[derive(Serialize)]
+struct CompareReport<'a> {
+    command: &'static str,
+    modes: &'a [bench_server::compare::ModeComparison],
+    robustness: Option<&'a Vec<bench_server::compare::Robustness>>,
+    all_targets_met: bool,
+}
 
 pub fn run(robust: bool, spread: f64, files: &RunFiles, out: &Path, json: bool) -> Result<()> {
     use bench_server::compare;
@@ -69,12 +78,12 @@ pub fn run(robust: bool, spread: f64, files: &RunFiles, out: &Path, json: bool) 
     }
     let all_pass = results.iter().all(|c| c.targets.iter().all(|t| t.pass))
         && robust_results.iter().all(|r| r.pass);
-    let report = json!({
-        "command": "compare",
-        "modes": results,
-        "robustness": if robust { json!(robust_results) } else { Value::Null },
-        "all_targets_met": all_pass,
-    });
+    let report = CompareReport {
+        command: "compare",
+        modes: &results,
+        robustness: robust.then_some(&robust_results),
+        all_targets_met: all_pass,
+    };
     let path = super::write_out(out, "compare.json", super::pretty(&report)?.as_bytes())?;
     if json {
         print!("{}", super::pretty(&report)?);

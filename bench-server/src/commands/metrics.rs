@@ -3,13 +3,23 @@
 use std::path::Path;
 
 use anyhow::{Result, anyhow, bail};
-use serde_json::{Value, json};
+use serde::Serialize;
 
 use bench_server::metrics::{self, MetricsConfig, Tip};
 use hil_runtime::trace::Table;
 
 use super::render::print_tip_table;
 use crate::cli::TipArg;
+
+/// `metrics --json`: the one tip asked for.
+#[derive(Serialize)]
+struct MetricsReport<'a> {
+    #[serde(skip_serializing_if = "Option::is_none")]
+    tip_in: Option<&'a bench_server::metrics::TipMetrics>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    tip_out: Option<&'a bench_server::metrics::TipMetrics>,
+    trace: String,
+}
 
 pub fn run(
     path: &Path,
@@ -45,10 +55,12 @@ pub fn run(
     let m = metrics::tip_metrics(t, a, t0, t_end, tip, &cfg)
         .map_err(|e| anyhow!("{}: {e}", path.display()))?;
     if json {
-        let mut obj = serde_json::Map::new();
-        obj.insert(key.to_string(), serde_json::to_value(&m)?);
-        obj.insert("trace".into(), json!(path.display().to_string()));
-        println!("{}", serde_json::to_string_pretty(&Value::Object(obj))?);
+        let report = MetricsReport {
+            tip_in: (key == "tip_in").then_some(&m),
+            tip_out: (key == "tip_out").then_some(&m),
+            trace: path.display().to_string(),
+        };
+        print!("{}", super::pretty(&report)?);
     } else {
         let name = if key == "tip_in" { "tip-in" } else { "tip-out" };
         print_tip_table(&[(name, &Some(m))]);

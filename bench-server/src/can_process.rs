@@ -224,6 +224,7 @@ fn from_plan(mut a: BridgeArgs) -> Result<BridgeArgs> {
         return Ok(a);
     };
     let plan = RunPlan::read(&path)?;
+    rt::die_with_parent(plan.supervisor_pid).map_err(anyhow::Error::msg)?;
     let can = plan.can.clone().context("the plan has no CAN side")?;
     a.run_id = Some(plan.run_id.clone());
     a.ecu = can.ecu;

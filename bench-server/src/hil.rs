@@ -90,6 +90,30 @@ impl Proc {
     }
 }
 
+/// How a process ended, in words.
+fn describe(st: std::process::ExitStatus) -> String {
+    use std::os::unix::process::ExitStatusExt;
+    match (st.code(), st.signal()) {
+        (Some(c), _) => format!("exit code {c}"),
+        (None, Some(sig)) => format!(
+            "killed by signal {sig} ({})",
+            Signal::try_from(sig).map_or("?", |s| s.as_str())
+        ),
+        _ => st.to_string(),
+    }
+}
+
+/// Stops the processes already started (a later one failed to start).
+fn stop_all(procs: &mut [Proc]) -> Result<()> {
+    for p in procs.iter() {
+        rt::send_signal(p.child.id(), Signal::SIGTERM);
+    }
+    for p in procs.iter_mut() {
+        p.wait_or_kill(Duration::from_secs(2))?;
+    }
+    Ok(())
+}
+
 fn spawn(name: &'static str, exe: &str, args: &[&str], plan: &Path, log: &Path) -> Result<Proc> {
     let mut cmd = Command::new(sibling_exe(exe)?);
     cmd.args(args).arg("--plan").arg(plan);
@@ -131,6 +155,7 @@ pub fn run_processes_with(
 ) -> Result<Outcome> {
     let plan = &RunPlan {
         progress: progress.is_some(),
+        supervisor_pid: std::process::id(),
         ..plan.clone()
     };
     let out = &plan.out;
@@ -140,43 +165,63 @@ pub fn run_processes_with(
         .write()
         .with_context(|| format!("writing the run plan into {}", out.display()))?;
     let log = |name: &str| out.join(format!("{name}.log"));
-    let mut procs = vec![spawn(
-        "recorder",
-        "recorder",
-        &[],
-        &plan_path,
-        &log("recorder"),
-    )?];
+    // Start order: the recorder first (the plant waits for it), the plant last. A process that
+    // cannot be started stops the ones already running.
+    let mut wanted = vec![("recorder", "recorder", &[][..])];
     if plan.ecu().is_none() {
-        procs.push(spawn(
-            "controller",
-            "controller",
-            &[],
-            &plan_path,
-            &log("controller"),
-        )?);
+        wanted.push(("controller", "controller", &[][..]));
     }
     if plan.can.is_some() {
-        procs.push(spawn(
-            "io-bridge",
-            "io-bridge",
-            &["bridge"],
-            &plan_path,
-            &log("io-bridge"),
-        )?);
+        wanted.push(("io-bridge", "io-bridge", &["bridge"][..]));
     }
-    procs.push(spawn("plant", "plant", &[], &plan_path, &log("plant"))?);
+    wanted.push(("plant", "plant", &[][..]));
+    let mut procs: Vec<Proc> = Vec::new();
+    for (name, exe, args) in wanted {
+        match spawn(name, exe, args, &plan_path, &log(name)) {
+            Ok(p) => procs.push(p),
+            Err(e) => {
+                stop_all(&mut procs)?;
+                return Err(e);
+            }
+        }
+    }
     let plant_i = procs.len() - 1;
     let link = match progress {
         Some(_) => Some(hil_runtime::shm::Link::open(&plan.run_id)?),
         None => None,
     };
     let mut progress_in = link.as_ref().map(|l| l.progress_inbox()).transpose()?;
-    // Supervise: until the plant ends; forward a stop once.
+    let started = Instant::now();
+    // Supervise every process until the plant ends; forward a stop once. A process that dies
+    // before the plant ends the run at once (within one 5 ms poll), named with how it died.
     let mut forwarded = false;
+    let mut early: Vec<String> = Vec::new();
     loop {
         if procs[plant_i].poll()? {
             break;
+        }
+        for p in procs.iter_mut().take(plant_i) {
+            // A clean exit is a process done with its part (the controller after the plant's end
+            // of run, a pedal bridge at the end of its log); once the run is being stopped, the
+            // others ending is what was asked of them.
+            if p.status.is_none()
+                && p.poll()?
+                && !forwarded
+                && let Some(st) = p.status.filter(|st| !st.success())
+            {
+                early.push(format!(
+                    "the {} process failed before the plant's end ({}) {:.3} s into the run",
+                    p.name,
+                    describe(st),
+                    started.elapsed().as_secs_f64()
+                ));
+            }
+        }
+        if !early.is_empty() && !forwarded {
+            for p in &procs {
+                rt::send_signal(p.child.id(), Signal::SIGTERM);
+            }
+            forwarded = true;
         }
         if let (Some(inbox), Some(f)) = (progress_in.as_mut(), progress.as_mut()) {
             while let Ok(Some(p)) = inbox.try_receive() {
@@ -189,13 +234,24 @@ pub fn run_processes_with(
             }
             forwarded = true;
         }
-        // A controller or recorder that dies first: the plant's watchdog ends the run.
         std::thread::sleep(Duration::from_millis(5));
     }
     // The plant tells the others the run is over; give them time to flush, then make sure. A
-    // pedal-only bridge has no plant state to see the end in: tell it.
+    // pedal-only bridge has no plant state to see the end in: tell it. A plant killed by a signal
+    // told nobody: stop them all now.
+    use std::os::unix::process::ExitStatusExt;
+    let plant_killed = procs[plant_i]
+        .status
+        .is_some_and(|st| st.signal().is_some());
+    if plant_killed {
+        early.push(format!(
+            "the plant process died ({}) {:.3} s into the run",
+            describe(procs[plant_i].status.expect("polled")),
+            started.elapsed().as_secs_f64()
+        ));
+    }
     for p in &procs {
-        if p.name == "io-bridge" && plan.ecu().is_none() {
+        if plant_killed || (p.name == "io-bridge" && plan.ecu().is_none()) {
             rt::send_signal(p.child.id(), Signal::SIGTERM);
         }
     }
@@ -203,12 +259,19 @@ pub fn run_processes_with(
     for p in procs.iter_mut().take(plant_i).skip(1) {
         p.wait_or_kill(Duration::from_secs(3))?;
     }
-    let mut failures = Vec::new();
+    let mut failures = early;
     for p in &procs {
         if let Some(st) = p.status
             && !st.success()
+            && !failures
+                .iter()
+                .any(|f| f.contains(&format!("the {} process", p.name)))
         {
-            failures.push(format!("{} exited with {st}", p.name));
+            failures.push(format!(
+                "the {} process ended with {}",
+                p.name,
+                describe(st)
+            ));
         }
     }
     // A process that ran and wrote no (valid) summary is a failure that names it.
@@ -345,6 +408,7 @@ pub fn plan(a: &PlanArgs) -> Result<(RunPlan, hil_runtime::scenario::Scenario)> 
         }),
         cores: CorePlan::for_cpus(rt::cpu_count()),
         out: a.out.clone(),
+        supervisor_pid: std::process::id(),
         progress: false,
     };
     Ok((plan, scenario))

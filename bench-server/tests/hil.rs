@@ -648,10 +648,9 @@ fn find_process(name: &str, needle: &str) -> Option<u32> {
     None
 }
 
-#[test]
-fn killing_the_controller_mid_run_gives_the_safe_state_a_clear_error_and_a_whole_trace() {
-    let _serial = serial();
-    let d = scratch("kill-controller");
+/// Starts a 30 s realtime run into `d`, waits until it is past the tip-in (the trace holds more
+/// than a second), returns it.
+fn run_under_way(d: &Path) -> std::process::Child {
     let run = Command::new(exe("bench-server"))
         .args([
             "run",
@@ -662,26 +661,24 @@ fn killing_the_controller_mid_run_gives_the_safe_state_a_clear_error_and_a_whole
             "--json",
             "--out",
         ])
-        .arg(&d)
+        .arg(d)
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
     let start = std::time::Instant::now();
-    let out_dir = d.display().to_string();
-    let pid = loop {
-        // Past the tip-in at 1 s (a row is about 400 bytes): the controller is driving.
-        if let Some(p) = find_process("controller", &out_dir)
-            && std::fs::metadata(d.join("trace.csv")).map_or(0, |m| m.len()) > 1_000_000
-        {
-            break p;
-        }
+    // A row is about 400 bytes; the recorder writes 64 KiB at a time.
+    while std::fs::metadata(d.join("trace.csv")).map_or(0, |m| m.len()) < 800_000 {
         assert!(
             start.elapsed() < Duration::from_secs(30),
             "the run did not start"
         );
         std::thread::sleep(Duration::from_millis(20));
-    };
+    }
+    run
+}
+
+fn kill9(pid: u32) {
     assert!(
         Command::new("kill")
             .args(["-KILL", &pid.to_string()])
@@ -689,35 +686,88 @@ fn killing_the_controller_mid_run_gives_the_safe_state_a_clear_error_and_a_whole
             .unwrap()
             .success()
     );
-    let out = run.wait_with_output().unwrap();
-    assert!(!out.status.success());
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(
-        err.contains("watchdog") && err.contains("safe state since step"),
-        "{err}"
-    );
-    let r: Value =
-        serde_json::from_str(&std::fs::read_to_string(d.join("report.json")).unwrap()).unwrap();
-    let t = &r["timing"];
-    // The plant went to the safe state before the watchdog (2 s of silence) ended the run.
-    assert!(t["safe_state_steps"].as_u64().unwrap() >= 1900, "{t}");
-    assert_eq!(r["trace_complete"], false, "an aborted run says so");
-    assert_eq!(t["samples_lost"]["total"], 0);
-    // Every executed step is on disk, and the tail is the safe state: zero torque requested.
-    let trace = hil_runtime::trace::Table::read_path(&d.join("trace.csv")).unwrap();
-    assert_eq!(trace.rows() as u64, t["rows"].as_u64().unwrap());
-    let rem = trace.column("torque_req_rem_nm").unwrap();
-    // The error names the step the last safe-state episode began at (row index = step: the
-    // skip policy does not number skipped periods); an earlier episode (a stalled start) may
-    // also be in the count.
-    let since: usize = err
-        .split("safe state since step ")
-        .nth(1)
-        .and_then(|s| s.split(|c: char| !c.is_ascii_digit()).next())
-        .and_then(|s| s.parse().ok())
-        .unwrap_or_else(|| panic!("{err}"));
-    assert!(t["safe_state_steps"].as_u64().unwrap() as usize >= rem.len() - since);
-    assert!(rem[since..].iter().all(|&x| x == 0.0));
-    // Before it: the controller's last torque, held, and driving (the kill came after the tip-in).
-    assert!(rem[since - 1] > 10.0, "{}", rem[since - 1]);
+}
+
+#[test]
+fn a_killed_controller_or_recorder_fails_the_run_at_once_naming_it() {
+    let _serial = serial();
+    for who in ["controller", "recorder", "plant"] {
+        let d = scratch(&format!("kill-{who}"));
+        let run = run_under_way(&d);
+        let pid = find_process(who, &d.display().to_string()).expect("the process runs");
+        let killed = std::time::Instant::now();
+        kill9(pid);
+        let out = run.wait_with_output().unwrap();
+        // Detected and stopped long before any watchdog (2 s) or timeout (10-15 s) would.
+        let took = killed.elapsed();
+        assert!(
+            took < Duration::from_secs(2),
+            "{who}: the run ended {took:?} after the kill"
+        );
+        assert!(
+            !out.status.success(),
+            "{who}: a run with a dead process is not a success"
+        );
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            (err.contains(&format!("the {who} process failed"))
+                || err.contains(&format!("the {who} process died")))
+                && err.contains("signal 9"),
+            "{who}: {err}"
+        );
+        let r: Value =
+            serde_json::from_str(&std::fs::read_to_string(d.join("report.json")).unwrap()).unwrap();
+        let failures = r["failures"].as_array().unwrap();
+        assert!(
+            failures.iter().any(|f| f.as_str().unwrap().contains(who)),
+            "{who}: {failures:?}"
+        );
+        // No process of the run is left.
+        std::thread::sleep(Duration::from_millis(300));
+        for p in ["plant", "controller", "recorder"] {
+            assert!(
+                find_process(p, &d.display().to_string()).is_none(),
+                "{who}: {p} still runs"
+            );
+        }
+        // The trace on disk: whole rows only, as far as the dead recorder got (or every
+        // executed step, when the controller died).
+        let text = std::fs::read_to_string(d.join("trace.csv")).unwrap();
+        assert!(text.ends_with('\n'), "{who}: a partial row");
+        let trace = hil_runtime::trace::Table::parse(&text, "trace.csv").unwrap();
+        assert!(trace.rows() > 1000, "{who}: {} rows", trace.rows());
+        if who == "controller" {
+            assert_eq!(trace.rows() as u64, r["timing"]["rows"].as_u64().unwrap());
+        }
+        if who == "recorder" {
+            // Flushed every 100 ms: at most a few hundred rows (at 1 kHz) short of the plant's.
+            let plant = summary(&d, "plant");
+            let sent = plant["rows_sent"].as_u64().unwrap();
+            assert!(
+                sent - (trace.rows() as u64) < 400,
+                "{} rows on disk of {sent} sent",
+                trace.rows()
+            );
+        }
+    }
+}
+
+#[test]
+fn children_die_with_a_killed_bench_server() {
+    let _serial = serial();
+    let d = scratch("kill-supervisor");
+    let run = run_under_way(&d);
+    let dir = d.display().to_string();
+    for p in ["plant", "controller", "recorder"] {
+        assert!(find_process(p, &dir).is_some(), "{p} runs");
+    }
+    kill9(run.id());
+    let _ = run.wait_with_output();
+    std::thread::sleep(Duration::from_secs(1));
+    for p in ["plant", "controller", "recorder"] {
+        assert!(
+            find_process(p, &dir).is_none(),
+            "{p} outlived its supervisor by 1 s"
+        );
+    }
 }

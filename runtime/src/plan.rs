@@ -179,6 +179,8 @@ pub struct RunPlan {
     pub cores: CorePlan,
     /// The run's directory (every file of the run goes here).
     pub out: PathBuf,
+    /// The supervising `bench-server`'s pid: every process dies with it.
+    pub supervisor_pid: u32,
     /// The plant publishes progress samples (someone shows a progress bar); off, it publishes
     /// none, so a benchmark or a `--json` run pays nothing for them.
     pub progress: bool,

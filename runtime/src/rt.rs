@@ -138,6 +138,20 @@ impl RealtimeSetup {
     }
 }
 
+/// Makes the calling process die with its supervisor: SIGTERM when the thread that started it
+/// exits (`PR_SET_PDEATHSIG`; the loops then finish their step, flush and exit), and an exit now
+/// when `supervisor_pid` is already gone (it died before the request was in place).
+pub fn die_with_parent(supervisor_pid: u32) -> Result<(), String> {
+    nix::sys::prctl::set_pdeathsig(nix::sys::signal::Signal::SIGTERM)
+        .map_err(|e| format!("PR_SET_PDEATHSIG: {}", e.desc()))?;
+    if nix::unistd::getppid().as_raw() as u32 != supervisor_pid {
+        return Err(format!(
+            "the supervisor (pid {supervisor_pid}) is gone: not starting"
+        ));
+    }
+    Ok(())
+}
+
 /// Pins the calling thread to CPU `index`; returns whether it worked. (By CPU number, not by
 /// position in the inherited affinity mask: a child of a pinned parent can still move.)
 pub fn pin_to_core(index: usize) -> bool {

@@ -265,6 +265,14 @@ impl TraceWriter {
         Ok(())
     }
 
+    /// Hands every whole row so far to the operating system (survives a crash of this process;
+    /// `finish` syncs to disk).
+    pub fn flush_to_os(&mut self) -> std::io::Result<()> {
+        use std::io::Write;
+        self.flush_rows()?;
+        self.file.flush()
+    }
+
     /// Hands the buffered rows to the file.
     pub fn flush_rows(&mut self) -> std::io::Result<()> {
         use std::io::Write;

@@ -53,6 +53,7 @@ const NO_STATE_TIMEOUT: Duration = Duration::from_secs(10);
 fn run(args: Args) -> Result<()> {
     rt::install_stop_handler().map_err(anyhow::Error::msg)?;
     let plan = RunPlan::read(&args.plan)?;
+    rt::die_with_parent(plan.supervisor_pid).map_err(anyhow::Error::msg)?;
     let CommandSource::Process { spec } = &plan.commands else {
         bail!("the plan's commands come from an ECU, not from a controller process");
     };
@@ -105,7 +106,7 @@ fn run(args: Args) -> Result<()> {
                     NO_STATE_TIMEOUT.as_millis()
                 );
             }
-            if rt::stop_requested() && last.elapsed() > Duration::from_secs(1) {
+            if rt::stop_requested() && last.elapsed() > Duration::from_millis(200) {
                 // The plant ends the run on the same signal; if it is gone, stop too.
                 stopped_by_signal = true;
                 break;

@@ -46,6 +46,7 @@ fn main() -> ExitCode {
 fn run(args: Args) -> Result<()> {
     rt::install_stop_handler().map_err(anyhow::Error::msg)?;
     let plan = RunPlan::read(&args.plan)?;
+    rt::die_with_parent(plan.supervisor_pid).map_err(anyhow::Error::msg)?;
     let params = files::params(plan.params.as_deref())?;
     let mut scenario = files::scenario(plan.scenario.as_deref())?;
     if let Some(d) = plan.duration_s {

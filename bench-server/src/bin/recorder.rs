@@ -46,12 +46,15 @@ fn main() -> ExitCode {
 const DEFER_VALUES: usize = 32 << 20;
 /// Nice value: below the loop's processes.
 const NICE: i32 = 10;
+/// Realtime: whole rows reach the file at least this often.
+const FLUSH_EVERY: Duration = Duration::from_millis(100);
 /// Give up when no row arrives for this long.
 const NO_ROW_TIMEOUT: Duration = Duration::from_secs(15);
 
 fn run(args: Args) -> Result<()> {
     rt::install_stop_handler().map_err(anyhow::Error::msg)?;
     let plan = RunPlan::read(&args.plan)?;
+    rt::die_with_parent(plan.supervisor_pid).map_err(anyhow::Error::msg)?;
     let pinned = plan.cores.recorder.map(rt::pin_to_core);
     let nice_error = rt::set_nice(NICE).err();
     let n = plan.trace_columns.len();
@@ -72,6 +75,7 @@ fn run(args: Args) -> Result<()> {
     let mut idle = 0u32;
     let defer = delivery == TraceDelivery::Lossless;
     let mut raw: Vec<f64> = Vec::new();
+    let mut last_flush = Instant::now();
     let why_incomplete = loop {
         match inbox.try_receive()? {
             Some(r) => {
@@ -98,6 +102,11 @@ fn run(args: Args) -> Result<()> {
                     }
                 } else {
                     sink.push(v).map_err(io)?;
+                    // Realtime: every row older than 100 ms is in the file, whatever dies next.
+                    if last_flush.elapsed() >= FLUSH_EVERY {
+                        sink.flush_to_os().map_err(io)?;
+                        last_flush = Instant::now();
+                    }
                 }
             }
             None => {
@@ -113,7 +122,7 @@ fn run(args: Args) -> Result<()> {
                 if last.elapsed() > NO_ROW_TIMEOUT {
                     break Some("no trace row within the timeout");
                 }
-                if rt::stop_requested() && last.elapsed() > Duration::from_secs(2) {
+                if rt::stop_requested() && last.elapsed() > Duration::from_millis(500) {
                     break Some("stopped by a signal before the plant's end of run");
                 }
                 // Not real-time: a short spin after a row, then sleep (the buffer holds seconds).

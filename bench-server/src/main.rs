@@ -12,6 +12,7 @@ use clap::Parser;
 use cli::{Cli, Cmd};
 
 fn main() -> ExitCode {
+    hil_runtime::rt::quiet_on_closed_stdout();
     let cli = Cli::parse();
     let r = match cli.cmd {
         Cmd::Simulate {

@@ -53,9 +53,24 @@ pub struct Run {
     pub tip_out: Option<TipMetrics>,
 }
 
+/// Most trace memory an offline run holds (it keeps the whole trace): 4 GiB.
+pub const MAX_OFFLINE_TRACE_BYTES: f64 = 4.0 * (1u64 << 30) as f64;
+
 /// Why an offline run could not start.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum RunError {
+    /// The trace would not fit in memory.
+    #[error(
+        "the trace of {steps} steps x {columns} columns needs {gib:.1} GiB in memory (limit 4): shorten duration_s, or use `run --timing lockstep`, which streams it to disk"
+    )]
+    TooLong {
+        /// Steps.
+        steps: u64,
+        /// Columns.
+        columns: usize,
+        /// GiB needed.
+        gib: f64,
+    },
     /// The plant could not be built.
     #[error(transparent)]
     Model(#[from] plant::ModelError),
@@ -115,6 +130,14 @@ pub fn run_loop(
     mut decide: impl FnMut(&hil_runtime::stepper::StepView) -> Command,
 ) -> Result<Run, RunError> {
     let mut stepper = Stepper::with_signals(params, mode, scenario, signals)?;
+    let bytes = (stepper.steps() + 1) as f64 * stepper.columns().len() as f64 * 8.0;
+    if bytes > MAX_OFFLINE_TRACE_BYTES {
+        return Err(RunError::TooLong {
+            steps: stepper.steps(),
+            columns: stepper.columns().len(),
+            gib: bytes / (1u64 << 30) as f64,
+        });
+    }
     let mut trace = Table::with_columns(stepper.columns(), stepper.steps() as usize + 1);
     while !stepper.done() {
         let v = stepper.view(None);

@@ -364,3 +364,51 @@ fn bad_run_flags_are_named_before_anything_starts() {
     let e = run_err(bin().args(["run", "--duration=-1"]));
     assert!(e.contains("--duration"), "{e}");
 }
+
+#[test]
+fn a_closed_stdout_ends_a_command_quietly() {
+    for args in [
+        &["model", "--json"][..],
+        &["schema"][..],
+        &["defaults", "params"][..],
+    ] {
+        let mut child = bin()
+            .args(args)
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        // The reader is gone before the command writes (as `| head -0` does).
+        drop(child.stdout.take());
+        let out = child.wait_with_output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.is_empty(), "{args:?}: {err}");
+        assert_ne!(out.status.code(), Some(101), "{args:?}: a panic");
+    }
+}
+
+#[test]
+fn an_impossible_duration_is_refused_before_anything_runs() {
+    let d = scratch("impossible");
+    let sc = d.join("long.toml");
+    std::fs::write(&sc, "duration_s = 1e9\n").unwrap();
+    let e = run_err(bin().args(["simulate", "--scenario"]).arg(&sc));
+    assert!(e.contains("duration_s") && e.contains("86400"), "{e}");
+    // Within the limit but too large to hold in memory offline: said, with what to do instead.
+    std::fs::write(&sc, "duration_s = 80000\n").unwrap();
+    let e = run_err(
+        bin()
+            .args(["simulate", "--scenario"])
+            .arg(&sc)
+            .arg("--out")
+            .arg(d.join("o")),
+    );
+    assert!(e.contains("GiB") && e.contains("lockstep"), "{e}");
+    let e = run_err(
+        bin()
+            .args(["run", "--duration", "1e7", "--out"])
+            .arg(d.join("r")),
+    );
+    assert!(e.contains("--duration"), "{e}");
+    assert!(!d.join("r").exists(), "nothing started");
+}

@@ -327,7 +327,10 @@ fn overrun_policies_skip_catch_up_and_halt() {
                 // Every period is executed, the late ones back to back.
                 assert!(out.status.success());
                 assert_eq!(rows, 2000);
-                assert!(t["deadline_misses"].as_u64().unwrap() >= 1);
+                // One 40 ms stall is one overrun event however many late periods follow it.
+                let dm = t["deadline_misses"].as_u64().unwrap();
+                let ov = t["overruns"].as_u64().unwrap();
+                assert!(dm >= 10 && ov < dm, "{t}");
                 assert!(misses.iter().all(|l| l.ends_with(",0,wake-up")
                     || l.ends_with(",0,controller")
                     || l.ends_with(",0,plant-compute")));

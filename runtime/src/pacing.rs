@@ -160,6 +160,8 @@ pub struct Realtime {
     consecutive_late: u64,
     safe_since: Option<u64>,
     stale: u64,
+    // The previous step started late too: the same overrun event goes on.
+    in_overrun: bool,
     /// Counters.
     pub timing: PlantTiming,
     log: Vec<OverrunEvent>,
@@ -202,6 +204,7 @@ impl Realtime {
             consecutive_late: 0,
             safe_since: None,
             stale: 0,
+            in_overrun: false,
             timing: PlantTiming {
                 periods: n,
                 executed_periods: 0,
@@ -289,9 +292,13 @@ impl Pacer for Realtime {
         }
         self.started = true;
         let half = self.period_ns / 2;
-        if now > self.deadline + half {
-            // Less than half a period left for this step's answer: an overrun.
-            self.timing.overruns += 1;
+        let late = now > self.deadline + half;
+        if late {
+            // Less than half a period left for this step's answer: a deadline miss. One stall is
+            // one overrun event, however many late periods it makes (catch-up works through them
+            // one by one): only the first late step of an episode counts, logs and can halt.
+            let new_event = !self.in_overrun;
+            self.in_overrun = true;
             let late_ns = now - self.deadline;
             let stage = self.guilty_stage();
             let skipped = match self.policy {
@@ -308,22 +315,27 @@ impl Pacer for Realtime {
                     0
                 }
             };
-            self.record_event(OverrunEvent {
-                k,
-                kind: "deadline-miss",
-                late_ns,
-                periods_skipped: skipped,
-                stage,
-            });
-            if let OverrunPolicy::Halt { after } = self.policy
-                && self.timing.overruns >= after
-            {
-                return Err(Stop::Failed(format!(
-                    "overrun policy halt:{after}: overrun {} at step {k} ({} µs late, stage {stage})",
-                    self.timing.overruns,
-                    late_ns / 1000
-                )));
+            if new_event {
+                self.timing.overruns += 1;
+                self.record_event(OverrunEvent {
+                    k,
+                    kind: "deadline-miss",
+                    late_ns,
+                    periods_skipped: skipped,
+                    stage,
+                });
+                if let OverrunPolicy::Halt { after } = self.policy
+                    && self.timing.overruns >= after
+                {
+                    return Err(Stop::Failed(format!(
+                        "overrun policy halt:{after}: overrun {} at step {k} ({} µs late, stage {stage})",
+                        self.timing.overruns,
+                        late_ns / 1000
+                    )));
+                }
             }
+        } else {
+            self.in_overrun = false;
         }
         if self.period >= self.total_periods {
             return Err(Stop::Duration);

@@ -152,6 +152,20 @@ pub fn die_with_parent(supervisor_pid: u32) -> Result<(), String> {
     Ok(())
 }
 
+/// Restores the default action of SIGPIPE (Rust ignores it, so a write to a closed pipe is an
+/// error and `println!` panics): a command whose reader went away (`bench-server model --json |
+/// head -1`) then ends quietly, as `cat` does.
+pub fn quiet_on_closed_stdout() {
+    // SAFETY: SIG_DFL installs no handler of ours; nothing runs in signal context.
+    #[allow(unsafe_code)]
+    let _ = unsafe {
+        nix::sys::signal::signal(
+            nix::sys::signal::Signal::SIGPIPE,
+            nix::sys::signal::SigHandler::SigDfl,
+        )
+    };
+}
+
 /// Pins the calling thread to CPU `index`; returns whether it worked. (By CPU number, not by
 /// position in the inherited affinity mask: a child of a pinned parent can still move.)
 pub fn pin_to_core(index: usize) -> bool {

@@ -27,6 +27,9 @@ use serde::Deserialize;
 
 use crate::trace::Table;
 
+/// The longest scenario, s (24 h: 86.4 M steps at 1 kHz).
+pub const MAX_DURATION_S: f64 = 86_400.0;
+
 /// The embedded default scenario.
 pub const DEFAULT_SCENARIO_TOML: &str = r#"# Embedded default: a pedal tip-in at 1 s and tip-out at 6 s from rest, as in the paper's tests.
 name = "tip-in-tip-out"
@@ -192,8 +195,14 @@ impl Scenario {
         base_dir: Option<&Path>,
     ) -> Result<Scenario, ScenarioError> {
         let bad = |m: String| Err(ScenarioError(m));
-        if !(spec.duration_s.is_finite() && spec.duration_s > 0.0) {
-            return bad(format!("duration_s must be > 0 (got {})", spec.duration_s));
+        if !(spec.duration_s.is_finite()
+            && spec.duration_s > 0.0
+            && spec.duration_s <= MAX_DURATION_S)
+        {
+            return bad(format!(
+                "duration_s must be in (0, {MAX_DURATION_S}] s (got {})",
+                spec.duration_s
+            ));
         }
         if !(spec.initial_speed_mps.is_finite() && spec.initial_speed_mps >= 0.0) {
             return bad(format!(
@@ -410,5 +419,7 @@ mod tests {
         assert!(e.0.contains("throttle"), "{e}");
         let e = Scenario::from_toml_str("duration_s = -1\n", None).unwrap_err();
         assert!(e.0.contains("duration_s"), "{e}");
+        let e = Scenario::from_toml_str("duration_s = 1e9\n", None).unwrap_err();
+        assert!(e.0.contains("duration_s") && e.0.contains("86400"), "{e}");
     }
 }

@@ -52,7 +52,8 @@ pub struct PlantTiming {
     pub executed_periods: u64,
     /// Periods whose deadline passed before the loop reached them.
     pub deadline_misses: u64,
-    /// Overrun events (a step starting more than half a period late).
+    /// Overrun events: one per stall, however many late periods it made (a step starting more
+    /// than half a period late begins one; the late steps right after it continue it).
     pub overruns: u64,
     /// The policy.
     pub overrun_policy: OverrunPolicy,

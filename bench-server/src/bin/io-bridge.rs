@@ -118,6 +118,7 @@ enum Cmd {
 }
 
 fn main() -> ExitCode {
+    hil_runtime::rt::quiet_on_closed_stdout();
     match dispatch(Cli::parse()) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

@@ -383,6 +383,16 @@ pub fn plan(a: &PlanArgs) -> Result<(RunPlan, hil_runtime::scenario::Scenario)> 
         }
     };
     let topology = plant::Topology::new(&params, mode);
+    let columns = hil_runtime::stepper::trace_columns(&topology, &signals);
+    if signals.len() > hil_samples::MAX_SIGNALS || columns.len() > hil_samples::TRACE_MAX_COLUMNS {
+        bail!(
+            "the controller's {} internal signals make a trace of {} columns: a command carries at most {} signals, a trace row {} columns",
+            signals.len(),
+            columns.len(),
+            hil_samples::MAX_SIGNALS,
+            hil_samples::TRACE_MAX_COLUMNS
+        );
+    }
     let plan = RunPlan {
         run_id: new_run_id(),
         mode,
@@ -396,7 +406,7 @@ pub fn plan(a: &PlanArgs) -> Result<(RunPlan, hil_runtime::scenario::Scenario)> 
         duration_s: a.duration_s,
         params: a.params.clone(),
         scenario: a.scenario.clone(),
-        trace_columns: hil_runtime::stepper::trace_columns(&topology, &signals),
+        trace_columns: columns,
         signals,
         commands,
         can: (a.ecu.is_some() || a.pedal.is_some()).then(|| CanPlan {

@@ -73,7 +73,7 @@ pub enum RunError {
     },
     /// The plant could not be built.
     #[error(transparent)]
-    Model(#[from] plant::ModelError),
+    Model(#[from] hil_runtime::stepper::StepperError),
     /// The controller could not be designed.
     #[error(transparent)]
     Design(#[from] controller::DesignError),

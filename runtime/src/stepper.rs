@@ -17,7 +17,7 @@
 //!     assert_eq!(row.len(), s.columns().len());
 //! }
 //! assert_eq!(s.end().rows, 9001);
-//! # Ok::<(), plant::ModelError>(())
+//! # Ok::<(), hil_runtime::stepper::StepperError>(())
 //! ```
 
 use hil_samples::MAX_SIGNALS;
@@ -153,6 +153,28 @@ pub struct DriverStep {
     pub brake_torque_nm: f64,
 }
 
+/// Why a [`Stepper`] cannot be built.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum StepperError {
+    /// The plant could not be built.
+    #[error(transparent)]
+    Model(#[from] plant::ModelError),
+    /// The controller has more internal signals than a command carries.
+    #[error("the controller has {n} internal signals; a command carries at most {MAX_SIGNALS}")]
+    TooManySignals {
+        /// How many it has.
+        n: usize,
+    },
+    /// The trace would have more columns than a trace sample carries.
+    #[error("the trace would have {n} columns; a trace sample carries at most {max}")]
+    TooManyColumns {
+        /// How many.
+        n: usize,
+        /// The most.
+        max: usize,
+    },
+}
+
 /// The fixed-step engine of one run.
 pub struct Stepper {
     plant: Plant,
@@ -175,7 +197,7 @@ impl Stepper {
         mode: Mode,
         scenario: &Scenario,
         n_signals: usize,
-    ) -> Result<Stepper, plant::ModelError> {
+    ) -> Result<Stepper, StepperError> {
         Self::with_signals(params, mode, scenario, &vec![String::new(); n_signals])
     }
 
@@ -185,14 +207,19 @@ impl Stepper {
         mode: Mode,
         scenario: &Scenario,
         signals: &[String],
-    ) -> Result<Stepper, plant::ModelError> {
-        assert!(
-            signals.len() <= MAX_SIGNALS,
-            "at most {MAX_SIGNALS} signals"
-        );
+    ) -> Result<Stepper, StepperError> {
+        if signals.len() > MAX_SIGNALS {
+            return Err(StepperError::TooManySignals { n: signals.len() });
+        }
         let mut plant = Plant::new(params, mode, DT_S)?;
         plant.set_initial_speed(scenario.initial_speed_mps);
         let columns = trace_columns(plant.topology(), signals);
+        if columns.len() > hil_samples::TRACE_MAX_COLUMNS {
+            return Err(StepperError::TooManyColumns {
+                n: columns.len(),
+                max: hil_samples::TRACE_MAX_COLUMNS,
+            });
+        }
         Ok(Stepper {
             row: vec![0.0; columns.len()],
             columns,
@@ -320,5 +347,22 @@ impl Stepper {
         self.k += 1;
         self.end.rows += 1;
         &self.row
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_controller_with_too_many_signals_is_an_error_not_a_panic() {
+        let p = Params::default();
+        let sc = Scenario::default_scenario();
+        let e = Stepper::new(&p, Mode::CsParallel, &sc, MAX_SIGNALS + 1).err();
+        assert_eq!(e, Some(StepperError::TooManySignals { n: MAX_SIGNALS + 1 }));
+        // The most signals fit the trace in every mode.
+        for mode in Mode::ALL {
+            assert!(Stepper::new(&p, mode, &sc, MAX_SIGNALS).is_ok(), "{mode}");
+        }
     }
 }

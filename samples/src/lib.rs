@@ -27,8 +27,9 @@ pub const TOPIC_DRIVER_INPUT: &str = "driver-input";
 /// Topic of [`Progress`] (the plant to whoever shows the run's progress).
 pub const TOPIC_PROGRESS: &str = "progress";
 
-/// Most columns a [`TraceRow`] carries.
-pub const TRACE_MAX_COLUMNS: usize = 64;
+/// Most columns a [`TraceRow`] carries: 21 of the plant, up to 6 twists (cs-parallel) and up to
+/// [`MAX_SIGNALS`] of the controller make 41; every byte more is copied each step.
+pub const TRACE_MAX_COLUMNS: usize = 48;
 
 /// The service name of `topic` in run `run_id`.
 pub fn service_name(run_id: &str, topic: &str) -> String {

@@ -232,6 +232,25 @@ fn trace_metrics(
 impl RunReport {
     /// Merges the processes' summaries (budgets are judged afterwards).
     pub fn new(o: &Outcome, scenario: &hil_runtime::scenario::Scenario, host: Doctor) -> RunReport {
+        Self::build(o, scenario, host, true)
+    }
+
+    /// The report without the tip metrics (they read the whole trace back from disk): for the
+    /// benchmarks, which judge counts and timing only.
+    pub fn without_metrics(
+        o: &Outcome,
+        scenario: &hil_runtime::scenario::Scenario,
+        host: Doctor,
+    ) -> RunReport {
+        Self::build(o, scenario, host, false)
+    }
+
+    fn build(
+        o: &Outcome,
+        scenario: &hil_runtime::scenario::Scenario,
+        host: Doctor,
+        metrics: bool,
+    ) -> RunReport {
         let plan: &RunPlan = &o.plan;
         let p = o.plant.as_ref();
         let rec = o.recorder.as_ref();
@@ -268,7 +287,11 @@ impl RunReport {
                     .map(|d| format!("controller: {d}")),
             );
         }
-        let (tip_in, tip_out) = trace_metrics(o, scenario);
+        let (tip_in, tip_out) = if metrics {
+            trace_metrics(o, scenario)
+        } else {
+            (None, None)
+        };
         RunReport {
             command: "run".into(),
             mode: plan.mode,

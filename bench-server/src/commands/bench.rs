@@ -88,7 +88,7 @@ fn bench_run(timing: Timing, seconds: f64, dir: &Path) -> Result<(Outcome, RunRe
             o.failures.join(", ")
         );
     }
-    let r = RunReport::new(&o, &scenario, bench_server::doctor::inspect());
+    let r = RunReport::without_metrics(&o, &scenario, bench_server::doctor::inspect());
     Ok((o, r))
 }
 

@@ -15,7 +15,7 @@ use serde::Deserialize;
 
 use hil_runtime::latency::{Hop, Percentiles};
 
-use crate::report::{Counts, RunReport};
+use crate::report::{Count, Counts, RunReport};
 
 /// The embedded defaults.
 pub const DEFAULT_BUDGETS_TOML: &str = r#"# Budgets for a 1 kHz loop on a PREEMPT_RT host with isolated cores.
@@ -31,8 +31,18 @@ limit = 100000
 [[budget]]
 name = "deadline_misses"
 limit = 0
+"#;
+
+/// The limits every run is held to, on any host (a budget file may set them otherwise): a run
+/// whose controller was late for more than 1 % of its steps, or that entered the safe state, has
+/// not shown what its controller does. (Lost samples and an incomplete trace always fail a run;
+/// they are not budgets.)
+pub const VERDICT_BUDGETS_TOML: &str = r#"# Enforced on every host.
 [[budget]]
-name = "samples_lost"
+name = "late_commands_pct"
+limit = 1.0
+[[budget]]
+name = "safe_state_steps"
 limit = 0
 "#;
 
@@ -75,12 +85,6 @@ pub struct Verdict {
 pub struct BudgetError(pub String);
 
 const STATS: [&str; 5] = ["p50", "p90", "p99", "p999", "max"];
-const COUNTS: [&str; 4] = [
-    "deadline_misses",
-    "late_commands",
-    "safe_state_steps",
-    "samples_lost",
-];
 
 impl BudgetFile {
     /// Parses and checks the metric names.
@@ -90,8 +94,9 @@ impl BudgetFile {
             if lookup_key(&b.name).is_none() {
                 let hops: Vec<&str> = Hop::ALL.iter().map(|h| h.as_str()).collect();
                 return Err(BudgetError(format!(
-                    "budget[{i}].name: unknown metric {:?} (use <hop>_<stat>_ns with hop in {hops:?}, stat in {STATS:?}, or one of {COUNTS:?})",
-                    b.name
+                    "budget[{i}].name: unknown metric {:?} (use <hop>_<stat>_ns with hop in {hops:?}, stat in {STATS:?}, or one of {:?})",
+                    b.name,
+                    Count::ALL.map(|c| c.1)
                 )));
             }
             if !b.limit.is_finite() || b.limit < 0.0 {
@@ -107,6 +112,15 @@ impl BudgetFile {
     /// The embedded defaults.
     pub fn defaults() -> BudgetFile {
         BudgetFile::from_toml_str(DEFAULT_BUDGETS_TOML).expect("embedded budgets are valid")
+    }
+
+    /// The limits enforced on every host ([`VERDICT_BUDGETS_TOML`]) that this file does not set.
+    pub fn verdict_limits_not_in(&self) -> BudgetFile {
+        let mut f =
+            BudgetFile::from_toml_str(VERDICT_BUDGETS_TOML).expect("embedded budgets are valid");
+        f.budget
+            .retain(|b| !self.budget.iter().any(|mine| mine.name == b.name));
+        f
     }
 
     /// Checks a user's file against the run: a budget on a hop the run cannot measure (a latency
@@ -162,9 +176,13 @@ impl BudgetFile {
             .iter()
             .map(|b| {
                 let value = match lookup_key(&b.name) {
-                    Some(Key::Count(c)) => Some(counts.get(c) as f64),
+                    Some(Key::Count(c)) => Some(counts.get(c)),
                     Some(Key::Latency(hop, stat)) => {
-                        latency.get(&hop).map(|p| stat_of(p, stat) as f64)
+                        // A hop with no sample (no answer ever came back) is not measured.
+                        latency
+                            .get(&hop)
+                            .filter(|p| p.count > 0)
+                            .map(|p| stat_of(p, stat) as f64)
                     }
                     None => None,
                 };
@@ -191,13 +209,13 @@ fn stat_of(p: &Percentiles, stat: &str) -> u64 {
 }
 
 enum Key {
-    Count(&'static str),
+    Count(Count),
     Latency(Hop, &'static str),
 }
 
 fn lookup_key(name: &str) -> Option<Key> {
-    if let Some(c) = COUNTS.iter().find(|c| **c == name) {
-        return Some(Key::Count(c));
+    if let Some((c, _)) = Count::ALL.iter().find(|c| c.1 == name) {
+        return Some(Key::Count(*c));
     }
     let rest = name.strip_suffix("_ns")?;
     for hop in Hop::ALL {
@@ -243,7 +261,21 @@ mod tests {
         );
         let e = BudgetFile::from_toml_str("[[budget]]\nname = \"rtt\"\nlimit = 1\n").unwrap_err();
         assert!(e.0.contains("budget[0].name"), "{e}");
-        assert_eq!(BudgetFile::defaults().budget.len(), 5);
+        assert_eq!(BudgetFile::defaults().budget.len(), 4);
+        // late_commands_pct is a share of the steps executed.
+        let c = Counts {
+            late_commands: 30,
+            steps: 1000,
+            ..Default::default()
+        };
+        assert_eq!(c.get(Count::LateCommandsPct), 3.0);
+        let limits = BudgetFile::defaults().verdict_limits_not_in();
+        assert_eq!(limits.budget.len(), 2);
+        let mine = BudgetFile::from_toml_str("[[budget]]\nname = \"late_commands_pct\"\nlimit = 5\n")
+            .unwrap()
+            .verdict_limits_not_in();
+        assert_eq!(mine.budget.len(), 1, "the file's own limit replaces the default");
+        assert_eq!(mine.budget[0].name, "safe_state_steps");
         // Every hop of the report can be budgeted; one the run cannot measure is refused.
         for h in Hop::ALL {
             assert!(lookup_key(&format!("{h}_p99_ns")).is_some(), "{h}");

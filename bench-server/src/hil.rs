@@ -62,6 +62,41 @@ pub fn new_run_id() -> String {
     format!("{}-{nanos}", std::process::id())
 }
 
+/// The directory of a new run under the output root `root`: `root/runs/<UTC time>-<run id>`
+/// (e.g. `out/runs/20261216T210305Z-4242-1797…`). Never an existing one: every run has its own.
+pub fn run_dir(root: &Path, run_id: &str) -> PathBuf {
+    let utc = humantime::format_rfc3339_seconds(std::time::SystemTime::now())
+        .to_string()
+        .replace(['-', ':'], "");
+    root.join("runs").join(format!("{utc}-{run_id}"))
+}
+
+/// Creates a run's directory, refusing one that exists (an earlier run's files are never reused,
+/// relabelled or truncated), and points `<root>/latest` at it (a relative symlink replaced
+/// atomically) when it is a `runs/` child.
+pub fn create_run_dir(dir: &Path) -> Result<()> {
+    let parent = dir.parent().unwrap_or(Path::new("."));
+    std::fs::create_dir_all(parent)
+        .with_context(|| format!("creating output directory {}", parent.display()))?;
+    std::fs::create_dir(dir).with_context(|| {
+        format!(
+            "creating the run directory {} (a run never writes into an existing one)",
+            dir.display()
+        )
+    })?;
+    if parent.file_name().is_some_and(|n| n == "runs")
+        && let (Some(root), Some(name)) = (parent.parent(), dir.file_name())
+    {
+        let latest = root.join("latest");
+        let tmp = root.join(format!(".latest.{}", std::process::id()));
+        let _ = std::fs::remove_file(&tmp);
+        std::os::unix::fs::symlink(Path::new("runs").join(name), &tmp)
+            .and_then(|_| std::fs::rename(&tmp, &latest))
+            .with_context(|| format!("pointing {} at {}", latest.display(), dir.display()))?;
+    }
+    Ok(())
+}
+
 struct Proc {
     name: &'static str,
     child: Child,
@@ -159,8 +194,7 @@ pub fn run_processes_with(
         ..plan.clone()
     };
     let out = &plan.out;
-    std::fs::create_dir_all(out)
-        .with_context(|| format!("creating output directory {}", out.display()))?;
+    create_run_dir(out)?;
     let plan_path = plan
         .write()
         .with_context(|| format!("writing the run plan into {}", out.display()))?;
@@ -180,8 +214,17 @@ pub fn run_processes_with(
         match spawn(name, exe, args, &plan_path, &log(name)) {
             Ok(p) => procs.push(p),
             Err(e) => {
+                // The run failed before it began: a report still says so.
                 stop_all(&mut procs)?;
-                return Err(e);
+                return Ok(Outcome {
+                    plan: plan.clone(),
+                    plant: None,
+                    controller: None,
+                    bridge: None,
+                    recorder: None,
+                    failures: vec![format!("{e:#}")],
+                    interrupted: false,
+                });
             }
         }
     }
@@ -326,7 +369,8 @@ pub struct PlanArgs {
     pub dbc: Option<PathBuf>,
     /// Mapping of the buses.
     pub mapping: Option<PathBuf>,
-    /// The run's directory.
+    /// The output root: the run writes into a new `runs/<UTC time>-<run id>/` under it, and
+    /// `latest` points there.
     pub out: PathBuf,
 }
 
@@ -393,8 +437,10 @@ pub fn plan(a: &PlanArgs) -> Result<(RunPlan, hil_runtime::scenario::Scenario)> 
             hil_samples::TRACE_MAX_COLUMNS
         );
     }
+    let run_id = new_run_id();
+    let out = run_dir(&a.out, &run_id);
     let plan = RunPlan {
-        run_id: new_run_id(),
+        run_id,
         mode,
         timing: a.timing,
         overrun: a.overrun,
@@ -414,10 +460,10 @@ pub fn plan(a: &PlanArgs) -> Result<(RunPlan, hil_runtime::scenario::Scenario)> 
             pedal: a.pedal.clone(),
             dbc: a.dbc.clone(),
             mapping: a.mapping.clone(),
-            record: a.out.join("can.log"),
+            record: out.join("can.log"),
         }),
         cores: CorePlan::for_cpus(rt::cpu_count()),
-        out: a.out.clone(),
+        out,
         supervisor_pid: std::process::id(),
         progress: false,
     };

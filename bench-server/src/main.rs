@@ -89,7 +89,10 @@ fn main() -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e:#}");
-            ExitCode::FAILURE
+            match e.downcast_ref::<commands::Verdict>() {
+                Some(v) => ExitCode::from(v.code),
+                None => ExitCode::FAILURE,
+            }
         }
     }
 }

@@ -69,8 +69,10 @@ pub struct TimingReport {
     pub mode: Timing,
     /// Steps integrated.
     pub steps: u64,
-    /// Rows in the trace.
+    /// Rows in the trace on disk.
     pub rows: u64,
+    /// Rows the plant produced (lockstep: steps + 1, the final sample; realtime: steps).
+    pub plant_rows: u64,
     /// Periods of the run (realtime).
     pub periods: Option<u64>,
     /// Periods whose deadline passed before the loop reached them.
@@ -104,16 +106,183 @@ pub struct Counts {
     pub safe_state_steps: u64,
     /// Samples lost (total).
     pub samples_lost: u64,
+    /// Steps executed (the base of the percentages).
+    pub steps: u64,
+}
+
+/// A count a budget can limit.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Count {
+    /// Deadline misses.
+    DeadlineMisses,
+    /// Late commands.
+    LateCommands,
+    /// Late commands, % of the steps executed.
+    LateCommandsPct,
+    /// Safe-state steps.
+    SafeStateSteps,
+    /// Samples lost (total).
+    SamplesLost,
+}
+
+impl Count {
+    /// Every count, with its budget name.
+    pub const ALL: [(Count, &'static str); 5] = [
+        (Count::DeadlineMisses, "deadline_misses"),
+        (Count::LateCommands, "late_commands"),
+        (Count::LateCommandsPct, "late_commands_pct"),
+        (Count::SafeStateSteps, "safe_state_steps"),
+        (Count::SamplesLost, "samples_lost"),
+    ];
 }
 
 impl Counts {
-    /// A count by its budget name.
-    pub fn get(&self, name: &str) -> u64 {
-        match name {
-            "deadline_misses" => self.deadline_misses,
-            "late_commands" => self.late_commands,
-            "safe_state_steps" => self.safe_state_steps,
-            _ => self.samples_lost,
+    /// The value of a count.
+    pub fn get(&self, c: Count) -> f64 {
+        match c {
+            Count::DeadlineMisses => self.deadline_misses as f64,
+            Count::LateCommands => self.late_commands as f64,
+            Count::LateCommandsPct => {
+                // To 0.001 %: a figure to read, not 0.30000000000000004.
+                let pct = 100.0 * self.late_commands as f64 / self.steps.max(1) as f64;
+                (pct * 1000.0).round() / 1000.0
+            }
+            Count::SafeStateSteps => self.safe_state_steps as f64,
+            Count::SamplesLost => self.samples_lost as f64,
+        }
+    }
+}
+
+/// Why a run failed its verdict.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum FailureKind {
+    /// A process died, failed or wrote no summary.
+    ProcessFailed,
+    /// Stopped by SIGINT/SIGTERM before its end.
+    Interrupted,
+    /// A sample of some stream was lost.
+    SamplesLost,
+    /// The trace on disk misses rows (a crash, a full disk).
+    TraceIncomplete,
+    /// The external ECU never answered.
+    EcuSilent,
+    /// An enforced budget failed (latencies, deadline misses, late commands, the safe state).
+    Budget,
+}
+
+impl FailureKind {
+    /// The run's data cannot be trusted (as opposed to a run that was recorded whole and missed
+    /// its timing limits).
+    pub fn invalidates(self) -> bool {
+        !matches!(self, FailureKind::Budget)
+    }
+}
+
+/// One reason a run failed.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Failure {
+    /// What kind of failure.
+    pub kind: FailureKind,
+    /// In words, with the figures.
+    pub what: String,
+}
+
+/// The verdict of a run: it passes only when nothing failed.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct RunVerdict {
+    /// Nothing failed.
+    pub pass: bool,
+    /// The run's data cannot be trusted (a failure other than a budget).
+    pub invalid: bool,
+    /// `bench-server run`'s exit code: 0 pass, 3 budgets failed (timing), 4 invalid run.
+    pub exit_code: u8,
+    /// Every failure.
+    pub failures: Vec<Failure>,
+}
+
+/// Exit code of a run that was recorded whole but failed an enforced budget.
+pub const EXIT_BUDGET: u8 = 3;
+/// Exit code of a run whose data cannot be trusted.
+pub const EXIT_INVALID: u8 = 4;
+
+impl RunVerdict {
+    /// The verdict of a report whose budgets are judged.
+    pub fn of(r: &RunReport) -> RunVerdict {
+        let mut f = Vec::new();
+        let mut fail = |kind, what: String| f.push(Failure { kind, what });
+        for p in &r.failures {
+            fail(FailureKind::ProcessFailed, p.clone());
+        }
+        if r.interrupted {
+            fail(
+                FailureKind::Interrupted,
+                format!(
+                    "interrupted: stopped by a signal after {} steps (trace and report flushed)",
+                    r.steps
+                ),
+            );
+        }
+        let l = &r.timing.samples_lost;
+        if l.total > 0 {
+            fail(
+                FailureKind::SamplesLost,
+                format!(
+                    "{} samples lost (commands {}, states {}, trace rows {}, driver inputs {})",
+                    l.total, l.commands, l.states, l.trace_rows, l.driver_inputs
+                ),
+            );
+        }
+        if !r.trace_complete {
+            fail(
+                FailureKind::TraceIncomplete,
+                format!(
+                    "the trace holds {} rows of the {} the plant produced{}",
+                    r.timing.rows,
+                    r.timing.plant_rows,
+                    r.trace_error
+                        .as_deref()
+                        .map(|e| format!(" ({e})"))
+                        .unwrap_or_default()
+                ),
+            );
+        }
+        if let (CommandedBy::Ecu { bus }, Some(can)) = (&r.commanded_by, &r.can) {
+            let answered = can
+                .bridge
+                .as_ref()
+                .map_or(0, |b| b.counters.commands_published);
+            if answered == 0 {
+                fail(
+                    FailureKind::EcuSilent,
+                    format!(
+                        "the ECU on {bus} never answered ({} steps, no torque request for any)",
+                        r.steps
+                    ),
+                );
+            }
+        }
+        for b in r.budgets.iter().filter(|b| b.enforced && !b.pass) {
+            fail(
+                FailureKind::Budget,
+                match b.value {
+                    Some(v) => format!("{} = {v} > {}", b.name, b.limit),
+                    None => format!("{}: not measured by this run", b.name),
+                },
+            );
+        }
+        let invalid = f.iter().any(|x| x.kind.invalidates());
+        RunVerdict {
+            pass: f.is_empty(),
+            invalid,
+            exit_code: match (f.is_empty(), invalid) {
+                (true, _) => 0,
+                (false, false) => EXIT_BUDGET,
+                (false, true) => EXIT_INVALID,
+            },
+            failures: f,
         }
     }
 }
@@ -126,6 +295,7 @@ impl TimingReport {
             late_commands: self.late_commands,
             safe_state_steps: self.safe_state_steps,
             samples_lost: self.samples_lost.total,
+            steps: self.steps,
         }
     }
 }
@@ -186,6 +356,8 @@ pub struct RunReport {
     pub trace_csv: Option<PathBuf>,
     /// Every row of the run is in the trace.
     pub trace_complete: bool,
+    /// Why the trace is incomplete (the recorder's word).
+    pub trace_error: Option<String>,
     /// Stopped by SIGINT/SIGTERM.
     pub interrupted: bool,
     /// Timing counters.
@@ -204,6 +376,8 @@ pub struct RunReport {
     pub host: Doctor,
     /// Budget verdicts.
     pub budgets: Vec<Verdict>,
+    /// The run's verdict: every failure, and the exit code.
+    pub verdict: RunVerdict,
     /// Whether a failing budget fails the run.
     pub budgets_enforced: bool,
     /// The latency plot.
@@ -311,11 +485,16 @@ impl RunReport {
             trace_sha256: rec.map(|r| r.trace_sha256.clone()),
             trace_csv: rec.map(|r| r.trace_csv.clone()),
             trace_complete: rec.is_some_and(|r| r.complete) && trace_rows_lost == 0,
+            trace_error: match rec {
+                None => Some("the recorder wrote no summary".into()),
+                Some(r) => r.error.clone(),
+            },
             interrupted: o.interrupted || p.is_some_and(|p| p.interrupted),
             timing: TimingReport {
                 mode: plan.timing,
                 steps: p.map_or(0, |p| p.steps),
                 rows: rec.map_or(0, |r| r.rows),
+                plant_rows: p.map_or(0, |p| p.rows_sent),
                 periods: rt.map(|t| t.periods),
                 deadline_misses: rt.map_or(0, |t| t.deadline_misses),
                 overruns: rt.map_or(0, |t| t.overruns),
@@ -343,6 +522,7 @@ impl RunReport {
             plant_error: p.and_then(|p| p.error.clone()),
             host,
             budgets: Vec::new(),
+            verdict: RunVerdict::default(),
             budgets_enforced: false,
             latency_png: None,
             trace_png: None,

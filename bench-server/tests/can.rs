@@ -24,6 +24,12 @@ fn python() -> Option<String> {
     common::python_with("can, cantools, serial")
 }
 
+/// The report of a `run --json` child (a realtime run: its verdict checked against its counters,
+/// timing budgets allowed to fail on this VM).
+fn run_out(c: Child) -> Value {
+    common::realtime_report_of(c.wait_with_output().unwrap())
+}
+
 fn json_out(c: Child) -> Value {
     let out = c.wait_with_output().unwrap();
     assert!(
@@ -252,16 +258,11 @@ w.stop()
         .arg(d.join("run"))
         .output()
         .unwrap();
-    assert!(
-        run.status.success(),
-        "{}",
-        String::from_utf8_lossy(&run.stderr)
-    );
-    let r: Value = serde_json::from_slice(&run.stdout).unwrap();
+    let r = common::realtime_report_of(run);
     assert_eq!(r["timing"]["samples_lost"]["total"], 0, "{}", r["timing"]);
     let b = &r["can"]["bridge"]["counters"];
     assert_eq!(b["pedal_frames"], 200, "{b}");
-    let trace = hil_runtime::trace::Table::read_path(&d.join("run/trace.csv")).unwrap();
+    let trace = hil_runtime::trace::Table::read_path(&d.join("run/latest/trace.csv")).unwrap();
     let pedal = trace.column("pedal_pct").unwrap();
     // The live pedal, not the scenario's (whose tip-in is 40 % at 1 s): 45 % reached.
     assert!(
@@ -277,7 +278,7 @@ import can, json
 msgs = list(can.LogReader({rec:?}))
 print(json.dumps([[m.arbitration_id, bytes(m.data).hex().upper()] for m in msgs]))
 "#,
-        rec = d.join("run/can.log").display().to_string()
+        rec = d.join("run/latest/can.log").display().to_string()
     );
     let out = Command::new(&py).args(["-c", &check]).output().unwrap();
     assert!(
@@ -390,7 +391,7 @@ fn ecu_run(d: &Path, timing: &str) -> (Value, Value) {
             .args(["virtual-ecu", "--bus"])
             .arg(format!("slcan:{}", link.display())),
     );
-    (json_out(run), json_out(ecu))
+    (run_out(run), json_out(ecu))
 }
 
 #[test]
@@ -446,7 +447,7 @@ fn ecu_in_the_loop_in_realtime_counts_every_period_and_reports_the_can_round_tri
     assert_eq!(t["samples_lost"]["total"], 0);
     let rtt = &r["latency"]["can_round_trip"];
     assert!(rtt["count"].as_u64().unwrap() > 8000, "{rtt}");
-    assert!(d.join("run/latency/can_round_trip.hgrm").is_file());
+    assert!(d.join("run/latest/latency/can_round_trip.hgrm").is_file());
     // Every torque request either answered its step or was counted stale.
     let b = &r["can"]["bridge"]["counters"];
     assert_eq!(

@@ -72,7 +72,7 @@ fn a_pi_controller_from_one_file_runs_offline_and_in_lockstep_processes() {
     );
     assert_eq!(run["timing"]["samples_lost"]["total"], 0);
     let plan: Value =
-        serde_json::from_str(&std::fs::read_to_string(d.join("run/plan.json")).unwrap()).unwrap();
+        serde_json::from_str(&std::fs::read_to_string(d.join("run/latest/plan.json")).unwrap()).unwrap();
     assert_eq!(plan["signals"].as_array().unwrap().len(), 4);
     assert_eq!(plan["commands"]["spec"]["kind"], "pi");
     // A bad key of the kind is named before anything starts.
@@ -89,7 +89,7 @@ fn a_pi_controller_from_one_file_runs_offline_and_in_lockstep_processes() {
         !out.status.success() && err.contains("kd") && err.contains("pi.toml"),
         "{err}"
     );
-    assert!(!d.join("bad/plan.json").exists(), "nothing started");
+    assert!(!d.join("bad").exists(), "nothing started");
 }
 
 #[test]
@@ -117,7 +117,7 @@ fn reports_validate_against_the_published_schema() {
     .unwrap();
     for timing in ["lockstep", "realtime"] {
         let out = d.join(timing);
-        json_of(
+        common::realtime_report(
             Command::new(exe("bench-server"))
                 .args(["run", "--json", "--timing", timing, "--scenario"])
                 .arg(&sc)
@@ -139,13 +139,29 @@ fn reports_validate_against_the_published_schema() {
                  except jsonschema.ValidationError:\n    print('ok')\n",
             ])
             .arg(std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs/report.schema.json"))
-            .arg(out.join("report.json"))
+            .arg(out.join("latest/report.json"))
             .output()
             .unwrap();
         assert!(
             check.status.success() && String::from_utf8_lossy(&check.stdout).contains("ok"),
             "{timing}: {}{}",
             String::from_utf8_lossy(&check.stdout),
+            String::from_utf8_lossy(&check.stderr)
+        );
+        // The verdict recomputed from the counters by CI's independent checker.
+        let report = out.join("latest/report.json");
+        let r: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+        let check = Command::new(&py)
+            .arg(std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/check_report.py"))
+            .arg(&report)
+            .arg(r["verdict"]["exit_code"].to_string())
+            .args(["--require", "valid"])
+            .output()
+            .unwrap();
+        assert!(
+            check.status.success(),
+            "{timing}: {}",
             String::from_utf8_lossy(&check.stderr)
         );
     }
@@ -174,7 +190,7 @@ fn a_budget_on_a_hop_the_run_cannot_measure_is_refused_before_the_run() {
             "{err}"
         );
         assert!(
-            !d.join(timing).join("plan.json").exists(),
+            !d.join(timing).exists(),
             "{timing}: nothing started"
         );
     }
@@ -187,7 +203,7 @@ fn a_budget_on_a_hop_the_run_cannot_measure_is_refused_before_the_run() {
     let _serial = serial();
     let sc = d.join("s.toml");
     std::fs::write(&sc, "duration_s = 0.5\n").unwrap();
-    let r = json_of(
+    let r = common::realtime_report(
         Command::new(exe("bench-server"))
             .args(["run", "--json", "--timing", "realtime", "--budgets"])
             .arg(&b)

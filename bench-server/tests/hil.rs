@@ -8,7 +8,7 @@ use std::time::Duration;
 use serde_json::Value;
 
 mod common;
-use common::{child, exe, json_of, scratch, serial, summary, write_plan};
+use common::{child, exe, find_process, json_of, scratch, serial, stall, summary, write_plan};
 use hil_runtime::plan::{OverrunPolicy, Timing};
 
 #[test]
@@ -51,7 +51,7 @@ fn lockstep_processes_equal_offline_simulate_bit_for_bit() {
             assert_eq!(run["timing"]["rows"], 9001);
             assert_eq!(run["trace_complete"], true);
             assert_eq!(run["tip_in"], sim["tip_in"]);
-            let a = std::fs::read(d.join("run/trace.csv")).unwrap();
+            let a = std::fs::read(d.join("run/latest/trace.csv")).unwrap();
             let b = std::fs::read(d.join("sim/trace.csv")).unwrap();
             assert!(a == b, "{mode} {ctl}: trace files differ");
         }
@@ -182,7 +182,7 @@ fn realtime_run_counts_every_period_and_loses_no_sample() {
         "duration_s = 2.0\n[[event]]\nt_s = 0.5\nsignal = \"pedal_pct\"\nvalue = 40.0\n",
     )
     .unwrap();
-    let r = json_of(
+    let r = common::realtime_report(
         Command::new(exe("bench-server"))
             .args(["run", "--timing", "realtime", "--json", "--scenario"])
             .arg(&sc)
@@ -195,7 +195,7 @@ fn realtime_run_counts_every_period_and_loses_no_sample() {
     let steps = r["steps"].as_u64().unwrap();
     assert_eq!(steps + t["deadline_misses"].as_u64().unwrap(), 2000, "{t}");
     assert_eq!(t["samples_lost"]["total"], 0);
-    let trace = hil_runtime::trace::Table::read_path(&d.join("out/trace.csv")).unwrap();
+    let trace = hil_runtime::trace::Table::read_path(&d.join("out/latest/trace.csv")).unwrap();
     assert_eq!(trace.rows() as u64, steps);
     assert_eq!(r["trace_complete"], true);
     for hop in [
@@ -213,17 +213,17 @@ fn realtime_run_counts_every_period_and_loses_no_sample() {
         let g = |k: &str| p[k].as_u64().unwrap();
         assert!(g("min") <= g("p50") && g("p50") <= g("p99") && g("p99") <= g("max"));
         // Both standard files, and the .hgrm's total is the hop's count.
-        let hgrm = std::fs::read_to_string(d.join(format!("out/latency/{hop}.hgrm"))).unwrap();
+        let hgrm = std::fs::read_to_string(d.join(format!("out/latest/latency/{hop}.hgrm"))).unwrap();
         assert!(
             hgrm.contains(&format!("Total count    = {c:>12}")),
             "{hop}: {hgrm}"
         );
-        let hlog = std::fs::read_to_string(d.join(format!("out/latency/{hop}.hlog"))).unwrap();
+        let hlog = std::fs::read_to_string(d.join(format!("out/latest/latency/{hop}.hlog"))).unwrap();
         assert!(hlog.contains(&format!("Tag={hop},")), "{hop}");
     }
-    assert!(d.join("out/latency.png").is_file());
+    assert!(d.join("out/latest/latency.png").is_file());
     // The overrun log: one line per logged event, its count in the report.
-    let log = std::fs::read_to_string(d.join("out/overruns.csv")).unwrap();
+    let log = std::fs::read_to_string(d.join("out/latest/overruns.csv")).unwrap();
     assert!(log.starts_with("k,t_s,kind,late_ns,periods_skipped,stage\n"));
     let events = log.lines().count() - 1;
     let late = log.lines().filter(|l| l.contains(",late-command,")).count() as u64;
@@ -264,23 +264,6 @@ fn realtime_trio(
         .spawn()
         .unwrap();
     (plant, ctl, rec)
-}
-
-/// Stops process `pid` for `ms` (SIGSTOP, SIGCONT): a real, forced overrun.
-fn stall(pid: u32, ms: u64) {
-    std::thread::sleep(Duration::from_millis(600));
-    let k = |sig: &str| {
-        assert!(
-            Command::new("kill")
-                .args([sig, &pid.to_string()])
-                .status()
-                .unwrap()
-                .success()
-        )
-    };
-    k("-STOP");
-    std::thread::sleep(Duration::from_millis(ms));
-    k("-CONT");
 }
 
 #[test]
@@ -372,7 +355,7 @@ fn sigterm_stops_a_run_cleanly_with_files_flushed() {
         .unwrap();
     // Wait until the run is under way (the recorder flushes every 64 KiB).
     let start = std::time::Instant::now();
-    while std::fs::metadata(d.join("trace.csv")).map_or(0, |m| m.len()) < 100_000 {
+    while std::fs::metadata(d.join("latest/trace.csv")).map_or(0, |m| m.len()) < 100_000 {
         assert!(
             start.elapsed() < Duration::from_secs(30),
             "the run did not start"
@@ -391,14 +374,14 @@ fn sigterm_stops_a_run_cleanly_with_files_flushed() {
         start.elapsed() < Duration::from_secs(50),
         "did not stop on SIGTERM"
     );
-    assert!(!out.status.success(), "an interrupted run is not a success");
+    assert_eq!(out.status.code(), Some(4), "an interrupted run is not a success");
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("interrupted"), "{err}");
     let r: Value =
-        serde_json::from_str(&std::fs::read_to_string(d.join("report.json")).unwrap()).unwrap();
+        serde_json::from_str(&std::fs::read_to_string(d.join("latest/report.json")).unwrap()).unwrap();
     assert_eq!(r["interrupted"], true);
     // The trace on disk is whole: every executed step, and the recorder saw the plant's end.
-    let trace = hil_runtime::trace::Table::read_path(&d.join("trace.csv")).unwrap();
+    let trace = hil_runtime::trace::Table::read_path(&d.join("latest/trace.csv")).unwrap();
     let rows = r["timing"]["rows"].as_u64().unwrap();
     assert_eq!(trace.rows() as u64, rows);
     assert!(rows > 100 && rows < 60_000);
@@ -564,38 +547,48 @@ fn budgets_are_judged_and_an_enforced_failure_fails_the_run() {
     let out = run(Some(
         "[[budget]]\nname = \"round_trip_p50_ns\"\nlimit = 1\n",
     ));
-    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
     assert!(
-        String::from_utf8_lossy(&out.stderr).contains("enforced budgets failed: round_trip_p50_ns")
+        err.contains("failed its budgets") && err.contains("round_trip_p50_ns = "),
+        "{err}"
     );
+    let r: Value = serde_json::from_slice(&out.stdout).unwrap();
+    common::assert_verdict_matches_counters(&r);
+    // Recorded whole and only its timing failed: exit 3 (4 would mean the data is invalid).
+    assert_eq!(out.status.code(), Some(3), "{err}");
     let report: Value =
-        serde_json::from_str(&std::fs::read_to_string(d.join("out/report.json")).unwrap()).unwrap();
+        serde_json::from_str(&std::fs::read_to_string(d.join("out/latest/report.json")).unwrap()).unwrap();
     assert_eq!(report["budgets"][0]["pass"], false);
     assert!(report["budgets"][0]["value"].as_f64().unwrap() > 1.0);
     // Generous: passes, exit 0.
     let out = run(Some(
         "[[budget]]\nname = \"samples_lost\"\nlimit = 0\n[[budget]]\nname = \"wake_up_max_ns\"\nlimit = 10000000000\n",
     ));
+    let r = common::realtime_report_of(out);
+    let budgets = r["budgets"].as_array().unwrap();
     assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+        budgets[..2].iter().all(|b| b["pass"] == true),
+        "the file's budgets pass: {}",
+        r["budgets"]
     );
-    let r: Value = serde_json::from_slice(&out.stdout).unwrap();
-    assert!(
-        r["budgets"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .all(|b| b["pass"] == true),
-        "{}",
-        r["budgets"]
+    // The limits every run is held to follow the file's.
+    let names: Vec<&str> = budgets.iter().map(|b| b["name"].as_str().unwrap()).collect();
+    assert_eq!(
+        names,
+        ["samples_lost", "wake_up_max_ns", "late_commands_pct", "safe_state_steps"]
     );
     // Embedded defaults: enforced exactly where doctor says the host is real-time capable.
     let out = run(None);
-    let r: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let r = common::realtime_report_of(out);
     assert_eq!(r["budgets_enforced"], r["host"]["realtime_capable"]);
-    assert_eq!(r["budgets"].as_array().unwrap().len(), 5);
+    let b = r["budgets"].as_array().unwrap();
+    assert_eq!(b.len(), 6);
+    for x in &b[..4] {
+        assert_eq!(x["enforced"], r["host"]["realtime_capable"], "{x}");
+    }
+    for x in &b[4..] {
+        assert_eq!(x["enforced"], true, "enforced on every host: {x}");
+    }
     // A bad budget file names the key.
     let out = run(Some("[[budget]]\nname = \"rtt\"\nlimit = 1\n"));
     assert!(String::from_utf8_lossy(&out.stderr).contains("budget[0].name"));
@@ -628,29 +621,6 @@ fn doctor_reports_the_host() {
     assert!(r["cpus"].as_u64().unwrap() >= 1);
 }
 
-/// The pid of the running `name` binary whose command line mentions `needle`.
-fn find_process(name: &str, needle: &str) -> Option<u32> {
-    let want = exe(name);
-    for e in std::fs::read_dir("/proc").ok()?.flatten() {
-        let Ok(pid) = e.file_name().to_string_lossy().parse::<u32>() else {
-            continue;
-        };
-        let Ok(cmd) = std::fs::read(e.path().join("cmdline")) else {
-            continue;
-        };
-        let args: Vec<String> = cmd
-            .split(|b| *b == 0)
-            .map(|a| String::from_utf8_lossy(a).into_owned())
-            .collect();
-        if args.first().map(Path::new) == Some(want.as_path())
-            && args.iter().any(|a| a.contains(needle))
-        {
-            return Some(pid);
-        }
-    }
-    None
-}
-
 /// Starts a 30 s realtime run into `d`, waits until it is past the tip-in (the trace holds more
 /// than a second), returns it.
 fn run_under_way(d: &Path) -> std::process::Child {
@@ -671,7 +641,7 @@ fn run_under_way(d: &Path) -> std::process::Child {
         .unwrap();
     let start = std::time::Instant::now();
     // A row is about 400 bytes; the recorder writes 64 KiB at a time.
-    while std::fs::metadata(d.join("trace.csv")).map_or(0, |m| m.len()) < 800_000 {
+    while std::fs::metadata(d.join("latest/trace.csv")).map_or(0, |m| m.len()) < 800_000 {
         assert!(
             start.elapsed() < Duration::from_secs(30),
             "the run did not start"
@@ -707,9 +677,10 @@ fn a_killed_controller_or_recorder_fails_the_run_at_once_naming_it() {
             took < Duration::from_secs(2),
             "{who}: the run ended {took:?} after the kill"
         );
-        assert!(
-            !out.status.success(),
-            "{who}: a run with a dead process is not a success"
+        assert_eq!(
+            out.status.code(),
+            Some(4),
+            "{who}: a run with a dead process is invalid"
         );
         let err = String::from_utf8_lossy(&out.stderr);
         assert!(
@@ -719,7 +690,9 @@ fn a_killed_controller_or_recorder_fails_the_run_at_once_naming_it() {
             "{who}: {err}"
         );
         let r: Value =
-            serde_json::from_str(&std::fs::read_to_string(d.join("report.json")).unwrap()).unwrap();
+            serde_json::from_str(&std::fs::read_to_string(d.join("latest/report.json")).unwrap())
+                .unwrap();
+        common::assert_verdict_matches_counters(&r);
         let failures = r["failures"].as_array().unwrap();
         assert!(
             failures.iter().any(|f| f.as_str().unwrap().contains(who)),
@@ -735,7 +708,7 @@ fn a_killed_controller_or_recorder_fails_the_run_at_once_naming_it() {
         }
         // The trace on disk: whole rows only, as far as the dead recorder got (or every
         // executed step, when the controller died).
-        let text = std::fs::read_to_string(d.join("trace.csv")).unwrap();
+        let text = std::fs::read_to_string(d.join("latest/trace.csv")).unwrap();
         assert!(text.ends_with('\n'), "{who}: a partial row");
         let trace = hil_runtime::trace::Table::parse(&text, "trace.csv").unwrap();
         assert!(trace.rows() > 1000, "{who}: {} rows", trace.rows());
@@ -744,7 +717,7 @@ fn a_killed_controller_or_recorder_fails_the_run_at_once_naming_it() {
         }
         if who == "recorder" {
             // Flushed every 100 ms: at most a few hundred rows (at 1 kHz) short of the plant's.
-            let plant = summary(&d, "plant");
+            let plant = summary(&d.join("latest"), "plant");
             let sent = plant["rows_sent"].as_u64().unwrap();
             assert!(
                 sent - (trace.rows() as u64) < 400,

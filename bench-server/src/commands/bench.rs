@@ -74,6 +74,8 @@ struct BenchReport {
 
 /// A benchmark run: cs-parallel, the paper's controller, as `run` plans it.
 fn bench_run(timing: Timing, seconds: f64, dir: &Path) -> Result<(Outcome, RunReport)> {
+    // A benchmark's run is disposable: keep the last one only (a 600 s lockstep trace is 200 MB).
+    let _ = std::fs::remove_dir_all(dir.join("runs"));
     let (plan, scenario) = bench_server::hil::plan(&PlanArgs {
         mode: Some(plant::Mode::CsParallel),
         timing,

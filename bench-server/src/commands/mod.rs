@@ -80,3 +80,19 @@ pub fn write_out(dir: &Path, name: &str, bytes: &[u8]) -> Result<std::path::Path
 pub fn pretty<T: serde::Serialize>(v: &T) -> Result<String> {
     Ok(serde_json::to_string_pretty(v)? + "\n")
 }
+
+/// A command that ran to its end and whose verdict failed: its exit code says how (see the
+/// README's exit codes), its message why.
+#[derive(Debug)]
+pub struct Verdict {
+    pub code: u8,
+    pub message: String,
+}
+
+impl std::fmt::Display for Verdict {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.message)
+    }
+}
+
+impl std::error::Error for Verdict {}

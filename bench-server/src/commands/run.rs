@@ -4,18 +4,18 @@
 
 use std::path::Path;
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 
-use bench_server::budget::{BudgetFile, Verdict};
+use bench_server::budget::BudgetFile;
 use bench_server::hil::{PlanArgs, run_processes_with};
 use bench_server::plot::Limit;
-use bench_server::report::{CommandedBy, RunReport};
+use bench_server::report::{CommandedBy, RunReport, RunVerdict};
 use hil_runtime::latency::Hop;
 use hil_runtime::plan::RunPlan;
 use hil_runtime::rt;
 
 use super::render::print_tip_table;
-use super::{controller_spec, design, inputs, pretty, write_out};
+use super::{Verdict, controller_spec, design, inputs, pretty, write_out};
 use crate::cli::{CanArgs, OnOff, RunFiles, TimingArgs};
 
 /// Builds the plan from the command line.
@@ -99,9 +99,14 @@ pub fn run(
     if let Some(b) = &bar {
         b.finish_and_clear();
     }
+    let out = &plan.out;
     let mut report = RunReport::new(&outcome, &scenario, host);
     report.budgets = budget_file.judge(&report, enforced);
+    report
+        .budgets
+        .extend(budget_file.verdict_limits_not_in().judge(&report, true));
     report.budgets_enforced = enforced;
+    report.verdict = RunVerdict::of(&report);
     let curves: Vec<(Hop, Vec<(f64, f64)>)> = hops
         .iter()
         .filter_map(|h| {
@@ -164,35 +169,25 @@ pub fn run(
     } else {
         render(&report);
     }
-    if !outcome.failures.is_empty() {
-        let why = report
-            .plant_error
-            .as_deref()
-            .map(|e| format!(": {e}"))
-            .unwrap_or_default();
-        bail!(
-            "the run failed ({}){why}; report {}",
-            outcome.failures.join(", "),
+    let v = &report.verdict;
+    if v.pass {
+        return Ok(());
+    }
+    let why: Vec<&str> = v.failures.iter().map(|f| f.what.as_str()).collect();
+    Err(Verdict {
+        code: v.exit_code,
+        message: format!(
+            "the run {} ({}); report {}",
+            if v.invalid {
+                "is invalid"
+            } else {
+                "failed its budgets"
+            },
+            why.join("; "),
             report_path.display()
-        );
+        ),
     }
-    if report.interrupted {
-        bail!(
-            "interrupted by a signal after {} steps; trace and report flushed ({})",
-            report.steps,
-            report_path.display()
-        );
-    }
-    let failed: Vec<&str> = report
-        .budgets
-        .iter()
-        .filter(|v| v.enforced && !v.pass)
-        .map(|v| v.name.as_str())
-        .collect();
-    if !failed.is_empty() {
-        bail!("enforced budgets failed: {}", failed.join(", "));
-    }
-    Ok(())
+    .into())
 }
 
 /// A progress bar on stderr when it is a terminal and the output is text (none otherwise).
@@ -278,20 +273,38 @@ fn render(r: &RunReport) {
         );
     }
     render_budgets(&r.budgets, r.budgets_enforced);
+    let v = &r.verdict;
+    match (v.pass, v.invalid) {
+        (true, _) => println!("verdict: PASS"),
+        (false, invalid) => {
+            println!(
+                "verdict: FAIL, {} (exit {})",
+                if invalid {
+                    "the run is invalid"
+                } else {
+                    "budgets failed"
+                },
+                v.exit_code
+            );
+            for f in &v.failures {
+                println!("  {:<18} {}", format!("{:?}", f.kind), f.what);
+            }
+        }
+    }
 }
 
-fn render_budgets(verdicts: &[Verdict], enforced: bool) {
+fn render_budgets(verdicts: &[bench_server::budget::Verdict], enforced: bool) {
     println!(
         "budgets ({}):",
         if enforced {
             "enforced"
         } else {
-            "reported only: this host is not real-time capable (see bench-server doctor); the defaults are sized for PREEMPT_RT"
+            "latency defaults reported only: this host is not real-time capable (see bench-server doctor), they are sized for PREEMPT_RT; the rest enforced"
         }
     );
     for v in verdicts {
         println!(
-            "  {:<24} limit {:>10} value {:>10}  {}",
+            "  {:<24} limit {:>10} value {:>10}  {:<4} {}",
             v.name,
             v.limit,
             v.value.map_or("-".to_string(), |x| format!("{x}")),
@@ -299,7 +312,8 @@ fn render_budgets(verdicts: &[Verdict], enforced: bool) {
                 (None, _) => "n/a",
                 (_, true) => "PASS",
                 _ => "FAIL",
-            }
+            },
+            if v.enforced { "enforced" } else { "reported" }
         );
     }
 }

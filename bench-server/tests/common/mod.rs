@@ -3,6 +3,7 @@
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
+use std::time::Duration;
 
 use serde_json::Value;
 
@@ -47,7 +48,12 @@ pub fn write_plan(
     let mut a = bench_server::hil::PlanArgs::new(dir);
     a.mode = Some(plant::Mode::CsSeries);
     f(&mut a);
-    let (plan, _) = bench_server::hil::plan(&a).unwrap();
+    let (mut plan, _) = bench_server::hil::plan(&a).unwrap();
+    // Started by hand here: the run writes into `dir` itself, not a new `runs/` child.
+    plan.out = dir.to_path_buf();
+    if let Some(c) = plan.can.as_mut() {
+        c.record = dir.join("can.log");
+    }
     std::fs::create_dir_all(dir).unwrap();
     let p = plan.write().unwrap();
     (plan, p)
@@ -91,3 +97,119 @@ pub fn python_with(modules: &str) -> Option<String> {
     );
     Some(py)
 }
+
+/// Runs a realtime `run --json`: on this shared VM a stall may fail the run's timing budgets
+/// (exit 3), never its data (exit 4). Asserts that the verdict matches the counters, whatever it
+/// is, and returns the report.
+pub fn realtime_report(cmd: &mut Command) -> Value {
+    realtime_report_of(cmd.output().unwrap())
+}
+
+/// [`realtime_report`] of a finished `run --json`.
+pub fn realtime_report_of(out: std::process::Output) -> Value {
+    let code = out.status.code();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(matches!(code, Some(0) | Some(3)), "exit {code:?}: {stderr}");
+    let r: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_verdict_matches_counters(&r);
+    assert_eq!(r["verdict"]["exit_code"].as_i64(), code.map(i64::from));
+    if code == Some(3) {
+        eprintln!("timing budgets failed on this host (allowed here): {stderr}");
+    }
+    r
+}
+
+/// The verdict of a report is what its counters say: every failure present that the counters
+/// call for, none that they do not.
+pub fn assert_verdict_matches_counters(r: &Value) {
+    let v = &r["verdict"];
+    let failures = v["failures"].as_array().unwrap();
+    let has = |kind: &str, what: &str| {
+        failures
+            .iter()
+            .any(|f| f["kind"] == kind && f["what"].as_str().unwrap().contains(what))
+    };
+    let t = &r["timing"];
+    let n = |x: &Value| x.as_u64().unwrap();
+    assert_eq!(v["pass"], failures.is_empty(), "{v}");
+    let late_pct = 100.0 * n(&t["late_commands"]) as f64 / n(&t["steps"]).max(1) as f64;
+    let late_limit = r["budgets"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|b| b["name"] == "late_commands_pct" && b["enforced"] == true)
+        .map(|b| b["limit"].as_f64().unwrap())
+        .expect("late_commands_pct is always enforced");
+    assert_eq!(late_pct > late_limit, has("budget", "late_commands_pct"), "{v}");
+    let safe_limit = r["budgets"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|b| b["name"] == "safe_state_steps" && b["enforced"] == true)
+        .map(|b| b["limit"].as_f64().unwrap())
+        .expect("safe_state_steps is always enforced");
+    assert_eq!(
+        n(&t["safe_state_steps"]) as f64 > safe_limit,
+        has("budget", "safe_state_steps"),
+        "{v}"
+    );
+    assert_eq!(
+        n(&t["samples_lost"]["total"]) > 0,
+        has("samples_lost", ""),
+        "{v}"
+    );
+    assert_eq!(
+        r["trace_complete"] == false,
+        has("trace_incomplete", ""),
+        "{v}"
+    );
+    let invalid = failures.iter().any(|f| f["kind"] != "budget");
+    assert_eq!(v["invalid"], invalid, "{v}");
+    let code = match (failures.is_empty(), invalid) {
+        (true, _) => 0,
+        (false, false) => 3,
+        _ => 4,
+    };
+    assert_eq!(v["exit_code"], code, "{v}");
+}
+
+/// The pid of the running `name` binary whose command line mentions `needle`.
+pub fn find_process(name: &str, needle: &str) -> Option<u32> {
+    let want = exe(name);
+    for e in std::fs::read_dir("/proc").ok()?.flatten() {
+        let Ok(pid) = e.file_name().to_string_lossy().parse::<u32>() else {
+            continue;
+        };
+        let Ok(cmd) = std::fs::read(e.path().join("cmdline")) else {
+            continue;
+        };
+        let args: Vec<String> = cmd
+            .split(|b| *b == 0)
+            .map(|a| String::from_utf8_lossy(a).into_owned())
+            .collect();
+        if args.first().map(Path::new) == Some(want.as_path())
+            && args.iter().any(|a| a.contains(needle))
+        {
+            return Some(pid);
+        }
+    }
+    None
+}
+
+/// Stops process `pid` for `ms` (SIGSTOP, SIGCONT): a real, forced overrun.
+pub fn stall(pid: u32, ms: u64) {
+    std::thread::sleep(Duration::from_millis(600));
+    let k = |sig: &str| {
+        assert!(
+            Command::new("kill")
+                .args([sig, &pid.to_string()])
+                .status()
+                .unwrap()
+                .success()
+        )
+    };
+    k("-STOP");
+    std::thread::sleep(Duration::from_millis(ms));
+    k("-CONT");
+}
+

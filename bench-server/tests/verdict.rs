@@ -1,0 +1,158 @@
+//! Runs you can trust, tried as a user would: outputs of an earlier run are never touched, and a
+//! run that lost data, whose controller stalled or whose ECU never answered exits non-zero with
+//! the cause named, its verdict matching its counters.
+
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::Duration;
+
+use serde_json::Value;
+
+mod common;
+use common::{assert_verdict_matches_counters, exe, json_of, scratch, serial};
+
+fn sha256_of(p: &Path) -> String {
+    hil_runtime::trace::sha256_hex(&std::fs::read(p).unwrap())
+}
+
+/// Every file of a directory tree with its hash.
+fn tree(d: &Path) -> Vec<(String, String)> {
+    let mut v = Vec::new();
+    let mut stack = vec![d.to_path_buf()];
+    while let Some(p) = stack.pop() {
+        for e in std::fs::read_dir(&p).unwrap().flatten() {
+            let path = e.path();
+            if path.is_dir() {
+                stack.push(path);
+            } else {
+                v.push((path.display().to_string(), sha256_of(&path)));
+            }
+        }
+    }
+    v.sort();
+    v
+}
+
+#[test]
+fn two_runs_into_one_output_each_get_their_own_directory() {
+    let _serial = serial();
+    let d = scratch("same-out");
+    let out = d.join("out");
+    let run = |mode: &str| {
+        json_of(
+            Command::new(exe("bench-server"))
+                .args(["run", "--timing", "lockstep", "--json", "--mode", mode])
+                .arg("--out")
+                .arg(&out),
+        )
+    };
+    let first = run("cs-series");
+    let first_dir = std::fs::canonicalize(out.join("latest")).unwrap();
+    let before = tree(&first_dir);
+    assert!(before.len() >= 6, "{before:?}");
+    let second = run("cd");
+    let second_dir = std::fs::canonicalize(out.join("latest")).unwrap();
+    assert_ne!(first_dir, second_dir);
+    assert_eq!(second_dir.parent(), first_dir.parent(), "both under runs/");
+    // The first run's files are exactly as it left them.
+    assert_eq!(tree(&first_dir), before);
+    // Each report speaks of its own run and trace.
+    for (r, dir) in [(&first, &first_dir), (&second, &second_dir)] {
+        let csv = Path::new(r["trace_csv"].as_str().unwrap());
+        assert_eq!(std::fs::canonicalize(csv).unwrap().parent(), Some(dir.as_path()));
+        assert_eq!(r["trace_sha256"], sha256_of(csv).as_str());
+        let on_disk: Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.join("report.json")).unwrap())
+                .unwrap();
+        assert_eq!(on_disk["run_id"], r["run_id"]);
+        assert_eq!(r["verdict"]["pass"], true, "{}", r["verdict"]);
+    }
+    assert_ne!(first["trace_sha256"], second["trace_sha256"]);
+    assert_eq!(second["mode"], "cd");
+}
+
+/// A realtime run of `seconds` with extra arguments, started; the caller may act on its
+/// processes, then waits for it.
+fn realtime_run(d: &Path, seconds: &str, extra: &[&str]) -> std::process::Child {
+    Command::new(exe("bench-server"))
+        .args(["run", "--timing", "realtime", "--json", "--duration", seconds])
+        .args(extra)
+        .arg("--out")
+        .arg(d)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap()
+}
+
+fn finish(c: std::process::Child) -> (Option<i32>, Value, String) {
+    let out = c.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr).into_owned();
+    let r: Value = serde_json::from_slice(&out.stdout)
+        .unwrap_or_else(|e| panic!("no report on stdout ({e}): {err}"));
+    (out.status.code(), r, err)
+}
+
+fn kinds(r: &Value) -> Vec<String> {
+    r["verdict"]["failures"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|f| f["kind"].as_str().unwrap().to_string())
+        .collect()
+}
+
+#[test]
+fn an_ecu_that_never_answers_makes_the_run_invalid() {
+    let _serial = serial();
+    let d = scratch("silent-ecu");
+    // Nothing listens on this port: every state goes out, no torque request comes back.
+    let sock = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    let port = sock.local_addr().unwrap().port();
+    drop(sock);
+    let c = realtime_run(
+        &d,
+        "1.5",
+        &["--ecu", &format!("udp://127.0.0.1:{port}?bind=127.0.0.1:0")],
+    );
+    let (code, r, err) = finish(c);
+    assert_eq!(code, Some(4), "{err}");
+    assert_verdict_matches_counters(&r);
+    let k = kinds(&r);
+    assert!(k.contains(&"ecu_silent".to_string()), "{k:?}");
+    assert!(err.contains("never answered"), "{err}");
+    // The safe state was entered, and the verdict says so as a budget failure too.
+    assert!(r["timing"]["safe_state_steps"].as_u64().unwrap() > 1000);
+    assert!(k.contains(&"budget".to_string()), "{k:?}");
+}
+
+#[test]
+fn a_controller_stalled_by_sigstop_fails_the_run_with_the_cause() {
+    let _serial = serial();
+    let d = scratch("stalled-controller");
+    let c = realtime_run(&d, "2", &[]);
+    // Wait for the controller process of this run, stop it for 200 ms at about 1 s.
+    let start = std::time::Instant::now();
+    let pid = loop {
+        if let Some(p) = common::find_process("controller", &d.display().to_string()) {
+            break p;
+        }
+        assert!(start.elapsed() < Duration::from_secs(20), "no controller");
+        std::thread::sleep(Duration::from_millis(10));
+    };
+    common::stall(pid, 200);
+    let (code, r, err) = finish(c);
+    assert_verdict_matches_counters(&r);
+    // 200 ms without answers: the safe state (after 20 late steps), and 136 or so states the
+    // controller's buffer of 64 could not hold.
+    let t = &r["timing"];
+    assert!(t["safe_state_steps"].as_u64().unwrap() >= 100, "{t}");
+    assert!(t["samples_lost"]["states"].as_u64().unwrap() > 50, "{t}");
+    assert_eq!(code, Some(4), "lost samples make the run invalid: {err}");
+    let k = kinds(&r);
+    assert!(
+        k.contains(&"samples_lost".to_string()) && k.contains(&"budget".to_string()),
+        "{k:?}"
+    );
+    assert!(err.contains("safe_state_steps"), "{err}");
+}

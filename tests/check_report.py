@@ -27,13 +27,16 @@ def main():
     enforced = {b["name"]: b for b in r["budgets"] if b["enforced"]}
     for name in ("late_commands_pct", "safe_state_steps"):
         want(name in enforced, f"{name} is not enforced")
-    late_pct = 100.0 * t["late_commands"] / max(t["steps"], 1)
+    # The budgets count what injected faults do not explain.
+    want(t["late_commands_outside_faults"] <= t["late_commands"], "more late commands outside faults than in all")
+    want(t["safe_state_steps_outside_faults"] <= t["safe_state_steps"], "more safe-state steps outside faults than in all")
+    late_pct = 100.0 * t["late_commands_outside_faults"] / max(t["steps"], 1)
     lim = enforced.get("late_commands_pct", {}).get("limit", 1.0)
     want((round(late_pct, 3) > lim) == ("late_commands_pct" in whats),
          f"late commands {late_pct:.3f} % vs limit {lim}: verdict says {whats!r}")
     lim = enforced.get("safe_state_steps", {}).get("limit", 0)
-    want((t["safe_state_steps"] > lim) == ("safe_state_steps" in whats),
-         f"safe-state steps {t['safe_state_steps']}: verdict says {whats!r}")
+    want((t["safe_state_steps_outside_faults"] > lim) == ("safe_state_steps" in whats),
+         f"safe-state steps {t['safe_state_steps_outside_faults']} outside faults: verdict says {whats!r}")
     lost = t["samples_lost"]
     want(lost["total"] == lost["commands"] + lost["states"] + lost["trace_rows"] + lost["driver_inputs"],
          f"samples_lost total is not the sum of its streams: {lost}")

@@ -271,10 +271,15 @@ mod tests {
         assert_eq!(c.get(Count::LateCommandsPct), 3.0);
         let limits = BudgetFile::defaults().verdict_limits_not_in();
         assert_eq!(limits.budget.len(), 2);
-        let mine = BudgetFile::from_toml_str("[[budget]]\nname = \"late_commands_pct\"\nlimit = 5\n")
-            .unwrap()
-            .verdict_limits_not_in();
-        assert_eq!(mine.budget.len(), 1, "the file's own limit replaces the default");
+        let mine =
+            BudgetFile::from_toml_str("[[budget]]\nname = \"late_commands_pct\"\nlimit = 5\n")
+                .unwrap()
+                .verdict_limits_not_in();
+        assert_eq!(
+            mine.budget.len(),
+            1,
+            "the file's own limit replaces the default"
+        );
         assert_eq!(mine.budget[0].name, "safe_state_steps");
         // Every hop of the report can be budgeted; one the run cannot measure is refused.
         for h in Hop::ALL {

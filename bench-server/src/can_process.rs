@@ -556,6 +556,8 @@ pub fn virtual_ecu(
                             wheel_speed_rad_s: v.wheel_speed_rad_s,
                             ..Default::default()
                         },
+                        applied: None,
+                        faults: 0,
                     };
                     let cmd = Command::from_controller(ctl.as_mut(), &view, n_signals);
                     stale_skipped += answer.is_some() as u64;

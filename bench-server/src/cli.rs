@@ -87,8 +87,12 @@ pub struct TimingArgs {
     #[arg(long, default_value = "skip")]
     pub overrun: OverrunPolicy,
     /// Consecutive late commands before the plant requests zero torque (safe state).
-    #[arg(long, default_value_t = 20)]
+    #[arg(long, default_value_t = hil_runtime::plan::DEFAULT_SAFE_AFTER_STEPS)]
     pub safe_after: u64,
+    /// Leaving the safe state, the applied torque ramps to the controller's command at this rate
+    /// per machine, Nm per ms (bumpless recovery).
+    #[arg(long, default_value_t = hil_runtime::plan::DEFAULT_RAMP_NM_PER_STEP)]
+    pub ramp_nm_per_ms: f64,
     /// Realtime: wake this many µs before each deadline and spin to it (0: sleep to it).
     #[arg(long, default_value_t = 0)]
     pub spin_us: u64,

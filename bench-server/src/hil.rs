@@ -357,6 +357,8 @@ pub struct PlanArgs {
     pub overrun: OverrunPolicy,
     /// Late commands in a row before the safe state.
     pub safe_after_steps: u64,
+    /// The ramp back from the safe state, Nm per step per machine.
+    pub ramp_nm_per_step: f64,
     /// Realtime spin before each deadline, µs.
     pub spin_us: u64,
     /// Watchdog, ms.
@@ -385,7 +387,8 @@ impl PlanArgs {
             timing: Timing::Lockstep,
             duration_s: None,
             overrun: OverrunPolicy::Skip,
-            safe_after_steps: 20,
+            safe_after_steps: hil_runtime::plan::DEFAULT_SAFE_AFTER_STEPS,
+            ramp_nm_per_step: hil_runtime::plan::DEFAULT_RAMP_NM_PER_STEP,
             spin_us: 0,
             timeout_ms: 2000,
             ecu: None,
@@ -402,6 +405,12 @@ pub fn plan(a: &PlanArgs) -> Result<(RunPlan, hil_runtime::scenario::Scenario)> 
     let params = hil_runtime::files::params(a.params.as_deref())?;
     let mode = a.mode.unwrap_or(params.mode);
     let mut scenario = hil_runtime::files::scenario(a.scenario.as_deref())?;
+    if !(a.ramp_nm_per_step.is_finite() && a.ramp_nm_per_step > 0.0) {
+        bail!(
+            "--ramp-nm-per-ms must be a positive number (got {})",
+            a.ramp_nm_per_step
+        );
+    }
     if let Some(d) = a.duration_s {
         if !(d.is_finite() && d > 0.0 && d <= 86_400.0) {
             bail!("--duration must be a number of seconds in (0, 86400] (got {d})");
@@ -445,6 +454,7 @@ pub fn plan(a: &PlanArgs) -> Result<(RunPlan, hil_runtime::scenario::Scenario)> 
         timing: a.timing,
         overrun: a.overrun,
         safe_after_steps: a.safe_after_steps,
+        ramp_nm_per_step: a.ramp_nm_per_step,
         spin_us: a.spin_us,
         timeout_ms: a.timeout_ms,
         controller_lead_us: 150,

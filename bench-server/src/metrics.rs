@@ -93,6 +93,128 @@ pub struct TipMetrics {
     pub drops_mps2: Vec<f64>,
     /// Height of the first maximum above the baseline, m/s^2.
     pub first_peak_mps2: Option<f64>,
+    /// Why each null metric is null (one entry per null metric, in field order).
+    pub why_null: Vec<NullMetric>,
+}
+
+/// A metric of [`TipMetrics`].
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize, schemars::JsonSchema,
+)]
+#[serde(rename_all = "snake_case")]
+pub enum Metric {
+    /// `kick_mps2`.
+    KickMps2,
+    /// `jerk_mps2`.
+    JerkMps2,
+    /// `bump_deg`.
+    BumpDeg,
+    /// `response_time_s`.
+    ResponseTimeS,
+}
+
+/// Why a metric has no value.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
+#[serde(rename_all = "snake_case", tag = "reason")]
+pub enum NullReason {
+    /// No oscillation (or first rise) larger than the prominence: nothing to measure.
+    BelowProminence {
+        /// The prominence used, m/s^2.
+        prominence_mps2: f64,
+    },
+    /// The response never reached the threshold within the window.
+    NotReached {
+        /// The threshold, m/s^2.
+        threshold_mps2: f64,
+    },
+    /// The window holds steps where the plant did not apply the controller's command (held,
+    /// safe state, ramping back) or injected faults: its metrics would describe the bench's
+    /// fallback, not the controller.
+    InvalidWindow {
+        /// What the window holds.
+        why: String,
+    },
+}
+
+/// A null metric and its reason.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
+pub struct NullMetric {
+    /// Which.
+    pub metric: Metric,
+    /// Why.
+    #[serde(flatten)]
+    pub reason: NullReason,
+}
+
+impl TipMetrics {
+    /// Every metric nulled with `why` (a window that cannot be rated: fail closed).
+    pub fn invalidate(&mut self, why: String) {
+        self.kick_mps2 = None;
+        self.jerk_mps2 = None;
+        self.bump_deg = None;
+        self.bump_slope_mps3 = None;
+        self.response_time_s = None;
+        self.drops_mps2.clear();
+        self.first_peak_mps2 = None;
+        self.why_null = [
+            Metric::KickMps2,
+            Metric::JerkMps2,
+            Metric::BumpDeg,
+            Metric::ResponseTimeS,
+        ]
+        .into_iter()
+        .map(|metric| NullMetric {
+            metric,
+            reason: NullReason::InvalidWindow { why: why.clone() },
+        })
+        .collect();
+    }
+
+    /// The reason `metric` is null (None: it has a value).
+    pub fn why_null(&self, metric: Metric) -> Option<&NullReason> {
+        self.why_null
+            .iter()
+            .find(|n| n.metric == metric)
+            .map(|n| &n.reason)
+    }
+}
+
+/// Why the window `[t0, t_end)` of a trace cannot be rated: the steps in it whose command the
+/// plant did not apply (`command_state` 1 held, 2 safe, 3 ramping) or with injected `faults`.
+/// None when it is clean or the trace has neither column (a measured trace).
+pub fn window_problem(
+    t: &[f64],
+    command_state: Option<&[f64]>,
+    faults: Option<&[f64]>,
+    t0: f64,
+    t_end: f64,
+) -> Option<String> {
+    let idx: Vec<usize> = (0..t.len())
+        .filter(|&i| t[i] >= t0 && t[i] < t_end)
+        .collect();
+    let count =
+        |col: Option<&[f64]>, v: f64| col.map_or(0, |c| idx.iter().filter(|&&i| c[i] == v).count());
+    let (held, safe, ramp) = (
+        count(command_state, 1.0),
+        count(command_state, 2.0),
+        count(command_state, 3.0),
+    );
+    let faulted = faults.map_or(0, |c| idx.iter().filter(|&&i| c[i] != 0.0).count());
+    if held + safe + ramp + faulted == 0 {
+        return None;
+    }
+    let mut parts = Vec::new();
+    for (n, what) in [
+        (held, "held-command"),
+        (safe, "safe-state"),
+        (ramp, "ramping"),
+        (faulted, "faulted"),
+    ] {
+        if n > 0 {
+            parts.push(format!("{n} {what}"));
+        }
+    }
+    Some(format!("{} steps in [{t0}, {t_end}) s", parts.join(", ")))
 }
 
 /// Metrics that cannot be taken.
@@ -234,7 +356,34 @@ pub fn tip_metrics(
         None => (None, None),
     };
     let n = cfg.jerk_drops.min(drops.len());
+    let below = || NullReason::BelowProminence {
+        prominence_mps2: cfg.prominence_mps2,
+    };
+    let mut why_null = Vec::new();
+    if drops.is_empty() {
+        for metric in [Metric::KickMps2, Metric::JerkMps2] {
+            why_null.push(NullMetric {
+                metric,
+                reason: below(),
+            });
+        }
+    }
+    if bump_deg.is_none() {
+        why_null.push(NullMetric {
+            metric: Metric::BumpDeg,
+            reason: below(),
+        });
+    }
+    if response.is_none() {
+        why_null.push(NullMetric {
+            metric: Metric::ResponseTimeS,
+            reason: NullReason::NotReached {
+                threshold_mps2: thr,
+            },
+        });
+    }
     Ok(TipMetrics {
+        why_null,
         t0_s: t0,
         t_end_s: t_end,
         kick_mps2: drops.first().copied(),

@@ -2,6 +2,7 @@
 //! bench (lockstep HIL, ECU-in-the-loop) is compared against, bit for bit.
 
 use controller::{ControllerSpec, DriveController};
+use hil_runtime::gate::Reply;
 use hil_runtime::scenario::{Pwl, Scenario, Signal};
 use hil_runtime::stepper::{Command, Stepper};
 use hil_runtime::trace::{Table, sha256_hex};
@@ -141,8 +142,15 @@ pub fn run_loop(
     let mut trace = Table::with_columns(stepper.columns(), stepper.steps() as usize + 1);
     while !stepper.done() {
         let v = stepper.view(None);
+        // An injected stall: the controller's answers do not come (it sees every state, as a
+        // stalled process works through its backlog; a lockstep run does the same).
         let cmd = decide(&v);
-        for (c, x) in trace.cols.iter_mut().zip(stepper.apply(&cmd)) {
+        let reply = if stepper.faults().stalls_controller(v.k) {
+            Reply::Missing
+        } else {
+            Reply::Fresh(cmd)
+        };
+        for (c, x) in trace.cols.iter_mut().zip(stepper.apply_reply(reply)) {
             c.push(*x);
         }
     }
@@ -154,10 +162,12 @@ pub fn run_loop(
 pub fn finish(trace: Table, scenario: &Scenario, steps: u64, substepped_steps: u64) -> Run {
     let csv = trace.to_csv();
     let trace_sha256 = sha256_hex(csv.as_bytes());
-    let (tip_in, tip_out) = tip_pair(
+    let (tip_in, tip_out) = tip_pair_checked(
         scenario,
         trace.column("t_s").expect("own column"),
         trace.column("accel_mps2").expect("own column"),
+        trace.column("command_state").ok(),
+        trace.column("faults").ok(),
     );
     Run {
         tip_in,
@@ -177,10 +187,29 @@ pub fn tip_pair(
     t: &[f64],
     a: &[f64],
 ) -> (Option<TipMetrics>, Option<TipMetrics>) {
+    tip_pair_checked(scenario, t, a, None, None)
+}
+
+/// [`tip_pair`], each window checked against the trace's `command_state` and `faults` columns
+/// where it has them: a window the plant's fallback or a fault touched is invalid, its metrics
+/// null with the reason ([`crate::metrics::window_problem`]).
+pub fn tip_pair_checked(
+    scenario: &Scenario,
+    t: &[f64],
+    a: &[f64],
+    command_state: Option<&[f64]>,
+    faults: Option<&[f64]>,
+) -> (Option<TipMetrics>, Option<TipMetrics>) {
     let (tin, tout) = scenario.tip_windows();
     let cfg = MetricsConfig::default();
     let metric = |w: Option<(f64, f64)>, tip: Tip| {
-        w.and_then(|(t0, t1)| tip_metrics(t, a, t0, t1, tip, &cfg).ok())
+        w.and_then(|(t0, t1)| {
+            let mut m = tip_metrics(t, a, t0, t1, tip, &cfg).ok()?;
+            if let Some(why) = crate::metrics::window_problem(t, command_state, faults, t0, t1) {
+                m.invalidate(why);
+            }
+            Some(m)
+        })
     };
     (metric(tin, Tip::In), metric(tout, Tip::Out))
 }
@@ -251,6 +280,7 @@ pub fn simulate_measured(
         signals,
         uses_wheel_torque: false,
         drive_events: Vec::new(),
+        faults: Vec::new(),
     };
     let run = run(&RunSpec {
         params,

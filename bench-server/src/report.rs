@@ -85,6 +85,11 @@ pub struct TimingReport {
     pub late_commands: u64,
     /// Steps at zero torque because the commands stopped.
     pub safe_state_steps: u64,
+    /// Late commands outside injected command-path faults (and their tails): what the
+    /// `late_commands` and `late_commands_pct` budgets limit.
+    pub late_commands_outside_faults: u64,
+    /// Safe-state steps outside injected faults: what the `safe_state_steps` budget limits.
+    pub safe_state_steps_outside_faults: u64,
     /// Answers to an earlier step (ignored).
     pub stale_commands: u64,
     /// Samples lost.
@@ -290,10 +295,12 @@ impl RunVerdict {
 impl TimingReport {
     /// The counts budgets limit.
     pub fn counts(&self) -> Counts {
+        // Injected faults are the test, not the bench's failure: the budgets count what is
+        // outside them.
         Counts {
             deadline_misses: self.deadline_misses,
-            late_commands: self.late_commands,
-            safe_state_steps: self.safe_state_steps,
+            late_commands: self.late_commands_outside_faults,
+            safe_state_steps: self.safe_state_steps_outside_faults,
             samples_lost: self.samples_lost.total,
             steps: self.steps,
         }
@@ -370,6 +377,12 @@ pub struct RunReport {
     pub can: Option<CanReport>,
     /// Process failures, one line each.
     pub failures: Vec<String>,
+    /// The injected faults of the scenario.
+    pub faults: Vec<hil_runtime::faults::Fault>,
+    /// What the plant's command gate did (held, safe state, ramp back, faulted commands).
+    pub commands: Option<hil_runtime::summary::CommandCounts>,
+    /// States the controller lost to an injected stall (not counted in `samples_lost`).
+    pub states_lost_in_faults: u64,
     /// Why the plant stopped early.
     pub plant_error: Option<String>,
     /// The host, as `doctor` sees it.
@@ -398,7 +411,13 @@ fn trace_metrics(
         return (None, None);
     };
     match (t.column("t_s"), t.column("accel_mps2")) {
-        (Ok(ts), Ok(a)) if ts.len() >= 3 => crate::offline::tip_pair(scenario, ts, a),
+        (Ok(ts), Ok(a)) if ts.len() >= 3 => crate::offline::tip_pair_checked(
+            scenario,
+            ts,
+            a,
+            t.column("command_state").ok(),
+            t.column("faults").ok(),
+        ),
         _ => (None, None),
     }
 }
@@ -444,8 +463,9 @@ impl RunReport {
             (Some(p), Some(r)) => p.rows_sent.saturating_sub(r.rows),
             _ => 0,
         };
-        let states_lost = o.controller.as_ref().map_or(0, |c| c.states_lost)
-            + o.bridge.as_ref().map_or(0, |b| b.states_lost);
+        let states_lost = o.controller.as_ref().map_or(0, |c| {
+            c.states_lost - c.states_lost_in_faults.min(c.states_lost)
+        }) + o.bridge.as_ref().map_or(0, |b| b.states_lost);
         let lost = SamplesLost::new(
             p.map_or(0, |p| p.commands_lost),
             states_lost,
@@ -500,7 +520,10 @@ impl RunReport {
                 overruns: rt.map_or(0, |t| t.overruns),
                 overrun_policy: rt.map(|t| t.overrun_policy),
                 late_commands: rt.map_or(0, |t| t.late_commands),
-                safe_state_steps: rt.map_or(0, |t| t.safe_state_steps),
+                safe_state_steps: p.map_or(0, |p| p.commands.safe_state_steps),
+                late_commands_outside_faults: rt.map_or(0, |t| t.late_commands_outside_faults),
+                safe_state_steps_outside_faults: p
+                    .map_or(0, |p| p.commands.safe_state_steps_outside_faults),
                 stale_commands: p.map_or(0, |p| p.stale_commands),
                 samples_lost: lost,
                 degraded: plan.realtime() && !degraded_reasons.is_empty(),
@@ -519,6 +542,9 @@ impl RunReport {
                 bridge: o.bridge.clone(),
             }),
             failures: o.failures.clone(),
+            faults: scenario.faults.clone(),
+            commands: p.map(|p| p.commands),
+            states_lost_in_faults: o.controller.as_ref().map_or(0, |c| c.states_lost_in_faults),
             plant_error: p.and_then(|p| p.error.clone()),
             host,
             budgets: Vec::new(),

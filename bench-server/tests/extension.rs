@@ -72,7 +72,8 @@ fn a_pi_controller_from_one_file_runs_offline_and_in_lockstep_processes() {
     );
     assert_eq!(run["timing"]["samples_lost"]["total"], 0);
     let plan: Value =
-        serde_json::from_str(&std::fs::read_to_string(d.join("run/latest/plan.json")).unwrap()).unwrap();
+        serde_json::from_str(&std::fs::read_to_string(d.join("run/latest/plan.json")).unwrap())
+            .unwrap();
     assert_eq!(plan["signals"].as_array().unwrap().len(), 4);
     assert_eq!(plan["commands"]["spec"]["kind"], "pi");
     // A bad key of the kind is named before anything starts.
@@ -189,10 +190,7 @@ fn a_budget_on_a_hop_the_run_cannot_measure_is_refused_before_the_run() {
             !out.status.success() && err.contains("can_round_trip") && err.contains("b.toml"),
             "{err}"
         );
-        assert!(
-            !d.join(timing).exists(),
-            "{timing}: nothing started"
-        );
+        assert!(!d.join(timing).exists(), "{timing}: nothing started");
     }
     // Every hop of the report is accepted where it exists: controller_compute in realtime.
     std::fs::write(

@@ -213,12 +213,14 @@ fn realtime_run_counts_every_period_and_loses_no_sample() {
         let g = |k: &str| p[k].as_u64().unwrap();
         assert!(g("min") <= g("p50") && g("p50") <= g("p99") && g("p99") <= g("max"));
         // Both standard files, and the .hgrm's total is the hop's count.
-        let hgrm = std::fs::read_to_string(d.join(format!("out/latest/latency/{hop}.hgrm"))).unwrap();
+        let hgrm =
+            std::fs::read_to_string(d.join(format!("out/latest/latency/{hop}.hgrm"))).unwrap();
         assert!(
             hgrm.contains(&format!("Total count    = {c:>12}")),
             "{hop}: {hgrm}"
         );
-        let hlog = std::fs::read_to_string(d.join(format!("out/latest/latency/{hop}.hlog"))).unwrap();
+        let hlog =
+            std::fs::read_to_string(d.join(format!("out/latest/latency/{hop}.hlog"))).unwrap();
         assert!(hlog.contains(&format!("Tag={hop},")), "{hop}");
     }
     assert!(d.join("out/latest/latency.png").is_file());
@@ -374,11 +376,16 @@ fn sigterm_stops_a_run_cleanly_with_files_flushed() {
         start.elapsed() < Duration::from_secs(50),
         "did not stop on SIGTERM"
     );
-    assert_eq!(out.status.code(), Some(4), "an interrupted run is not a success");
+    assert_eq!(
+        out.status.code(),
+        Some(4),
+        "an interrupted run is not a success"
+    );
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("interrupted"), "{err}");
     let r: Value =
-        serde_json::from_str(&std::fs::read_to_string(d.join("latest/report.json")).unwrap()).unwrap();
+        serde_json::from_str(&std::fs::read_to_string(d.join("latest/report.json")).unwrap())
+            .unwrap();
     assert_eq!(r["interrupted"], true);
     // The trace on disk is whole: every executed step, and the recorder saw the plant's end.
     let trace = hil_runtime::trace::Table::read_path(&d.join("latest/trace.csv")).unwrap();
@@ -387,7 +394,7 @@ fn sigterm_stops_a_run_cleanly_with_files_flushed() {
     assert!(rows > 100 && rows < 60_000);
     assert_eq!(r["trace_complete"], true);
     assert_eq!(r["timing"]["samples_lost"]["total"], 0);
-    assert!(d.join("latency/wake_up.hgrm").is_file());
+    assert!(d.join("latest/latency/wake_up.hgrm").is_file());
 }
 
 #[test]
@@ -508,15 +515,22 @@ fn realtime_plant_goes_to_zero_torque_when_the_controller_falls_silent() {
         answered_rows >= 10,
         "only {answered_rows} rows with the controller's torque"
     );
+    // Then down to zero at the ramp's rate (5 Nm per step: 20 steps), and zero to the end.
     let last_100 = rem.iter().rposition(|&t| t == 100.0).unwrap();
+    let down = &rem[last_100..];
+    for w in down.windows(2) {
+        assert!(w[1] <= w[0] && w[0] - w[1] <= 5.0 + 1e-9, "{w:?}");
+    }
+    let first_zero = down.iter().position(|&t| t == 0.0).unwrap();
+    assert_eq!(first_zero, 20, "100 Nm to zero at 5 Nm per step");
     assert!(
-        rem[last_100 + 1..].iter().all(|&t| t == 0.0),
+        down[first_zero..].iter().all(|&t| t == 0.0),
         "torque after the safe state"
     );
-    let zeros_at_end = rem.len() - 1 - last_100;
+    let zeros_at_end = down.len() - first_zero;
     assert!(
-        (300 - 20..=300).contains(&zeros_at_end),
-        "{zeros_at_end} zero-torque steps at the end (300 silent steps minus at most 20 held)"
+        (300 - 40..=300 - 20).contains(&zeros_at_end),
+        "{zeros_at_end} zero-torque steps at the end (300 silent steps minus at most 20 held, minus 20 ramping down)"
     );
 }
 
@@ -557,7 +571,8 @@ fn budgets_are_judged_and_an_enforced_failure_fails_the_run() {
     // Recorded whole and only its timing failed: exit 3 (4 would mean the data is invalid).
     assert_eq!(out.status.code(), Some(3), "{err}");
     let report: Value =
-        serde_json::from_str(&std::fs::read_to_string(d.join("out/latest/report.json")).unwrap()).unwrap();
+        serde_json::from_str(&std::fs::read_to_string(d.join("out/latest/report.json")).unwrap())
+            .unwrap();
     assert_eq!(report["budgets"][0]["pass"], false);
     assert!(report["budgets"][0]["value"].as_f64().unwrap() > 1.0);
     // Generous: passes, exit 0.
@@ -572,10 +587,18 @@ fn budgets_are_judged_and_an_enforced_failure_fails_the_run() {
         r["budgets"]
     );
     // The limits every run is held to follow the file's.
-    let names: Vec<&str> = budgets.iter().map(|b| b["name"].as_str().unwrap()).collect();
+    let names: Vec<&str> = budgets
+        .iter()
+        .map(|b| b["name"].as_str().unwrap())
+        .collect();
     assert_eq!(
         names,
-        ["samples_lost", "wake_up_max_ns", "late_commands_pct", "safe_state_steps"]
+        [
+            "samples_lost",
+            "wake_up_max_ns",
+            "late_commands_pct",
+            "safe_state_steps"
+        ]
     );
     // Embedded defaults: enforced exactly where doctor says the host is real-time capable.
     let out = run(None);

@@ -59,7 +59,10 @@ fn two_runs_into_one_output_each_get_their_own_directory() {
     // Each report speaks of its own run and trace.
     for (r, dir) in [(&first, &first_dir), (&second, &second_dir)] {
         let csv = Path::new(r["trace_csv"].as_str().unwrap());
-        assert_eq!(std::fs::canonicalize(csv).unwrap().parent(), Some(dir.as_path()));
+        assert_eq!(
+            std::fs::canonicalize(csv).unwrap().parent(),
+            Some(dir.as_path())
+        );
         assert_eq!(r["trace_sha256"], sha256_of(csv).as_str());
         let on_disk: Value =
             serde_json::from_str(&std::fs::read_to_string(dir.join("report.json")).unwrap())
@@ -75,7 +78,14 @@ fn two_runs_into_one_output_each_get_their_own_directory() {
 /// processes, then waits for it.
 fn realtime_run(d: &Path, seconds: &str, extra: &[&str]) -> std::process::Child {
     Command::new(exe("bench-server"))
-        .args(["run", "--timing", "realtime", "--json", "--duration", seconds])
+        .args([
+            "run",
+            "--timing",
+            "realtime",
+            "--json",
+            "--duration",
+            seconds,
+        ])
         .args(extra)
         .arg("--out")
         .arg(d)

@@ -19,6 +19,7 @@ fn bench(c: &mut Criterion) {
                     speed_mps: 5.0,
                     machine_speed_rad_s: [200.0, 280.0, 110.0],
                     wheel_torque_req_nm: None,
+                    applied: None,
                 })))
             })
         });

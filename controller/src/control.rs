@@ -33,6 +33,8 @@ use serde::Deserialize;
 use plant::model::{Limit, interp_clamped};
 use plant::{LinearModel, MachineTorques, Mode, Params, PerSource, Source, Topology};
 
+use crate::Fallback;
+
 use crate::design::{DesignError, GnDesign, gn_design};
 use crate::filter::{Cascade, Zpk, bessel_lowpass};
 use crate::{ControllerInput, ControllerOutput};
@@ -571,6 +573,29 @@ impl Controller {
         ]
     }
 
+    /// The wheel torque that machine torques add up to in this mode, Nm.
+    pub fn wheel_torque(&self, t: &MachineTorques) -> f64 {
+        let t = t.per_source();
+        Source::ALL
+            .into_iter()
+            .filter(|&s| self.connected[s])
+            .map(|s| t[s] * self.wheel_ratio[s])
+            .sum()
+    }
+
+    /// Settles every state at acceleration `a_mps2` with `u_wheel_nm` applied: the reference,
+    /// model and feedforward at `a_mps2`, the DOB at `u_wheel_nm`, the PD's derivative at zero
+    /// error (active damping keeps its states: it acts on the driveline's own motion).
+    fn track(&mut self, u_wheel_nm: f64, a_mps2: f64) {
+        self.shaper.settle(a_mps2);
+        self.ref_q.settle(a_mps2);
+        self.ff.settle(a_mps2);
+        self.dob_q.settle(u_wheel_nm);
+        self.dob_f.settle(a_mps2);
+        self.deriv.settle(0.0);
+        self.u_applied_prev = u_wheel_nm;
+    }
+
     /// Clears all filter states (at rest).
     pub fn reset(&mut self) {
         for c in self.cascades_mut() {
@@ -633,6 +658,24 @@ impl Controller {
     /// One control step. Non-finite measurements are treated as the last good value would be:
     /// the feedback parts are skipped for that step (the command stays finite).
     pub fn step(&mut self, inp: &ControllerInput) -> ControllerOutput {
+        // The plant did not apply the last command: track what it applied.
+        if let Some(applied) = inp.applied {
+            let wheel = self.wheel_torque(&applied.torque_nm);
+            if wheel.is_finite() {
+                match applied.by {
+                    // In the safe state: take over without a bump, as from a manual mode: every
+                    // state settled at the operating point (the reference at the measured
+                    // acceleration, the output at the applied torque), so the way back to the
+                    // driver's demand is the designed tip-in response.
+                    Fallback::Safe if inp.accel_mps2.is_finite() => {
+                        self.track(wheel, inp.accel_mps2)
+                    }
+                    // A held command, the ramp back: the DOB must see the torque that acted, or
+                    // it reads the missing response as a disturbance and winds up.
+                    _ => self.u_applied_prev = wheel,
+                }
+            }
+        }
         let pedal = if inp.pedal_pct.is_finite() {
             inp.pedal_pct
         } else {

@@ -44,6 +44,31 @@ pub struct ControllerInput {
     /// The scenario's wheel-torque request, Nm, where it bypasses the pedal map (the uncontrolled
     /// pass-through applies it; the paper's controller ignores it).
     pub wheel_torque_req_nm: Option<f64>,
+    /// What the plant applied at the previous step when it was not this controller's command of
+    /// that step (it came late, or the plant was in its safe state or ramping back from it);
+    /// None when the plant applied the command. A controller tracks it, as anti-windup tracks
+    /// saturation, so that its states stay true to the plant and it takes over without a bump.
+    pub applied: Option<Applied>,
+}
+
+/// The torque the plant applied instead of the controller's command, and why.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Applied {
+    /// Torque requests applied, Nm per machine.
+    pub torque_nm: plant::MachineTorques,
+    /// Why.
+    pub by: Fallback,
+}
+
+/// The plant's fallback when the command of a step is missing.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Fallback {
+    /// The last command held.
+    Held,
+    /// Zero torque (safe state).
+    Safe,
+    /// Ramping from the safe state back to the controller's command.
+    Ramping,
 }
 
 /// What the controller commands for step `k`, with its parts (Fig. 17-18 of the paper).

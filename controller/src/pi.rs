@@ -89,9 +89,18 @@ impl DriveController for PiController {
         let u_ff = self.mass_radius_kgm * a_d;
         let total = u_ff + u_p + candidate;
         let (torque, applied) = self.alloc.allocate(total, &input.machine_speed_rad_s);
-        // Clamping anti-windup: integrate only while the limits deliver what was asked.
-        if (applied - total).abs() < 1e-9 {
-            self.integral_nm = candidate;
+        // Clamping anti-windup: integrate only while the limits deliver what was asked and the
+        // plant applies the commands; in its safe state or ramping back, track what it applied
+        // (the output then equals it: a bumpless take-over).
+        match input.applied {
+            None if (applied - total).abs() < 1e-9 => self.integral_nm = candidate,
+            Some(a) if a.by != crate::Fallback::Held => {
+                let wheel = self.alloc.wheel_torque(&a.torque_nm);
+                if wheel.is_finite() {
+                    self.integral_nm = wheel - u_ff - u_p;
+                }
+            }
+            _ => {}
         }
         signals.copy_from_slice(&[a_d, u_p, self.integral_nm, total]);
         DriveCommand {

@@ -45,11 +45,11 @@
 
 use crate::error::ModelError;
 use crate::mode::Mode;
-use crate::model::Source;
 use crate::model::{
     Limit, MAX_BACKLASH, MAX_NODES, MAX_SPRINGS, MAX_STATES, MachineTorques, RoadLoad, Topology,
     sat_sign,
 };
+use crate::model::{PerSource, Source};
 use crate::params::Params;
 
 /// Sub-steps of a step in which a backlash contact changes.
@@ -327,6 +327,15 @@ impl Plant {
             .source_nodes()
             .map(|_, node| node.map_or(0.0, |i| self.x[n + i]));
         topo.limited(input.torque_request, &speeds)
+    }
+
+    /// Each machine's admissible torque interval `(min, max)` now, Nm at its shaft (at its
+    /// current speed; `(0, 0)` for a source not connected in the mode).
+    pub fn torque_bounds(&self) -> PerSource<(f64, f64)> {
+        PerSource::from_fn(|s| match self.source_node[s as usize] {
+            Some(node) => self.limits[s as usize].bounds(self.x[self.n + node]),
+            None => (0.0, 0.0),
+        })
     }
 
     /// Advances one step of `dt` with `input` held constant. Machine torques are clamped to

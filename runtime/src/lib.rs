@@ -10,6 +10,8 @@
 //! - [`shm`]: the iceoryx2 services and ports, with sequence numbers and loss counts;
 //! - [`rt`]: the POSIX real-time calls, the stop flag, the counting allocator;
 //! - [`latency`]: [`latency::Hop`], the one name of every timing figure, and its HdrHistogram files;
+//! - [`faults`]: injected faults as functions of the step; [`gate`]: what the plant applies
+//!   when a command is late, missing or dropped (hold, safe state, the ramp back);
 //! - [`scenario`], [`trace`], [`files`]: the driver's inputs, the trace's CSV, the input files.
 //!
 //! The plant process, in outline (lockstep; the real one is `bench-server/src/bin/plant.rs`):
@@ -40,7 +42,9 @@
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 
+pub mod faults;
 pub mod files;
+pub mod gate;
 pub mod latency;
 pub mod pacing;
 pub mod plan;

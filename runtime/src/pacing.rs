@@ -8,8 +8,8 @@
 //! - [`Lockstep`]: step k starts at once and waits for the command of k (a watchdog ends a run
 //!   whose controller fell silent): deterministic, bit-identical to `simulate`.
 //! - [`Realtime`]: step k starts at its absolute CLOCK_MONOTONIC deadline; a command not back
-//!   half a period after it is late: the last one is held, and after `safe_after_steps` late
-//!   steps in a row the plant requests zero torque (safe state). A step that starts more than
+//!   half a period after it is late ([`crate::gate`] holds the last one, then enters the safe
+//!   state). A step that starts more than
 //!   half a period after its deadline is an overrun, handled by the [`OverrunPolicy`] and logged
 //!   with the stage of the step before that took the time.
 //!
@@ -49,11 +49,8 @@ pub enum Stop {
 pub enum Answer {
     /// The command of this step, in time.
     OnTime(TorqueCommand),
-    /// None in time: hold the last command (`safe`: request zero torque instead).
-    Late {
-        /// The safe state holds.
-        safe: bool,
-    },
+    /// None in time (the command gate holds the last one, or enters the safe state).
+    Late,
 }
 
 /// When a step starts and how long its command may take.
@@ -144,7 +141,6 @@ pub struct Realtime {
     policy: OverrunPolicy,
     period_ns: u64,
     spin_ns: u64,
-    safe_after: u64,
     timeout: Duration,
     total_periods: u64,
     hops: [HopRecorder; 5],
@@ -158,7 +154,6 @@ pub struct Realtime {
     prev_answer_ns: u64,
     prev_compute_ns: u64,
     consecutive_late: u64,
-    safe_since: Option<u64>,
     stale: u64,
     // The previous step started late too: the same overrun event goes on.
     in_overrun: bool,
@@ -182,7 +177,6 @@ impl Realtime {
             policy: plan.overrun,
             period_ns: plan.period_ns(),
             spin_ns: plan.spin_us * 1000,
-            safe_after: plan.safe_after_steps,
             timeout: Duration::from_millis(plan.timeout_ms),
             total_periods: n,
             hops: [
@@ -202,7 +196,6 @@ impl Realtime {
             prev_answer_ns: 0,
             prev_compute_ns: 0,
             consecutive_late: 0,
-            safe_since: None,
             stale: 0,
             in_overrun: false,
             timing: PlantTiming {
@@ -214,7 +207,7 @@ impl Realtime {
                 overruns_logged: 0,
                 overruns_not_logged: 0,
                 late_commands: 0,
-                safe_state_steps: 0,
+                late_commands_outside_faults: 0,
             },
             log: Vec::with_capacity(OVERRUN_LOG),
         }
@@ -381,7 +374,6 @@ impl Pacer for Realtime {
                     }
                     self.returned_at = Some(t);
                     self.consecutive_late = 0;
-                    self.safe_since = None;
                     return Ok(Answer::OnTime(c));
                 }
                 self.stale += 1;
@@ -401,18 +393,13 @@ impl Pacer for Realtime {
                 });
                 if Duration::from_nanos(self.consecutive_late * self.period_ns) > self.timeout {
                     return Err(Stop::Failed(format!(
-                        "watchdog: the controller did not answer step {k} within {} ms (safe state since step {})",
+                        "watchdog: the controller did not answer step {k} within {} ms (no answer since step {})",
                         self.timeout.as_millis(),
-                        self.safe_since.unwrap_or(k)
+                        k + 1 - self.consecutive_late
                     )));
                 }
-                let safe = self.consecutive_late >= self.safe_after;
-                if safe {
-                    self.safe_since.get_or_insert(k);
-                    self.timing.safe_state_steps += 1;
-                }
                 self.returned_at = Some(t);
-                return Ok(Answer::Late { safe });
+                return Ok(Answer::Late);
             }
             // Spin: the answer is microseconds away and this core is the plant's (at SCHED_FIFO a
             // yield would only run a peer of the same priority; after a while, let one run).
@@ -434,7 +421,6 @@ impl Pacer for Realtime {
             periods: self.period,
             deadline_misses: self.timing.deadline_misses,
             late_commands: self.timing.late_commands,
-            safe_state_steps: self.timing.safe_state_steps,
             ..Default::default()
         }
     }

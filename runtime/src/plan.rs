@@ -135,6 +135,11 @@ impl CorePlan {
     }
 }
 
+/// Missing commands in a row before the safe state (zero torque), by default.
+pub const DEFAULT_SAFE_AFTER_STEPS: u64 = 20;
+/// The default ramp back from the safe state, Nm per step (5 Nm per ms) per machine.
+pub const DEFAULT_RAMP_NM_PER_STEP: f64 = 5.0;
+
 /// SCHED_FIFO priorities of the realtime processes.
 pub const PLANT_PRIORITY: u8 = 80;
 /// The controller's priority: just below the plant's.
@@ -153,6 +158,9 @@ pub struct RunPlan {
     pub overrun: OverrunPolicy,
     /// Consecutive late commands before the plant requests zero torque (safe state).
     pub safe_after_steps: u64,
+    /// Leaving the safe state, the applied torque ramps to the command at this rate per
+    /// machine, Nm per step (1 ms).
+    pub ramp_nm_per_step: f64,
     /// Realtime: wake this many µs before each deadline and spin to it (0: sleep to it).
     pub spin_us: u64,
     /// Watchdog: a command missing this long ends the run, ms.

@@ -15,6 +15,11 @@
 //!
 //! # or: input_csv = "inputs.csv"  (columns t_s and any of the four signals; linear
 //! # interpolation, relative paths are relative to the scenario file)
+//!
+//! [[fault]]            # optional: injected faults, see crate::faults
+//! t_s = 3.0
+//! duration_s = 0.05
+//! kind = "stall_controller"
 //! ```
 //!
 //! Every signal starts at 0. `wheel_torque_nm` events bypass the pedal map (a torque request at the
@@ -112,6 +117,9 @@ pub struct ScenarioSpec {
     pub event: Vec<EventSpec>,
     /// CSV time series instead of (or in addition to) events.
     pub input_csv: Option<String>,
+    /// Injected faults ([`crate::faults`]).
+    #[serde(default)]
+    pub fault: Vec<crate::faults::FaultSpec>,
 }
 
 fn default_name() -> String {
@@ -170,6 +178,8 @@ pub struct Scenario {
     /// Times at which the drive request (pedal or wheel torque) starts to change, with the
     /// direction of the change (+1 tip-in, -1 tip-out).
     pub drive_events: Vec<(f64, i8)>,
+    /// Injected faults, in file order.
+    pub faults: Vec<crate::faults::Fault>,
 }
 
 /// A scenario that cannot be used; the message names the key, event or row.
@@ -296,6 +306,17 @@ impl Scenario {
             Signal::PedalPct
         };
         let drive_events = change_points(&signals[drive as usize]);
+        let mut faults = Vec::new();
+        for (i, f) in spec.fault.iter().enumerate() {
+            let f = crate::faults::Fault::from_spec(i, f).map_err(ScenarioError)?;
+            if f.t_s >= spec.duration_s {
+                return bad(format!(
+                    "fault[{i}].t_s = {} is not before the end of the scenario ({} s)",
+                    f.t_s, spec.duration_s
+                ));
+            }
+            faults.push(f);
+        }
         Ok(Scenario {
             name: spec.name.clone(),
             duration_s: spec.duration_s,
@@ -303,6 +324,7 @@ impl Scenario {
             signals,
             uses_wheel_torque,
             drive_events,
+            faults,
         })
     }
 

@@ -432,6 +432,9 @@ pub fn state_sample(v: &crate::stepper::StepView, t_ns: u64) -> PlantState {
         speed_mps: v.sample.speed_mps,
         machine_speed_rad_s: v.sample.machine_speed_rad_s,
         wheel_speed_rad_s: v.sample.wheel_speed_rad_s,
+        applied_torque_nm: v.applied.map_or([0.0; 3], |a| a.torque_nm.to_array()),
+        command_state: crate::gate::CommandState::of(v.applied.map(|a| a.by)) as u32,
+        faults: v.faults,
         ..Default::default()
     }
 }
@@ -451,6 +454,19 @@ pub fn view_of(s: &PlantState) -> crate::stepper::StepView {
             wheel_speed_rad_s: s.wheel_speed_rad_s,
             ..Default::default()
         },
+        applied: {
+            let by = match s.command_state {
+                1 => Some(controller::Fallback::Held),
+                2 => Some(controller::Fallback::Safe),
+                3 => Some(controller::Fallback::Ramping),
+                _ => None,
+            };
+            by.map(|by| controller::Applied {
+                torque_nm: plant::MachineTorques::from_array(s.applied_torque_nm),
+                by,
+            })
+        },
+        faults: s.faults,
     }
 }
 

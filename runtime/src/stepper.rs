@@ -24,6 +24,9 @@ use hil_samples::MAX_SIGNALS;
 use plant::{MachineTorques, Mode, Params, Plant, PlantInput, Source};
 
 use crate::DT_S;
+use crate::faults::Faults;
+use crate::gate::{Gate, GateCounts, Reply};
+use crate::plan::{DEFAULT_RAMP_NM_PER_STEP, DEFAULT_SAFE_AFTER_STEPS};
 use crate::scenario::{Scenario, Signal};
 
 /// What the plant side knows at step `k`, handed to whoever decides the command.
@@ -37,8 +40,13 @@ pub struct StepView {
     pub brake_torque_nm: f64,
     /// The scenario's wheel-torque request at `k` when it has one (then the pedal map is bypassed).
     pub wheel_torque_req_nm: Option<f64>,
-    /// The measurement at `k`.
+    /// The measurement at `k`, as the plant publishes it (injected sensor faults included).
     pub sample: plant::Sample,
+    /// What the plant applied at `k - 1` when it was not that step's command (held, safe state,
+    /// ramping; see [`controller::ControllerInput::applied`]).
+    pub applied: Option<controller::Applied>,
+    /// The faults active at `k` ([`crate::faults::FaultKind::bit`]).
+    pub faults: u32,
 }
 
 impl StepView {
@@ -51,6 +59,7 @@ impl StepView {
             speed_mps: self.sample.speed_mps,
             machine_speed_rad_s: self.sample.machine_speed_rad_s,
             wheel_torque_req_nm: self.wheel_torque_req_nm,
+            applied: self.applied,
         }
     }
 }
@@ -123,6 +132,10 @@ pub fn trace_columns(topology: &plant::Topology, signals: &[String]) -> Vec<Stri
     for sp in topology.springs() {
         c.push(format!("twist_{}_rad", sp.name));
     }
+    // What the plant did with the step's command (0 fresh, 1 held, 2 safe state, 3 ramping back)
+    // and the injected faults active (bits of crate::faults::FaultKind::bit).
+    c.push("command_state".into());
+    c.push("faults".into());
     c.extend(signals.iter().cloned());
     c
 }
@@ -187,6 +200,8 @@ pub struct Stepper {
     grade_pct: f64,
     row: Vec<f64>,
     end: LoopEnd,
+    faults: Faults,
+    gate: Gate,
 }
 
 impl Stepper {
@@ -220,7 +235,11 @@ impl Stepper {
                 max: hil_samples::TRACE_MAX_COLUMNS,
             });
         }
+        let faults = Faults::new(&scenario.faults);
+        let gate = Gate::new(DEFAULT_SAFE_AFTER_STEPS, DEFAULT_RAMP_NM_PER_STEP, &faults);
         Ok(Stepper {
+            faults,
+            gate,
             row: vec![0.0; columns.len()],
             columns,
             n_signals: signals.len(),
@@ -232,6 +251,22 @@ impl Stepper {
             grade_pct: 0.0,
             end: LoopEnd::default(),
         })
+    }
+
+    /// Enters the safe state after `safe_after_steps` missing commands in a row and ramps back
+    /// at `ramp_nm_per_step` per machine (defaults: the plan's). Call before the loop.
+    pub fn set_recovery(&mut self, safe_after_steps: u64, ramp_nm_per_step: f64) {
+        self.gate = Gate::new(safe_after_steps, ramp_nm_per_step, &self.faults);
+    }
+
+    /// The run's injected faults.
+    pub fn faults(&self) -> &Faults {
+        &self.faults
+    }
+
+    /// What the command gate counted: held, safe-state, ramping steps, faulted commands.
+    pub fn gate_counts(&self) -> GateCounts {
+        self.gate.counts
     }
 
     /// The trace's columns.
@@ -282,6 +317,9 @@ impl Stepper {
             brake_torque_nm: sc.at(Signal::BrakeTorqueNm, t),
         });
         self.grade_pct = sc.at(Signal::GradePct, t);
+        let mut sample = self.plant.measure();
+        self.faults.falsify(self.k, &mut sample);
+        let (applied, state) = self.gate.last();
         let v = StepView {
             k: self.k,
             pedal_pct: d.pedal_pct,
@@ -289,7 +327,12 @@ impl Stepper {
             wheel_torque_req_nm: sc
                 .uses_wheel_torque
                 .then(|| sc.at(Signal::WheelTorqueNm, t)),
-            sample: self.plant.measure(),
+            sample,
+            applied: state.fallback().map(|by| controller::Applied {
+                torque_nm: applied.torque,
+                by,
+            }),
+            faults: self.faults.mask(self.k),
         };
         self.view = Some(v);
         v
@@ -298,12 +341,39 @@ impl Stepper {
     /// Integrates the current step with `cmd` (the last row records the final sample; no step
     /// follows it) and returns its trace row, in [`Stepper::columns`] order.
     pub fn apply(&mut self, cmd: &Command) -> &[f64] {
+        self.apply_reply(Reply::Fresh(*cmd))
+    }
+
+    /// [`Stepper::apply`] for what came back for this step: the step's command or none, through
+    /// the command gate (hold, safe state, ramp back, injected command faults).
+    pub fn apply_reply(&mut self, reply: Reply) -> &[f64] {
         let v = self
             .view
             .take()
             .expect("Stepper::view before Stepper::apply");
+        let (gated, state) = self.gate.next(self.k, reply, &self.faults);
+        let cmd = *gated;
+        let cmd = &cmd;
+        let mut torque_request = cmd.torque;
+        let derate = self.faults.derate(self.k);
+        if derate
+            != (plant::PerSource {
+                ice: 1.0,
+                fem: 1.0,
+                rem: 1.0,
+            })
+        {
+            // An injected derating: the machine's interval, cut to its share.
+            let b = self.plant.torque_bounds();
+            let mut t = torque_request.per_source();
+            for s in Source::ALL {
+                let (lo, hi) = b[s];
+                t[s] = t[s].clamp(lo * derate[s], hi * derate[s]);
+            }
+            torque_request = MachineTorques::from_per_source(t);
+        }
         let input = PlantInput {
-            torque_request: cmd.torque,
+            torque_request,
             brake_torque_nm: v.brake_torque_nm,
             grade_rad: (self.grade_pct / 100.0).atan(),
         };
@@ -341,6 +411,8 @@ impl Stepper {
         for x in &y.twist_rad[..n_springs] {
             put(*x);
         }
+        put(state as u32 as f64);
+        put(v.faults as f64);
         for x in &cmd.signals[..self.n_signals] {
             put(*x);
         }

@@ -63,8 +63,40 @@ pub struct PlantTiming {
     pub overruns_not_logged: u64,
     /// Commands not back half a period after the deadline (the last one was held).
     pub late_commands: u64,
-    /// Steps at zero torque because the controller fell silent.
+    /// Of which outside an injected command-path fault and its tail.
+    pub late_commands_outside_faults: u64,
+}
+
+/// What the plant's command gate did ([`crate::gate`]), in steps.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct CommandCounts {
+    /// The last command held (the step's came late, was dropped, or the controller stalled).
+    pub held_steps: u64,
+    /// Zero torque: no command for `safe_after_steps` in a row.
     pub safe_state_steps: u64,
+    /// Of which outside an injected command-path fault and its tail (the bench's, not the
+    /// fault's, doing).
+    pub safe_state_steps_outside_faults: u64,
+    /// Ramping back to the command after the safe state.
+    pub ramp_steps: u64,
+    /// Commands dropped by an injected fault.
+    pub dropped_by_fault: u64,
+    /// Steps whose command an injected fault delayed.
+    pub delayed_by_fault: u64,
+}
+
+impl From<crate::gate::GateCounts> for CommandCounts {
+    fn from(g: crate::gate::GateCounts) -> CommandCounts {
+        CommandCounts {
+            held_steps: g.held,
+            safe_state_steps: g.safe,
+            safe_state_steps_outside_faults: g.safe_unexplained,
+            ramp_steps: g.ramping,
+            dropped_by_fault: g.dropped,
+            delayed_by_fault: g.delayed,
+        }
+    }
 }
 
 /// The plant process's summary.
@@ -75,6 +107,8 @@ pub struct PlantSummary {
     pub rows: u64,
     /// Steps integrated.
     pub steps: u64,
+    /// What the command gate did.
+    pub commands: CommandCounts,
     /// Steps that took the sub-stepped path (backlash events).
     pub substepped_steps: u64,
     /// Trace rows handed to shared memory.
@@ -115,6 +149,10 @@ pub struct ControllerSummary {
     pub states: u64,
     /// States missing from the received sequence.
     pub states_lost: u64,
+    /// Of which lost to an injected controller stall (its buffer overflowed while it slept).
+    pub states_lost_in_faults: u64,
+    /// States not answered because an injected stall covered them (lockstep).
+    pub states_stalled: u64,
     /// Pinned to its core.
     pub pinned: Option<bool>,
     /// Why the realtime setup is not what it should be.

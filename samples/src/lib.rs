@@ -123,7 +123,16 @@ pub struct PlantState {
     pub machine_speed_rad_s: [f64; 3],
     /// Front and rear wheel speed, rad/s.
     pub wheel_speed_rad_s: [f64; 2],
-    /// [`FLAG_END`].
+    /// The torque requests the plant applied at `k - 1` (ICE, FEM, REM), Nm: meaningful when
+    /// [`PlantState::command_state`] is not 0 (that step's command was not applied as sent), so
+    /// that the controller can track it.
+    pub applied_torque_nm: [f64; 3],
+    /// What the plant did with the command of `k - 1`: 0 applied, 1 held, 2 safe state, 3
+    /// ramping back (the trace's `command_state`).
+    pub command_state: u32,
+    /// Injected faults active at `k` (bits of the runtime's `FaultKind::bit`).
+    pub faults: u32,
+    /// [`FLAG_END`], [`FLAG_ABORTED`].
     pub flags: u32,
     /// Explicit padding (keeps the layout identical on every target).
     pub reserved: u32,
@@ -230,8 +239,8 @@ mod tests {
 
     #[test]
     fn layouts_are_fixed() {
-        // 8-byte fields then two u32: no implicit padding anywhere.
-        assert_eq!(std::mem::size_of::<PlantState>(), 8 * 12 + 8);
+        // 8-byte fields then four u32: no implicit padding anywhere.
+        assert_eq!(std::mem::size_of::<PlantState>(), 8 * 15 + 16);
         assert_eq!(
             std::mem::size_of::<TorqueCommand>(),
             8 * (3 + 3 + 1 + MAX_SIGNALS) + 8

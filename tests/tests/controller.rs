@@ -35,6 +35,7 @@ fn closed_loop(
             speed_mps: y.speed_mps,
             machine_speed_rad_s: y.machine_speed_rad_s,
             wheel_torque_req_nm: None,
+            applied: None,
         });
         let model = q.process(o.accel_ref_mps2);
         out.push((y.accel_mps2, model, o.accel_ref_mps2));
@@ -275,6 +276,7 @@ fn discrete_closed_loop_is_stable_with_zero_and_one_sample_delay() {
                 speed_mps: w[1],
                 machine_speed_rad_s: [w[2], w[3], w[4]],
                 wheel_torque_req_nm: None,
+                applied: None,
             });
             (ctl.state_vector(), o.torque.to_array())
         };

@@ -86,6 +86,7 @@ fn step_and_measure_do_not_allocate() {
                 speed_mps: y.speed_mps,
                 machine_speed_rad_s: y.machine_speed_rad_s,
                 wheel_torque_req_nm: None,
+                applied: None,
             });
             plant.step(&PlantInput {
                 torque_request: o.torque,

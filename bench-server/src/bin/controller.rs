@@ -14,6 +14,7 @@ use std::time::{Duration, Instant, SystemTime};
 use anyhow::{Context, Result, bail};
 use clap::Parser;
 
+use hil_runtime::faults::Faults;
 use hil_runtime::latency::{Hop, HopRecorder};
 use hil_runtime::plan::{CONTROLLER_PRIORITY, CommandSource, RunPlan};
 use hil_runtime::shm::{Backoff, Link, command_sample, view_of};
@@ -58,6 +59,9 @@ fn run(args: Args) -> Result<()> {
         bail!("the plan's commands come from an ECU, not from a controller process");
     };
     let params = files::params(plan.params.as_deref())?;
+    // The controller owns the injected stalls: in realtime it sleeps through them, in lockstep
+    // it skips their states (the plant knows and does not wait).
+    let faults = Faults::new(&files::scenario(plan.scenario.as_deref())?.faults);
     let mut ctl = spec
         .build(&params, plan.mode, DT_S)
         .context("designing the controller")?;
@@ -86,6 +90,7 @@ fn run(args: Args) -> Result<()> {
     let lead_ns = plan.controller_lead_us * 1000;
     let mut probe = rt::AllocProbe::new(1000.min(plan.steps / 2));
     let mut states = 0u64;
+    let (mut stalled, mut lost_seen, mut lost_in_faults) = (0u64, 0u64, 0u64);
     let mut last = Instant::now();
     let mut next_due: Option<u64> = None;
     // Realtime: spin (at real-time priority) until this time, then poll with short sleeps.
@@ -127,8 +132,30 @@ fn run(args: Args) -> Result<()> {
         if s.flags & FLAG_END != 0 {
             break;
         }
+        let lost = ports.lost();
+        if lost > lost_seen {
+            if faults.explains_missing_commands(s.k) {
+                lost_in_faults += lost - lost_seen;
+            }
+            lost_seen = lost;
+        }
+        // An injected stall. Realtime: a real one, nothing read or answered for its length
+        // (then the backlog is worked through). Lockstep: every state is computed, as the
+        // backlog would be, and the stalled ones are not answered (the plant does not wait).
+        let stall = faults.stalls_controller(s.k);
+        if stall
+            && realtime
+            && let Some(n) = faults.stall_starting(s.k)
+        {
+            std::thread::sleep(Duration::from_nanos(n * period_ns));
+        }
         probe.mark(states);
         let cmd = Command::from_controller(ctl.as_mut(), &view_of(&s), n_signals);
+        if stall && !realtime {
+            stalled += 1;
+            states += 1;
+            continue;
+        }
         let sent = if realtime { rt::monotonic_ns() } else { 0 };
         ports.send(command_sample(s.k, sent, &cmd, n_signals))?;
         if realtime {
@@ -156,6 +183,8 @@ fn run(args: Args) -> Result<()> {
         kind: spec.kind().to_string(),
         states,
         states_lost: ports.lost(),
+        states_lost_in_faults: lost_in_faults,
+        states_stalled: stalled,
         pinned,
         degraded_reasons: std::mem::take(&mut setup.degraded),
         latency,

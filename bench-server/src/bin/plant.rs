@@ -10,10 +10,11 @@ use std::time::{Duration, Instant, SystemTime};
 use anyhow::{Context, Result, bail};
 use clap::Parser;
 
+use hil_runtime::gate::Reply;
 use hil_runtime::pacing::{Answer, Lockstep, Pacer, Realtime, Stop};
 use hil_runtime::plan::{PLANT_PRIORITY, RunPlan};
 use hil_runtime::shm::{Link, TraceDelivery, command_of, state_sample};
-use hil_runtime::stepper::{Command, DriverStep, Stepper};
+use hil_runtime::stepper::{DriverStep, Stepper};
 use hil_runtime::summary::{Memory, PlantSummary, write_summary};
 use hil_runtime::{files, rt};
 use hil_samples::{FLAG_ABORTED, FLAG_END, PlantState, TRACE_MAX_COLUMNS, TraceRow};
@@ -53,6 +54,7 @@ fn run(args: Args) -> Result<()> {
         scenario.duration_s = d;
     }
     let mut stepper = Stepper::with_signals(&params, plan.mode, &scenario, &plan.signals)?;
+    stepper.set_recovery(plan.safe_after_steps, plan.ramp_nm_per_step);
     if stepper.columns() != plan.trace_columns || plan.trace_columns.len() > TRACE_MAX_COLUMNS {
         bail!(
             "the plan's trace columns do not match this plant's ({} columns)",
@@ -100,7 +102,7 @@ fn run(args: Args) -> Result<()> {
         n_values: stepper.columns().len() as u32,
         ..Default::default()
     };
-    let mut last = Command::zero();
+    let mut late_outside_faults = 0u64;
     let mut live: Option<DriverStep> = None;
     let mut first_send: Option<Instant> = None;
     let mut last_answer = Instant::now();
@@ -116,6 +118,7 @@ fn run(args: Args) -> Result<()> {
             // Never waited for (safe overflow); a lost progress sample is no loss.
             let _ = progress.send(hil_samples::Progress {
                 steps: k,
+                safe_state_steps: stepper.gate_counts().safe,
                 ..pacer.progress()
             });
         }
@@ -137,14 +140,24 @@ fn run(args: Args) -> Result<()> {
         if let Err(e) = ports.send(state_sample(&view, t_ns)) {
             break Some(e.into());
         }
-        match pacer.answer(k, &mut ports) {
-            Ok(Answer::OnTime(c)) => last = command_of(&c),
-            Ok(Answer::Late { safe: true }) => last = Command::zero(),
-            Ok(Answer::Late { safe: false }) => {}
-            Err(s) => break Some(s),
-        }
+        // A stall injected in lockstep: the controller skips these states, nothing to wait for
+        // (in realtime it really sleeps, and the answers come late).
+        let reply = if !realtime && stepper.faults().stalls_controller(k) {
+            Reply::Missing
+        } else {
+            match pacer.answer(k, &mut ports) {
+                Ok(Answer::OnTime(c)) => Reply::Fresh(command_of(&c)),
+                Ok(Answer::Late) => {
+                    if !stepper.faults().explains_missing_commands(k) {
+                        late_outside_faults += 1;
+                    }
+                    Reply::Missing
+                }
+                Err(s) => break Some(s),
+            }
+        };
         last_answer = Instant::now();
-        let row = stepper.apply(&last);
+        let row = stepper.apply_reply(reply);
         row_sample.k = k;
         row_sample.t_ns = if realtime { rt::monotonic_ns() } else { 0 };
         row_sample.values[..row.len()].copy_from_slice(row);
@@ -171,6 +184,7 @@ fn run(args: Args) -> Result<()> {
     let mut summary = PlantSummary {
         rows: end.rows,
         steps: end.steps,
+        commands: stepper.gate_counts().into(),
         substepped_steps: end.substepped_steps,
         rows_sent: trace_out.sent().saturating_sub(1),
         commands_lost: ports.lost(),
@@ -200,7 +214,10 @@ fn run(args: Args) -> Result<()> {
         r.write_overruns(&plan.out.join("overruns.csv"))
             .with_context(|| format!("writing {}", plan.out.join("overruns.csv").display()))?;
         summary.latency = r.latencies();
-        summary.timing = Some(r.timing.clone());
+        summary.timing = Some(hil_runtime::summary::PlantTiming {
+            late_commands_outside_faults: late_outside_faults,
+            ..r.timing.clone()
+        });
     }
     write_summary(&plan.out, "plant", &summary).context("writing the plant's summary")?;
     match failure {

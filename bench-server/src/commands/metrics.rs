@@ -52,8 +52,18 @@ pub fn run(
         TipArg::In => (Tip::In, "tip_in"),
         TipArg::Out => (Tip::Out, "tip_out"),
     };
-    let m = metrics::tip_metrics(t, a, t0, t_end, tip, &cfg)
+    let mut m = metrics::tip_metrics(t, a, t0, t_end, tip, &cfg)
         .map_err(|e| anyhow!("{}: {e}", path.display()))?;
+    // A bench trace says where the plant did not apply the controller's command.
+    if let Some(why) = metrics::window_problem(
+        t,
+        table.column("command_state").ok(),
+        table.column("faults").ok(),
+        t0,
+        t_end,
+    ) {
+        m.invalidate(why);
+    }
     if json {
         let report = MetricsReport {
             tip_in: (key == "tip_in").then_some(&m),

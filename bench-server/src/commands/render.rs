@@ -1,31 +1,45 @@
 //! Text rendering shared by the commands.
 
-use bench_server::metrics::{MetricsConfig, TipMetrics};
+use bench_server::metrics::{Metric, NullReason, TipMetrics};
 
 /// A number with `prec` decimals, or `-`.
 pub fn fmt_opt(v: Option<f64>, prec: usize) -> String {
     v.map_or_else(|| "-".to_string(), |x| format!("{x:.prec$}"))
 }
 
-/// The tip metrics table.
+/// The tip metrics table: a null metric says why (`<0.05`: no drop above the prominence;
+/// `not reached`; an invalid window is named under the table).
 pub fn print_tip_table(rows: &[(&str, &Option<TipMetrics>)]) {
     println!(
         "{:<9} {:>10} {:>10} {:>9} {:>15}",
         "", "kick m/s2", "jerk m/s2", "bump deg", "response time s"
     );
-    // No drop above the prominence: say so instead of a bare dash.
-    let below = format!("<{}", MetricsConfig::default().prominence_mps2);
-    let drop = |v: Option<f64>| v.map_or(below.clone(), |x| format!("{x:.3}"));
+    let cell =
+        |m: &TipMetrics, metric: Metric, v: Option<f64>, prec: usize| match (v, m.why_null(metric))
+        {
+            (Some(x), _) => format!("{x:.prec$}"),
+            (None, Some(NullReason::BelowProminence { prominence_mps2 })) => {
+                format!("<{prominence_mps2}")
+            }
+            (None, Some(NullReason::NotReached { .. })) => "not reached".into(),
+            (None, Some(NullReason::InvalidWindow { .. })) => "INVALID".into(),
+            (None, None) => "-".into(),
+        };
     for (name, m) in rows {
         match m {
-            Some(m) => println!(
-                "{:<9} {:>10} {:>10} {:>9} {:>15}",
-                name,
-                drop(m.kick_mps2),
-                drop(m.jerk_mps2),
-                fmt_opt(m.bump_deg, 2),
-                fmt_opt(m.response_time_s, 3)
-            ),
+            Some(m) => {
+                println!(
+                    "{:<9} {:>10} {:>10} {:>9} {:>15}",
+                    name,
+                    cell(m, Metric::KickMps2, m.kick_mps2, 3),
+                    cell(m, Metric::JerkMps2, m.jerk_mps2, 3),
+                    cell(m, Metric::BumpDeg, m.bump_deg, 2),
+                    cell(m, Metric::ResponseTimeS, m.response_time_s, 3)
+                );
+                if let Some(NullReason::InvalidWindow { why }) = m.why_null(Metric::KickMps2) {
+                    println!("{:<9} invalid window: {why}", "");
+                }
+            }
             None => println!("{name:<9} (no such event in the scenario)"),
         }
     }

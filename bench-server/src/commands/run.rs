@@ -44,6 +44,7 @@ fn plan(
         duration_s: t.duration,
         overrun: t.overrun,
         safe_after_steps: t.safe_after,
+        ramp_nm_per_step: t.ramp_nm_per_ms,
         spin_us: t.spin_us,
         timeout_ms: t.timeout_ms,
         ecu: can.ecu.clone(),

@@ -132,7 +132,10 @@ pub fn assert_verdict_matches_counters(r: &Value) {
     let t = &r["timing"];
     let n = |x: &Value| x.as_u64().unwrap();
     assert_eq!(v["pass"], failures.is_empty(), "{v}");
-    let late_pct = 100.0 * n(&t["late_commands"]) as f64 / n(&t["steps"]).max(1) as f64;
+    // The budgets count what injected faults do not explain.
+    let late_pct =
+        100.0 * n(&t["late_commands_outside_faults"]) as f64 / n(&t["steps"]).max(1) as f64;
+    let late_pct = (late_pct * 1000.0).round() / 1000.0;
     let late_limit = r["budgets"]
         .as_array()
         .unwrap()
@@ -140,7 +143,11 @@ pub fn assert_verdict_matches_counters(r: &Value) {
         .find(|b| b["name"] == "late_commands_pct" && b["enforced"] == true)
         .map(|b| b["limit"].as_f64().unwrap())
         .expect("late_commands_pct is always enforced");
-    assert_eq!(late_pct > late_limit, has("budget", "late_commands_pct"), "{v}");
+    assert_eq!(
+        late_pct > late_limit,
+        has("budget", "late_commands_pct"),
+        "{v}"
+    );
     let safe_limit = r["budgets"]
         .as_array()
         .unwrap()
@@ -149,7 +156,7 @@ pub fn assert_verdict_matches_counters(r: &Value) {
         .map(|b| b["limit"].as_f64().unwrap())
         .expect("safe_state_steps is always enforced");
     assert_eq!(
-        n(&t["safe_state_steps"]) as f64 > safe_limit,
+        n(&t["safe_state_steps_outside_faults"]) as f64 > safe_limit,
         has("budget", "safe_state_steps"),
         "{v}"
     );
@@ -212,4 +219,3 @@ pub fn stall(pid: u32, ms: u64) {
     std::thread::sleep(Duration::from_millis(ms));
     k("-CONT");
 }
-

@@ -1,0 +1,316 @@
+//! Fault injection and the plant's fallback: a stalled controller, dropped and delayed commands,
+//! falsified sensors and a derated machine, each applied at its step by the process that owns the
+//! signal, repeatable bit for bit in lockstep, shown in the trace and the report; and the way back
+//! from the safe state without a torque step (bumpless recovery).
+
+use std::process::Command;
+
+use serde_json::Value;
+
+mod common;
+use common::{exe, json_of, scratch, serial};
+
+use bench_server::offline::{Drive, RunSpec, run};
+use hil_runtime::scenario::Scenario;
+use plant::{Mode, Params, Source};
+
+fn scenario(faults: &str) -> Scenario {
+    Scenario::from_toml_str(
+        &format!(
+            "name = \"fault\"\nduration_s = 4.0\n[[event]]\nt_s = 1.0\nsignal = \"pedal_pct\"\nvalue = 40.0\n{faults}"
+        ),
+        None,
+    )
+    .unwrap()
+}
+
+fn stall(t_s: f64, duration_s: f64) -> String {
+    format!("[[fault]]\nt_s = {t_s}\nduration_s = {duration_s}\nkind = \"stall_controller\"\n")
+}
+
+fn simulate(mode: Mode, sc: &Scenario) -> bench_server::offline::Run {
+    run(&RunSpec {
+        params: Params::default(),
+        mode,
+        scenario: sc.clone(),
+        drive: Drive::Scenario(controller::ControllerSpec::default()),
+    })
+    .unwrap()
+}
+
+#[test]
+fn a_50_ms_controller_stall_recovers_without_a_bump_in_every_mode() {
+    let (t0, t1) = (3.0, 3.05);
+    let ramp = hil_runtime::plan::DEFAULT_RAMP_NM_PER_STEP;
+    let params = Params::default();
+    for mode in Mode::ALL {
+        let r = simulate(mode, &scenario(&stall(t0, t1 - t0)));
+        // What zero torque gives: the same stall, never ended.
+        let z = simulate(mode, &scenario(&stall(t0, 0.99)));
+        let tr = &r.trace;
+        let t = tr.column("t_s").unwrap();
+        let a = tr.column("accel_mps2").unwrap();
+        let state = tr.column("command_state").unwrap();
+        let i = |x: f64| t.iter().position(|&v| v >= x - 1e-9).unwrap();
+        let (i0, i1, i2) = (i(t0), i(t1), i(t1 + 0.25));
+        let pre = a[i0 - 100..i0].iter().sum::<f64>() / 100.0;
+        // The plant held, then went to its safe state, then ramped back.
+        assert_eq!(state[i0 - 1], 0.0, "{mode}");
+        assert!(
+            state[i0..i1].contains(&1.0) && state[i0..i1].contains(&2.0),
+            "{mode}"
+        );
+        assert_eq!(
+            state[i1], 3.0,
+            "{mode}: ramping once the controller answers again"
+        );
+        let topo = plant::Topology::new(&params, mode);
+        for s in Source::ALL.into_iter().filter(|&s| topo.connected(s)) {
+            let q = tr.column(&format!("torque_{}_nm", s.as_str())).unwrap();
+            let w = tr.column(&format!("speed_{}_rad_s", s.as_str())).unwrap();
+            for k in i1..=i2 {
+                let step = (q[k] - q[k - 1]).abs();
+                assert!(
+                    step <= ramp + 1e-9,
+                    "{mode} {s:?}: a {step} Nm step at {}",
+                    t[k]
+                );
+                let (lo, hi) = topo.limits()[s].bounds(w[k]);
+                assert!(
+                    q[k] > lo + 1.0 && q[k] < hi - 1.0,
+                    "{mode} {s:?}: {} Nm at a limit ({lo}, {hi}) at {} s",
+                    q[k],
+                    t[k]
+                );
+            }
+        }
+        let after = &a[i1..=i2];
+        let max = after.iter().cloned().fold(f64::MIN, f64::max);
+        let min = after.iter().cloned().fold(f64::MAX, f64::min);
+        let zero_min = z.trace.column("accel_mps2").unwrap()[i1..=i2]
+            .iter()
+            .cloned()
+            .fold(f64::MAX, f64::min);
+        assert!(max <= pre + 0.3, "{mode}: overshoot to {max} from {pre}");
+        assert!(
+            min >= zero_min,
+            "{mode}: a swing to {min}, below zero torque's {zero_min}"
+        );
+        assert!(
+            (a[i2] - pre).abs() <= 0.3,
+            "{mode}: {} 250 ms after the stall, {pre} before",
+            a[i2]
+        );
+        eprintln!(
+            "{mode}: pre {pre:.3} m/s2, after the stall max {max:.3} min {min:.3} (zero torque: {zero_min:.3}), at +250 ms {:.3}",
+            a[i2]
+        );
+    }
+}
+
+/// A scenario file with `faults` for the processes.
+fn scenario_file(d: &std::path::Path, faults: &str) -> std::path::PathBuf {
+    let p = d.join("s.toml");
+    std::fs::write(
+        &p,
+        format!(
+            "name = \"fault\"\nduration_s = 4.0\n[[event]]\nt_s = 1.0\nsignal = \"pedal_pct\"\nvalue = 40.0\n{faults}"
+        ),
+    )
+    .unwrap();
+    p
+}
+
+const MANY: &str = r#"
+[[fault]]
+t_s = 1.5
+duration_s = 0.03
+kind = "stall_controller"
+[[fault]]
+t_s = 2.0
+duration_s = 0.01
+kind = "drop_commands"
+[[fault]]
+t_s = 2.2
+duration_s = 0.05
+kind = "delay_commands"
+delay_ms = 4
+[[fault]]
+t_s = 2.5
+duration_s = 0.1
+kind = "sensor_noise"
+signal = "accel_mps2"
+rms = 0.2
+seed = 42
+[[fault]]
+t_s = 2.7
+duration_s = 0.1
+kind = "sensor_bias"
+signal = "speed_mps"
+value = 1.0
+[[fault]]
+t_s = 2.9
+duration_s = 0.1
+kind = "sensor_stuck"
+signal = "speed_rem_rad_s"
+[[fault]]
+t_s = 3.2
+duration_s = 0.2
+kind = "torque_derate"
+machine = "rem"
+pct = 30
+"#;
+
+#[test]
+fn injected_faults_repeat_bit_for_bit_and_show_in_trace_and_report() {
+    let _serial = serial();
+    let d = scratch("faults-lockstep");
+    let sc = scenario_file(&d, MANY);
+    let lockstep = |out: &str| {
+        json_of(
+            Command::new(exe("bench-server"))
+                .args([
+                    "run",
+                    "--timing",
+                    "lockstep",
+                    "--json",
+                    "--mode",
+                    "cs-series",
+                ])
+                .arg("--scenario")
+                .arg(&sc)
+                .arg("--out")
+                .arg(d.join(out)),
+        )
+    };
+    let a = lockstep("a");
+    let b = lockstep("b");
+    let sim = json_of(
+        Command::new(exe("bench-server"))
+            .args(["simulate", "--json", "--mode", "cs-series", "--scenario"])
+            .arg(&sc)
+            .arg("--out")
+            .arg(d.join("sim")),
+    );
+    assert_eq!(a["trace_sha256"], b["trace_sha256"]);
+    assert_eq!(a["trace_sha256"], sim["trace_sha256"]);
+    // Without the faults the trace differs: they acted.
+    let clean = simulate(Mode::CsSeries, &scenario(""));
+    assert_ne!(a["trace_sha256"], clean.trace_sha256.as_str());
+    // Faults in the report, and the verdict: what the faults did is the test, not a failure.
+    assert_eq!(a["faults"].as_array().unwrap().len(), 7);
+    assert_eq!(a["faults"][2]["kind"], "delay_commands");
+    assert_eq!(a["verdict"]["pass"], true, "{}", a["verdict"]);
+    let c = &a["commands"];
+    assert_eq!(c["dropped_by_fault"], 10, "{c}");
+    assert_eq!(c["delayed_by_fault"], 50, "{c}");
+    assert!(c["held_steps"].as_u64().unwrap() >= 19 + 10, "{c}");
+    assert!(c["safe_state_steps"].as_u64().unwrap() >= 10, "{c}");
+    assert_eq!(c["safe_state_steps_outside_faults"], 0, "{c}");
+    // The trace's faults column: each fault's bit on its steps only.
+    let csv = a["trace_csv"].as_str().unwrap();
+    let tr = hil_runtime::trace::Table::read_path(std::path::Path::new(csv)).unwrap();
+    let t = tr.column("t_s").unwrap();
+    let f = tr.column("faults").unwrap();
+    let bits_at = |x: f64| f[t.iter().position(|&v| v >= x - 1e-9).unwrap()] as u32;
+    assert_eq!(bits_at(1.49), 0);
+    assert_eq!(bits_at(1.5), 1 << 2);
+    assert_eq!(bits_at(2.0), 1 << 0);
+    assert_eq!(bits_at(2.2), 1 << 1);
+    assert_eq!(bits_at(2.55), 1 << 4);
+    assert_eq!(bits_at(3.3), 1 << 6);
+    assert_eq!(bits_at(3.45), 0);
+    assert_eq!(
+        f.iter().filter(|&&x| x != 0.0).count(),
+        30 + 10 + 50 + 100 + 100 + 100 + 200
+    );
+    // The derating held the REM to 30 % of its limit.
+    let q = tr.column("torque_rem_nm").unwrap();
+    let w = tr.column("speed_rem_rad_s").unwrap();
+    let topo = plant::Topology::new(&Params::default(), Mode::CsSeries);
+    for k in 0..t.len() {
+        if f[k] as u32 & (1 << 6) != 0 {
+            let (_, hi) = topo.limits()[Source::Rem].bounds(w[k]);
+            assert!(q[k] <= 0.3 * hi + 1e-9, "{} Nm at {} s", q[k], t[k]);
+        }
+    }
+}
+
+#[test]
+fn a_bad_fault_entry_is_refused_naming_its_key() {
+    let d = scratch("faults-bad");
+    for (text, key) in [
+        (
+            "[[fault]]\nt_s = 1\nduration_s = 0.1\nkind = \"delay_commands\"\n",
+            "fault[0].delay_ms",
+        ),
+        (
+            "[[fault]]\nt_s = 1\nduration_s = 0.1\nkind = \"melt\"\n",
+            "fault[0].kind",
+        ),
+        (
+            "[[fault]]\nt_s = 1\nduration_s = 0.1\nkind = \"sensor_bias\"\nsignal = \"accel_mps2\"\nvalue = 1\nrate = 0.5\n",
+            "fault[0].rate",
+        ),
+        (
+            "[[fault]]\nt_s = 9\nduration_s = 0.1\nkind = \"drop_commands\"\n",
+            "fault[0].t_s",
+        ),
+    ] {
+        let sc = scenario_file(&d, text);
+        let out = Command::new(exe("bench-server"))
+            .args(["simulate", "--scenario"])
+            .arg(&sc)
+            .arg("--out")
+            .arg(d.join("o"))
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(1), "{err}");
+        assert!(err.contains(key) && err.contains("s.toml"), "{key}: {err}");
+    }
+}
+
+#[test]
+fn a_realtime_stall_is_a_real_one_and_the_plant_recovers_from_it() {
+    let _serial = serial();
+    let d = scratch("faults-realtime");
+    let sc = scenario_file(&d, &stall(2.0, 0.05));
+    let r: Value = common::realtime_report(
+        Command::new(exe("bench-server"))
+            .args(["run", "--timing", "realtime", "--json", "--scenario"])
+            .arg(&sc)
+            .arg("--out")
+            .arg(d.join("out")),
+    );
+    let t = &r["timing"];
+    // The controller slept 50 ms: the plant saw the answers late, held, went safe, ramped back.
+    assert!(t["late_commands"].as_u64().unwrap() >= 40, "{t}");
+    let c = &r["commands"];
+    assert!(c["safe_state_steps"].as_u64().unwrap() >= 20, "{c}");
+    assert!(c["ramp_steps"].as_u64().unwrap() >= 200, "{c}");
+    // ... which the verdict puts down to the fault, not to the bench.
+    assert!(
+        t["late_commands_outside_faults"].as_u64().unwrap()
+            < t["late_commands"].as_u64().unwrap() - 40,
+        "{t}"
+    );
+    assert_eq!(c["safe_state_steps_outside_faults"], 0, "{c}");
+    assert_eq!(
+        r["states_lost_in_faults"], 0,
+        "50 ms fit the controller's buffer"
+    );
+    let tr = hil_runtime::trace::Table::read_path(std::path::Path::new(
+        r["trace_csv"].as_str().unwrap(),
+    ))
+    .unwrap();
+    let state = tr.column("command_state").unwrap();
+    assert!(state.contains(&2.0) && state.contains(&3.0));
+    let ramp = hil_runtime::plan::DEFAULT_RAMP_NM_PER_STEP;
+    let q = tr.column("torque_rem_nm").unwrap();
+    for k in 1..q.len() {
+        if state[k] >= 2.0 {
+            assert!((q[k] - q[k - 1]).abs() <= ramp + 1e-9, "step {k}");
+        }
+    }
+}

@@ -195,6 +195,8 @@ pub fn run_processes_with(
     };
     let out = &plan.out;
     create_run_dir(out)?;
+    // Room for the report and the figures at the end, whatever fills the disk meanwhile.
+    let reserve = hil_runtime::files::Reserve::take(out, "report", 2 << 20);
     let plan_path = plan
         .write()
         .with_context(|| format!("writing the run plan into {}", out.display()))?;
@@ -324,8 +326,10 @@ pub fn run_processes_with(
     let controller =
         read("controller").and_then(|n| collect::<ControllerSummary>(out, &n, &mut failures));
     let bridge = read("io-bridge").and_then(|n| collect::<BridgeSummary>(out, &n, &mut failures));
-    let recorder =
-        read("recorder").and_then(|n| collect::<RecorderSummary>(out, &n, &mut failures));
+    let recorder = read("recorder")
+        .and_then(|n| collect::<RecorderSummary>(out, &n, &mut failures))
+        .or_else(|| salvage_spill(plan));
+    reserve.release();
     Ok(Outcome {
         plan: plan.clone(),
         plant,
@@ -334,6 +338,48 @@ pub fn run_processes_with(
         recorder,
         failures,
         interrupted: rt::stop_requested(),
+    })
+}
+
+/// A lockstep recorder that died left its raw rows in the spill: format its whole rows into the
+/// trace, so the run keeps everything up to the crash (the summary says it is incomplete).
+fn salvage_spill(plan: &RunPlan) -> Option<RecorderSummary> {
+    let spill = plan.out.join(hil_runtime::trace::SPILL_FILE);
+    if !spill.is_file() {
+        return None;
+    }
+    let csv = plan.out.join("trace.csv");
+    let (rows, sha, why) = match hil_runtime::trace::spill_to_csv(&spill, &csv, &plan.trace_columns)
+    {
+        Ok((rows, sha)) => {
+            let _ = std::fs::remove_file(&spill);
+            (
+                rows,
+                sha,
+                format!(
+                    "the recorder died; bench-server formatted the {rows} whole rows of its spill"
+                ),
+            )
+        }
+        Err(e) => (
+            e.rows,
+            String::new(),
+            format!("the recorder died, and its spill could not be formatted: {e}"),
+        ),
+    };
+    Some(RecorderSummary {
+        trace_csv: csv,
+        trace_sha256: sha,
+        rows,
+        rows_lost: 0,
+        wrong_width_rows: 0,
+        complete: false,
+        ended_by_plant: false,
+        aborted: false,
+        pinned: None,
+        nice_error: None,
+        peak_rss_kib: None,
+        error: Some(why),
     })
 }
 

@@ -397,6 +397,8 @@ pub struct RunReport {
     pub latency_png: Option<PathBuf>,
     /// The trace plot.
     pub trace_png: Option<PathBuf>,
+    /// What could not be done and did not change the verdict (a figure not written).
+    pub warnings: Vec<String>,
 }
 
 /// The tip metrics of the trace the recorder wrote, read back from disk.
@@ -552,6 +554,7 @@ impl RunReport {
             budgets_enforced: false,
             latency_png: None,
             trace_png: None,
+            warnings: Vec::new(),
         }
     }
 

@@ -166,3 +166,101 @@ fn a_controller_stalled_by_sigstop_fails_the_run_with_the_cause() {
     );
     assert!(err.contains("safe_state_steps"), "{err}");
 }
+
+/// A tmpfs mounted for a test, unmounted when dropped (a failing assertion too).
+struct Mounted(std::path::PathBuf);
+
+impl Drop for Mounted {
+    fn drop(&mut self) {
+        let _ = Command::new("umount").arg("-l").arg(&self.0).status();
+    }
+}
+
+/// Mounts a 3 MB tmpfs at `d` (root only: the CI and this bench run as root). None, with a
+/// message, where the test cannot mount.
+fn small_disk(d: &Path) -> Option<Mounted> {
+    if !nix::unistd::geteuid().is_root() {
+        eprintln!("not root: the full-disk test needs to mount a tmpfs; skipped");
+        return None;
+    }
+    let ok = Command::new("mount")
+        .args(["-t", "tmpfs", "-o", "size=3m", "tmpfs"])
+        .arg(d)
+        .status()
+        .unwrap()
+        .success();
+    assert!(ok, "mount tmpfs at {}", d.display());
+    Some(Mounted(d.to_path_buf()))
+}
+
+#[test]
+fn a_full_disk_cuts_the_trace_at_its_last_whole_row_and_fails_the_run_saying_so() {
+    let _serial = serial();
+    for timing in ["realtime", "lockstep"] {
+        let d = scratch(&format!("full-disk-{timing}"));
+        let Some(_mounted) = small_disk(&d) else {
+            return;
+        };
+        let out = Command::new(exe("bench-server"))
+            .args(["run", "--json", "--timing", timing, "--duration"])
+            .arg(if timing == "realtime" { "6" } else { "30" })
+            .arg("--out")
+            .arg(d.join("o"))
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr).into_owned();
+        let dir = d.join("o/latest");
+        let r: Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.join("report.json")).unwrap())
+                .unwrap_or_else(|e| panic!("{timing}: report.json ({e}): {err}"));
+        assert_eq!(out.status.code(), Some(4), "{timing}: {err}");
+        assert_verdict_matches_counters(&r);
+        let k = kinds(&r);
+        assert!(
+            k.contains(&"trace_incomplete".to_string()),
+            "{timing}: {k:?}"
+        );
+        assert!(err.contains("disk full"), "{timing}: {err}");
+        let rows = r["timing"]["rows"].as_u64().unwrap();
+        assert!(
+            rows < r["timing"]["plant_rows"].as_u64().unwrap(),
+            "{timing}"
+        );
+        if timing == "realtime" {
+            // The trace holds whole rows only, exactly as many as the report says.
+            assert!(rows > 1000, "{timing}: {rows} rows saved");
+            let text = String::from_utf8(r_trace(&r)).unwrap();
+            assert!(text.ends_with('\n'), "{timing}: a partial row");
+            let t = hil_runtime::trace::Table::parse(&text, "trace.csv").unwrap();
+            assert_eq!(t.rows() as u64, rows);
+            assert!(
+                r["trace_error"].as_str().unwrap().contains("whole rows"),
+                "{}",
+                r["trace_error"]
+            );
+        } else {
+            // Lockstep: the raw spill holds whole rows; what did not fit is said.
+            let spill = std::fs::metadata(dir.join("trace.rows")).map_or(0, |m| m.len());
+            let row = 8 * r_columns(&dir) as u64;
+            assert!(
+                spill > 0 && spill % row == 0,
+                "{spill} bytes of {row}-byte rows"
+            );
+            assert!(
+                r["trace_error"].as_str().unwrap().contains("trace.rows"),
+                "{}",
+                r["trace_error"]
+            );
+        }
+    }
+}
+
+fn r_columns(dir: &Path) -> usize {
+    let plan: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("plan.json")).unwrap()).unwrap();
+    plan["trace_columns"].as_array().unwrap().len()
+}
+
+fn r_trace(r: &Value) -> Vec<u8> {
+    std::fs::read(r["trace_csv"].as_str().unwrap()).unwrap()
+}

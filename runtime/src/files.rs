@@ -77,3 +77,35 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     }
     r
 }
+
+/// Disk space held for a file that must be written at the end whatever fills the disk meanwhile
+/// (a summary, a report): a preallocated placeholder, released just before the write.
+pub struct Reserve {
+    path: std::path::PathBuf,
+}
+
+impl Reserve {
+    /// Holds `bytes` in `dir` for `name` (best effort: a file system that cannot preallocate
+    /// gives an empty placeholder).
+    pub fn take(dir: &Path, name: &str, bytes: u64) -> Reserve {
+        let path = dir.join(format!(".{name}.reserve"));
+        if let Ok(f) = std::fs::File::create(&path) {
+            let _ = nix::fcntl::fallocate(
+                &f,
+                nix::fcntl::FallocateFlags::empty(),
+                0,
+                bytes as nix::libc::off_t,
+            );
+        }
+        Reserve { path }
+    }
+
+    /// Frees the space (for the write that follows).
+    pub fn release(self) {}
+}
+
+impl Drop for Reserve {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.path);
+    }
+}

@@ -234,31 +234,126 @@ pub fn hex(bytes: &[u8]) -> String {
         })
 }
 
-/// A trace file written as rows arrive: whole rows only, hashed exactly as written.
-pub struct TraceWriter {
-    file: std::io::BufWriter<std::fs::File>,
-    hash: Sha256,
-    buf: String,
+/// Why a trace could not be written: the OS error, and how far the file got (whole rows only:
+/// a failed write is cut back to the last whole row).
+#[derive(Debug, thiserror::Error)]
+#[error("writing {path}: {source}{}; the file holds the {rows} whole rows before it", if .source.raw_os_error() == Some(28) { " (disk full)" } else { "" })]
+pub struct TraceWriteError {
+    /// The file.
+    pub path: String,
+    /// Whole rows in it.
+    pub rows: u64,
+    /// The error.
+    pub source: std::io::Error,
+}
+
+impl TraceWriteError {
+    /// The disk (or the quota) is full.
+    pub fn disk_full(&self) -> bool {
+        matches!(self.source.raw_os_error(), Some(28) | Some(122))
+    }
+}
+
+/// Appends whole records to a file: a write that fails (a full disk) is cut back to the last
+/// whole record, so a reader never sees a partial one.
+struct WholeRecords {
+    file: std::fs::File,
     path: std::path::PathBuf,
+    committed_bytes: u64,
+    committed: u64,
+}
+
+impl WholeRecords {
+    fn create(path: &Path) -> std::io::Result<WholeRecords> {
+        Ok(WholeRecords {
+            file: std::fs::File::create(path)?,
+            path: path.to_path_buf(),
+            committed_bytes: 0,
+            committed: 0,
+        })
+    }
+
+    /// Writes `bytes` holding `records` whole records. When the disk fills part way, the whole
+    /// records of what went out are kept (`cut` gives the bytes and records of a written
+    /// prefix's whole records) and the rest is cut off.
+    fn append(
+        &mut self,
+        bytes: &[u8],
+        records: u64,
+        cut: impl Fn(&[u8]) -> (usize, u64),
+    ) -> Result<(), TraceWriteError> {
+        use std::io::{Seek, SeekFrom, Write};
+        let mut done = 0;
+        let failure = loop {
+            if done == bytes.len() {
+                break None;
+            }
+            match self.file.write(&bytes[done..]) {
+                Ok(0) => break Some(std::io::Error::from(std::io::ErrorKind::WriteZero)),
+                Ok(n) => done += n,
+                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+                Err(e) => break Some(e),
+            }
+        };
+        match failure {
+            None => {
+                self.committed_bytes += bytes.len() as u64;
+                self.committed += records;
+                Ok(())
+            }
+            Some(source) => {
+                let (keep, whole) = cut(&bytes[..done]);
+                self.committed_bytes += keep as u64;
+                self.committed += whole;
+                // Cut the partial record off; shrinking needs no space.
+                let _ = self.file.set_len(self.committed_bytes);
+                let _ = self.file.seek(SeekFrom::Start(self.committed_bytes));
+                Err(TraceWriteError {
+                    path: self.path.display().to_string(),
+                    rows: self.committed,
+                    source,
+                })
+            }
+        }
+    }
+
+    fn sync(&self) -> Result<(), TraceWriteError> {
+        self.file.sync_all().map_err(|source| TraceWriteError {
+            path: self.path.display().to_string(),
+            rows: self.committed,
+            source,
+        })
+    }
+}
+
+/// A trace file written as rows arrive: whole rows only (a failed write is cut back to the last
+/// whole row), hashed exactly as written.
+pub struct TraceWriter {
+    out: WholeRecords,
+    hash: Sha256,
+    hashed: usize,
+    buf: String,
+    buf_rows: u64,
 }
 
 impl TraceWriter {
     /// Creates `path` and writes the header.
     pub fn create(path: &Path, columns: &[String]) -> std::io::Result<TraceWriter> {
-        let file = std::fs::File::create(path)?;
         let mut w = TraceWriter {
-            file: std::io::BufWriter::with_capacity(1 << 20, file),
+            out: WholeRecords::create(path)?,
             hash: Sha256::new(),
+            hashed: 0,
             buf: String::with_capacity(1 << 17),
-            path: path.to_path_buf(),
+            buf_rows: 0,
         };
         push_csv_header(&mut w.buf, columns);
         Ok(w)
     }
 
     /// Appends a row (buffered; whole rows reach the file).
-    pub fn push(&mut self, row: &[f64]) -> std::io::Result<()> {
+    pub fn push(&mut self, row: &[f64]) -> Result<(), TraceWriteError> {
         push_csv_row(&mut self.buf, row);
+        self.buf_rows += 1;
         if self.buf.len() > (1 << 16) {
             self.flush_rows()?;
         }
@@ -267,34 +362,168 @@ impl TraceWriter {
 
     /// Hands every whole row so far to the operating system (survives a crash of this process;
     /// `finish` syncs to disk).
-    pub fn flush_to_os(&mut self) -> std::io::Result<()> {
-        use std::io::Write;
-        self.flush_rows()?;
-        self.file.flush()
+    pub fn flush_to_os(&mut self) -> Result<(), TraceWriteError> {
+        self.flush_rows()
     }
 
     /// Hands the buffered rows to the file.
-    pub fn flush_rows(&mut self) -> std::io::Result<()> {
-        use std::io::Write;
-        self.hash.update(self.buf.as_bytes());
-        self.file.write_all(self.buf.as_bytes())?;
+    pub fn flush_rows(&mut self) -> Result<(), TraceWriteError> {
+        if self.buf.is_empty() {
+            return Ok(());
+        }
+        // The header (in the first buffer) is no row: `buf_rows` counts rows only.
+        let header = u64::from(self.out.committed_bytes == 0);
+        let r = self.out.append(self.buf.as_bytes(), self.buf_rows, |w| {
+            let keep = w.iter().rposition(|&b| b == b'\n').map_or(0, |i| i + 1);
+            let lines = w[..keep].iter().filter(|&&b| b == b'\n').count() as u64;
+            (keep, lines.saturating_sub(header))
+        });
+        match r {
+            Ok(()) => self.hash.update(self.buf.as_bytes()),
+            Err(e) => {
+                let kept = self.out.committed_bytes as usize - self.hashed;
+                self.hash
+                    .update(&self.buf.as_bytes()[..kept.min(self.buf.len())]);
+                self.buf.clear();
+                return Err(e);
+            }
+        }
+        self.hashed = self.out.committed_bytes as usize;
         self.buf.clear();
+        self.buf_rows = 0;
         Ok(())
     }
 
+    /// Whole rows in the file so far.
+    pub fn rows_written(&self) -> u64 {
+        self.out.committed
+    }
+
     /// Flushes everything to disk and returns the SHA-256 of the bytes written.
-    pub fn finish(mut self) -> std::io::Result<String> {
-        use std::io::Write;
+    pub fn finish(mut self) -> Result<String, TraceWriteError> {
         self.flush_rows()?;
-        self.file.flush()?;
-        self.file.get_ref().sync_all()?;
+        self.out.sync()?;
         Ok(hex(&self.hash.finalize()))
+    }
+
+    /// The SHA-256 of what the file holds (after a failed write: its whole rows).
+    pub fn hash_so_far(&self) -> String {
+        hex(&self.hash.clone().finalize())
     }
 
     /// The file.
     pub fn path(&self) -> &Path {
-        &self.path
+        &self.out.path
     }
+}
+
+/// The spill file's name in a run's directory.
+pub const SPILL_FILE: &str = "trace.rows";
+
+/// The raw rows of a lockstep run, spilled as they come (little-endian f64, `columns` per row):
+/// a few hundred thousand rows per second cost a copy into the page cache instead of formatting,
+/// the recorder's memory stays bounded whatever the run's length, and the rows are on the OS's
+/// side within [`RowSpill::FLUSH_BYTES`] whatever dies. [`spill_to_csv`] turns them into the
+/// trace (the recorder at the end, or `bench-server` after a recorder's crash).
+pub struct RowSpill {
+    out: WholeRecords,
+    buf: Vec<u8>,
+    buf_rows: u64,
+    row_bytes: usize,
+}
+
+impl RowSpill {
+    /// Bytes buffered before a write.
+    pub const FLUSH_BYTES: usize = 1 << 20;
+
+    /// Creates `path` for rows of `columns` values.
+    pub fn create(path: &Path, columns: usize) -> std::io::Result<RowSpill> {
+        Ok(RowSpill {
+            out: WholeRecords::create(path)?,
+            buf: Vec::with_capacity(Self::FLUSH_BYTES + 8 * 64),
+            buf_rows: 0,
+            row_bytes: 8 * columns,
+        })
+    }
+
+    /// Appends a row (of the `columns` values given at creation).
+    pub fn push(&mut self, row: &[f64]) -> Result<(), TraceWriteError> {
+        debug_assert_eq!(8 * row.len(), self.row_bytes);
+        for v in row {
+            self.buf.extend_from_slice(&v.to_le_bytes());
+        }
+        self.buf_rows += 1;
+        if self.buf.len() >= Self::FLUSH_BYTES {
+            self.flush()?;
+        }
+        Ok(())
+    }
+
+    /// Hands the buffered rows to the OS.
+    pub fn flush(&mut self) -> Result<(), TraceWriteError> {
+        if !self.buf.is_empty() {
+            let row = self.row_bytes.max(1);
+            let r = self.out.append(&self.buf, self.buf_rows, |w| {
+                let keep = w.len() / row * row;
+                (keep, (keep / row) as u64)
+            });
+            self.buf.clear();
+            self.buf_rows = 0;
+            r?;
+        }
+        Ok(())
+    }
+
+    /// Whole rows in the file.
+    pub fn rows_written(&self) -> u64 {
+        self.out.committed
+    }
+}
+
+/// Formats the whole rows of a [`RowSpill`] file into a CSV trace (the same bytes as rows
+/// pushed to a [`TraceWriter`]); returns the rows and the SHA-256. A partial last row (a spill
+/// cut by a crash) is left out.
+pub fn spill_to_csv(
+    spill: &Path,
+    csv: &Path,
+    columns: &[String],
+) -> Result<(u64, String), TraceWriteError> {
+    use std::io::Read;
+    let n = columns.len().max(1);
+    let open_err = |source| TraceWriteError {
+        path: spill.display().to_string(),
+        rows: 0,
+        source,
+    };
+    let mut f = std::fs::File::open(spill).map_err(open_err)?;
+    let mut w = TraceWriter::create(csv, columns).map_err(|source| TraceWriteError {
+        path: csv.display().to_string(),
+        rows: 0,
+        source,
+    })?;
+    let row_bytes = 8 * n;
+    let mut chunk = vec![0u8; row_bytes * 4096];
+    let mut have = 0usize;
+    let mut row = vec![0.0; n];
+    loop {
+        let got = f.read(&mut chunk[have..]).map_err(open_err)?;
+        have += got;
+        let whole = have / row_bytes * row_bytes;
+        for r in chunk[..whole].chunks_exact(row_bytes) {
+            for (x, b) in row.iter_mut().zip(r.chunks_exact(8)) {
+                *x = f64::from_le_bytes(b.try_into().expect("8 bytes"));
+            }
+            w.push(&row)?;
+        }
+        chunk.copy_within(whole..have, 0);
+        have -= whole;
+        if got == 0 {
+            break;
+        }
+    }
+    let rows = w.rows_written() + w.buf_rows;
+    let sha = w.finish()?;
+    Ok((rows, sha))
 }
 
 #[cfg(test)]

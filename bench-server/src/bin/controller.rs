@@ -75,6 +75,8 @@ fn run(args: Args) -> Result<()> {
     let n_signals = plan.signals.len();
     let realtime = plan.realtime();
     let pinned = plan.cores.controller.map(rt::pin_to_core);
+    // Room for the summary, whatever fills the disk meanwhile.
+    let reserve = files::Reserve::take(&plan.out, "controller", 64 << 10);
     // Held until the process ends (the PM QoS request is released with it).
     let mut setup = match realtime {
         true => rt::RealtimeSetup::enter(CONTROLLER_PRIORITY),
@@ -194,5 +196,6 @@ fn run(args: Args) -> Result<()> {
             steady_state: probe.report(),
         },
     };
+    reserve.release();
     write_summary(&plan.out, "controller", &summary).context("writing the controller's summary")
 }

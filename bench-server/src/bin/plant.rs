@@ -62,6 +62,8 @@ fn run(args: Args) -> Result<()> {
         );
     }
     let pinned = plan.cores.plant.map(rt::pin_to_core);
+    // Room for the summary, whatever fills the disk meanwhile.
+    let reserve = files::Reserve::take(&plan.out, "plant", 64 << 10);
     let mut link = Link::open(&plan.run_id)?;
     let mut ports = link.plant_ports()?;
     let realtime = plan.realtime();
@@ -207,18 +209,29 @@ fn run(args: Args) -> Result<()> {
         let lat_dir = plan.out.join("latency");
         // Period 0 started 10 periods after `start_wall` was read.
         let start = start_wall + Duration::from_nanos(10 * plan.period_ns());
-        for h in r.hops() {
-            h.write_files(&lat_dir, start, Duration::from_nanos(plan.period_ns()))
-                .with_context(|| format!("writing {}", lat_dir.display()))?;
+        // The latency files are worth less than the summary: a failure (a full disk) is said
+        // in it, not fatal.
+        let written = r
+            .hops()
+            .iter()
+            .try_for_each(|h| {
+                h.write_files(&lat_dir, start, Duration::from_nanos(plan.period_ns()))
+            })
+            .with_context(|| format!("writing {}", lat_dir.display()))
+            .and_then(|_| {
+                r.write_overruns(&plan.out.join("overruns.csv"))
+                    .with_context(|| format!("writing {}", plan.out.join("overruns.csv").display()))
+            });
+        if let Err(e) = written {
+            summary.degraded_reasons.push(format!("{e:#}"));
         }
-        r.write_overruns(&plan.out.join("overruns.csv"))
-            .with_context(|| format!("writing {}", plan.out.join("overruns.csv").display()))?;
         summary.latency = r.latencies();
         summary.timing = Some(hil_runtime::summary::PlantTiming {
             late_commands_outside_faults: late_outside_faults,
             ..r.timing.clone()
         });
     }
+    reserve.release();
     write_summary(&plan.out, "plant", &summary).context("writing the plant's summary")?;
     match failure {
         None => Ok(()),

@@ -4,8 +4,10 @@
 //!
 //! The CSV bytes are those of `bench-server simulate` for the same rows (one formatter), so a
 //! lockstep run's `trace_sha256` equals the offline one. Realtime rows are written as they
-//! arrive; lockstep rows (hundreds of thousands per second) are held raw in a bounded batch and
-//! formatted when it is full and at the end, so the recorder never holds the loop up.
+//! arrive; lockstep rows (hundreds of thousands per second) are spilled raw to `trace.rows` and
+//! formatted at the end, so the recorder never holds the loop up and its memory is bounded. Both
+//! reach the OS every 100 ms; a full disk cuts the file at its last whole row and fails the
+//! trace with the count of rows saved.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -14,11 +16,12 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result, bail};
 use clap::Parser;
 
+use hil_runtime::files;
 use hil_runtime::plan::RunPlan;
 use hil_runtime::rt;
 use hil_runtime::shm::{Link, TraceDelivery};
 use hil_runtime::summary::{RecorderSummary, write_summary};
-use hil_runtime::trace::TraceWriter;
+use hil_runtime::trace::{RowSpill, TraceWriteError, TraceWriter};
 use hil_samples::{FLAG_ABORTED, FLAG_END};
 
 #[derive(Parser)]
@@ -42,12 +45,10 @@ fn main() -> ExitCode {
     }
 }
 
-/// Raw values a lockstep recorder holds before formatting them (256 MiB).
-const DEFER_VALUES: usize = 32 << 20;
 /// Nice value: below the loop's processes.
 const NICE: i32 = 10;
-/// Realtime: whole rows reach the file at least this often.
-const FLUSH_EVERY: Duration = Duration::from_millis(100);
+/// Whole rows reach the OS at least this often (checked every 16 rows: within 100 ms at 1 kHz).
+const FLUSH_EVERY: Duration = Duration::from_millis(80);
 /// Give up when no row arrives for this long.
 const NO_ROW_TIMEOUT: Duration = Duration::from_secs(15);
 
@@ -66,15 +67,29 @@ fn run(args: Args) -> Result<()> {
     let mut link = Link::open(&plan.run_id)?;
     let mut inbox = link.trace_inbox(delivery)?;
     let path = plan.out.join("trace.csv");
-    let mut sink = TraceWriter::create(&path, &plan.trace_columns)
-        .with_context(|| format!("creating {}", path.display()))?;
-    let io = |e: std::io::Error| anyhow::anyhow!("writing {}: {e}", path.display());
+    // Room for the summary, whatever fills the disk meanwhile.
+    let reserve = files::Reserve::take(&plan.out, "recorder", 64 << 10);
+    // Realtime: CSV as the rows come, handed to the OS every 100 ms. Lockstep: the raw rows
+    // spilled (a copy, not a formatting, per row: the loop runs at hundreds of thousands of
+    // steps per second), formatted into the CSV at the end; bench-server formats the spill if
+    // this process dies.
+    let spill_path = plan.out.join(hil_runtime::trace::SPILL_FILE);
+    let mut sink = if delivery == TraceDelivery::Lossless {
+        Sink::Spill(
+            RowSpill::create(&spill_path, n)
+                .with_context(|| format!("creating {}", spill_path.display()))?,
+        )
+    } else {
+        Sink::Csv(
+            TraceWriter::create(&path, &plan.trace_columns)
+                .with_context(|| format!("creating {}", path.display()))?,
+        )
+    };
     let (mut rows, mut wrong_width) = (0u64, 0u64);
     let (mut ended, mut aborted, mut seen_publisher) = (false, false, false);
+    let mut write_error: Option<TraceWriteError> = None;
     let mut last = Instant::now();
     let mut idle = 0u32;
-    let defer = delivery == TraceDelivery::Lossless;
-    let mut raw: Vec<f64> = Vec::new();
     let mut last_flush = Instant::now();
     let why_incomplete = loop {
         match inbox.try_receive()? {
@@ -91,22 +106,21 @@ fn run(args: Args) -> Result<()> {
                     continue;
                 }
                 rows += 1;
+                if write_error.is_some() {
+                    // The disk is full: go on receiving (the plant must not wait on a dead
+                    // writer); the rows received and not written are counted at the end.
+                    continue;
+                }
                 let v = &r.values[..n];
-                if defer {
-                    raw.extend_from_slice(v);
-                    if raw.len() >= DEFER_VALUES {
-                        raw.chunks_exact(n)
-                            .try_for_each(|row| sink.push(row))
-                            .map_err(io)?;
-                        raw.clear();
-                    }
-                } else {
-                    sink.push(v).map_err(io)?;
-                    // Realtime: every row older than 100 ms is in the file, whatever dies next.
-                    if last_flush.elapsed() >= FLUSH_EVERY {
-                        sink.flush_to_os().map_err(io)?;
-                        last_flush = Instant::now();
-                    }
+                let mut w = sink.push(v);
+                // Every row older than 100 ms is on the OS's side, whatever dies next.
+                if w.is_ok() && rows % 16 == 0 && last_flush.elapsed() >= FLUSH_EVERY {
+                    w = sink.flush();
+                    last_flush = Instant::now();
+                }
+                if let Err(e) = w {
+                    eprintln!("recorder: {e}");
+                    write_error = Some(e);
                 }
             }
             None => {
@@ -128,6 +142,12 @@ fn run(args: Args) -> Result<()> {
                 // Not real-time: a short spin after a row, then sleep (the buffer holds seconds).
                 idle += 1;
                 if idle > 64 {
+                    if last_flush.elapsed() >= FLUSH_EVERY && write_error.is_none() {
+                        if let Err(e) = sink.flush() {
+                            write_error = Some(e);
+                        }
+                        last_flush = Instant::now();
+                    }
                     std::thread::sleep(Duration::from_micros(500));
                 } else {
                     std::hint::spin_loop();
@@ -135,30 +155,108 @@ fn run(args: Args) -> Result<()> {
             }
         }
     };
-    raw.chunks_exact(n)
-        .try_for_each(|row| sink.push(row))
-        .map_err(io)?;
-    let sha = sink.finish().map_err(io)?;
+    let mut spill_kept = false;
+    let (written, sha) = match (sink, &write_error) {
+        (Sink::Csv(w), None) => match w.finish() {
+            Ok(sha) => (rows, sha),
+            Err(e) => {
+                let r = (e.rows, String::new());
+                write_error = Some(e);
+                r
+            }
+        },
+        (Sink::Csv(w), Some(_)) => (w.rows_written(), w.hash_so_far()),
+        (Sink::Spill(mut sp), _) => {
+            if write_error.is_none()
+                && let Err(e) = sp.flush()
+            {
+                write_error = Some(e);
+            }
+            drop(sp);
+            match hil_runtime::trace::spill_to_csv(&spill_path, &path, &plan.trace_columns) {
+                Ok((written, sha)) => {
+                    let _ = std::fs::remove_file(&spill_path);
+                    (written, sha)
+                }
+                Err(e) => {
+                    // The spill stays, its whole rows safe; the CSV holds what fitted.
+                    eprintln!(
+                        "recorder: {e}; the raw rows stay in {}",
+                        spill_path.display()
+                    );
+                    spill_kept = true;
+                    let r = (e.rows, String::new());
+                    write_error.get_or_insert(e);
+                    r
+                }
+            }
+        }
+    };
+    let error = match (&write_error, why_incomplete) {
+        (Some(e), _) => Some(format!(
+            "{e}{}{}",
+            if spill_kept {
+                format!(
+                    "; the raw rows stay in {} (little-endian f64, {n} per row)",
+                    hil_runtime::trace::SPILL_FILE
+                )
+            } else {
+                String::new()
+            },
+            if rows > written {
+                format!(
+                    "; {} of the {rows} rows received are not in it",
+                    rows - written
+                )
+            } else {
+                String::new()
+            }
+        )),
+        (None, w) => w.map(str::to_string),
+    };
     let summary = RecorderSummary {
         trace_csv: path.clone(),
         trace_sha256: sha,
-        rows,
+        rows: written,
         rows_lost: inbox.lost(),
         wrong_width_rows: wrong_width,
-        complete: ended && !aborted && inbox.lost() == 0,
+        complete: ended && !aborted && inbox.lost() == 0 && error.is_none() && written == rows,
         ended_by_plant: ended,
         aborted,
         pinned,
         nice_error,
         peak_rss_kib: rt::peak_rss_kib(),
-        error: why_incomplete.map(str::to_string),
+        error: error.clone(),
     };
+    reserve.release();
     write_summary(&plan.out, "recorder", &summary).context("writing the recorder's summary")?;
-    if let Some(why) = why_incomplete {
+    if let Some(why) = error {
         bail!(
-            "{why}: trace {} holds the {rows} rows received (incomplete)",
+            "{why}: trace {} holds {written} of the {rows} rows received (incomplete)",
             path.display()
         );
     }
     Ok(())
+}
+
+/// Where the rows go.
+enum Sink {
+    Csv(TraceWriter),
+    Spill(RowSpill),
+}
+
+impl Sink {
+    fn push(&mut self, row: &[f64]) -> Result<(), TraceWriteError> {
+        match self {
+            Sink::Csv(w) => w.push(row),
+            Sink::Spill(s) => s.push(row),
+        }
+    }
+
+    fn flush(&mut self) -> Result<(), TraceWriteError> {
+        match self {
+            Sink::Csv(w) => w.flush_to_os(),
+            Sink::Spill(s) => s.flush(),
+        }
+    }
 }

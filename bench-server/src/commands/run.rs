@@ -132,7 +132,7 @@ pub fn run(
                     us: ns / 1000.0,
                 }),
         );
-        bench_server::plot::plot_percentiles(
+        match bench_server::plot::plot_percentiles(
             &png,
             &format!(
                 "latency per hop, realtime run {} ({} steps)",
@@ -140,16 +140,17 @@ pub fn run(
             ),
             &curves,
             &limits,
-        )
-        .with_context(|| format!("writing {}", png.display()))?;
-        report.latency_png = Some(png);
+        ) {
+            Ok(()) => report.latency_png = Some(png),
+            Err(e) => figure_failed(&mut report, &png, &format!("{e:#}")),
+        }
     }
     if let Some(csv) = &report.trace_csv
         && let Ok(trace) = hil_runtime::trace::Table::read_path(csv)
         && trace.rows() >= 2
     {
         let png = out.join("trace.png");
-        super::simulate::trace_figure(
+        match super::simulate::trace_figure(
             &png,
             &format!(
                 "run {} ({}, {}): trace",
@@ -161,8 +162,10 @@ pub fn run(
             &scenario,
             report.tip_in.as_ref(),
             report.tip_out.as_ref(),
-        )?;
-        report.trace_png = Some(png);
+        ) {
+            Ok(()) => report.trace_png = Some(png),
+            Err(e) => figure_failed(&mut report, &png, &format!("{e:#}")),
+        }
     }
     let report_path = write_out(out, "report.json", pretty(&report)?.as_bytes())?;
     if json {
@@ -189,6 +192,14 @@ pub fn run(
         ),
     }
     .into())
+}
+
+/// A figure that could not be written (a full disk): no partial file left, the report says so.
+fn figure_failed(report: &mut RunReport, png: &Path, e: &str) {
+    let _ = std::fs::remove_file(png);
+    let w = format!("{} not written: {e}", png.display());
+    eprintln!("warning: {w}");
+    report.warnings.push(w);
 }
 
 /// A progress bar on stderr when it is a terminal and the output is text (none otherwise).

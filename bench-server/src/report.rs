@@ -511,7 +511,9 @@ impl RunReport {
                 None => Some("the recorder wrote no summary".into()),
                 Some(r) => r.error.clone(),
             },
-            interrupted: o.interrupted || p.is_some_and(|p| p.interrupted),
+            // A plant stopped by bench-server (after another process failed) was not
+            // interrupted; one that got a signal from elsewhere was.
+            interrupted: o.interrupted || (p.is_some_and(|p| p.interrupted) && o.failures.is_empty()),
             timing: TimingReport {
                 mode: plan.timing,
                 steps: p.map_or(0, |p| p.steps),

@@ -264,3 +264,44 @@ fn r_columns(dir: &Path) -> usize {
 fn r_trace(r: &Value) -> Vec<u8> {
     std::fs::read(r["trace_csv"].as_str().unwrap()).unwrap()
 }
+
+#[test]
+fn a_lockstep_recorder_killed_mid_run_leaves_its_rows_in_the_trace() {
+    let _serial = serial();
+    let d = scratch("kill-lockstep-recorder");
+    let run = Command::new(exe("bench-server"))
+        .args(["run", "--json", "--timing", "lockstep", "--duration", "3600", "--out"])
+        .arg(&d)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Under way: the spill holds 20 MB of raw rows (about 60 000 steps).
+    let start = std::time::Instant::now();
+    while std::fs::metadata(d.join("latest/trace.rows")).map_or(0, |m| m.len()) < 20 << 20 {
+        assert!(start.elapsed() < Duration::from_secs(60), "the run did not start");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let pid = common::find_process("recorder", &d.display().to_string()).unwrap();
+    assert!(Command::new("kill").args(["-KILL", &pid.to_string()]).status().unwrap().success());
+    let (code, r, err) = finish(run);
+    assert_eq!(code, Some(4), "{err}");
+    assert_verdict_matches_counters(&r);
+    assert_eq!(r["interrupted"], false, "stopped by bench-server, not by the user");
+    assert!(
+        r["trace_error"].as_str().unwrap().contains("bench-server formatted"),
+        "{}",
+        r["trace_error"]
+    );
+    // The rows up to the crash are in trace.csv, whole, as many as the report says; the spill
+    // was turned into it.
+    let text = String::from_utf8(r_trace(&r)).unwrap();
+    assert!(text.ends_with('\n'));
+    let t = hil_runtime::trace::Table::parse(&text, "trace.csv").unwrap();
+    let rows = r["timing"]["rows"].as_u64().unwrap();
+    assert_eq!(t.rows() as u64, rows);
+    assert!(rows > 50_000, "{rows} rows");
+    assert!(!d.join("latest/trace.rows").exists());
+    let ts = t.column("t_s").unwrap();
+    assert!(ts.windows(2).all(|w| w[1] > w[0]), "rows in order, none missing");
+}

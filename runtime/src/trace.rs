@@ -420,27 +420,29 @@ impl TraceWriter {
 /// The spill file's name in a run's directory.
 pub const SPILL_FILE: &str = "trace.rows";
 
-/// The raw rows of a lockstep run, spilled as they come (little-endian f64, `columns` per row):
-/// a few hundred thousand rows per second cost a copy into the page cache instead of formatting,
-/// the recorder's memory stays bounded whatever the run's length, and the rows are on the OS's
-/// side within [`RowSpill::FLUSH_BYTES`] whatever dies. [`spill_to_csv`] turns them into the
-/// trace (the recorder at the end, or `bench-server` after a recorder's crash).
+/// The raw rows of a lockstep run, spilled as they come (native-endian f64, `columns` per
+/// row, read back on the same machine): a few hundred thousand rows per second cost a copy
+/// into the page cache instead of formatting, the recorder's memory stays bounded whatever the
+/// run's length, and the rows are on the OS's side within [`RowSpill::FLUSH_VALUES`] whatever
+/// dies. [`spill_to_csv`] turns them into the trace (the recorder at the end, or `bench-server`
+/// after a recorder's crash).
 pub struct RowSpill {
     out: WholeRecords,
-    buf: Vec<u8>,
+    // Values, not bytes: a row is one memcpy (this runs on the plant's core in lockstep).
+    buf: Vec<f64>,
     buf_rows: u64,
     row_bytes: usize,
 }
 
 impl RowSpill {
-    /// Bytes buffered before a write.
-    pub const FLUSH_BYTES: usize = 1 << 20;
+    /// Values buffered before a write (1 MiB).
+    pub const FLUSH_VALUES: usize = 1 << 17;
 
     /// Creates `path` for rows of `columns` values.
     pub fn create(path: &Path, columns: usize) -> std::io::Result<RowSpill> {
         Ok(RowSpill {
             out: WholeRecords::create(path)?,
-            buf: Vec::with_capacity(Self::FLUSH_BYTES + 8 * 64),
+            buf: Vec::with_capacity(Self::FLUSH_VALUES + columns),
             buf_rows: 0,
             row_bytes: 8 * columns,
         })
@@ -449,11 +451,9 @@ impl RowSpill {
     /// Appends a row (of the `columns` values given at creation).
     pub fn push(&mut self, row: &[f64]) -> Result<(), TraceWriteError> {
         debug_assert_eq!(8 * row.len(), self.row_bytes);
-        for v in row {
-            self.buf.extend_from_slice(&v.to_le_bytes());
-        }
+        self.buf.extend_from_slice(row);
         self.buf_rows += 1;
-        if self.buf.len() >= Self::FLUSH_BYTES {
+        if self.buf.len() >= Self::FLUSH_VALUES {
             self.flush()?;
         }
         Ok(())
@@ -463,10 +463,12 @@ impl RowSpill {
     pub fn flush(&mut self) -> Result<(), TraceWriteError> {
         if !self.buf.is_empty() {
             let row = self.row_bytes.max(1);
-            let r = self.out.append(&self.buf, self.buf_rows, |w| {
-                let keep = w.len() / row * row;
-                (keep, (keep / row) as u64)
-            });
+            let r = self
+                .out
+                .append(bytemuck::cast_slice(&self.buf), self.buf_rows, |w| {
+                    let keep = w.len() / row * row;
+                    (keep, (keep / row) as u64)
+                });
             self.buf.clear();
             self.buf_rows = 0;
             r?;
@@ -480,7 +482,7 @@ impl RowSpill {
     }
 }
 
-/// Formats the whole rows of a [`RowSpill`] file into a CSV trace (the same bytes as rows
+/// Formats the whole rows of a [`RowSpill`] file (written on this machine) into a CSV trace (the same bytes as rows
 /// pushed to a [`TraceWriter`]); returns the rows and the SHA-256. A partial last row (a spill
 /// cut by a crash) is left out.
 pub fn spill_to_csv(
@@ -511,7 +513,7 @@ pub fn spill_to_csv(
         let whole = have / row_bytes * row_bytes;
         for r in chunk[..whole].chunks_exact(row_bytes) {
             for (x, b) in row.iter_mut().zip(r.chunks_exact(8)) {
-                *x = f64::from_le_bytes(b.try_into().expect("8 bytes"));
+                *x = f64::from_ne_bytes(b.try_into().expect("8 bytes"));
             }
             w.push(&row)?;
         }

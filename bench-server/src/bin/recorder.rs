@@ -114,7 +114,7 @@ fn run(args: Args) -> Result<()> {
                 let v = &r.values[..n];
                 let mut w = sink.push(v);
                 // Every row older than 100 ms is on the OS's side, whatever dies next.
-                if w.is_ok() && rows % 16 == 0 && last_flush.elapsed() >= FLUSH_EVERY {
+                if w.is_ok() && rows.is_multiple_of(16) && last_flush.elapsed() >= FLUSH_EVERY {
                     w = sink.flush();
                     last_flush = Instant::now();
                 }
@@ -197,7 +197,7 @@ fn run(args: Args) -> Result<()> {
             "{e}{}{}",
             if spill_kept {
                 format!(
-                    "; the raw rows stay in {} (little-endian f64, {n} per row)",
+                    "; the raw rows stay in {} (native-endian f64, {n} per row)",
                     hil_runtime::trace::SPILL_FILE
                 )
             } else {

@@ -219,7 +219,11 @@ impl RunVerdict {
         let mut f = Vec::new();
         let mut fail = |kind, what: String| f.push(Failure { kind, what });
         for p in &r.failures {
-            fail(FailureKind::ProcessFailed, p.clone());
+            let why = match &r.plant_error {
+                Some(e) if p.starts_with("the plant process") => format!(": {e}"),
+                _ => String::new(),
+            };
+            fail(FailureKind::ProcessFailed, format!("{p}{why}"));
         }
         if r.interrupted {
             fail(
@@ -241,17 +245,25 @@ impl RunVerdict {
             );
         }
         if !r.trace_complete {
+            let why = r
+                .trace_error
+                .as_deref()
+                .map(|e| format!(" ({e})"))
+                .unwrap_or_default();
+            let expected = (r.duration_s / r.dt_s).round() as u64;
             fail(
                 FailureKind::TraceIncomplete,
-                format!(
-                    "the trace holds {} rows of the {} the plant produced{}",
-                    r.timing.rows,
-                    r.timing.plant_rows,
-                    r.trace_error
-                        .as_deref()
-                        .map(|e| format!(" ({e})"))
-                        .unwrap_or_default()
-                ),
+                if r.timing.rows < r.timing.plant_rows {
+                    format!(
+                        "the trace holds {} rows of the {} the plant produced{why}",
+                        r.timing.rows, r.timing.plant_rows
+                    )
+                } else {
+                    format!(
+                        "the run ended early: the trace holds the {} rows the plant produced, {} steps of {expected}{why}",
+                        r.timing.rows, r.steps
+                    )
+                },
             );
         }
         if let (CommandedBy::Ecu { bus }, Some(can)) = (&r.commanded_by, &r.can) {

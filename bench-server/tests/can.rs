@@ -455,3 +455,49 @@ fn ecu_in_the_loop_in_realtime_counts_every_period_and_reports_the_can_round_tri
         b["commands_published"].as_u64().unwrap() + b["stale_torque_requests"].as_u64().unwrap()
     );
 }
+
+#[test]
+fn an_ecu_that_dies_mid_run_ends_the_run_within_100_ms_naming_it() {
+    let _s = serial();
+    let d = scratch("ecu-dies");
+    let link = d.join("ecu.tty");
+    let run = spawn_json(
+        Command::new(exe("bench-server"))
+            .args(["run", "--timing", "realtime", "--json", "--ecu"])
+            .arg(format!("slcan-pty:{}", link.display()))
+            .arg("--out")
+            .arg(d.join("run")),
+    );
+    wait_for(&link);
+    let mut ecu = Command::new(exe("io-bridge"))
+        .args(["virtual-ecu", "--bus"])
+        .arg(format!("slcan:{}", link.display()))
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    // Under way: more than a second of trace on disk.
+    let start = std::time::Instant::now();
+    while std::fs::metadata(d.join("run/latest/trace.csv")).map_or(0, |m| m.len()) < 400_000 {
+        assert!(start.elapsed() < Duration::from_secs(30), "the run did not start");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let killed = std::time::Instant::now();
+    ecu.kill().unwrap();
+    let _ = ecu.wait();
+    let out = run.wait_with_output().unwrap();
+    let took = killed.elapsed();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(4), "{err}");
+    assert!(
+        err.contains("the ECU on slcan-pty:") && err.contains("within 100 ms"),
+        "{err}"
+    );
+    // 100 ms of silence, then the processes stopped and the report written.
+    assert!(took < Duration::from_secs(2), "ended {took:?} after the ECU died");
+    let r: Value = serde_json::from_slice(&out.stdout).unwrap();
+    common::assert_verdict_matches_counters(&r);
+    let steps = r["steps"].as_u64().unwrap();
+    assert!(steps > 1000 && steps < 8000, "{steps} steps");
+    eprintln!("ECU killed: the run ended {took:?} later, after {steps} steps");
+}

@@ -131,9 +131,13 @@ fn an_ecu_that_never_answers_makes_the_run_invalid() {
     let k = kinds(&r);
     assert!(k.contains(&"ecu_silent".to_string()), "{k:?}");
     assert!(err.contains("never answered"), "{err}");
-    // The safe state was entered, and the verdict says so as a budget failure too.
-    assert!(r["timing"]["safe_state_steps"].as_u64().unwrap() > 1000);
+    // A silent link is a dead one: the run ends 100 ms in (after 20 held steps, the safe state),
+    // named, and the verdict says so as a budget failure too.
+    assert!(err.contains("did not answer") && err.contains("within 100 ms"), "{err}");
+    assert!(r["steps"].as_u64().unwrap() <= 110, "{}", r["steps"]);
+    assert!(r["timing"]["safe_state_steps"].as_u64().unwrap() >= 70);
     assert!(k.contains(&"budget".to_string()), "{k:?}");
+    assert!(k.contains(&"process_failed".to_string()), "{k:?}");
 }
 
 #[test]

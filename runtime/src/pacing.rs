@@ -71,6 +71,7 @@ pub trait Pacer {
 /// Deterministic pacing: no clock but the watchdog's.
 pub struct Lockstep {
     timeout: Duration,
+    who: String,
     stale: u64,
 }
 
@@ -78,7 +79,8 @@ impl Lockstep {
     /// With the plan's watchdog.
     pub fn new(plan: &RunPlan) -> Lockstep {
         Lockstep {
-            timeout: Duration::from_millis(plan.timeout_ms),
+            timeout: plan.watchdog(),
+            who: plan.answerer(),
             stale: 0,
         }
     }
@@ -105,7 +107,8 @@ impl Pacer for Lockstep {
             }
             if start.elapsed() > self.timeout {
                 return Err(Stop::Failed(format!(
-                    "watchdog: the controller did not answer step {k} within {} ms",
+                    "watchdog: {} did not answer step {k} within {} ms",
+                    self.who,
                     self.timeout.as_millis()
                 )));
             }
@@ -142,6 +145,7 @@ pub struct Realtime {
     period_ns: u64,
     spin_ns: u64,
     timeout: Duration,
+    who: String,
     total_periods: u64,
     hops: [HopRecorder; 5],
     deadline: u64,
@@ -177,7 +181,8 @@ impl Realtime {
             policy: plan.overrun,
             period_ns: plan.period_ns(),
             spin_ns: plan.spin_us * 1000,
-            timeout: Duration::from_millis(plan.timeout_ms),
+            timeout: plan.watchdog(),
+            who: plan.answerer(),
             total_periods: n,
             hops: [
                 hop(Hop::WakeUp),
@@ -393,7 +398,8 @@ impl Pacer for Realtime {
                 });
                 if Duration::from_nanos(self.consecutive_late * self.period_ns) > self.timeout {
                     return Err(Stop::Failed(format!(
-                        "watchdog: the controller did not answer step {k} within {} ms (no answer since step {})",
+                        "watchdog: {} did not answer step {k} within {} ms (no answer since step {})",
+                        self.who,
                         self.timeout.as_millis(),
                         k + 1 - self.consecutive_late
                     )));

@@ -135,6 +135,9 @@ impl CorePlan {
     }
 }
 
+/// An external ECU silent this long (no torque request in time) ends the run: its link is dead.
+pub const ECU_SILENCE_MS: u64 = 100;
+
 /// Missing commands in a row before the safe state (zero torque), by default.
 pub const DEFAULT_SAFE_AFTER_STEPS: u64 = 20;
 /// The default ramp back from the safe state, Nm per step (5 Nm per ms) per machine.
@@ -230,7 +233,24 @@ impl RunPlan {
         self.timing == Timing::Realtime
     }
 
-    /// Whether an external ECU answers the states.
+    /// Who answers the plant, for messages: "the controller" or "the ECU on BUS".
+    pub fn answerer(&self) -> String {
+        match self.ecu() {
+            Some(bus) => format!("the ECU on {bus}"),
+            None => "the controller".into(),
+        }
+    }
+
+    /// How long the plant goes without an answer before the run fails: the watchdog, or for an
+    /// external ECU its link's silence limit ([`ECU_SILENCE_MS`], a dead link is a death).
+    pub fn watchdog(&self) -> std::time::Duration {
+        std::time::Duration::from_millis(match self.ecu() {
+            Some(_) => self.timeout_ms.min(ECU_SILENCE_MS),
+            None => self.timeout_ms,
+        })
+    }
+
+    /// Whether an external ECU answers the states (its bus).
     pub fn ecu(&self) -> Option<&str> {
         match &self.commands {
             CommandSource::Ecu { bus } => Some(bus),

@@ -213,6 +213,9 @@ pub struct BridgeArgs {
     /// Record every frame in and out to this candump log.
     #[arg(long)]
     record: Option<PathBuf>,
+    /// SCHED_FIFO priority (0: SCHED_OTHER); a realtime plan's is below the controller's.
+    #[arg(long, default_value_t = 0)]
+    fifo: u8,
     /// Give up when no plant state arrives for this long, ms.
     #[arg(long, default_value_t = 10_000)]
     timeout_ms: u64,
@@ -237,8 +240,26 @@ fn from_plan(mut a: BridgeArgs) -> Result<BridgeArgs> {
     a.out = Some(plan.out.clone());
     a.steps = plan.steps;
     a.record = Some(can.record);
+    if plan.realtime() {
+        a.fifo = fifo_for(a.ecu.as_deref(), hil_runtime::plan::BRIDGE_PRIORITY);
+    }
     Ok(a)
 }
+
+/// The SCHED_FIFO priority for a process on the CAN path of `bus`: `priority`, except over a
+/// tty (SLCAN on a serial port or a pty): the kernel moves tty bytes in SCHED_OTHER workqueue
+/// threads, which a real-time bridge or ECU on the same cores starves (measured: 20 % late
+/// commands instead of 0.3 % over `slcan-pty:`), so those stay SCHED_OTHER.
+pub fn fifo_for(bus: Option<&str>, priority: u8) -> u8 {
+    match bus {
+        Some(b) if b.starts_with("slcan") => 0,
+        _ => priority,
+    }
+}
+
+/// How long the bridge blocks in its bus's poll when idle (an ECU frame or a plant state ends
+/// it at once... a state only at the next wake-up: this bounds the state's delay).
+const IDLE_WAIT_US: u64 = 20;
 
 /// Bridges a run's shared memory and its CAN buses until the plant's end of run.
 pub fn bridge(a: BridgeArgs) -> Result<()> {
@@ -250,6 +271,12 @@ pub fn bridge(a: BridgeArgs) -> Result<()> {
     }
     let mapping = load_mapping(&a.files)?;
     let pinned = a.core.map(rt::pin_to_core);
+    // On the CAN path of a realtime run: SCHED_FIFO below the plant and the controller, memory
+    // locked (held until the process ends).
+    let setup = match a.fifo {
+        0 => rt::RealtimeSetup::default(),
+        p => rt::RealtimeSetup::enter(p),
+    };
     // Idle waits are 20 µs polls: they must not be stretched to the default 50 µs slack.
     let _ = rt::set_timer_slack_ns(1000);
     let mut ecu_bus = a
@@ -454,7 +481,7 @@ pub fn bridge(a: BridgeArgs) -> Result<()> {
             if ecu_bus.is_none() {
                 rt::sleep_until_ns(rt::monotonic_ns() + 20_000);
             }
-            Duration::from_micros(20)
+            Duration::from_micros(IDLE_WAIT_US)
         };
     }
     let loop_s = loop_start.elapsed().as_secs_f64();
@@ -480,6 +507,8 @@ pub fn bridge(a: BridgeArgs) -> Result<()> {
         latency: [(Hop::CanRoundTrip, can_rtt.percentiles())]
             .into_iter()
             .collect(),
+        fifo_priority: (a.fifo > 0).then_some(a.fifo),
+        degraded_reasons: setup.degraded.clone(),
     };
     match &a.out {
         Some(dir) => {
@@ -494,6 +523,7 @@ pub fn bridge(a: BridgeArgs) -> Result<()> {
 #[allow(clippy::too_many_arguments)] // one per flag
 pub fn virtual_ecu(
     core: Option<usize>,
+    fifo: Option<u8>,
     bus: &str,
     mode: &str,
     params: Option<&Path>,
@@ -513,6 +543,19 @@ pub fn virtual_ecu(
     if let Some(c) = core.or((n >= 2).then_some(n - 1)) {
         rt::pin_to_core(c);
     }
+    // An ECU is a real-time controller: SCHED_FIFO (except over a tty, see `fifo_for`), memory
+    // locked; a refused call is said, not fatal.
+    let fifo = fifo.unwrap_or_else(|| fifo_for(Some(bus), 70));
+    let _setup = match fifo {
+        0 => rt::RealtimeSetup::default(),
+        p => {
+            let s = rt::RealtimeSetup::enter(p);
+            for d in &s.degraded {
+                eprintln!("virtual-ecu: degraded: {d}");
+            }
+            s
+        }
+    };
     let mut bus = open_bus(bus, Duration::from_millis(wait_ms))?;
     let mut v = PlantValues::default();
     let mut steps = 0u64;

@@ -495,6 +495,9 @@ impl RunReport {
                     .map(|d| format!("controller: {d}")),
             );
         }
+        if let Some(b) = &o.bridge {
+            degraded_reasons.extend(b.degraded_reasons.iter().map(|d| format!("io-bridge: {d}")));
+        }
         let (tip_in, tip_out) = if metrics {
             trace_metrics(o, scenario)
         } else {

@@ -147,6 +147,8 @@ pub const DEFAULT_RAMP_NM_PER_STEP: f64 = 5.0;
 pub const PLANT_PRIORITY: u8 = 80;
 /// The controller's priority: just below the plant's.
 pub const CONTROLLER_PRIORITY: u8 = 79;
+/// The io-bridge's priority (the CAN path of an ECU-in-the-loop run): below the controller's.
+pub const BRIDGE_PRIORITY: u8 = 78;
 
 /// Everything a run is.
 #[derive(Debug, Clone, Serialize, Deserialize)]

@@ -245,6 +245,10 @@ pub struct BridgeSummary {
     pub pedal_bus: Option<io_bridge::backend::BusStats>,
     /// Latency per hop (the CAN round trip).
     pub latency: Latencies,
+    /// Its SCHED_FIFO priority (None: SCHED_OTHER).
+    pub fifo_priority: Option<u8>,
+    /// Why its real-time setup is short (a refused call).
+    pub degraded_reasons: Vec<String>,
 }
 
 /// The file a process's summary goes to.

@@ -85,6 +85,10 @@ enum Cmd {
         /// answer after the wait gave up).
         #[arg(long)]
         core: Option<usize>,
+        /// SCHED_FIFO priority (0: SCHED_OTHER; default 70, SCHED_OTHER over SLCAN, whose tty
+        /// path runs in the kernel's SCHED_OTHER workers).
+        #[arg(long)]
+        fifo: Option<u8>,
     },
     /// Pedal frames from a scenario at the pedal message's cycle time.
     VirtualPedal {
@@ -147,8 +151,10 @@ fn dispatch(cli: Cli) -> Result<()> {
             wait_ms,
             timeout_ms,
             core,
+            fifo,
         } => virtual_ecu(
             core,
+            fifo,
             &bus,
             &mode,
             params.as_deref(),

@@ -528,7 +528,8 @@ impl RunReport {
             },
             // A plant stopped by bench-server (after another process failed) was not
             // interrupted; one that got a signal from elsewhere was.
-            interrupted: o.interrupted || (p.is_some_and(|p| p.interrupted) && o.failures.is_empty()),
+            interrupted: o.interrupted
+                || (p.is_some_and(|p| p.interrupted) && o.failures.is_empty()),
             timing: TimingReport {
                 mode: plan.timing,
                 steps: p.map_or(0, |p| p.steps),

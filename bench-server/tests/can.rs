@@ -479,7 +479,10 @@ fn an_ecu_that_dies_mid_run_ends_the_run_within_100_ms_naming_it() {
     // Under way: more than a second of trace on disk.
     let start = std::time::Instant::now();
     while std::fs::metadata(d.join("run/latest/trace.csv")).map_or(0, |m| m.len()) < 400_000 {
-        assert!(start.elapsed() < Duration::from_secs(30), "the run did not start");
+        assert!(
+            start.elapsed() < Duration::from_secs(30),
+            "the run did not start"
+        );
         std::thread::sleep(Duration::from_millis(20));
     }
     let killed = std::time::Instant::now();
@@ -494,7 +497,10 @@ fn an_ecu_that_dies_mid_run_ends_the_run_within_100_ms_naming_it() {
         "{err}"
     );
     // 100 ms of silence, then the processes stopped and the report written.
-    assert!(took < Duration::from_secs(2), "ended {took:?} after the ECU died");
+    assert!(
+        took < Duration::from_secs(2),
+        "ended {took:?} after the ECU died"
+    );
     let r: Value = serde_json::from_slice(&out.stdout).unwrap();
     common::assert_verdict_matches_counters(&r);
     let steps = r["steps"].as_u64().unwrap();

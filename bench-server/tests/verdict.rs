@@ -133,7 +133,10 @@ fn an_ecu_that_never_answers_makes_the_run_invalid() {
     assert!(err.contains("never answered"), "{err}");
     // A silent link is a dead one: the run ends 100 ms in (after 20 held steps, the safe state),
     // named, and the verdict says so as a budget failure too.
-    assert!(err.contains("did not answer") && err.contains("within 100 ms"), "{err}");
+    assert!(
+        err.contains("did not answer") && err.contains("within 100 ms"),
+        "{err}"
+    );
     assert!(r["steps"].as_u64().unwrap() <= 110, "{}", r["steps"]);
     assert!(r["timing"]["safe_state_steps"].as_u64().unwrap() >= 70);
     assert!(k.contains(&"budget".to_string()), "{k:?}");
@@ -247,7 +250,7 @@ fn a_full_disk_cuts_the_trace_at_its_last_whole_row_and_fails_the_run_saying_so(
             let spill = std::fs::metadata(dir.join("trace.rows")).map_or(0, |m| m.len());
             let row = 8 * r_columns(&dir) as u64;
             assert!(
-                spill > 0 && spill % row == 0,
+                spill > 0 && spill.is_multiple_of(row),
                 "{spill} bytes of {row}-byte rows"
             );
             assert!(
@@ -274,7 +277,15 @@ fn a_lockstep_recorder_killed_mid_run_leaves_its_rows_in_the_trace() {
     let _serial = serial();
     let d = scratch("kill-lockstep-recorder");
     let run = Command::new(exe("bench-server"))
-        .args(["run", "--json", "--timing", "lockstep", "--duration", "3600", "--out"])
+        .args([
+            "run",
+            "--json",
+            "--timing",
+            "lockstep",
+            "--duration",
+            "3600",
+            "--out",
+        ])
         .arg(&d)
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
@@ -283,17 +294,32 @@ fn a_lockstep_recorder_killed_mid_run_leaves_its_rows_in_the_trace() {
     // Under way: the spill holds 20 MB of raw rows (about 60 000 steps).
     let start = std::time::Instant::now();
     while std::fs::metadata(d.join("latest/trace.rows")).map_or(0, |m| m.len()) < 20 << 20 {
-        assert!(start.elapsed() < Duration::from_secs(60), "the run did not start");
+        assert!(
+            start.elapsed() < Duration::from_secs(60),
+            "the run did not start"
+        );
         std::thread::sleep(Duration::from_millis(5));
     }
     let pid = common::find_process("recorder", &d.display().to_string()).unwrap();
-    assert!(Command::new("kill").args(["-KILL", &pid.to_string()]).status().unwrap().success());
+    assert!(
+        Command::new("kill")
+            .args(["-KILL", &pid.to_string()])
+            .status()
+            .unwrap()
+            .success()
+    );
     let (code, r, err) = finish(run);
     assert_eq!(code, Some(4), "{err}");
     assert_verdict_matches_counters(&r);
-    assert_eq!(r["interrupted"], false, "stopped by bench-server, not by the user");
+    assert_eq!(
+        r["interrupted"], false,
+        "stopped by bench-server, not by the user"
+    );
     assert!(
-        r["trace_error"].as_str().unwrap().contains("bench-server formatted"),
+        r["trace_error"]
+            .as_str()
+            .unwrap()
+            .contains("bench-server formatted"),
         "{}",
         r["trace_error"]
     );
@@ -307,5 +333,8 @@ fn a_lockstep_recorder_killed_mid_run_leaves_its_rows_in_the_trace() {
     assert!(rows > 50_000, "{rows} rows");
     assert!(!d.join("latest/trace.rows").exists());
     let ts = t.column("t_s").unwrap();
-    assert!(ts.windows(2).all(|w| w[1] > w[0]), "rows in order, none missing");
+    assert!(
+        ts.windows(2).all(|w| w[1] > w[0]),
+        "rows in order, none missing"
+    );
 }

@@ -7,8 +7,8 @@
 //! duration_s = 0.05
 //! kind = "stall_controller"   # drop_commands | delay_commands (delay_ms) | stall_controller |
 //!                             # sensor_bias (signal, value) | sensor_noise (signal, rms, seed) |
-//!                             # sensor_stuck (signal) | torque_derate (machine, pct) |
-//!                             # can_drop (message, rate, seed) | can_corrupt (message, rate, seed)
+//!                             # sensor_stuck (signal) | torque_derate (machine, pct)
+//!                             # (can_drop, can_corrupt: checked, refused: not applied yet)
 //! ```
 //!
 //! Each is applied at step k by the process that owns the signal: the plant drops or delays
@@ -311,16 +311,17 @@ impl Fault {
                 }
                 FaultKind::TorqueDerate { machine: m, pct }
             }
-            "can_drop" => FaultKind::CanDrop {
-                message: message()?,
-                rate: rate()?,
-                seed: s.seed.unwrap_or(0),
-            },
-            _ => FaultKind::CanCorrupt {
-                message: message()?,
-                rate: rate()?,
-                seed: s.seed.unwrap_or(0),
-            },
+            // Parsed and checked, not yet applied: the io-bridge does not act on them, and a
+            // fault that does nothing must not pass for one that did.
+            "can_drop" | "can_corrupt" => {
+                message()?;
+                rate()?;
+                return Err(format!(
+                    "{k}.kind: {:?} is not applied yet (the io-bridge does not inject CAN faults); use drop_commands or delay_commands on the command path",
+                    s.kind
+                ));
+            }
+            other => return Err(format!("{k}.kind: unknown fault {other:?}")),
         };
         Ok(Fault {
             t_s: s.t_s,

@@ -216,6 +216,9 @@ pub struct BridgeArgs {
     /// SCHED_FIFO priority (0: SCHED_OTHER); a realtime plan's is below the controller's.
     #[arg(long, default_value_t = 0)]
     fifo: u8,
+    /// What the ECU must state it was designed for (from the plan).
+    #[arg(skip)]
+    expected_identity: Option<io_bridge::mapping::EcuIdentity>,
     /// Give up when no plant state arrives for this long, ms.
     #[arg(long, default_value_t = 10_000)]
     timeout_ms: u64,
@@ -243,7 +246,28 @@ fn from_plan(mut a: BridgeArgs) -> Result<BridgeArgs> {
     if plan.realtime() {
         a.fifo = fifo_for(a.ecu.as_deref(), hil_runtime::plan::BRIDGE_PRIORITY);
     }
+    if a.ecu.is_some() && load_mapping(&a.files)?.has_identity() {
+        let params = hil_runtime::files::params(plan.params.as_deref())?;
+        a.expected_identity = Some(ecu_identity_of(plan.mode, &params));
+    }
     Ok(a)
+}
+
+/// What an ECU designed for `mode` on `params` states: the mode's index and the first 32 bits
+/// of the SHA-256 of the parameters (as JSON).
+pub fn ecu_identity_of(
+    mode: plant::Mode,
+    params: &plant::Params,
+) -> io_bridge::mapping::EcuIdentity {
+    let json = serde_json::to_vec(params).unwrap_or_default();
+    let h = hil_runtime::trace::sha256_hex(&json);
+    io_bridge::mapping::EcuIdentity {
+        mode: plant::Mode::ALL
+            .iter()
+            .position(|m| *m == mode)
+            .unwrap_or(0) as u64,
+        config_hash: u64::from_str_radix(&h[..8], 16).unwrap_or(0),
+    }
 }
 
 /// The SCHED_FIFO priority for a process on the CAN path of `bus`: `priority`, except over a
@@ -324,6 +348,9 @@ pub fn bridge(a: BridgeArgs) -> Result<()> {
     let loop_start = Instant::now();
     let mut ended = false;
     let mut wait = Duration::ZERO;
+    // What the ECU states it was designed for (its identity frames), checked at the end.
+    let ecu_identity = std::cell::Cell::new(None::<io_bridge::mapping::EcuIdentity>);
+    let identity_mismatch = std::cell::Cell::new(None::<io_bridge::mapping::EcuIdentity>);
     let frame_in = |f: &CanFrame,
                     stats: &mut BridgeCounters,
                     pending: &mut Option<(u64, u64)>,
@@ -385,6 +412,14 @@ pub fn bridge(a: BridgeArgs) -> Result<()> {
         }
         if mapping.decode_mode(f).is_some() {
             stats.mode_requests += 1;
+            return Ok(());
+        }
+        if from_ecu && let Some(id) = mapping.decode_identity(f) {
+            stats.identity_frames += 1;
+            if a.expected_identity.is_some_and(|e| e != id) && identity_mismatch.get().is_none() {
+                identity_mismatch.set(Some(id));
+            }
+            ecu_identity.set(Some(id));
             return Ok(());
         }
         stats.unknown_ids += 1;
@@ -508,6 +543,8 @@ pub fn bridge(a: BridgeArgs) -> Result<()> {
             .into_iter()
             .collect(),
         fifo_priority: (a.fifo > 0).then_some(a.fifo),
+        ecu_identity: identity_mismatch.get().or(ecu_identity.get()),
+        expected_identity: a.expected_identity,
         degraded_reasons: setup.degraded.clone(),
     };
     match &a.out {
@@ -557,6 +594,8 @@ pub fn virtual_ecu(
         }
     };
     let mut bus = open_bus(bus, Duration::from_millis(wait_ms))?;
+    let identity = ecu_identity_of(mode, &params);
+    let mut identity_due = 0u64;
     let mut v = PlantValues::default();
     let mut steps = 0u64;
     let mut rejected = 0u64;
@@ -618,6 +657,11 @@ pub fn virtual_ecu(
         }
         if let Some(t) = answer {
             bus.send(&mapping.encode_torque(&t)?)?;
+        }
+        // Its identity at the message's cycle (100 ms), from the first answer on.
+        if mapping.has_identity() && steps >= identity_due {
+            bus.send(&mapping.encode_identity(&identity)?)?;
+            identity_due = steps + 100;
         }
     }
     println!(

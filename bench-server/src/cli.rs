@@ -99,6 +99,9 @@ pub struct TimingArgs {
     /// Watchdog: a command missing this long ends the run, ms.
     #[arg(long, default_value_t = 2000)]
     pub timeout_ms: u64,
+    /// An external ECU (--ecu) silent this long ends the run: its link is dead, ms.
+    #[arg(long, default_value_t = hil_runtime::plan::ECU_SILENCE_MS)]
+    pub ecu_silence_ms: u64,
 }
 
 fn parse_timing(s: &str) -> Result<Timing, String> {

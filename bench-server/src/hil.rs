@@ -409,6 +409,8 @@ pub struct PlanArgs {
     pub spin_us: u64,
     /// Watchdog, ms.
     pub timeout_ms: u64,
+    /// An external ECU silent this long ends the run, ms.
+    pub ecu_silence_ms: u64,
     /// ECU-in-the-loop bus.
     pub ecu: Option<String>,
     /// Pedal bus.
@@ -437,6 +439,7 @@ impl PlanArgs {
             ramp_nm_per_step: hil_runtime::plan::DEFAULT_RAMP_NM_PER_STEP,
             spin_us: 0,
             timeout_ms: 2000,
+            ecu_silence_ms: hil_runtime::plan::ECU_SILENCE_MS,
             ecu: None,
             pedal: None,
             dbc: None,
@@ -503,6 +506,7 @@ pub fn plan(a: &PlanArgs) -> Result<(RunPlan, hil_runtime::scenario::Scenario)> 
         ramp_nm_per_step: a.ramp_nm_per_step,
         spin_us: a.spin_us,
         timeout_ms: a.timeout_ms,
+        ecu_silence_ms: a.ecu_silence_ms,
         controller_lead_us: 150,
         steps: hil_runtime::stepper::scenario_steps(&scenario),
         duration_s: a.duration_s,

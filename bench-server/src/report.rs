@@ -172,6 +172,8 @@ pub enum FailureKind {
     TraceIncomplete,
     /// The external ECU never answered.
     EcuSilent,
+    /// The external ECU states another mode or vehicle configuration than the run's, or none.
+    EcuMismatch,
     /// An enforced budget failed (latencies, deadline misses, late commands, the safe state).
     Budget,
 }
@@ -271,6 +273,34 @@ impl RunVerdict {
                 .bridge
                 .as_ref()
                 .map_or(0, |b| b.counters.commands_published);
+            if let Some(b) = &can.bridge
+                && let Some(want) = b.expected_identity
+            {
+                let mode = |i: u64| {
+                    plant::Mode::ALL
+                        .get(i as usize)
+                        .map_or(format!("mode index {i}"), |m| m.to_string())
+                };
+                match b.ecu_identity {
+                    None if answered > 0 => fail(
+                        FailureKind::EcuMismatch,
+                        format!(
+                            "the ECU on {bus} never stated its mode and configuration (EcuIdentity)"
+                        ),
+                    ),
+                    Some(got) if got != want => fail(
+                        FailureKind::EcuMismatch,
+                        format!(
+                            "the ECU on {bus} states it is designed for {} with parameters {:08x}; this run is {} with {:08x}",
+                            mode(got.mode),
+                            got.config_hash,
+                            mode(want.mode),
+                            want.config_hash
+                        ),
+                    ),
+                    _ => {}
+                }
+            }
             if answered == 0 {
                 fail(
                     FailureKind::EcuSilent,

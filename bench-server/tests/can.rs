@@ -382,6 +382,8 @@ fn ecu_run(d: &Path, timing: &str) -> (Value, Value) {
         Command::new(exe("bench-server"))
             .args(["run", "--timing", timing, "--json", "--ecu"])
             .arg(format!("slcan-pty:{}", link.display()))
+            // Counting, not death detection: a VM stall of the ECU's core must not end it.
+            .args(["--ecu-silence-ms", "2000"])
             .arg("--out")
             .arg(d.join("run")),
     );
@@ -459,51 +461,118 @@ fn ecu_in_the_loop_in_realtime_counts_every_period_and_reports_the_can_round_tri
 #[test]
 fn an_ecu_that_dies_mid_run_ends_the_run_within_100_ms_naming_it() {
     let _s = serial();
-    let d = scratch("ecu-dies");
+    // A VM stall of the ECU's core longer than 100 ms before the kill is a real silence: the run
+    // ends early, rightly. That is no failure of the test: try again (three times at most).
+    for attempt in 1..=3 {
+        let d = scratch("ecu-dies");
+        let link = d.join("ecu.tty");
+        let mut run = spawn_json(
+            Command::new(exe("bench-server"))
+                .args(["run", "--timing", "realtime", "--json", "--ecu"])
+                .arg(format!("slcan-pty:{}", link.display()))
+                .arg("--out")
+                .arg(d.join("run")),
+        );
+        wait_for(&link);
+        let mut ecu = Command::new(exe("io-bridge"))
+            .args(["virtual-ecu", "--bus"])
+            .arg(format!("slcan:{}", link.display()))
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap();
+        // Under way: more than a second of trace on disk.
+        let start = std::time::Instant::now();
+        let mut ended_early = false;
+        while std::fs::metadata(d.join("run/latest/trace.csv")).map_or(0, |m| m.len()) < 400_000 {
+            assert!(
+                start.elapsed() < Duration::from_secs(30),
+                "the run did not start"
+            );
+            if run.try_wait().unwrap().is_some() {
+                ended_early = true;
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        if ended_early {
+            let _ = ecu.kill();
+            let out = run.wait_with_output().unwrap();
+            let err = String::from_utf8_lossy(&out.stderr);
+            assert!(
+                err.contains("within 100 ms"),
+                "ended early, not for silence: {err}"
+            );
+            eprintln!("attempt {attempt}: a VM stall silenced the ECU before the kill; again");
+            continue;
+        }
+        let killed = std::time::Instant::now();
+        ecu.kill().unwrap();
+        let _ = ecu.wait();
+        let out = run.wait_with_output().unwrap();
+        let took = killed.elapsed();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(4), "{err}");
+        assert!(
+            err.contains("the ECU on slcan-pty:") && err.contains("within 100 ms"),
+            "{err}"
+        );
+        // 100 ms of silence, then the processes stopped and the report written.
+        assert!(
+            took < Duration::from_secs(2),
+            "ended {took:?} after the ECU died"
+        );
+        let r: Value = serde_json::from_slice(&out.stdout).unwrap();
+        common::assert_verdict_matches_counters(&r);
+        let steps = r["steps"].as_u64().unwrap();
+        assert!(steps > 1000 && steps < 8000, "{steps} steps");
+        eprintln!("ECU killed: the run ended {took:?} later, after {steps} steps");
+        return;
+    }
+    panic!("three runs in a row ended early: the ECU path is too slow on this host");
+}
+
+#[test]
+fn an_ecu_designed_for_another_mode_makes_the_run_invalid() {
+    let _s = serial();
+    let d = scratch("ecu-mismatch");
     let link = d.join("ecu.tty");
     let run = spawn_json(
         Command::new(exe("bench-server"))
-            .args(["run", "--timing", "realtime", "--json", "--ecu"])
+            .args([
+                "run",
+                "--timing",
+                "lockstep",
+                "--json",
+                "--mode",
+                "cs-series",
+            ])
+            .args(["--duration", "2", "--ecu-silence-ms", "2000", "--ecu"])
             .arg(format!("slcan-pty:{}", link.display()))
             .arg("--out")
             .arg(d.join("run")),
     );
     wait_for(&link);
-    let mut ecu = Command::new(exe("io-bridge"))
-        .args(["virtual-ecu", "--bus"])
-        .arg(format!("slcan:{}", link.display()))
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    // Under way: more than a second of trace on disk.
-    let start = std::time::Instant::now();
-    while std::fs::metadata(d.join("run/latest/trace.csv")).map_or(0, |m| m.len()) < 400_000 {
-        assert!(
-            start.elapsed() < Duration::from_secs(30),
-            "the run did not start"
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    let killed = std::time::Instant::now();
-    ecu.kill().unwrap();
-    let _ = ecu.wait();
+    let ecu = spawn_json(
+        Command::new(exe("io-bridge"))
+            .args(["virtual-ecu", "--mode", "cd", "--bus"])
+            .arg(format!("slcan:{}", link.display())),
+    );
     let out = run.wait_with_output().unwrap();
-    let took = killed.elapsed();
+    let _ = ecu.wait_with_output();
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(4), "{err}");
     assert!(
-        err.contains("the ECU on slcan-pty:") && err.contains("within 100 ms"),
+        err.contains("designed for cd") && err.contains("this run is cs-series"),
         "{err}"
-    );
-    // 100 ms of silence, then the processes stopped and the report written.
-    assert!(
-        took < Duration::from_secs(2),
-        "ended {took:?} after the ECU died"
     );
     let r: Value = serde_json::from_slice(&out.stdout).unwrap();
     common::assert_verdict_matches_counters(&r);
-    let steps = r["steps"].as_u64().unwrap();
-    assert!(steps > 1000 && steps < 8000, "{steps} steps");
-    eprintln!("ECU killed: the run ended {took:?} later, after {steps} steps");
+    let b = &r["can"]["bridge"];
+    assert!(
+        b["counters"]["identity_frames"].as_u64().unwrap() >= 10,
+        "{b}"
+    );
+    assert_eq!(b["ecu_identity"]["mode"], 1);
+    assert_eq!(b["expected_identity"]["mode"], 0);
 }

@@ -65,6 +65,13 @@ torque_ice_nm = "TorqueIce"
 torque_fem_nm = "TorqueFem"
 torque_rem_nm = "TorqueRem"
 counter = "TorqueCounter"
+
+# What the ECU states it was designed for (mode index, hash of its vehicle parameters): the
+# bench checks it against its own and refuses a run with another.
+[identity]
+message = "EcuIdentity"
+mode = "EcuMode"
+config_hash = "EcuConfigHash"
 "#;
 
 #[derive(Debug, Deserialize)]
@@ -103,12 +110,32 @@ struct EcuSpec {
 
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
+struct IdentitySpec {
+    message: String,
+    mode: String,
+    config_hash: String,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
 struct MappingSpec {
     pedal: Option<PedalSpec>,
     mode_request: Option<SignalSpec>,
     #[serde(default)]
     state: Vec<StateSpec>,
     ecu: Option<EcuSpec>,
+    identity: Option<IdentitySpec>,
+}
+
+/// What an ECU states it was designed for.
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize, schemars::JsonSchema,
+)]
+pub struct EcuIdentity {
+    /// The mode's index (0 cs-series, 1 cd, 2 cs-parallel).
+    pub mode: u64,
+    /// The first 32 bits of the SHA-256 of its vehicle parameters.
+    pub config_hash: u64,
 }
 
 /// A plant value a state frame carries.
@@ -209,6 +236,7 @@ pub struct Mapping {
     mode: Option<(usize, usize)>,
     state: Vec<StateMsg>,
     ecu: Option<(usize, [Option<usize>; 3], usize)>,
+    identity: Option<(usize, usize, usize)>,
 }
 
 fn find_msg(db: &Database, key: &str, name: &str) -> Result<usize, MappingError> {
@@ -259,6 +287,17 @@ impl Mapping {
             Some(r) => {
                 let m = find_msg(&db, "mode_request.message", &r.message)?;
                 Some((m, find_sig(&db, "mode_request.signal", m, &r.signal)?))
+            }
+        };
+        let identity = match &spec.identity {
+            None => None,
+            Some(r) => {
+                let m = find_msg(&db, "identity.message", &r.message)?;
+                Some((
+                    m,
+                    find_sig(&db, "identity.mode", m, &r.mode)?,
+                    find_sig(&db, "identity.config_hash", m, &r.config_hash)?,
+                ))
             }
         };
         let mut state = Vec::new();
@@ -330,6 +369,39 @@ impl Mapping {
             mode,
             state,
             ecu,
+            identity,
+        })
+    }
+
+    /// Whether the mapping carries an ECU's identity (then the bench checks it).
+    pub fn has_identity(&self) -> bool {
+        self.identity.is_some()
+    }
+
+    /// The ECU side: its identity frame.
+    pub fn encode_identity(&self, id: &EcuIdentity) -> Result<CanFrame, MappingError> {
+        let (mi, ms, hs) = self
+            .identity
+            .ok_or_else(|| MappingError("no [identity] section".into()))?;
+        let m = self.msg(mi);
+        let mut f = m.empty_frame();
+        for (si, v) in [(ms, id.mode), (hs, id.config_hash)] {
+            let s = &m.signals[si];
+            s.put_raw(&mut f.data, v % (1u64 << s.size.min(63)));
+        }
+        Ok(f)
+    }
+
+    /// An ECU's identity, if `f` is its frame.
+    pub fn decode_identity(&self, f: &CanFrame) -> Option<EcuIdentity> {
+        let (mi, ms, hs) = self.identity?;
+        let m = self.msg(mi);
+        if f.id != m.id || f.extended != m.extended || f.rtr || f.error || f.dlc < m.size {
+            return None;
+        }
+        Some(EcuIdentity {
+            mode: m.signals[ms].raw(&f.data),
+            config_hash: m.signals[hs].raw(&f.data),
         })
     }
 

@@ -135,7 +135,8 @@ impl CorePlan {
     }
 }
 
-/// An external ECU silent this long (no torque request in time) ends the run: its link is dead.
+/// An external ECU silent this long (no torque request in time) ends the run, by default: its link
+/// is dead.
 pub const ECU_SILENCE_MS: u64 = 100;
 
 /// Missing commands in a row before the safe state (zero torque), by default.
@@ -170,6 +171,8 @@ pub struct RunPlan {
     pub spin_us: u64,
     /// Watchdog: a command missing this long ends the run, ms.
     pub timeout_ms: u64,
+    /// An external ECU silent this long ends the run (a dead link), ms.
+    pub ecu_silence_ms: u64,
     /// Realtime: the controller wakes this long before the next state is due, µs.
     pub controller_lead_us: u64,
     /// Steps of the run (duration x 1 kHz).
@@ -244,10 +247,10 @@ impl RunPlan {
     }
 
     /// How long the plant goes without an answer before the run fails: the watchdog, or for an
-    /// external ECU its link's silence limit ([`ECU_SILENCE_MS`], a dead link is a death).
+    /// external ECU its link's silence limit (default [`ECU_SILENCE_MS`]: a dead link is a death).
     pub fn watchdog(&self) -> std::time::Duration {
         std::time::Duration::from_millis(match self.ecu() {
-            Some(_) => self.timeout_ms.min(ECU_SILENCE_MS),
+            Some(_) => self.timeout_ms.min(self.ecu_silence_ms),
             None => self.timeout_ms,
         })
     }

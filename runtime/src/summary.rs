@@ -213,6 +213,8 @@ pub struct BridgeCounters {
     pub pedal_frames: u64,
     /// Mode request frames (decoded, counted).
     pub mode_requests: u64,
+    /// ECU identity frames.
+    pub identity_frames: u64,
     /// Frames that failed to decode.
     pub rejected_frames: u64,
     /// Decoded values outside their range (clamped, flagged).
@@ -247,6 +249,11 @@ pub struct BridgeSummary {
     pub latency: Latencies,
     /// Its SCHED_FIFO priority (None: SCHED_OTHER).
     pub fifo_priority: Option<u8>,
+    /// What the ECU stated it was designed for (the first that differed from the expected one,
+    /// else the last); None: it stated nothing.
+    pub ecu_identity: Option<io_bridge::mapping::EcuIdentity>,
+    /// What it should have stated (None: not checked, the mapping carries no identity).
+    pub expected_identity: Option<io_bridge::mapping::EcuIdentity>,
     /// Why its real-time setup is short (a refused call).
     pub degraded_reasons: Vec<String>,
 }

@@ -47,6 +47,7 @@ fn plan(
         ramp_nm_per_step: t.ramp_nm_per_ms,
         spin_us: t.spin_us,
         timeout_ms: t.timeout_ms,
+        ecu_silence_ms: t.ecu_silence_ms,
         ecu: can.ecu.clone(),
         pedal: can.pedal.clone(),
         dbc: can.dbc.clone(),

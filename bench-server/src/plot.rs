@@ -381,6 +381,31 @@ pub fn plot_percentiles(
     root.present().map_err(err)
 }
 
+/// The intervals where `flags` is not zero, as marks noted `note` (none without the column).
+fn intervals(t: &[f64], flags: Option<&[f64]>, note: &str) -> Vec<Mark> {
+    let Some(f) = flags else {
+        return Vec::new();
+    };
+    let mut out = Vec::new();
+    let mut start: Option<usize> = None;
+    for i in 0..=f.len() {
+        let on = i < f.len() && f[i] != 0.0;
+        match (on, start) {
+            (true, None) => start = Some(i),
+            (false, Some(s)) => {
+                out.push(Mark {
+                    x0: t[s],
+                    x1: t[(i).min(t.len() - 1)],
+                    note: note.to_string(),
+                });
+                start = None;
+            }
+            _ => {}
+        }
+    }
+    out
+}
+
 /// A run's trace figure: vehicle acceleration (and the controller's desired and reference
 /// acceleration where the trace has them), machine torques, pedal; the tip-in and tip-out
 /// windows shaded, their kick and jerk written in.
@@ -420,21 +445,50 @@ pub fn trace_figure(
     let marks: Vec<Mark> = tips
         .iter()
         .map(|(name, (t0, t1), m)| {
-            let drop = |v: Option<f64>| v.map_or("<0.05".to_string(), |x| format!("{x:.3}"));
+            use crate::metrics::{Metric, NullReason};
+            let cell =
+                |m: &TipMetrics, metric: Metric, v: Option<f64>| match (v, m.why_null(metric)) {
+                    (Some(x), _) => format!("{x:.3}"),
+                    (None, Some(NullReason::BelowProminence { prominence_mps2 })) => {
+                        format!("<{prominence_mps2}")
+                    }
+                    (None, _) => "-".into(),
+                };
             Mark {
                 x0: *t0,
                 x1: *t1,
                 note: match m {
+                    Some(m)
+                        if matches!(
+                            m.why_null(Metric::KickMps2),
+                            Some(NullReason::InvalidWindow { .. })
+                        ) =>
+                    {
+                        format!("{name}: INVALID (the plant's fallback or a fault in the window)")
+                    }
                     Some(m) => format!(
                         "{name}: kick {} jerk {} m/s2",
-                        drop(m.kick_mps2),
-                        drop(m.jerk_mps2)
+                        cell(m, Metric::KickMps2, m.kick_mps2),
+                        cell(m, Metric::JerkMps2, m.jerk_mps2)
                     ),
                     None => format!("{name}: no metrics"),
                 },
             }
         })
         .collect();
+    // Where the plant did not apply the controller's command, and where faults were injected.
+    let flagged: Option<Vec<f64>> = match (col("command_state"), col("faults")) {
+        (None, None) => None,
+        (a, b) => Some(
+            (0..t.len())
+                .map(|i| {
+                    let on = |c: Option<&[f64]>| c.is_some_and(|c| c[i] != 0.0);
+                    f64::from(u8::from(on(a) || on(b)))
+                })
+                .collect(),
+        ),
+    };
+    let fallback = intervals(t, flagged.as_deref(), "fault / held / safe state / ramping");
     let panels = [
         Panel {
             title: "vehicle acceleration (m/s2)".into(),
@@ -444,7 +498,7 @@ pub fn trace_figure(
         Panel {
             title: "machine torques, applied (Nm)".into(),
             series: torques,
-            marks: Vec::new(),
+            marks: fallback,
         },
         Panel {
             title: "accelerator pedal (%)".into(),

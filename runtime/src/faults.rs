@@ -136,24 +136,6 @@ pub enum FaultKind {
         /// % of the limit left.
         pct: f64,
     },
-    /// Frames of a message are dropped.
-    CanDrop {
-        /// The message.
-        message: String,
-        /// Share of its frames.
-        rate: f64,
-        /// Seed.
-        seed: u64,
-    },
-    /// A byte of frames of a message is flipped.
-    CanCorrupt {
-        /// The message.
-        message: String,
-        /// Share of its frames.
-        rate: f64,
-        /// Seed.
-        seed: u64,
-    },
 }
 
 impl FaultKind {
@@ -167,8 +149,6 @@ impl FaultKind {
             FaultKind::SensorNoise { .. } => 4,
             FaultKind::SensorStuck { .. } => 5,
             FaultKind::TorqueDerate { .. } => 6,
-            FaultKind::CanDrop { .. } => 7,
-            FaultKind::CanCorrupt { .. } => 8,
         }
     }
 
@@ -177,11 +157,7 @@ impl FaultKind {
     pub fn on_command_path(&self) -> bool {
         matches!(
             self,
-            FaultKind::DropCommands
-                | FaultKind::DelayCommands { .. }
-                | FaultKind::StallController
-                | FaultKind::CanDrop { .. }
-                | FaultKind::CanCorrupt { .. }
+            FaultKind::DropCommands | FaultKind::DelayCommands { .. } | FaultKind::StallController
         )
     }
 }
@@ -363,9 +339,7 @@ impl Faults {
             .map(|f| {
                 let (k0, k1) = f.steps();
                 let seed = match &f.kind {
-                    FaultKind::SensorNoise { seed, .. }
-                    | FaultKind::CanDrop { seed, .. }
-                    | FaultKind::CanCorrupt { seed, .. } => *seed,
+                    FaultKind::SensorNoise { seed, .. } => *seed,
                     _ => 0,
                 };
                 Active {
@@ -486,24 +460,6 @@ impl Faults {
                 _ => {}
             }
         }
-    }
-
-    /// Whether the CAN fault of `message` hits the frame going out or coming in at `k`
-    /// (`Some(true)` drop, `Some(false)` corrupt).
-    pub fn can_hit(&mut self, k: u64, message: &str) -> Option<bool> {
-        use rand_distr::Uniform;
-        let u = Uniform::new(0.0, 1.0).expect("a valid range");
-        for a in self.list.iter_mut().filter(|a| a.k0 <= k && k < a.k1) {
-            let (m, rate, drop) = match &a.kind {
-                FaultKind::CanDrop { message, rate, .. } => (message, *rate, true),
-                FaultKind::CanCorrupt { message, rate, .. } => (message, *rate, false),
-                _ => continue,
-            };
-            if m == message && u.sample(&mut a.rng) < rate {
-                return Some(drop);
-            }
-        }
-        None
     }
 }
 

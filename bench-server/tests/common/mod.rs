@@ -136,25 +136,22 @@ pub fn assert_verdict_matches_counters(r: &Value) {
     let late_pct =
         100.0 * n(&t["late_commands_outside_faults"]) as f64 / n(&t["steps"]).max(1) as f64;
     let late_pct = (late_pct * 1000.0).round() / 1000.0;
-    let late_limit = r["budgets"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|b| b["name"] == "late_commands_pct" && b["enforced"] == true)
-        .map(|b| b["limit"].as_f64().unwrap())
-        .expect("late_commands_pct is always enforced");
+    let enforced_limit = |name: &str| {
+        r["budgets"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|b| b["name"] == name && b["enforced"] == true)
+            .map(|b| b["limit"].as_f64().unwrap())
+            .unwrap_or_else(|| panic!("{name} is always enforced"))
+    };
+    let late_limit = enforced_limit("late_commands_pct");
     assert_eq!(
         late_pct > late_limit,
         has("budget", "late_commands_pct"),
         "{v}"
     );
-    let safe_limit = r["budgets"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|b| b["name"] == "safe_state_steps" && b["enforced"] == true)
-        .map(|b| b["limit"].as_f64().unwrap())
-        .expect("safe_state_steps is always enforced");
+    let safe_limit = enforced_limit("safe_state_steps");
     assert_eq!(
         n(&t["safe_state_steps_outside_faults"]) as f64 > safe_limit,
         has("budget", "safe_state_steps"),

@@ -219,6 +219,12 @@ pub struct BridgeArgs {
     /// What the ECU must state it was designed for (from the plan).
     #[arg(skip)]
     expected_identity: Option<io_bridge::mapping::EcuIdentity>,
+    /// The scenario's CAN faults (from the plan).
+    #[arg(skip)]
+    faults: Vec<hil_runtime::faults::Fault>,
+    /// A lockstep run (from the plan): an answer a fault makes impossible is said at once.
+    #[arg(skip)]
+    lockstep: bool,
     /// Give up when no plant state arrives for this long, ms.
     #[arg(long, default_value_t = 10_000)]
     timeout_ms: u64,
@@ -246,6 +252,8 @@ fn from_plan(mut a: BridgeArgs) -> Result<BridgeArgs> {
     if plan.realtime() {
         a.fifo = fifo_for(a.ecu.as_deref(), hil_runtime::plan::BRIDGE_PRIORITY);
     }
+    a.faults = hil_runtime::files::scenario(plan.scenario.as_deref())?.faults;
+    a.lockstep = !plan.realtime();
     if a.ecu.is_some() && load_mapping(&a.files)?.has_identity() {
         let params = hil_runtime::files::params(plan.params.as_deref())?;
         a.expected_identity = Some(ecu_identity_of(plan.mode, &params));
@@ -279,6 +287,132 @@ pub fn fifo_for(bus: Option<&str>, priority: u8) -> u8 {
         Some(b) if b.starts_with("slcan") => 0,
         _ => priority,
     }
+}
+
+/// What a CAN fault did to a frame.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CanEffect {
+    /// Untouched.
+    None,
+    /// Not delivered.
+    Dropped,
+    /// Delivered with one payload bit flipped.
+    Corrupted,
+}
+
+struct CanFaultEntry {
+    k0: u64,
+    k1: u64,
+    id: u32,
+    extended: bool,
+    corrupt: bool,
+    rate: f64,
+    seed: u64,
+    /// Frames of the message seen so far (the draw's frame number).
+    seen: u64,
+}
+
+/// A run's `can_drop` and `can_corrupt` faults, resolved against the DBC: which frames the
+/// bridge drops or corrupts, between the bench and the bus, in both directions. Frame `n` of a
+/// message (every frame of it counted from the start of the run, in or out of the fault's
+/// window) is hit when it passes during the fault's steps and its draw
+/// ([`hil_runtime::faults::can_draw`]) is below the rate: the same frames in every run of a
+/// lockstep scenario.
+pub struct CanFaults {
+    list: Vec<CanFaultEntry>,
+    /// Frames dropped.
+    pub dropped: u64,
+    /// Frames corrupted.
+    pub corrupted: u64,
+}
+
+impl CanFaults {
+    /// The CAN faults of `faults` on the messages of `db` (other kinds are ignored).
+    pub fn new(faults: &[hil_runtime::faults::Fault], db: &Database) -> Result<CanFaults> {
+        let mut list = Vec::new();
+        for (i, f) in faults.iter().enumerate() {
+            let Some((message, rate, seed)) = f.kind.can() else {
+                continue;
+            };
+            let m = db.message_by_name(message).with_context(|| {
+                format!("fault[{i}].message: no message {message:?} in the DBC")
+            })?;
+            let (k0, k1) = f.steps();
+            list.push(CanFaultEntry {
+                k0,
+                k1,
+                id: m.id,
+                extended: m.extended,
+                corrupt: matches!(f.kind, hil_runtime::faults::FaultKind::CanCorrupt { .. }),
+                rate,
+                seed,
+                seen: 0,
+            });
+        }
+        Ok(CanFaults {
+            list,
+            dropped: 0,
+            corrupted: 0,
+        })
+    }
+
+    /// Whether there are any.
+    pub fn is_empty(&self) -> bool {
+        self.list.is_empty()
+    }
+
+    /// Applies the faults to a frame passing at step `k`.
+    pub fn apply(&mut self, k: u64, f: &mut CanFrame) -> CanEffect {
+        if f.error || self.list.is_empty() {
+            return CanEffect::None;
+        }
+        let (mut drop, mut corrupt) = (false, false);
+        for e in self
+            .list
+            .iter_mut()
+            .filter(|e| e.id == f.id && e.extended == f.extended)
+        {
+            let n = e.seen;
+            e.seen += 1;
+            if k < e.k0 || k >= e.k1 {
+                continue;
+            }
+            let (u, bits) = hil_runtime::faults::can_draw(e.seed, e.id, n);
+            if u >= e.rate {
+                continue;
+            }
+            if !e.corrupt {
+                drop = true;
+            } else if f.dlc > 0 && !f.rtr {
+                let bit = (bits % (u64::from(f.dlc) * 8)) as usize;
+                f.data[bit / 8] ^= 1 << (bit % 8);
+                corrupt = true;
+            }
+        }
+        if drop {
+            self.dropped += 1;
+            CanEffect::Dropped
+        } else if corrupt {
+            self.corrupted += 1;
+            CanEffect::Corrupted
+        } else {
+            CanEffect::None
+        }
+    }
+}
+
+/// Lockstep: tells the plant that step `k` has no command and will get none (a CAN fault took
+/// the ECU's answer or the frame it answers), so it does not wait for its watchdog.
+fn publish_none(ports: &mut Option<hil_runtime::shm::ControllerPorts>, k: u64) -> Result<()> {
+    if let Some(p) = ports.as_mut() {
+        p.send(TorqueCommand {
+            k,
+            wheel_torque_req_nm: f64::NAN,
+            flags: hil_samples::COMMAND_NONE,
+            ..Default::default()
+        })?;
+    }
+    Ok(())
 }
 
 /// How long the bridge blocks in its bus's poll when idle (an ECU frame or a plant state ends
@@ -348,6 +482,14 @@ pub fn bridge(a: BridgeArgs) -> Result<()> {
     let loop_start = Instant::now();
     let mut ended = false;
     let mut wait = Duration::ZERO;
+    let mut can_faults = CanFaults::new(&a.faults, mapping.database())?;
+    let lockstep = a.lockstep;
+    // The step frames pass at: the state's being answered, else the last state's (a bridge
+    // without plant states: ms since its loop started).
+    let mut last_k: Option<u64> = None;
+    // A CAN fault hit the frames of the pending step.
+    let mut pending_hit = false;
+    let mut scratch = PlantValues::default();
     // What the ECU states it was designed for (its identity frames), checked at the end.
     let ecu_identity = std::cell::Cell::new(None::<io_bridge::mapping::EcuIdentity>);
     let identity_mismatch = std::cell::Cell::new(None::<io_bridge::mapping::EcuIdentity>);
@@ -358,14 +500,44 @@ pub fn bridge(a: BridgeArgs) -> Result<()> {
                     driver_out: &mut Option<hil_runtime::shm::Outbox<DriverInput>>,
                     can_rtt: &mut HopRecorder,
                     log: &mut Option<LogWriter>,
+                    faults: (&mut CanFaults, u64, bool),
                     from_ecu: bool|
      -> Result<()> {
+        // The log holds what the bus carried; a fault acts between the bus and the bridge.
         if let Some(l) = log.as_mut() {
             l.write(f)?;
         }
         if f.error {
             return Ok(()); // counted by the bus
         }
+        let (cf, k_now, pending_hit) = faults;
+        let mut f = *f;
+        let effect = cf.apply(k_now, &mut f);
+        let f = &f;
+        // Lockstep: the ECU answers a step once; when a fault took or spoilt that answer, no
+        // other comes, and the plant is told so.
+        let no_answer = |stats: &mut BridgeCounters,
+                         pending: &mut Option<(u64, u64)>,
+                         ports: &mut Option<hil_runtime::shm::ControllerPorts>|
+         -> Result<()> {
+            if let Some((k, _)) = *pending
+                && lockstep
+                && (effect != CanEffect::None || pending_hit)
+            {
+                publish_none(ports, k)?;
+                stats.no_answer_steps += 1;
+                *pending = None;
+            }
+            Ok(())
+        };
+        if effect == CanEffect::Dropped {
+            stats.fault_dropped_frames += 1;
+            if from_ecu && mapping.decode_torque(f).is_some() {
+                no_answer(stats, pending, ports)?;
+            }
+            return Ok(());
+        }
+        stats.fault_corrupted_frames += (effect == CanEffect::Corrupted) as u64;
         if from_ecu && let Some(r) = mapping.decode_torque(f) {
             stats.torque_requests += 1;
             match r {
@@ -386,9 +558,15 @@ pub fn bridge(a: BridgeArgs) -> Result<()> {
                         *pending = None;
                     }
                     // An answer to an older step (late), or with a wrong counter.
-                    _ => stats.stale_torque_requests += 1,
+                    _ => {
+                        stats.stale_torque_requests += 1;
+                        no_answer(stats, pending, ports)?;
+                    }
                 },
-                Err(_) => stats.rejected_frames += 1,
+                Err(_) => {
+                    stats.rejected_frames += 1;
+                    no_answer(stats, pending, ports)?;
+                }
             }
             return Ok(());
         }
@@ -444,22 +622,59 @@ pub fn bridge(a: BridgeArgs) -> Result<()> {
             };
             frames.clear();
             stats.clamped_state_values += mapping.encode_state(&v, &mut frames) as u64;
+            // CAN faults on the way out (never on the end of run: the ECU must learn it).
+            let mut dropped = 0u64; // bit i: frame i not sent
+            let mut hit = false;
+            if !end && !can_faults.is_empty() {
+                for (i, f) in frames.iter_mut().enumerate().take(64) {
+                    match can_faults.apply(s.k, f) {
+                        CanEffect::None => {}
+                        CanEffect::Dropped => {
+                            dropped |= 1 << i;
+                            hit = true;
+                            stats.fault_dropped_frames += 1;
+                        }
+                        CanEffect::Corrupted => {
+                            hit = true;
+                            stats.fault_corrupted_frames += 1;
+                        }
+                    }
+                }
+            }
             let sent = rt::monotonic_ns();
             if let Some(bus) = ecu_bus.as_mut() {
-                for f in &frames {
+                for (i, f) in frames.iter().enumerate() {
+                    if i < 64 && dropped & (1 << i) != 0 {
+                        continue;
+                    }
                     bus.send(f)?;
                     if let Some(l) = log.as_mut() {
                         l.write(f)?;
                     }
                 }
             }
-            stats.state_frames_out += frames.len() as u64;
+            stats.state_frames_out += frames.len() as u64 - u64::from(dropped.count_ones());
             if end {
                 ended = true;
                 break;
             }
             stats.states += 1;
+            last_k = Some(s.k);
             pending = Some((s.k, sent));
+            pending_hit = hit;
+            // Lockstep: the ECU computes on a step's last state frame; when the fault took it
+            // (or spoilt it past recognition), the step gets no answer.
+            if hit && lockstep {
+                let triggered = frames.iter().enumerate().any(|(i, f)| {
+                    (i >= 64 || dropped & (1 << i) == 0)
+                        && matches!(mapping.decode_state(f, &mut scratch), Some(Ok(true)))
+                });
+                if !triggered {
+                    publish_none(&mut ports, s.k)?;
+                    stats.no_answer_steps += 1;
+                    pending = None;
+                }
+            }
         }
         if let Some(bus) = ecu_bus.as_mut() {
             // Idle: block in the bus's poll for a little (an ECU answer wakes it at once), so a
@@ -468,6 +683,10 @@ pub fn bridge(a: BridgeArgs) -> Result<()> {
             while let Some(f) = bus.recv(w)? {
                 w = Duration::ZERO;
                 busy = true;
+                let k_now = pending
+                    .map(|p| p.0)
+                    .or(last_k)
+                    .unwrap_or_else(|| loop_start.elapsed().as_millis() as u64);
                 frame_in(
                     &f,
                     &mut stats,
@@ -476,6 +695,7 @@ pub fn bridge(a: BridgeArgs) -> Result<()> {
                     &mut driver_out,
                     &mut can_rtt,
                     &mut log,
+                    (&mut can_faults, k_now, pending_hit),
                     true,
                 )?;
             }
@@ -483,6 +703,10 @@ pub fn bridge(a: BridgeArgs) -> Result<()> {
         if let Some(bus) = pedal_bus.as_mut() {
             while let Some(f) = bus.recv(Duration::ZERO)? {
                 busy = true;
+                let k_now = pending
+                    .map(|p| p.0)
+                    .or(last_k)
+                    .unwrap_or_else(|| loop_start.elapsed().as_millis() as u64);
                 frame_in(
                     &f,
                     &mut stats,
@@ -491,6 +715,7 @@ pub fn bridge(a: BridgeArgs) -> Result<()> {
                     &mut driver_out,
                     &mut can_rtt,
                     &mut log,
+                    (&mut can_faults, k_now, pending_hit),
                     false,
                 )?;
             }
@@ -756,4 +981,72 @@ pub fn record(from: &str, to: &Path, duration_s: Option<f64>, iface: &str) -> Re
         json!({ "frames": n, "bus": bus.stats(), "log": to.display().to_string() })
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use hil_runtime::faults::{Fault, FaultKind};
+
+    fn fault(t_s: f64, corrupt: bool, rate: f64) -> Fault {
+        let (message, seed) = ("TorqueRequest".to_string(), 5);
+        Fault {
+            t_s,
+            duration_s: 0.01,
+            kind: if corrupt {
+                FaultKind::CanCorrupt {
+                    message,
+                    rate,
+                    seed,
+                }
+            } else {
+                FaultKind::CanDrop {
+                    message,
+                    rate,
+                    seed,
+                }
+            },
+        }
+    }
+
+    fn frames(cf: &mut CanFaults, id: u32) -> Vec<(CanEffect, CanFrame)> {
+        (0..30u64)
+            .map(|k| {
+                let mut f = CanFrame::new(id, false, &[0u8; 8]).unwrap();
+                (cf.apply(k, &mut f), f)
+            })
+            .collect()
+    }
+
+    #[test]
+    fn can_faults_hit_their_message_in_their_window_as_the_seed_says() {
+        let db = Database::bench_default();
+        let list = [fault(0.010, false, 0.5), fault(0.020, true, 1.0)];
+        let mut a = CanFaults::new(&list, &db).unwrap();
+        let mut b = CanFaults::new(&list, &db).unwrap();
+        let fa = frames(&mut a, 0x300);
+        assert_eq!(fa, frames(&mut b, 0x300), "the same frames hit");
+        for (k, (e, f)) in fa.iter().enumerate() {
+            let flipped: u32 = f.data.iter().map(|x| x.count_ones()).sum();
+            match k {
+                0..10 => assert_eq!((*e, flipped), (CanEffect::None, 0), "k {k}"),
+                10..20 => assert!(*e != CanEffect::Corrupted && flipped == 0, "k {k}"),
+                _ => assert_eq!((*e, flipped), (CanEffect::Corrupted, 1), "k {k}"),
+            }
+        }
+        let dropped = fa.iter().filter(|x| x.0 == CanEffect::Dropped).count();
+        assert!((1..10).contains(&dropped), "rate 0.5 of 10: {dropped}");
+        assert_eq!((a.dropped as usize, a.corrupted), (dropped, 10));
+        // Another message is never touched; a message the DBC lacks is an error.
+        let mut c = CanFaults::new(&list, &db).unwrap();
+        assert!(frames(&mut c, 0x200).iter().all(|x| x.0 == CanEffect::None));
+        let mut bad = fault(0.0, false, 1.0);
+        bad.kind = FaultKind::CanDrop {
+            message: "Nope".into(),
+            rate: 1.0,
+            seed: 0,
+        };
+        let e = CanFaults::new(&[bad], &db).err().unwrap().to_string();
+        assert!(e.contains("fault[0].message"), "{e}");
+    }
 }

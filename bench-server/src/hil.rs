@@ -471,6 +471,40 @@ pub fn plan(a: &PlanArgs) -> Result<(RunPlan, hil_runtime::scenario::Scenario)> 
             io_bridge::backend::check_spec(b).context(flag)?;
         }
     }
+    // CAN faults act in the io-bridge: a run without a bus has nobody to apply them, and a
+    // message the DBC does not have is a typo.
+    let can_faults: Vec<(usize, &str, &str)> = scenario
+        .faults
+        .iter()
+        .enumerate()
+        .filter_map(|(i, f)| f.kind.can().map(|(m, _, _)| (i, f.kind.name(), m)))
+        .collect();
+    if let Some((i, kind, _)) = can_faults.first()
+        && a.ecu.is_none()
+        && a.pedal.is_none()
+    {
+        bail!(
+            "fault[{i}]: kind = {kind:?} acts on a CAN bus, and this run has none (give --ecu BUS or --pedal BUS)"
+        );
+    }
+    if !can_faults.is_empty() {
+        let db = crate::can_process::load_db(&crate::can_process::DbcFiles {
+            dbc: a.dbc.clone(),
+            mapping: a.mapping.clone(),
+        })?;
+        for (i, _, m) in &can_faults {
+            if db.message_by_name(m).is_none() {
+                bail!(
+                    "fault[{i}].message: no message {m:?} in the DBC ({})",
+                    a.dbc
+                        .as_ref()
+                        .map_or("the bench's embedded one".into(), |p| p
+                            .display()
+                            .to_string())
+                );
+            }
+        }
+    }
     let (commands, signals) = match &a.ecu {
         Some(bus) => (CommandSource::Ecu { bus: bus.clone() }, Vec::new()),
         None => {

@@ -72,6 +72,16 @@ pub enum RunError {
         /// GiB needed.
         gib: f64,
     },
+    /// A CAN fault in a run without a CAN bus.
+    #[error(
+        "fault[{index}]: kind = {kind:?} acts on a CAN bus, and this run has none (use `run --ecu BUS` or `--pedal BUS`)"
+    )]
+    NoCanBus {
+        /// The fault's index in the scenario.
+        index: usize,
+        /// Its kind.
+        kind: &'static str,
+    },
     /// The plant could not be built.
     #[error(transparent)]
     Model(#[from] hil_runtime::stepper::StepperError),
@@ -130,6 +140,17 @@ pub fn run_loop(
     signals: &[String],
     mut decide: impl FnMut(&hil_runtime::stepper::StepView) -> Command,
 ) -> Result<Run, RunError> {
+    if let Some((index, f)) = scenario
+        .faults
+        .iter()
+        .enumerate()
+        .find(|(_, f)| f.kind.can().is_some())
+    {
+        return Err(RunError::NoCanBus {
+            index,
+            kind: f.kind.name(),
+        });
+    }
     let mut stepper = Stepper::with_signals(params, mode, scenario, signals)?;
     let bytes = (stepper.steps() + 1) as f64 * stepper.columns().len() as f64 * 8.0;
     if bytes > MAX_OFFLINE_TRACE_BYTES {

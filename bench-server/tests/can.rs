@@ -377,10 +377,16 @@ fn cannelloni_udp_exchange_with_a_peer_written_from_the_spec() {
 }
 
 fn ecu_run(d: &Path, timing: &str) -> (Value, Value) {
+    ecu_run_with(d, timing, &[])
+}
+
+fn ecu_run_with(d: &Path, timing: &str, extra: &[&str]) -> (Value, Value) {
     let link = d.join("ecu.tty");
     let run = spawn_json(
         Command::new(exe("bench-server"))
-            .args(["run", "--timing", timing, "--json", "--ecu"])
+            .args(["run", "--timing", timing, "--json"])
+            .args(extra)
+            .arg("--ecu")
             .arg(format!("slcan-pty:{}", link.display()))
             // Counting, not death detection: a VM stall of the ECU's core must not end it.
             .args(["--ecu-silence-ms", "2000"])
@@ -575,4 +581,175 @@ fn an_ecu_designed_for_another_mode_makes_the_run_invalid() {
     );
     assert_eq!(b["ecu_identity"]["mode"], 1);
     assert_eq!(b["expected_identity"]["mode"], 0);
+}
+
+const CAN_FAULTS: &str = r#"
+[[fault]]
+t_s = 2.0
+duration_s = 0.5
+kind = "can_drop"
+message = "TorqueRequest"
+rate = 0.2
+seed = 1
+
+[[fault]]
+t_s = 3.0
+duration_s = 0.3
+kind = "can_corrupt"
+message = "TorqueRequest"
+rate = 0.1
+seed = 2
+
+[[fault]]
+t_s = 4.0
+duration_s = 0.2
+kind = "can_drop"
+message = "VehicleState"
+rate = 0.3
+seed = 3
+"#;
+
+/// The trace's rows as columns by name.
+fn trace_columns(p: &Path) -> std::collections::HashMap<String, Vec<f64>> {
+    let text = std::fs::read_to_string(p).unwrap();
+    let mut lines = text.lines();
+    let names: Vec<String> = lines
+        .next()
+        .unwrap()
+        .split(',')
+        .map(str::to_string)
+        .collect();
+    let mut cols: Vec<Vec<f64>> = vec![Vec::new(); names.len()];
+    for l in lines {
+        for (c, x) in cols.iter_mut().zip(l.split(',')) {
+            c.push(x.parse().unwrap());
+        }
+    }
+    names.into_iter().zip(cols).collect()
+}
+
+#[test]
+fn can_faults_in_lockstep_are_repeatable_and_every_unanswered_step_is_held() {
+    let _s = serial();
+    let d = scratch("ecu-can-faults");
+    let sc = d.join("faults.toml");
+    std::fs::write(
+        &sc,
+        format!(
+            "{}{CAN_FAULTS}",
+            hil_runtime::scenario::DEFAULT_SCENARIO_TOML
+        ),
+    )
+    .unwrap();
+    let args = ["--scenario", sc.to_str().unwrap()];
+    let (r, ecu) = ecu_run_with(&d.join("a"), "lockstep", &args);
+    let (r2, _) = ecu_run_with(&d.join("b"), "lockstep", &args);
+    let (clean, _) = ecu_run(&d.join("clean"), "lockstep");
+    // Faults the controller can ride through: a valid, passing run.
+    assert_eq!(r["verdict"]["exit_code"], 0, "{}", r["verdict"]);
+    assert_eq!(r["trace_complete"], true);
+    // Bit for bit again, and not the clean run's.
+    assert_eq!(r["trace_sha256"], r2["trace_sha256"]);
+    assert_ne!(r["trace_sha256"], clean["trace_sha256"]);
+    let c = &r["can"]["bridge"]["counters"];
+    let n = |k: &str| c[k].as_u64().unwrap_or_else(|| panic!("{k} in {c}"));
+    let states = n("states");
+    assert_eq!(states, 9001);
+    // Every step answered or said to have no answer; each answer the ECU sent either arrived
+    // or was dropped; the ECU computed every step whose VehicleState (its trigger) arrived.
+    assert_eq!(
+        n("commands_published") + n("no_answer_steps"),
+        states,
+        "{c}"
+    );
+    assert_eq!(
+        n("torque_requests") + n("fault_dropped_frames"),
+        states,
+        "{c}"
+    );
+    let vs_dropped = states - ecu["steps"].as_u64().unwrap();
+    assert!((30..=95).contains(&vs_dropped), "0.3 of 200: {vs_dropped}");
+    let tr_dropped = n("fault_dropped_frames") - vs_dropped;
+    assert!((60..=140).contains(&tr_dropped), "0.2 of 500: {tr_dropped}");
+    assert!(
+        (10..=55).contains(&n("fault_corrupted_frames")),
+        "0.1 of 300: {c}"
+    );
+    assert_eq!(
+        n("no_answer_steps"),
+        n("fault_dropped_frames") + n("stale_torque_requests") + n("rejected_frames"),
+        "{c}"
+    );
+    // The trace: each unanswered step held, only inside the faults' windows, which the
+    // `faults` column marks (bits 7 and 8) on exactly their steps.
+    let t = trace_columns(&d.join("a/run/latest/trace.csv"));
+    let (ts, state, faults) = (&t["t_s"], &t["command_state"], &t["faults"]);
+    let inside =
+        |x: f64| (2.0..2.5).contains(&x) || (3.0..3.3).contains(&x) || (4.0..4.2).contains(&x);
+    let held: Vec<f64> = ts
+        .iter()
+        .zip(state)
+        .filter(|(_, s)| **s != 0.0)
+        .map(|(t, _)| *t)
+        .collect();
+    assert_eq!(held.len() as u64, n("no_answer_steps"));
+    assert!(held.iter().all(|x| inside(*x + 1e-9)), "{held:?}");
+    assert!(
+        state.iter().all(|s| *s <= 1.0),
+        "held, never the safe state"
+    );
+    let with = |bit: f64| faults.iter().filter(|f| **f == bit).count();
+    assert_eq!((with(128.0), with(256.0)), (700, 300));
+    // Nothing before the first fault differs from the clean run.
+    let tc = trace_columns(&d.join("clean/run/latest/trace.csv"));
+    let first = (0..ts.len())
+        .find(|&i| t["torque_req_rem_nm"][i] != tc["torque_req_rem_nm"][i])
+        .expect("the faults change the run");
+    assert!((2000..2500).contains(&first), "first change at row {first}");
+    // The candump log holds what the bus carried: every answer the ECU sent (dropped on the
+    // way in), and only the VehicleState frames that were sent (+ the end of run's).
+    let log = read_log(&d.join("a/run/latest/can.log"));
+    let count = |id: u32| log.iter().filter(|f| f.id == id).count() as u64;
+    assert_eq!(count(0x300), ecu["steps"].as_u64().unwrap());
+    assert_eq!(count(0x200), ecu["steps"].as_u64().unwrap() + 1);
+}
+
+#[test]
+fn a_can_fault_needs_a_bus_and_a_message_of_the_dbc() {
+    let d = scratch("can-fault-errors");
+    let sc = d.join("f.toml");
+    let fault = |m: &str| {
+        format!(
+            "{}[[fault]]\nt_s = 1\nduration_s = 0.1\nkind = \"can_drop\"\nmessage = \"{m}\"\nrate = 0.5\n",
+            hil_runtime::scenario::DEFAULT_SCENARIO_TOML
+        )
+    };
+    for (m, ecu, want) in [
+        (
+            "TorqueRequest",
+            None,
+            "fault[0]: kind = \"can_drop\" acts on a CAN bus",
+        ),
+        (
+            "TorqueRequst",
+            Some("udp://127.0.0.1:9?bind=127.0.0.1:0"),
+            "fault[0].message: no message \"TorqueRequst\"",
+        ),
+    ] {
+        std::fs::write(&sc, fault(m)).unwrap();
+        let mut cmd = Command::new(exe("bench-server"));
+        cmd.args(["run", "--timing", "lockstep", "--scenario"])
+            .arg(&sc)
+            .arg("--out")
+            .arg(d.join("out"));
+        if let Some(e) = ecu {
+            cmd.args(["--ecu", e]);
+        }
+        let out = cmd.output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(1), "{err}");
+        assert!(err.contains(want), "{want}: {err}");
+        // Refused before anything started: no run directory.
+        assert!(!d.join("out/runs").exists(), "{err}");
+    }
 }

@@ -256,10 +256,14 @@ fn a_bad_fault_entry_is_refused_naming_its_key() {
             "[[fault]]\nt_s = 9\nduration_s = 0.1\nkind = \"drop_commands\"\n",
             "fault[0].t_s",
         ),
-        // Checked, and refused while the io-bridge does not apply it: no fault that does nothing.
+        // A CAN fault needs a bus: simulate has none.
         (
             "[[fault]]\nt_s = 1\nduration_s = 0.1\nkind = \"can_drop\"\nmessage = \"TorqueRequest\"\nrate = 0.5\n",
-            "not applied yet",
+            "fault[0]: kind = \"can_drop\" acts on a CAN bus",
+        ),
+        (
+            "[[fault]]\nt_s = 1\nduration_s = 0.1\nkind = \"can_corrupt\"\nmessage = \"TorqueRequest\"\nrate = 1.5\n",
+            "fault[0].rate",
         ),
     ] {
         let sc = scenario_file(&d, text);

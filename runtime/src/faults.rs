@@ -7,8 +7,8 @@
 //! duration_s = 0.05
 //! kind = "stall_controller"   # drop_commands | delay_commands (delay_ms) | stall_controller |
 //!                             # sensor_bias (signal, value) | sensor_noise (signal, rms, seed) |
-//!                             # sensor_stuck (signal) | torque_derate (machine, pct)
-//!                             # (can_drop, can_corrupt: checked, refused: not applied yet)
+//!                             # sensor_stuck (signal) | torque_derate (machine, pct) |
+//!                             # can_drop, can_corrupt (message, rate, seed)
 //! ```
 //!
 //! Each is applied at step k by the process that owns the signal: the plant drops or delays
@@ -16,7 +16,10 @@
 //! `speed_ice_rad_s`, `speed_fem_rad_s`, `speed_rem_rad_s`) or derates a machine
 //! (`machine` = `ice` | `fem` | `rem`, to `pct` % of its limit); the controller stalls (in
 //! realtime it really sleeps; in lockstep it skips the states of the window, and the plant does
-//! not wait for them); the io-bridge drops or corrupts frames of a message. Everything is a
+//! not wait for them); the io-bridge drops frames of a DBC message or flips one bit of their
+//! payload (a fault before the link layer's CRC, as a faulty gateway makes), each frame of the
+//! message hit with probability `rate` by a draw that depends only on the seed, the message's id
+//! and the frame's number ([`can_draw`]). Everything is a
 //! function of k and the seeds, so a lockstep fault run is bit-for-bit repeatable and equal to
 //! `simulate`. The trace's `faults` column holds the active faults' bits ([`FaultKind::bit`]).
 
@@ -136,6 +139,24 @@ pub enum FaultKind {
         /// % of the limit left.
         pct: f64,
     },
+    /// The io-bridge drops frames of a DBC message.
+    CanDrop {
+        /// The message's name.
+        message: String,
+        /// Share of its frames dropped, 0..=1.
+        rate: f64,
+        /// Seed of the draws.
+        seed: u64,
+    },
+    /// The io-bridge flips one payload bit of frames of a DBC message.
+    CanCorrupt {
+        /// The message's name.
+        message: String,
+        /// Share of its frames corrupted, 0..=1.
+        rate: f64,
+        /// Seed of the draws.
+        seed: u64,
+    },
 }
 
 impl FaultKind {
@@ -149,16 +170,55 @@ impl FaultKind {
             FaultKind::SensorNoise { .. } => 4,
             FaultKind::SensorStuck { .. } => 5,
             FaultKind::TorqueDerate { .. } => 6,
+            FaultKind::CanDrop { .. } => 7,
+            FaultKind::CanCorrupt { .. } => 8,
         }
     }
 
     /// Whether the fault is on the command path (its late or missing commands, and the safe
-    /// state they lead to, are the fault's doing, not the bench's).
+    /// state they lead to, are the fault's doing, not the bench's). A CAN fault is: whichever
+    /// message it hits, an ECU's answers can miss their step because of it.
     pub fn on_command_path(&self) -> bool {
         matches!(
             self,
-            FaultKind::DropCommands | FaultKind::DelayCommands { .. } | FaultKind::StallController
+            FaultKind::DropCommands
+                | FaultKind::DelayCommands { .. }
+                | FaultKind::StallController
+                | FaultKind::CanDrop { .. }
+                | FaultKind::CanCorrupt { .. }
         )
+    }
+
+    /// The kind as written in a scenario.
+    pub fn name(&self) -> &'static str {
+        match self {
+            FaultKind::DropCommands => "drop_commands",
+            FaultKind::DelayCommands { .. } => "delay_commands",
+            FaultKind::StallController => "stall_controller",
+            FaultKind::SensorBias { .. } => "sensor_bias",
+            FaultKind::SensorNoise { .. } => "sensor_noise",
+            FaultKind::SensorStuck { .. } => "sensor_stuck",
+            FaultKind::TorqueDerate { .. } => "torque_derate",
+            FaultKind::CanDrop { .. } => "can_drop",
+            FaultKind::CanCorrupt { .. } => "can_corrupt",
+        }
+    }
+
+    /// A CAN fault's message, rate and seed.
+    pub fn can(&self) -> Option<(&str, f64, u64)> {
+        match self {
+            FaultKind::CanDrop {
+                message,
+                rate,
+                seed,
+            }
+            | FaultKind::CanCorrupt {
+                message,
+                rate,
+                seed,
+            } => Some((message, *rate, *seed)),
+            _ => None,
+        }
     }
 }
 
@@ -287,16 +347,17 @@ impl Fault {
                 }
                 FaultKind::TorqueDerate { machine: m, pct }
             }
-            // Parsed and checked, not yet applied: the io-bridge does not act on them, and a
-            // fault that does nothing must not pass for one that did.
-            "can_drop" | "can_corrupt" => {
-                message()?;
-                rate()?;
-                return Err(format!(
-                    "{k}.kind: {:?} is not applied yet (the io-bridge does not inject CAN faults); use drop_commands or delay_commands on the command path",
-                    s.kind
-                ));
-            }
+            // The message is checked against the run's DBC when the run is planned.
+            "can_drop" => FaultKind::CanDrop {
+                message: message()?,
+                rate: rate()?,
+                seed: s.seed.unwrap_or(0),
+            },
+            "can_corrupt" => FaultKind::CanCorrupt {
+                message: message()?,
+                rate: rate()?,
+                seed: s.seed.unwrap_or(0),
+            },
             other => return Err(format!("{k}.kind: unknown fault {other:?}")),
         };
         Ok(Fault {
@@ -311,6 +372,22 @@ impl Fault {
         let k0 = (self.t_s / DT_S).round() as u64;
         (k0, k0 + ((self.duration_s / DT_S).round() as u64).max(1))
     }
+}
+
+/// The draw of a CAN fault for frame number `n` (from 0, every frame of the message counted) of
+/// message `id`: a uniform number in [0, 1) that decides whether the frame is hit, and 64 more
+/// bits that pick the bit to flip. A pure function (SplitMix64's finaliser over the three), so
+/// the same frames are hit in every run and by whichever process asks.
+pub fn can_draw(seed: u64, id: u32, n: u64) -> (f64, u64) {
+    fn mix(mut z: u64) -> u64 {
+        z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+    let a = mix(seed ^ mix(u64::from(id) ^ mix(n)));
+    let b = mix(a);
+    ((a >> 11) as f64 / (1u64 << 53) as f64, b)
 }
 
 /// After a command-path fault ends, the commands it made late and the safe state it led to are

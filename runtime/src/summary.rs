@@ -223,6 +223,12 @@ pub struct BridgeCounters {
     pub clamped_state_values: u64,
     /// Frames with an id the mapping does not use.
     pub unknown_ids: u64,
+    /// Frames a `can_drop` fault dropped (both directions).
+    pub fault_dropped_frames: u64,
+    /// Frames a `can_corrupt` fault corrupted (both directions).
+    pub fault_corrupted_frames: u64,
+    /// Lockstep: steps the plant was told have no answer (a CAN fault took it or its state).
+    pub no_answer_steps: u64,
 }
 
 /// The io-bridge process's summary.

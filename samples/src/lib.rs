@@ -157,9 +157,14 @@ pub struct TorqueCommand {
     pub signals: [f64; MAX_SIGNALS],
     /// Signals used.
     pub n_signals: u32,
-    /// Flags (none defined yet).
+    /// [`COMMAND_NONE`].
     pub flags: u32,
 }
+
+/// Flag of a [`TorqueCommand`]: no command for step `k`, and none will come (lockstep: the
+/// io-bridge's CAN fault dropped the ECU's answer, or the state frame it answers). The plant
+/// treats the step as unanswered at once instead of waiting for its watchdog.
+pub const COMMAND_NONE: u32 = 1;
 
 /// One row of the run's trace (the plant's [`TraceRow::values`] in the trace's column order),
 /// published after each step for the recorder, which writes `trace.csv` off the real-time path.

@@ -148,6 +148,7 @@ fn run(args: Args) -> Result<()> {
             Reply::Missing
         } else {
             match pacer.answer(k, &mut ports) {
+                Ok(Answer::OnTime(c)) if c.flags & hil_samples::COMMAND_NONE != 0 => Reply::Missing,
                 Ok(Answer::OnTime(c)) => Reply::Fresh(command_of(&c)),
                 Ok(Answer::Late) => {
                     if !stepper.faults().explains_missing_commands(k) {

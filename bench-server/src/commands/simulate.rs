@@ -39,7 +39,11 @@ pub fn run(on: OnOff, files: &RunFiles, out: &Path, json: bool) -> Result<()> {
         scenario: inp.scenario.clone(),
         drive: Drive::Scenario(spec),
     })
-    .context("building the plant and controller")?;
+    .map_err(|e| match (&e, &files.scenario) {
+        // A scenario's mistake names the scenario.
+        (offline::RunError::NoCanBus { .. }, Some(p)) => anyhow::anyhow!("{}: {e}", p.display()),
+        _ => anyhow::Error::new(e).context("building the plant and controller"),
+    })?;
     let trace_path = write_out(out, "trace.csv", run.csv.as_bytes())?;
     let report = SimulateReport {
         command: "simulate",

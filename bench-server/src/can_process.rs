@@ -87,6 +87,9 @@ pub fn open_bus(spec: &str, wait: Duration) -> Result<Box<dyn Bus>> {
 pub fn wait_ready(bus: &mut dyn Bus) -> Result<()> {
     let ready_by = Instant::now() + Duration::from_secs(10);
     while !bus.ready()? {
+        if rt::stop_requested() {
+            bail!("{}: stopped while waiting for a peer", bus.describe());
+        }
         if Instant::now() > ready_by {
             bail!("{}: no peer opened the bus within 10 s", bus.describe());
         }
@@ -225,6 +228,9 @@ pub struct BridgeArgs {
     /// A lockstep run (from the plan): an answer a fault makes impossible is said at once.
     #[arg(skip)]
     lockstep: bool,
+    /// Hold the kernel's tty workers at this SCHED_FIFO priority (from the plan).
+    #[arg(skip)]
+    tty_workers_fifo: Option<u8>,
     /// Give up when no plant state arrives for this long, ms.
     #[arg(long, default_value_t = 10_000)]
     timeout_ms: u64,
@@ -250,10 +256,16 @@ fn from_plan(mut a: BridgeArgs) -> Result<BridgeArgs> {
     a.steps = plan.steps;
     a.record = Some(can.record);
     if plan.realtime() {
-        a.fifo = fifo_for(a.ecu.as_deref(), hil_runtime::plan::BRIDGE_PRIORITY);
+        let buses = [a.ecu.as_deref(), a.pedal.as_deref()];
+        a.fifo = fifo_for(
+            &buses,
+            hil_runtime::plan::BRIDGE_PRIORITY,
+            plan.tty_workers_fifo.is_some(),
+        );
     }
     a.faults = hil_runtime::files::scenario(plan.scenario.as_deref())?.faults;
     a.lockstep = !plan.realtime();
+    a.tty_workers_fifo = plan.tty_workers_fifo;
     if a.ecu.is_some() && load_mapping(&a.files)?.has_identity() {
         let params = hil_runtime::files::params(plan.params.as_deref())?;
         a.expected_identity = Some(ecu_identity_of(plan.mode, &params));
@@ -278,14 +290,20 @@ pub fn ecu_identity_of(
     }
 }
 
-/// The SCHED_FIFO priority for a process on the CAN path of `bus`: `priority`, except over a
-/// tty (SLCAN on a serial port or a pty): the kernel moves tty bytes in SCHED_OTHER workqueue
+/// The SCHED_FIFO priority for a process on the CAN path of `buses`: `priority`, except over a
+/// tty (SLCAN on a serial port or a pty) whose kernel workers are not real-time
+/// (`tty_workers_realtime`, see [`rt::TtyWorkers`]): the kernel moves tty bytes in workqueue
 /// threads, which a real-time bridge or ECU on the same cores starves (measured: 20 % late
-/// commands instead of 0.3 % over `slcan-pty:`), so those stay SCHED_OTHER.
-pub fn fifo_for(bus: Option<&str>, priority: u8) -> u8 {
-    match bus {
-        Some(b) if b.starts_with("slcan") => 0,
-        _ => priority,
+/// commands instead of 0.3 % over `slcan-pty:`), so it stays SCHED_OTHER then.
+pub fn fifo_for(buses: &[Option<&str>], priority: u8, tty_workers_realtime: bool) -> u8 {
+    let tty = buses
+        .iter()
+        .flatten()
+        .any(|b| hil_runtime::plan::is_tty_bus(b));
+    if tty && !tty_workers_realtime {
+        0
+    } else {
+        priority
     }
 }
 
@@ -429,6 +447,9 @@ pub fn bridge(a: BridgeArgs) -> Result<()> {
     }
     let mapping = load_mapping(&a.files)?;
     let pinned = a.core.map(rt::pin_to_core);
+    // The kernel's threads that move a tty's bytes, real-time for the run (from a thread of its
+    // own, started before this one turns SCHED_FIFO).
+    let tty_hold = a.tty_workers_fifo.map(rt::TtyWorkersHold::start);
     // On the CAN path of a realtime run: SCHED_FIFO below the plant and the controller, memory
     // locked (held until the process ends).
     let setup = match a.fifo {
@@ -753,6 +774,7 @@ pub fn bridge(a: BridgeArgs) -> Result<()> {
             .write_files(&dir.join("latency"), start_wall, Duration::from_millis(1))
             .with_context(|| format!("writing {}", dir.display()))?;
     }
+    let tty_workers = tty_hold.map(rt::TtyWorkersHold::finish);
     let bus_stats = |b: &Option<Box<dyn Bus>>| b.as_ref().map(|b| b.stats());
     let frames_total = stats.state_frames_out + stats.torque_requests + stats.pedal_frames;
     let summary = BridgeSummary {
@@ -770,7 +792,13 @@ pub fn bridge(a: BridgeArgs) -> Result<()> {
         fifo_priority: (a.fifo > 0).then_some(a.fifo),
         ecu_identity: identity_mismatch.get().or(ecu_identity.get()),
         expected_identity: a.expected_identity,
-        degraded_reasons: setup.degraded.clone(),
+        degraded_reasons: setup
+            .degraded
+            .iter()
+            .cloned()
+            .chain(tty_workers.as_ref().and_then(|t| t.error.clone()))
+            .collect(),
+        tty_workers,
     };
     match &a.out {
         Some(dir) => {
@@ -805,9 +833,22 @@ pub fn virtual_ecu(
     if let Some(c) = core.or((n >= 2).then_some(n - 1)) {
         rt::pin_to_core(c);
     }
-    // An ECU is a real-time controller: SCHED_FIFO (except over a tty, see `fifo_for`), memory
-    // locked; a refused call is said, not fatal.
-    let fifo = fifo.unwrap_or_else(|| fifo_for(Some(bus), 70));
+    // An ECU is a real-time controller: SCHED_FIFO (over a tty only when its kernel workers are
+    // real-time, as a realtime `bench-server run` holds them: see `fifo_for`), memory locked; a
+    // refused call is said, not fatal.
+    let fifo = fifo.unwrap_or_else(|| {
+        let p = fifo_for(
+            &[Some(bus)],
+            hil_runtime::plan::ECU_PRIORITY,
+            rt::tty_workers_realtime(),
+        );
+        if p == 0 {
+            eprintln!(
+                "virtual-ecu: SCHED_OTHER: the kernel's tty workers are SCHED_OTHER (a realtime bench-server run raises them; --fifo N to force)"
+            );
+        }
+        p
+    });
     let _setup = match fifo {
         0 => rt::RealtimeSetup::default(),
         p => {

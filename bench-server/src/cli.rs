@@ -102,6 +102,11 @@ pub struct TimingArgs {
     /// An external ECU (--ecu) silent this long ends the run: its link is dead, ms.
     #[arg(long, default_value_t = hil_runtime::plan::ECU_SILENCE_MS)]
     pub ecu_silence_ms: u64,
+    /// Realtime on a tty bus (slcan:, slcan-pty:): hold the kernel's tty workers (kworker/u*)
+    /// at this SCHED_FIFO priority for the run, restored after (0: leave them alone; the
+    /// io-bridge then stays SCHED_OTHER so as not to starve them).
+    #[arg(long, default_value_t = hil_runtime::plan::TTY_WORKERS_PRIORITY, value_parser = clap::value_parser!(u8).range(0..=99))]
+    pub tty_workers_fifo: u8,
 }
 
 fn parse_timing(s: &str) -> Result<Timing, String> {

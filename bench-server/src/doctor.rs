@@ -29,6 +29,10 @@ pub struct Doctor {
     pub cpu_dma_latency_writable: bool,
     /// Free space of /dev/shm, bytes.
     pub dev_shm_free_bytes: Option<u64>,
+    /// The kernel's unbound workers (`kworker/u*`, which move tty bytes) run SCHED_FIFO: a
+    /// realtime run on a tty bus holds them so and puts them back after; outside a run, a
+    /// `bench-server` killed by SIGKILL left them so (`chrt -o -p 0 TID` each).
+    pub tty_workers_realtime: bool,
     /// PREEMPT_RT, and SCHED_FIFO and mlockall allowed, and at least two CPUs.
     pub realtime_capable: bool,
     /// Why not, when not.
@@ -97,6 +101,7 @@ pub fn inspect() -> Doctor {
         cpu_governor: governor,
         cpus,
         dev_shm_free_bytes: rt::free_bytes("/dev/shm"),
+        tty_workers_realtime: rt::tty_workers_realtime(),
         realtime_capable: preempt_rt && fifo_ok && lock_ok && cpus >= 2,
         findings,
     }

@@ -411,6 +411,8 @@ pub struct PlanArgs {
     pub timeout_ms: u64,
     /// An external ECU silent this long ends the run, ms.
     pub ecu_silence_ms: u64,
+    /// The kernel's tty workers' SCHED_FIFO priority in a realtime run on a tty bus (0: off).
+    pub tty_workers_fifo: u8,
     /// ECU-in-the-loop bus.
     pub ecu: Option<String>,
     /// Pedal bus.
@@ -440,6 +442,7 @@ impl PlanArgs {
             spin_us: 0,
             timeout_ms: 2000,
             ecu_silence_ms: hil_runtime::plan::ECU_SILENCE_MS,
+            tty_workers_fifo: hil_runtime::plan::TTY_WORKERS_PRIORITY,
             ecu: None,
             pedal: None,
             dbc: None,
@@ -557,6 +560,13 @@ pub fn plan(a: &PlanArgs) -> Result<(RunPlan, hil_runtime::scenario::Scenario)> 
             record: out.join("can.log"),
         }),
         cores: CorePlan::for_cpus(rt::cpu_count()),
+        tty_workers_fifo: (a.timing == Timing::Realtime
+            && a.tty_workers_fifo > 0
+            && [&a.ecu, &a.pedal]
+                .into_iter()
+                .flatten()
+                .any(|b| hil_runtime::plan::is_tty_bus(b)))
+        .then_some(a.tty_workers_fifo),
         out,
         supervisor_pid: std::process::id(),
         progress: false,

@@ -417,6 +417,8 @@ pub struct RunReport {
     pub memory: MemoryReport,
     /// The CAN side (None without a bus).
     pub can: Option<CanReport>,
+    /// The kernel's tty workers raised for a realtime run on a tty bus.
+    pub tty_workers: Option<hil_runtime::summary::TtyWorkersSummary>,
     /// Process failures, one line each.
     pub failures: Vec<String>,
     /// The injected faults of the scenario.
@@ -528,6 +530,7 @@ impl RunReport {
         if let Some(b) = &o.bridge {
             degraded_reasons.extend(b.degraded_reasons.iter().map(|d| format!("io-bridge: {d}")));
         }
+
         let (tip_in, tip_out) = if metrics {
             trace_metrics(o, scenario)
         } else {
@@ -591,6 +594,7 @@ impl RunReport {
                 log: c.record.clone(),
                 bridge: o.bridge.clone(),
             }),
+            tty_workers: o.bridge.as_ref().and_then(|b| b.tty_workers.clone()),
             failures: o.failures.clone(),
             faults: scenario.faults.clone(),
             commands: p.map(|p| p.commands),

@@ -59,6 +59,13 @@ fn wait_for(p: &Path) {
     }
 }
 
+fn rt_signal(pid: u32, sig: &str) {
+    Command::new("kill")
+        .args([sig, &pid.to_string()])
+        .status()
+        .unwrap();
+}
+
 fn stop(c: &Child) {
     Command::new("kill")
         .args(["-TERM", &c.id().to_string()])
@@ -751,5 +758,128 @@ fn a_can_fault_needs_a_bus_and_a_message_of_the_dbc() {
         assert!(err.contains(want), "{want}: {err}");
         // Refused before anything started: no run directory.
         assert!(!d.join("out/runs").exists(), "{err}");
+    }
+}
+
+/// The scheduling policy of each of the kernel's unbound workers (`kworker/u*`): field 41 of
+/// `/proc/TID/stat` (0 SCHED_OTHER, 1 SCHED_FIFO).
+fn unbound_worker_policies() -> Vec<(u32, u32)> {
+    let mut out = Vec::new();
+    for e in std::fs::read_dir("/proc").unwrap().flatten() {
+        let Ok(tid) = e.file_name().to_string_lossy().parse::<u32>() else {
+            continue;
+        };
+        let Ok(stat) = std::fs::read_to_string(format!("/proc/{tid}/stat")) else {
+            continue;
+        };
+        let Some((head, rest)) = stat.rsplit_once(") ") else {
+            continue;
+        };
+        if !head.contains("(kworker/u") {
+            continue;
+        }
+        // Fields after the comm start at field 3.
+        if let Some(p) = rest.split(' ').nth(41 - 3).and_then(|x| x.parse().ok()) {
+            out.push((tid, p));
+        }
+    }
+    out
+}
+
+#[test]
+fn an_ecu_over_an_slcan_pty_beside_stress_ng_answers_in_time() {
+    let _s = serial();
+    if !nix::unistd::geteuid().is_root() {
+        eprintln!("not root: the run cannot raise the kernel's tty workers; skipped");
+        return;
+    }
+    let stress = Command::new("stress-ng")
+        .args(["--cpu", "2", "--timeout", "20s", "--quiet"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("stress-ng (Debian package; tests/run.sh installs it)");
+    let before = unbound_worker_policies();
+    let d = scratch("ecu-stress");
+    let (r, _) = ecu_run(&d, "realtime");
+    // SIGINT: stress-ng stops its workers (a SIGKILL would leave them running to the timeout,
+    // loading the next tests).
+    rt_signal(stress.id(), "-INT");
+    let mut stress = stress;
+    let _ = stress.wait();
+    let t = &r["timing"];
+    let steps = t["steps"].as_u64().unwrap();
+    assert_eq!(steps + t["deadline_misses"].as_u64().unwrap(), 9000, "{t}");
+    // The target is < 1 % late and no safe state (measured 0.04-0.4 %, README); a VM stall
+    // costs some, so the test asks less: without real-time tty workers it is 25-100 %.
+    let late = t["late_commands"].as_u64().unwrap();
+    assert!(late * 10 < steps, "{late} of {steps} commands late: {t}");
+    let w = &r["tty_workers"];
+    assert_eq!(w["error"], Value::Null, "{w}");
+    assert!(w["threads"].as_u64().unwrap() >= 1, "{w}");
+    assert_eq!(w["fifo_priority"], 75);
+    assert_eq!(
+        r["can"]["bridge"]["fifo_priority"], 78,
+        "the bridge at SCHED_FIFO"
+    );
+    // Put back: every worker that was SCHED_OTHER before and still exists is again.
+    let after = unbound_worker_policies();
+    for (tid, p) in before.iter().filter(|w| w.1 == 0) {
+        if let Some((_, now)) = after.iter().find(|a| a.0 == *tid) {
+            assert_eq!(*now, *p, "kworker {tid} left at policy {now}");
+        }
+    }
+    if before.iter().all(|w| w.1 == 0) {
+        assert!(after.iter().all(|a| a.1 == 0), "{after:?}");
+    }
+}
+
+#[test]
+fn the_tty_workers_are_put_back_when_bench_server_is_killed() {
+    let _s = serial();
+    if !nix::unistd::geteuid().is_root() {
+        eprintln!("not root: the run cannot raise the kernel's tty workers; skipped");
+        return;
+    }
+    let before = unbound_worker_policies();
+    if before.iter().any(|w| w.1 != 0) {
+        eprintln!("some kernel workers are real-time already (another tool): skipped");
+        return;
+    }
+    let d = scratch("tty-workers-kill");
+    let link = d.join("ecu.tty");
+    let mut run = Command::new(exe("bench-server"))
+        .args(["run", "--timing", "realtime", "--json", "--ecu"])
+        .arg(format!("slcan-pty:{}", link.display()))
+        .arg("--out")
+        .arg(d.join("run"))
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    // The bridge raises them before it opens its pty, and waits there for an ECU.
+    wait_for(&link);
+    let raised = unbound_worker_policies();
+    assert!(raised.iter().all(|w| w.1 == 1), "{raised:?}");
+    run.kill().unwrap();
+    run.wait().unwrap();
+    // The children die with it (they were waiting for the ECU), and the bridge puts the
+    // workers back on its way out.
+    let t = std::time::Instant::now();
+    let needle = d.to_string_lossy().into_owned();
+    let alive = || {
+        ["io-bridge", "plant", "recorder"]
+            .into_iter()
+            .filter(|p| common::find_process(p, &needle).is_some())
+            .collect::<Vec<_>>()
+    };
+    while unbound_worker_policies().iter().any(|w| w.1 != 0) || !alive().is_empty() {
+        assert!(
+            t.elapsed() < Duration::from_secs(1),
+            "1 s after the kill: alive {:?}, workers {:?}",
+            alive(),
+            unbound_worker_policies()
+        );
+        std::thread::sleep(Duration::from_millis(20));
     }
 }

@@ -159,6 +159,8 @@ pub struct Realtime {
     prev_compute_ns: u64,
     consecutive_late: u64,
     stale: u64,
+    /// `stale` at the last answer on time (answers that came too late since).
+    stale_at_on_time: u64,
     // The previous step started late too: the same overrun event goes on.
     in_overrun: bool,
     /// Counters.
@@ -202,6 +204,7 @@ impl Realtime {
             prev_compute_ns: 0,
             consecutive_late: 0,
             stale: 0,
+            stale_at_on_time: 0,
             in_overrun: false,
             timing: PlantTiming {
                 periods: n,
@@ -301,8 +304,10 @@ impl Pacer for Realtime {
             let stage = self.guilty_stage();
             let skipped = match self.policy {
                 OverrunPolicy::Skip => {
-                    // Skip to the first period that still has its answer window ahead.
-                    let missed = (late_ns - half) / self.period_ns + 1;
+                    // Skip to the first period that still has its answer window ahead (none past
+                    // the run's end: a stall over the end misses only the periods left).
+                    let missed = ((late_ns - half) / self.period_ns + 1)
+                        .min(self.total_periods.saturating_sub(self.period));
                     self.deadline += missed * self.period_ns;
                     self.period += missed;
                     self.timing.deadline_misses += missed;
@@ -379,6 +384,7 @@ impl Pacer for Realtime {
                     }
                     self.returned_at = Some(t);
                     self.consecutive_late = 0;
+                    self.stale_at_on_time = self.stale;
                     return Ok(Answer::OnTime(c));
                 }
                 self.stale += 1;
@@ -397,8 +403,13 @@ impl Pacer for Realtime {
                     stage: "controller",
                 });
                 if Duration::from_nanos(self.consecutive_late * self.period_ns) > self.timeout {
+                    // Answers that came, but each after its step's time, are not silence.
+                    let came_late = match self.stale - self.stale_at_on_time {
+                        0 => String::new(),
+                        n => format!("; {n} answers came, each after its step's answer time"),
+                    };
                     return Err(Stop::Failed(format!(
-                        "watchdog: {} did not answer step {k} within {} ms (no answer since step {})",
+                        "watchdog: {} did not answer step {k} within {} ms (no answer in time since step {}{came_late})",
                         self.who,
                         self.timeout.as_millis(),
                         k + 1 - self.consecutive_late

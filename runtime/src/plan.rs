@@ -150,6 +150,18 @@ pub const PLANT_PRIORITY: u8 = 80;
 pub const CONTROLLER_PRIORITY: u8 = 79;
 /// The io-bridge's priority (the CAN path of an ECU-in-the-loop run): below the controller's.
 pub const BRIDGE_PRIORITY: u8 = 78;
+/// A virtual ECU's priority: below the bridge's.
+pub const ECU_PRIORITY: u8 = 70;
+/// The kernel's tty workers during a realtime run on a tty bus ([`crate::rt::TtyWorkers`]):
+/// below the plant, the controller and the bridge, above a virtual ECU (measured beside
+/// `stress-ng --cpu 2`, 9 s ECU runs over `slcan-pty:`: CAN round trip p99 173-185 µs at 75,
+/// 248-254 µs at 50; late commands 4-7 and 4-11 of 9000).
+pub const TTY_WORKERS_PRIORITY: u8 = 75;
+
+/// Whether a bus moves its bytes through a tty (an SLCAN adapter, or the bench's pty).
+pub fn is_tty_bus(bus: &str) -> bool {
+    bus.starts_with("slcan:") || bus.starts_with("slcan-pty:")
+}
 
 /// Everything a run is.
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -191,6 +203,9 @@ pub struct RunPlan {
     pub trace_columns: Vec<String>,
     /// The io-bridge's buses, if any.
     pub can: Option<CanPlan>,
+    /// The supervisor holds the kernel's tty workers at this SCHED_FIFO priority for the run
+    /// (a realtime run on a tty bus; None: left alone), so the bridge can run SCHED_FIFO too.
+    pub tty_workers_fifo: Option<u8>,
     /// Core of each process.
     pub cores: CorePlan,
     /// The run's directory (every file of the run goes here).

@@ -347,3 +347,197 @@ mod tests {
         assert_eq!(stop_signal(), signal_hook::consts::SIGTERM);
     }
 }
+
+/// The kernel's unbound workqueue threads (`kworker/u*`) at SCHED_FIFO for the length of a run.
+///
+/// Every byte through a tty (an SLCAN adapter on USB-ACM or a serial port, the bench's own
+/// `slcan-pty:`) is handed from writer to reader by the tty's flip-buffer work, which the
+/// kernel runs on its unbound workqueue: SCHED_OTHER threads that compete with every other
+/// SCHED_OTHER task. Beside `stress-ng --cpu 2` on this 2-core VM they wait milliseconds, and an
+/// ECU over a pty answers 25-100 % of its steps late whatever the bridge's priority; with them
+/// at SCHED_FIFO ([`crate::plan::TTY_WORKERS_PRIORITY`]) under 0.1 %. Real-time
+/// setups on PREEMPT_RT raise the threads of the devices in the loop the same way (irq threads).
+/// Workers the kernel creates later are caught by [`TtyWorkers::rescan`]; those this boosted
+/// are put back to SCHED_OTHER (their nice value is kept) when it is dropped. A thread some
+/// other tool set real-time is left alone.
+#[derive(Debug)]
+pub struct TtyWorkers {
+    priority: u8,
+    boosted: Vec<i32>,
+    /// The first refusal (not root, no CAP_SYS_NICE), said in words.
+    pub error: Option<String>,
+}
+
+fn kernel_workers() -> Vec<i32> {
+    // kthreadd's children are the kernel's threads; without that file, every process.
+    let listed = std::fs::read_to_string("/proc/2/task/2/children")
+        .ok()
+        .map(|s| {
+            s.split_whitespace()
+                .filter_map(|x| x.parse().ok())
+                .collect::<Vec<i32>>()
+        });
+    let all = listed.unwrap_or_else(|| {
+        std::fs::read_dir("/proc")
+            .map(|d| {
+                d.filter_map(|e| e.ok()?.file_name().to_str()?.parse().ok())
+                    .collect()
+            })
+            .unwrap_or_default()
+    });
+    all.into_iter()
+        .filter(|tid| {
+            std::fs::read_to_string(format!("/proc/{tid}/comm"))
+                .is_ok_and(|c| c.starts_with("kworker/u"))
+        })
+        .collect()
+}
+
+#[allow(unsafe_code)]
+fn set_policy(tid: i32, policy: i32, priority: i32) -> Result<(), std::io::Error> {
+    let p = nix::libc::sched_param {
+        sched_priority: priority,
+    };
+    // SAFETY: a plain syscall on a thread id with a valid sched_param.
+    match unsafe { nix::libc::sched_setscheduler(tid, policy, &p) } {
+        0 => Ok(()),
+        _ => Err(std::io::Error::last_os_error()),
+    }
+}
+
+#[allow(unsafe_code)]
+fn policy_of(tid: i32) -> i32 {
+    // SAFETY: a plain syscall; -1 for a thread that is gone.
+    unsafe { nix::libc::sched_getscheduler(tid) }
+}
+
+impl TtyWorkers {
+    /// Raises the unbound workers now at SCHED_OTHER to SCHED_FIFO `priority`.
+    pub fn boost(priority: u8) -> TtyWorkers {
+        let mut w = TtyWorkers {
+            priority,
+            boosted: Vec::new(),
+            error: None,
+        };
+        w.rescan();
+        w
+    }
+
+    /// Raises the workers the kernel created since (call now and then, off the real-time path).
+    pub fn rescan(&mut self) {
+        if self.error.is_some() {
+            return;
+        }
+        for tid in kernel_workers() {
+            if self.boosted.contains(&tid) || policy_of(tid) != nix::libc::SCHED_OTHER {
+                continue;
+            }
+            match set_policy(tid, nix::libc::SCHED_FIFO, self.priority as i32) {
+                Ok(()) => self.boosted.push(tid),
+                Err(e) => {
+                    self.error = Some(format!(
+                        "the tty's kernel workers stay SCHED_OTHER (SCHED_FIFO {} for kworker {tid}: {e}); a tty bus is then slow under load",
+                        self.priority
+                    ));
+                    return;
+                }
+            }
+        }
+    }
+
+    /// The SCHED_FIFO priority given.
+    pub fn priority(&self) -> u8 {
+        self.priority
+    }
+
+    /// How many threads this raised.
+    pub fn boosted(&self) -> usize {
+        self.boosted.len()
+    }
+}
+
+impl Drop for TtyWorkers {
+    fn drop(&mut self) {
+        for &tid in &self.boosted {
+            // Still a worker, still ours (an exited id may be reused).
+            let ours = std::fs::read_to_string(format!("/proc/{tid}/comm"))
+                .is_ok_and(|c| c.starts_with("kworker/u"))
+                && policy_of(tid) == nix::libc::SCHED_FIFO;
+            if ours {
+                let _ = set_policy(tid, nix::libc::SCHED_OTHER, 0);
+            }
+        }
+    }
+}
+
+/// Whether the kernel's unbound workers all run SCHED_FIFO (a run's [`TtyWorkers`] holds them):
+/// then a real-time process on a tty bus is not starving them.
+pub fn tty_workers_realtime() -> bool {
+    let w = kernel_workers();
+    !w.is_empty() && w.iter().all(|t| policy_of(*t) == nix::libc::SCHED_FIFO)
+}
+
+/// [`TtyWorkers`] held by a thread of their own for as long as this lives: raised now, workers
+/// the kernel starts later raised within 250 ms, all put back when it is dropped or finished.
+/// Start it before the calling thread turns SCHED_FIFO (the holder stays SCHED_OTHER, off the
+/// real-time path). The io-bridge holds them: it is the process with the tty, and it ends
+/// cleanly (SIGTERM) even when `bench-server` is killed, so the workers are put back then too.
+pub struct TtyWorkersHold {
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    thread: Option<std::thread::JoinHandle<crate::summary::TtyWorkersSummary>>,
+}
+
+impl TtyWorkersHold {
+    /// Raises them to SCHED_FIFO `priority` and keeps them there.
+    pub fn start(priority: u8) -> TtyWorkersHold {
+        use std::sync::atomic::Ordering;
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let flag = stop.clone();
+        let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+        let thread = std::thread::Builder::new()
+            .name("tty-workers".into())
+            .spawn(move || {
+                let mut w = TtyWorkers::boost(priority);
+                let _ = ready_tx.send(());
+                let mut ticks = 0u32;
+                while !flag.load(Ordering::Relaxed) {
+                    std::thread::sleep(std::time::Duration::from_millis(10));
+                    ticks += 1;
+                    if ticks.is_multiple_of(25) {
+                        w.rescan();
+                    }
+                }
+                crate::summary::TtyWorkersSummary {
+                    fifo_priority: w.priority(),
+                    threads: w.boosted(),
+                    error: w.error.clone(),
+                }
+                // `w` dropped here: the workers are put back.
+            })
+            .ok();
+        // Raised before the caller opens its tty.
+        let _ = ready_rx.recv_timeout(std::time::Duration::from_secs(2));
+        TtyWorkersHold { stop, thread }
+    }
+
+    /// Puts them back; what was done.
+    pub fn finish(mut self) -> crate::summary::TtyWorkersSummary {
+        self.stop_thread()
+            .unwrap_or(crate::summary::TtyWorkersSummary {
+                fifo_priority: 0,
+                threads: 0,
+                error: Some("the thread holding the tty workers could not start".into()),
+            })
+    }
+
+    fn stop_thread(&mut self) -> Option<crate::summary::TtyWorkersSummary> {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        self.thread.take()?.join().ok()
+    }
+}
+
+impl Drop for TtyWorkersHold {
+    fn drop(&mut self) {
+        let _ = self.stop_thread();
+    }
+}

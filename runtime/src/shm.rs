@@ -209,6 +209,10 @@ impl Link {
             return Err(ShmError("no trace service opened".into()));
         };
         while trace.dynamic_config().number_of_subscribers() < 1 {
+            // A stop (the supervisor died or asked) ends the wait: no process outlives it.
+            if crate::rt::stop_requested() {
+                return Err(ShmError("stopped while waiting for the recorder".into()));
+            }
             if start.elapsed() > timeout {
                 return Err(ShmError(format!(
                     "the recorder did not connect within {} ms",
@@ -261,6 +265,11 @@ impl Link {
             };
             if ready {
                 return Ok(());
+            }
+            if crate::rt::stop_requested() {
+                return Err(ShmError(
+                    "stopped while waiting for the peer process".into(),
+                ));
             }
             if start.elapsed() > timeout {
                 return Err(ShmError(format!(

@@ -231,6 +231,18 @@ pub struct BridgeCounters {
     pub no_answer_steps: u64,
 }
 
+/// The kernel's tty workers during a run ([`crate::rt::TtyWorkersHold`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct TtyWorkersSummary {
+    /// The SCHED_FIFO priority given.
+    pub fifo_priority: u8,
+    /// Threads raised (put back to SCHED_OTHER after the run).
+    pub threads: usize,
+    /// Why they could not be raised.
+    pub error: Option<String>,
+}
+
 /// The io-bridge process's summary.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
@@ -262,6 +274,8 @@ pub struct BridgeSummary {
     pub expected_identity: Option<io_bridge::mapping::EcuIdentity>,
     /// Why its real-time setup is short (a refused call).
     pub degraded_reasons: Vec<String>,
+    /// The kernel's tty workers it held real-time (a realtime run on a tty bus).
+    pub tty_workers: Option<TtyWorkersSummary>,
 }
 
 /// The file a process's summary goes to.

@@ -29,9 +29,10 @@ pub fn run(json: bool) -> Result<()> {
         d.root, d.rtprio_limit, d.memlock_limit_bytes, d.dev_shm_free_bytes
     );
     println!(
-        "cpuidle driver {}, cpu_dma_latency can be held at 0: {}",
+        "cpuidle driver {}, cpu_dma_latency can be held at 0: {}, tty workers SCHED_FIFO: {}",
         dash(&d.cpuidle_driver),
-        d.cpu_dma_latency_writable
+        d.cpu_dma_latency_writable,
+        d.tty_workers_realtime
     );
     println!(
         "real-time capable: {}",

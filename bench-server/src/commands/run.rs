@@ -48,6 +48,7 @@ fn plan(
         spin_us: t.spin_us,
         timeout_ms: t.timeout_ms,
         ecu_silence_ms: t.ecu_silence_ms,
+        tty_workers_fifo: t.tty_workers_fifo,
         ecu: can.ecu.clone(),
         pedal: can.pedal.clone(),
         dbc: can.dbc.clone(),

@@ -883,3 +883,47 @@ fn the_tty_workers_are_put_back_when_bench_server_is_killed() {
         std::thread::sleep(Duration::from_millis(20));
     }
 }
+
+#[test]
+fn an_ecu_over_udp_answers_its_own_step_in_realtime() {
+    let _s = serial();
+    let d = scratch("ecu-udp");
+    // Two free loopback ports.
+    let port = || {
+        std::net::UdpSocket::bind("127.0.0.1:0")
+            .unwrap()
+            .local_addr()
+            .unwrap()
+            .port()
+    };
+    let (bench, ecu) = (port(), port());
+    let ecu_proc = spawn_json(Command::new(exe("io-bridge")).args([
+        "virtual-ecu",
+        "--bus",
+        &format!("udp://127.0.0.1:{bench}?bind=127.0.0.1:{ecu}"),
+    ]));
+    std::thread::sleep(Duration::from_millis(300));
+    let run = spawn_json(
+        Command::new(exe("bench-server"))
+            .args(["run", "--timing", "realtime", "--json", "--duration", "3"])
+            .args(["--ecu-silence-ms", "2000", "--ecu"])
+            .arg(format!("udp://127.0.0.1:{ecu}?bind=127.0.0.1:{bench}"))
+            .arg("--out")
+            .arg(d.join("run")),
+    );
+    let r = run_out(run);
+    let e = json_out(ecu_proc);
+    let t = &r["timing"];
+    let steps = t["steps"].as_u64().unwrap();
+    assert_eq!(steps + t["deadline_misses"].as_u64().unwrap(), 3000, "{t}");
+    // Measured 0-29 late of 9000 (README); a socket timeout rounded to the tick made it 99 %.
+    let late = t["late_commands"].as_u64().unwrap();
+    assert!(late * 10 < steps, "{late} of {steps} late: {t}");
+    let c = &r["can"]["bridge"]["counters"];
+    assert!(
+        c["commands_published"].as_u64().unwrap() * 10 >= steps * 9,
+        "{c}"
+    );
+    // The ECU computed every state the bridge sent it.
+    assert_eq!(e["steps"], c["states"], "{e}");
+}

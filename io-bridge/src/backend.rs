@@ -582,6 +582,24 @@ impl Drop for SlcanPty {
 // ---------------------------------------------------------------------------------------------
 // cannelloni over UDP
 
+/// Waits until `fd` is readable or `timeout` has passed, to the nanosecond (`ppoll`): a socket's
+/// SO_RCVTIMEO rounds up to the scheduler tick (4 ms here), which kept a bridge waiting for an
+/// ECU answer from seeing the plant's next state in time, and answered most steps a step late.
+#[allow(unsafe_code)]
+fn wait_readable(fd: std::os::fd::RawFd, timeout: Duration) -> bool {
+    let mut p = libc::pollfd {
+        fd,
+        events: libc::POLLIN,
+        revents: 0,
+    };
+    let ts = libc::timespec {
+        tv_sec: timeout.as_secs().min(i64::MAX as u64) as libc::time_t,
+        tv_nsec: timeout.subsec_nanos() as libc::c_long,
+    };
+    // SAFETY: one valid pollfd and a valid timespec, both on this stack; no signal mask.
+    unsafe { libc::ppoll(&mut p, 1, &ts, std::ptr::null()) > 0 }
+}
+
 /// cannelloni's UDP format to a peer.
 pub struct UdpBus {
     sock: UdpSocket,
@@ -608,6 +626,9 @@ impl UdpBus {
             .ok_or_else(|| BusError::Open(format!("udp://{remote}: not HOST:PORT")))?;
         let sock = UdpSocket::bind(bind)
             .map_err(|e| BusError::Open(format!("udp://{remote}: binding {bind}: {e}")))?;
+        // Reads never block in the socket: waits are `wait_readable`'s.
+        sock.set_nonblocking(true)
+            .map_err(|e| BusError::Open(format!("udp://{remote}: {e}")))?;
         Ok(UdpBus {
             sock,
             remote: remote_addr,
@@ -644,14 +665,10 @@ impl Bus for UdpBus {
         if let Some(f) = self.queue.pop_front() {
             return Ok(Some(f));
         }
-        let t = if timeout.is_zero() {
-            self.sock.set_nonblocking(true)
-        } else {
-            self.sock
-                .set_nonblocking(false)
-                .and_then(|_| self.sock.set_read_timeout(Some(timeout)))
-        };
-        t.map_err(|e| BusError::Io(e.to_string()))?;
+        if !timeout.is_zero() {
+            use std::os::fd::AsRawFd;
+            wait_readable(self.sock.as_raw_fd(), timeout);
+        }
         match self.sock.recv_from(&mut self.buf[..]) {
             Ok((n, _)) => match cannelloni::decode(&self.buf[..n]) {
                 Ok((seq, frames)) => {

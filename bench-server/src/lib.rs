@@ -33,6 +33,7 @@
 pub mod bench;
 pub mod budget;
 pub mod can_process;
+pub mod can_tools;
 pub mod compare;
 pub mod doctor;
 pub mod hil;

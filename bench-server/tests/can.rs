@@ -326,7 +326,7 @@ fn cannelloni_udp_exchange_with_a_peer_written_from_the_spec() {
     let sent = json_out(spawn_json(
         Command::new(&py)
             .arg(reference("cannelloni_peer.py"))
-            .args(["send", &ours.to_string()]),
+            .args(["send", &ours.to_string(), &theirs.to_string()]),
     ));
     std::thread::sleep(Duration::from_millis(300));
     stop(&rec);
@@ -340,7 +340,10 @@ fn cannelloni_udp_exchange_with_a_peer_written_from_the_spec() {
         assert_eq!(f.rtr, s["rtr"].as_bool().unwrap());
         assert_eq!(hex(f), s["data"].as_str().unwrap());
     }
-    assert_eq!(r["bus"]["malformed"], 1, "the truncated packet: {r}");
+    // The truncated packet, the trailing bytes, the 12-bit standard id; the stranger ignored.
+    assert_eq!(r["bus"]["malformed"], 3, "{r}");
+    assert_eq!(r["bus"]["foreign_packets"], 1, "{r}");
+    assert_eq!(r["bus"]["packets_lost"], 0, "{r}");
     // Bridge to peer: a virtual pedal over UDP.
     let (ours, theirs) = (free_port(), free_port());
     let sc = d.join("p.toml");
@@ -926,4 +929,48 @@ fn an_ecu_over_udp_answers_its_own_step_in_realtime() {
     );
     // The ECU computed every state the bridge sent it.
     assert_eq!(e["steps"], c["states"], "{e}");
+}
+
+#[test]
+fn a_host_that_stops_reading_for_25_s_loses_frames_counted_and_then_gets_the_new_ones() {
+    let Some(py) = python() else { return };
+    let _s = serial();
+    let d = scratch("slcan-stall");
+    let link = d.join("adapter.tty");
+    // 30 s of one frame per ms, each carrying its number.
+    let sender = spawn_json(Command::new(exe("io-bridge")).args([
+        "send",
+        &format!("slcan-pty:{}", link.display()),
+        "123#0000000000000000",
+        "--count",
+        "30000",
+        "--every-ms",
+        "1",
+        "--counter",
+    ]));
+    wait_for(&link);
+    let host = Command::new(&py)
+        .arg(reference("slcan_peer.py"))
+        .args(["stall", link.to_str().unwrap(), "1", "25", "3"])
+        .output()
+        .unwrap();
+    assert!(
+        host.status.success(),
+        "{}",
+        String::from_utf8_lossy(&host.stderr)
+    );
+    let h: Value = serde_json::from_slice(&host.stdout).unwrap();
+    let s = json_out(sender);
+    eprintln!("host {h}\nsender {s}");
+    // Nothing ended: the sender sent every frame, the ones the host did not take were dropped
+    // and counted, and after the pause the host got frames sent after it.
+    assert_eq!(s["frames"], 30000, "{s}");
+    let dropped = s["bus"]["tx_dropped"].as_u64().unwrap();
+    assert!(dropped > 10_000, "{s}");
+    assert!(h["before"]["n"].as_u64().unwrap() > 500, "{h}");
+    let last = h["after"]["last"][0].as_u64().unwrap();
+    assert!(last >= 28_000, "{h}");
+    // Got + dropped + still in the kernel's buffers when the host closed = sent.
+    let got = h["before"]["n"].as_u64().unwrap() + h["after"]["n"].as_u64().unwrap();
+    assert!(got + dropped <= 30_000, "{h} {s}");
 }

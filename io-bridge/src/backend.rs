@@ -10,6 +10,14 @@
 //!
 //! Bad input never stops a bus: malformed lines and packets are skipped and counted
 //! ([`BusStats`]), with a rate-limited warning on stderr; error frames and bus-off are counted.
+//!
+//! Nor does a slow or absent peer. Nothing blocks on a peer: what it does not take waits in a
+//! bounded queue ([`TX_QUEUE_LINES`] lines for a tty, the kernel's buffer for a socket); when
+//! that is full the oldest waiting frame is dropped (a controller needs the newest state, not
+//! the oldest) and counted in `tx_dropped`; frames received and not taken by the caller wait in
+//! a queue of [`RX_QUEUE_FRAMES`], beyond which the oldest go, counted in `rx_overrun`. A pty
+//! whose host stopped reading, or closed it, takes traffic again when a host reads. Whether
+//! drops fail a run is the run's verdict's business, not the bus's.
 
 use std::io::{BufRead, Read, Write};
 use std::net::UdpSocket;
@@ -44,6 +52,107 @@ pub struct BusStats {
     pub bus_off: u64,
     /// Frames not sent (channel closed, no peer yet).
     pub dropped: u64,
+    /// Frames dropped on the way out: the peer did not take them (queue full, buffer full,
+    /// peer unreachable).
+    #[serde(default)]
+    pub tx_dropped: u64,
+    /// Frames received and dropped before the caller took them (receive queue full).
+    #[serde(default)]
+    pub rx_overrun: u64,
+    /// cannelloni: packets missing from the peer's sequence numbers.
+    #[serde(default)]
+    pub packets_lost: u64,
+    /// cannelloni: packets that came after a later one (a sequence number behind).
+    #[serde(default)]
+    pub packets_reordered: u64,
+    /// cannelloni: packets from an address other than the configured peer's (ignored).
+    #[serde(default)]
+    pub foreign_packets: u64,
+}
+
+/// Lines waiting for a slow tty reader, at most.
+pub const TX_QUEUE_LINES: usize = 1024;
+/// Frames received and not yet taken, at most.
+pub const RX_QUEUE_FRAMES: usize = 4096;
+
+/// Pushes a received frame, dropping the oldest when the queue is full.
+fn push_rx(queue: &mut std::collections::VecDeque<CanFrame>, stats: &mut BusStats, f: CanFrame) {
+    if queue.len() >= RX_QUEUE_FRAMES {
+        queue.pop_front();
+        stats.rx_overrun += 1;
+    }
+    queue.push_back(f);
+}
+
+/// Whole lines for a tty that may not read: written without blocking, at most [`TX_QUEUE_LINES`]
+/// held (the oldest not yet begun dropped beyond), one allocation at creation.
+struct TxQueue {
+    bytes: std::collections::VecDeque<u8>,
+    lines: std::collections::VecDeque<usize>,
+    /// Bytes of the first line already written.
+    begun: usize,
+}
+
+impl TxQueue {
+    fn new() -> TxQueue {
+        TxQueue {
+            bytes: std::collections::VecDeque::with_capacity(TX_QUEUE_LINES * 32),
+            lines: std::collections::VecDeque::with_capacity(TX_QUEUE_LINES),
+            begun: 0,
+        }
+    }
+
+    /// Queues a line; true when an older one was dropped for it.
+    fn push(&mut self, line: &[u8]) -> bool {
+        let mut dropped = false;
+        if self.lines.len() >= TX_QUEUE_LINES {
+            // The oldest line not yet begun: the first, or the second when the first is half out.
+            let i = usize::from(self.begun > 0).min(self.lines.len() - 1);
+            let start: usize = self.lines.iter().take(i).sum();
+            let n = self.lines.remove(i).unwrap_or(0);
+            self.bytes.drain(start..start + n);
+            dropped = true;
+        }
+        self.bytes.extend(line);
+        self.lines.push_back(line.len());
+        dropped
+    }
+
+    /// Writes what `port` takes now (its timeout must be zero); an error other than "not now".
+    fn flush(&mut self, port: &mut dyn Write) -> std::io::Result<()> {
+        while let Some(&len) = self.lines.front() {
+            let (a, b) = self.bytes.as_slices();
+            let chunk = if a.is_empty() { b } else { a };
+            let want = (len - self.begun).min(chunk.len());
+            match port.write(&chunk[..want]) {
+                Ok(0) => return Ok(()),
+                Ok(n) => {
+                    self.bytes.drain(..n);
+                    self.begun += n;
+                    if self.begun == len {
+                        self.lines.pop_front();
+                        self.begun = 0;
+                    }
+                }
+                Err(e)
+                    if matches!(
+                        e.kind(),
+                        std::io::ErrorKind::TimedOut
+                            | std::io::ErrorKind::WouldBlock
+                            | std::io::ErrorKind::Interrupted
+                    ) =>
+                {
+                    return Ok(());
+                }
+                Err(e) => return Err(e),
+            }
+        }
+        Ok(())
+    }
+
+    fn waiting(&self) -> usize {
+        self.lines.len()
+    }
 }
 
 /// A bus that cannot be opened or used.
@@ -78,6 +187,10 @@ pub trait Bus: Send {
     /// Whether the bus has nothing more to give, ever (a replayed log at its end).
     fn finished(&self) -> bool {
         false
+    }
+    /// Frames queued for a peer that has not taken them yet.
+    fn pending_tx(&self) -> usize {
+        0
     }
 }
 
@@ -166,8 +279,20 @@ pub fn open(spec: &str) -> Result<Box<dyn Bus>, BusError> {
         return Ok(Box::new(SlcanPty::create(PathBuf::from(link))?));
     }
     if let Some(addr) = path.strip_prefix("udp://") {
-        let bind = param("bind").unwrap_or("0.0.0.0:0");
-        return Ok(Box::new(UdpBus::open(addr, bind)?));
+        // Loopback unless told: a bench does not listen on every interface by default.
+        let bind = param("bind").unwrap_or("127.0.0.1:0");
+        let any = match param("accept") {
+            None | Some("peer") => false,
+            Some("any") => true,
+            Some(x) => {
+                return Err(BusError::Open(format!(
+                    "{spec}: accept={x:?}: use accept=peer (default: only the remote's packets) or accept=any"
+                )));
+            }
+        };
+        let mut b = UdpBus::open(addr, bind)?;
+        b.accept_any = any;
+        return Ok(Box::new(b));
     }
     if let Some(file) = path.strip_prefix("log:") {
         return Ok(Box::new(LogReplay::open(file)?));
@@ -226,10 +351,18 @@ impl Bus for SocketCanBus {
             socketcan::CanFrame::new(id, f.payload())
         }
         .ok_or_else(|| BusError::Io("frame cannot be built".into()))?;
-        self.sock
-            .write_frame(&frame)
-            .map_err(|e| BusError::Io(format!("socketcan:{}: {e}", self.iface)))?;
-        self.stats.frames_out += 1;
+        match self.sock.write_frame(&frame) {
+            Ok(()) => self.stats.frames_out += 1,
+            // The interface's queue is full (ENOBUFS: the bus is busy or nobody acknowledges):
+            // the frame is lost, counted, and the next one tried.
+            Err(e)
+                if e.raw_os_error() == Some(libc::ENOBUFS)
+                    || e.kind() == std::io::ErrorKind::WouldBlock =>
+            {
+                self.stats.tx_dropped += 1;
+            }
+            Err(e) => return Err(BusError::Io(format!("socketcan:{}: {e}", self.iface))),
+        }
         Ok(())
     }
 
@@ -308,6 +441,7 @@ pub struct SlcanHost {
     port: Box<dyn serialport::SerialPort>,
     dev: String,
     split: LineSplitter,
+    tx: TxQueue,
     queue: std::collections::VecDeque<CanFrame>,
     stats: BusStats,
     warn: RateLimited,
@@ -331,6 +465,7 @@ impl SlcanHost {
             port,
             dev: dev.to_string(),
             split: LineSplitter::default(),
+            tx: TxQueue::new(),
             queue: Default::default(),
             stats: BusStats::default(),
             warn: RateLimited::default(),
@@ -351,9 +486,30 @@ impl SlcanHost {
     }
 }
 
+impl SlcanHost {
+    /// Writes what the adapter takes now of the queued lines.
+    fn flush_tx(&mut self) -> Result<(), BusError> {
+        if self.tx.waiting() == 0 {
+            return Ok(());
+        }
+        let _ = self.port.set_timeout(Duration::ZERO);
+        self.tx
+            .flush(&mut *self.port)
+            .map_err(|e| BusError::Io(format!("slcan:{}: {e}", self.dev)))
+    }
+}
+
 impl Bus for SlcanHost {
     fn send(&mut self, f: &CanFrame) -> Result<(), BusError> {
-        self.write(slcan::frame_line(f).as_bytes())?;
+        // Queued, never blocking on an adapter that stalls (a full USB buffer).
+        if self.tx.push(slcan::frame_line(f).as_bytes()) {
+            self.stats.tx_dropped += 1;
+            self.warn.warn(
+                &format!("slcan:{}", self.dev),
+                "the adapter does not take frames: dropping the oldest waiting",
+            );
+        }
+        self.flush_tx()?;
         self.stats.frames_out += 1;
         Ok(())
     }
@@ -365,6 +521,7 @@ impl Bus for SlcanHost {
                 return Ok(Some(f));
             }
             // Wait at most what is left (zero: poll without blocking).
+            self.flush_tx()?;
             let left = until.saturating_duration_since(Instant::now());
             let _ = self.port.set_timeout(left.min(Duration::from_millis(1)));
             let n = read_some(&mut *self.port, &mut self.buf)?;
@@ -374,7 +531,7 @@ impl Bus for SlcanHost {
                 Chunk::Line(l) => match slcan::parse_line(&l) {
                     Ok(Line::Frame(f)) => {
                         stats.frames_in += 1;
-                        queue.push_back(f);
+                        push_rx(queue, stats, f);
                     }
                     Ok(_) => {} // OK / acks / answers
                     Err(e) => {
@@ -404,6 +561,10 @@ impl Bus for SlcanHost {
     fn describe(&self) -> String {
         format!("slcan:{}", self.dev)
     }
+
+    fn pending_tx(&self) -> usize {
+        self.tx.waiting()
+    }
 }
 
 /// A virtual SLCAN adapter on a pseudo-terminal: a host opens `LINK` (a symlink to the pty's
@@ -411,6 +572,7 @@ impl Bus for SlcanHost {
 /// here; frames sent here reach the host once it has opened the channel (`O`).
 pub struct SlcanPty {
     master: serialport::TTYPort,
+    tx: TxQueue,
     // Held open so the master never sees a hang-up while no host is connected.
     _slave: serialport::TTYPort,
     link: PathBuf,
@@ -444,6 +606,7 @@ impl SlcanPty {
         })?;
         Ok(SlcanPty {
             master,
+            tx: TxQueue::new(),
             _slave: slave,
             link,
             split: LineSplitter::default(),
@@ -460,9 +623,27 @@ impl SlcanPty {
         self.open
     }
 
+    /// Queues `b` for the host and writes what it takes now: a host that stops reading fills
+    /// the pty's buffer, then this queue, then loses the oldest lines (counted), never blocks us.
     fn reply(&mut self, b: &[u8]) -> Result<(), BusError> {
-        self.master
-            .write_all(b)
+        if self.tx.push(b) {
+            self.stats.tx_dropped += 1;
+            self.warn.warn(
+                &format!("slcan-pty:{}", self.link.display()),
+                "the host is not reading: dropping the oldest waiting frames",
+            );
+        }
+        self.flush_tx()
+    }
+
+    fn flush_tx(&mut self) -> Result<(), BusError> {
+        use serialport::SerialPort;
+        if self.tx.waiting() == 0 {
+            return Ok(());
+        }
+        let _ = self.master.set_timeout(Duration::ZERO);
+        self.tx
+            .flush(&mut self.master)
             .map_err(|e| BusError::Io(format!("slcan-pty:{}: {e}", self.link.display())))
     }
 
@@ -473,6 +654,7 @@ impl SlcanPty {
     /// Reads what the host sent, waiting at most `wait` for the first byte.
     fn pump_for(&mut self, wait: Duration) -> Result<(), BusError> {
         use serialport::SerialPort;
+        self.flush_tx()?;
         let _ = self.master.set_timeout(wait);
         let n = read_some(&mut self.master, &mut self.buf)?;
         let mut replies: Vec<&'static [u8]> = Vec::new();
@@ -521,7 +703,9 @@ impl SlcanPty {
             }
         });
         self.open = open;
-        self.queue.extend(frames);
+        for f in frames {
+            push_rx(&mut self.queue, &mut self.stats, f);
+        }
         for r in replies {
             self.reply(r)?;
         }
@@ -571,6 +755,10 @@ impl Bus for SlcanPty {
         self.pump()?;
         Ok(self.open)
     }
+
+    fn pending_tx(&self) -> usize {
+        self.tx.waiting()
+    }
 }
 
 impl Drop for SlcanPty {
@@ -581,6 +769,12 @@ impl Drop for SlcanPty {
 
 // ---------------------------------------------------------------------------------------------
 // cannelloni over UDP
+
+/// Whether `from` is the peer `remote` (the same port, and the same address, or any local
+/// address when the peer was given as an unspecified one).
+fn same_peer(from: std::net::SocketAddr, remote: std::net::SocketAddr) -> bool {
+    from.port() == remote.port() && (from.ip() == remote.ip() || remote.ip().is_unspecified())
+}
 
 /// Waits until `fd` is readable or `timeout` has passed, to the nanosecond (`ppoll`): a socket's
 /// SO_RCVTIMEO rounds up to the scheduler tick (4 ms here), which kept a bridge waiting for an
@@ -611,8 +805,8 @@ pub struct UdpBus {
     out: Vec<u8>,
     buf: Box<[u8; 2048]>,
     last_seq: Option<u8>,
-    /// Packets missing from the peer's sequence numbers.
-    pub lost_packets: u64,
+    /// Take packets from any address, not only `remote`'s.
+    pub accept_any: bool,
 }
 
 impl UdpBus {
@@ -639,7 +833,7 @@ impl UdpBus {
             out: Vec::with_capacity(64),
             buf: Box::new([0; 2048]),
             last_seq: None,
-            lost_packets: 0,
+            accept_any: false,
         })
     }
 
@@ -654,10 +848,24 @@ impl Bus for UdpBus {
         self.out.clear();
         cannelloni::encode(self.seq, std::slice::from_ref(f), &mut self.out);
         self.seq = self.seq.wrapping_add(1);
-        self.sock
-            .send_to(&self.out, self.remote)
-            .map_err(|e| BusError::Io(format!("udp://{}: {e}", self.remote)))?;
-        self.stats.frames_out += 1;
+        match self.sock.send_to(&self.out, self.remote) {
+            Ok(_) => self.stats.frames_out += 1,
+            // The socket's buffer is full, or the peer is gone (an ICMP refusal): a lost packet,
+            // as on the wire, counted; the next one is tried.
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    std::io::ErrorKind::WouldBlock
+                        | std::io::ErrorKind::ConnectionRefused
+                        | std::io::ErrorKind::Interrupted
+                ) || e.raw_os_error() == Some(libc::ENOBUFS) =>
+            {
+                self.stats.tx_dropped += 1;
+                self.warn
+                    .warn(&format!("udp://{}", self.remote), &format!("not sent: {e}"));
+            }
+            Err(e) => return Err(BusError::Io(format!("udp://{}: {e}", self.remote))),
+        }
         Ok(())
     }
 
@@ -670,19 +878,46 @@ impl Bus for UdpBus {
             wait_readable(self.sock.as_raw_fd(), timeout);
         }
         match self.sock.recv_from(&mut self.buf[..]) {
-            Ok((n, _)) => match cannelloni::decode(&self.buf[..n]) {
-                Ok((seq, frames)) => {
-                    if let Some(prev) = self.last_seq {
-                        self.lost_packets += seq.wrapping_sub(prev).wrapping_sub(1) as u64;
+            Ok((_, from)) if !self.accept_any && !same_peer(from, self.remote) => {
+                self.stats.foreign_packets += 1;
+                self.warn.warn(
+                    &format!("udp://{}", self.remote),
+                    &format!("packet from {from} ignored (not the peer; ?accept=any takes any)"),
+                );
+                Ok(None)
+            }
+            Ok((n, _)) => match cannelloni::decode_packet(&self.buf[..n]) {
+                Ok(pk) => {
+                    // Sequence numbers wrap at 256: ahead by less than half is new (the gap
+                    // lost), behind is a packet that came late.
+                    let seq = pk.seq;
+                    match self.last_seq.map(|prev| seq.wrapping_sub(prev)) {
+                        None => self.last_seq = Some(seq),
+                        Some(0) => {}
+                        Some(d) if d < 128 => {
+                            self.stats.packets_lost += u64::from(d - 1);
+                            self.last_seq = Some(seq);
+                        }
+                        Some(_) => {
+                            self.stats.packets_reordered += 1;
+                            // It counted as lost when the later one came.
+                            self.stats.packets_lost = self.stats.packets_lost.saturating_sub(1);
+                        }
                     }
-                    self.last_seq = Some(seq);
-                    for f in frames {
+                    if let Some(e) = &pk.problem {
+                        self.stats.malformed += pk.bad_frames.max(1) as u64;
+                        self.warn.warn(
+                            &format!("udp://{}", self.remote),
+                            &format!("packet {seq}: {e} (its {} good frames kept)", pk.frames.len()),
+                        );
+                    }
+                    for f in pk.frames {
                         if f.error {
                             self.stats.error_frames += 1;
                             self.stats.bus_off += f.is_bus_off() as u64;
                         }
                         self.stats.frames_in += 1;
-                        self.queue.push_back(f);
+                        push_rx(&mut self.queue, &mut self.stats, f);
                     }
                     Ok(self.queue.pop_front())
                 }
@@ -761,7 +996,8 @@ impl LogReplay {
                 Some(Err(e)) => return Err(BusError::Io(format!("log:{}: {e}", self.file))),
                 Some(Ok(l)) => {
                     self.line_no += 1;
-                    if l.trim().is_empty() {
+                    // Blank lines and `#` comments, as canplayer reads them.
+                    if candump::is_comment(&l) {
                         continue;
                     }
                     match candump::parse_line(&l) {
@@ -908,13 +1144,37 @@ mod tests {
         assert_eq!(b.recv(Duration::from_secs(2)).unwrap(), Some(f));
         b.send(&f).unwrap();
         assert_eq!(a.recv(Duration::from_secs(2)).unwrap(), Some(f));
-        // Garbage is counted, not fatal.
+        // A stranger's packet is ignored, the peer's garbage counted: neither is fatal.
         std::net::UdpSocket::bind("127.0.0.1:0")
             .unwrap()
             .send_to(b"junk", b_addr)
             .unwrap();
         assert_eq!(b.recv(Duration::from_secs(2)).unwrap(), None);
+        assert_eq!((b.stats().foreign_packets, b.stats().malformed), (1, 0));
+        a.sock.send_to(b"junk", b_addr).unwrap();
+        assert_eq!(b.recv(Duration::from_secs(2)).unwrap(), None);
         assert_eq!(b.stats().malformed, 1);
+        // Sequence numbers: a gap is lost packets, one behind is a reordered one (not lost).
+        for seq in [10u8, 11, 13, 12, 14] {
+            let mut p = Vec::new();
+            crate::cannelloni::encode(seq, &[f], &mut p);
+            a.sock.send_to(&p, b_addr).unwrap();
+        }
+        for _ in 0..5 {
+            assert_eq!(b.recv(Duration::from_secs(2)).unwrap(), Some(f));
+        }
+        let st = b.stats();
+        // a's first packet was 0: 0 → 10 lost 9; 13 after 11 lost one more, which 12 brings
+        // back as reordered.
+        assert_eq!((st.packets_lost, st.packets_reordered), (9, 1), "{st:?}");
+        let lost_before = st.packets_lost;
+        for seq in [15u8, 16] {
+            let mut p = Vec::new();
+            crate::cannelloni::encode(seq, &[f], &mut p);
+            a.sock.send_to(&p, b_addr).unwrap();
+            b.recv(Duration::from_secs(2)).unwrap();
+        }
+        assert_eq!(b.stats().packets_lost, lost_before, "no gap, no loss");
     }
 
     #[test]
@@ -922,7 +1182,7 @@ mod tests {
         let p = std::env::temp_dir().join(format!("replay-{}.log", std::process::id()));
         std::fs::write(
             &p,
-            "(100.000000) can0 100#01\nnot a line\n(100.002000) can0 101#02\n(100.004000) can0 20000040#0000000000000000\n",
+            "# a comment, as canplayer skips\n(100.000000) can0 100#01\nnot a line\n(100.002000) can0 101#02\n(100.004000) can0 20000040#0000000000000000\n",
         )
         .unwrap();
         let mut r = LogReplay::open(p.to_str().unwrap()).unwrap();

@@ -31,6 +31,12 @@ pub struct CandumpError {
     pub why: String,
 }
 
+/// Whether a line carries no frame: blank, or a `#` comment (canplayer skips both).
+pub fn is_comment(line: &str) -> bool {
+    let t = line.trim_start();
+    t.is_empty() || t.starts_with('#')
+}
+
 /// Parses one line.
 pub fn parse_line(line: &str) -> Result<LogLine, CandumpError> {
     let err = |why: &str| CandumpError {

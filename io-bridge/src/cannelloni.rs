@@ -36,8 +36,8 @@ pub enum CannelloniError {
     /// Not a DATA packet (ACK/NACK belong to the SCTP transport).
     #[error("cannelloni op code {0}, expected DATA (0)")]
     OpCode(u8),
-    /// A CAN FD frame (the bench is classic CAN).
-    #[error("CAN FD frame in a cannelloni packet: not supported")]
+    /// A CAN FD frame (skipped: the bench's frames are classic CAN).
+    #[error("CAN FD frame in a cannelloni packet: skipped (classic CAN only)")]
     CanFd,
     /// Length above 8.
     #[error("frame length {0} above 8")]
@@ -45,6 +45,9 @@ pub enum CannelloniError {
     /// Bytes after the counted frames.
     #[error("{0} bytes after the last frame")]
     Trailing(usize),
+    /// A standard frame's id above 11 bits.
+    #[error("standard frame with id {0:#x} above 0x7FF")]
+    StandardId(u32),
 }
 
 /// Appends a data packet of `frames` to `out`.
@@ -68,8 +71,24 @@ pub fn encode(seq: u8, frames: &[CanFrame], out: &mut Vec<u8>) {
     }
 }
 
-/// Decodes a data packet: its sequence number and frames.
-pub fn decode(p: &[u8]) -> Result<(u8, Vec<CanFrame>), CannelloniError> {
+/// A decoded data packet: the frames that were whole and valid, and what was wrong with the
+/// rest (cannelloni keeps the good frames of a bad packet too).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Packet {
+    /// Sequence number.
+    pub seq: u8,
+    /// The good frames, in order.
+    pub frames: Vec<CanFrame>,
+    /// Frames skipped: a standard id above 0x7FF, a length above 8, a CAN FD frame.
+    pub bad_frames: usize,
+    /// The first problem met (frames skipped, a truncated tail, bytes after the last frame).
+    pub problem: Option<CannelloniError>,
+}
+
+/// Decodes a data packet. A bad header is an error; past it, every frame that is whole and valid
+/// is kept, the others are counted in [`Packet::bad_frames`], and decoding stops only where the
+/// packet ends or a frame runs past it.
+pub fn decode_packet(p: &[u8]) -> Result<Packet, CannelloniError> {
     if p.len() < 5 {
         return Err(CannelloniError::Truncated(p.len()));
     }
@@ -80,45 +99,90 @@ pub fn decode(p: &[u8]) -> Result<(u8, Vec<CanFrame>), CannelloniError> {
         return Err(CannelloniError::OpCode(p[1]));
     }
     let count = u16::from_be_bytes([p[3], p[4]]) as usize;
-    let mut frames = Vec::with_capacity(count.min(256));
+    let mut out = Packet {
+        seq: p[2],
+        frames: Vec::with_capacity(count.min(256)),
+        bad_frames: 0,
+        problem: None,
+    };
+    let note = |out: &mut Packet, e: CannelloniError| {
+        out.problem.get_or_insert(e);
+    };
     let mut i = 5;
     for _ in 0..count {
         if p.len() < i + 5 {
-            return Err(CannelloniError::Truncated(p.len()));
+            note(&mut out, CannelloniError::Truncated(p.len()));
+            return Ok(out);
         }
         let raw = u32::from_be_bytes([p[i], p[i + 1], p[i + 2], p[i + 3]]);
-        let len = p[i + 4];
+        let len_byte = p[i + 4];
         i += 5;
-        if len & FD != 0 {
-            return Err(CannelloniError::CanFd);
+        let rtr = raw & RTR != 0;
+        if len_byte & FD != 0 {
+            // A flags byte, then up to 64 bytes: skipped whole, the next frame read.
+            let len = (len_byte & !FD) as usize;
+            if p.len() < i + 1 + len {
+                note(&mut out, CannelloniError::Truncated(p.len()));
+                return Ok(out);
+            }
+            i += 1 + len;
+            out.bad_frames += 1;
+            note(&mut out, CannelloniError::CanFd);
+            continue;
         }
+        let len = len_byte as usize;
+        let carried = if rtr { 0 } else { len };
+        if p.len() < i + carried {
+            note(&mut out, CannelloniError::Truncated(p.len()));
+            return Ok(out);
+        }
+        let data = &p[i..i + carried];
+        i += carried;
         if len > 8 {
-            return Err(CannelloniError::Length(len));
+            out.bad_frames += 1;
+            note(&mut out, CannelloniError::Length(len_byte));
+            continue;
         }
         let extended = raw & EFF != 0;
-        let id = raw & if extended { 0x1FFF_FFFF } else { 0x7FF };
-        let mut f = if raw & RTR != 0 {
-            CanFrame::remote(id, extended, len).map_err(|_| CannelloniError::Length(len))?
-        } else {
-            if p.len() < i + len as usize {
-                return Err(CannelloniError::Truncated(p.len()));
-            }
-            let f = CanFrame::new(id, extended, &p[i..i + len as usize])
-                .map_err(|_| CannelloniError::Length(len))?;
-            i += len as usize;
-            f
-        };
+        let id = raw & 0x1FFF_FFFF;
         if raw & ERR != 0 {
+            let mut f = CanFrame::new(0, false, data).map_err(|_| CannelloniError::Length(len_byte))?;
             f.error = true;
-            f.extended = false;
-            f.id = raw & 0x1FFF_FFFF;
+            f.id = id;
+            out.frames.push(f);
+            continue;
         }
-        frames.push(f);
+        if !extended && id > 0x7FF {
+            out.bad_frames += 1;
+            note(&mut out, CannelloniError::StandardId(id));
+            continue;
+        }
+        let f = if rtr {
+            CanFrame::remote(id, extended, len as u8)
+        } else {
+            CanFrame::new(id, extended, data)
+        };
+        match f {
+            Ok(f) => out.frames.push(f),
+            Err(_) => {
+                out.bad_frames += 1;
+                note(&mut out, CannelloniError::Length(len_byte));
+            }
+        }
     }
     if i != p.len() {
-        return Err(CannelloniError::Trailing(p.len() - i));
+        note(&mut out, CannelloniError::Trailing(p.len() - i));
     }
-    Ok((p[2], frames))
+    Ok(out)
+}
+
+/// Decodes a data packet that must be whole and valid: its sequence number and frames.
+pub fn decode(p: &[u8]) -> Result<(u8, Vec<CanFrame>), CannelloniError> {
+    let pk = decode_packet(p)?;
+    match pk.problem {
+        Some(e) => Err(e),
+        None => Ok((pk.seq, pk.frames)),
+    }
 }
 
 #[cfg(test)]
@@ -150,8 +214,42 @@ mod tests {
         let mut q = p.clone();
         q[0] = 1;
         assert_eq!(decode(&q), Err(CannelloniError::Version(1)));
+    }
+
+    #[test]
+    fn the_good_frames_of_a_bad_packet_are_kept() {
+        let good = [
+            CanFrame::new(0x100, false, &[1]).unwrap(),
+            CanFrame::new(0x200, false, &[2, 2]).unwrap(),
+        ];
+        let mut p = Vec::new();
+        encode(3, &good, &mut p);
+        // Trailing bytes: both frames, the problem said.
         let mut q = p.clone();
-        q[9] = 0x83;
-        assert_eq!(decode(&q), Err(CannelloniError::CanFd));
+        q.extend([0, 0]);
+        let pk = decode_packet(&q).unwrap();
+        assert_eq!(pk.frames, good);
+        assert_eq!(pk.problem, Some(CannelloniError::Trailing(2)));
+        // A truncated last frame: the first kept.
+        let pk = decode_packet(&p[..p.len() - 1]).unwrap();
+        assert_eq!((pk.frames.len(), pk.frames[0]), (1, good[0]));
+        // A standard id 0xFFF in the middle: rejected, counted, the next frame read.
+        let mut q = p.clone();
+        q[5..9].copy_from_slice(&0xFFFu32.to_be_bytes());
+        let pk = decode_packet(&q).unwrap();
+        assert_eq!((pk.frames.as_slice(), pk.bad_frames), (&good[1..], 1));
+        assert_eq!(pk.problem, Some(CannelloniError::StandardId(0xFFF)));
+        // An FD frame (flags byte, 12 bytes) between two classic ones: skipped whole.
+        let mut q = vec![2, 0, 9, 0, 3];
+        q.extend(0x100u32.to_be_bytes());
+        q.extend([1, 1]);
+        q.extend(0x555u32.to_be_bytes());
+        q.extend([0x80 | 12, 0x01]);
+        q.extend([7; 12]);
+        q.extend(0x200u32.to_be_bytes());
+        q.extend([2, 2, 2]);
+        let pk = decode_packet(&q).unwrap();
+        assert_eq!((pk.frames.as_slice(), pk.bad_frames), (&good[..], 1));
+        assert_eq!(pk.problem, Some(CannelloniError::CanFd));
     }
 }

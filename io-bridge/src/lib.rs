@@ -22,6 +22,7 @@
 //! ```
 
 pub mod backend;
+pub mod busload;
 pub mod candump;
 pub mod cannelloni;
 pub mod dbc;

@@ -2,7 +2,11 @@
 the bench's code: version 2, op code DATA, sequence number, big-endian count; per frame the
 big-endian can_id (EFF 0x80000000, RTR 0x40000000), len, data.
 
-  cannelloni_peer.py send PORT_OURS          sends 3 packets (5 frames) to 127.0.0.1:PORT_OURS
+  cannelloni_peer.py send PORT_OURS PORT_MINE  from 127.0.0.1:PORT_MINE (as cannelloni sends from
+                                             its local port) to 127.0.0.1:PORT_OURS: 3 packets (5
+                                             frames), a packet with 2 trailing bytes, one with a
+                                             standard id 0xFFF before a good frame, a truncated
+                                             one; and a good packet from another port (a stranger)
   cannelloni_peer.py receive PORT_MINE N DBC receives until N frames, decodes them with cantools
 """
 import json
@@ -25,7 +29,8 @@ mode = sys.argv[1]
 sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
 out = []
 if mode == "send":
-    port = int(sys.argv[2])
+    port, mine = int(sys.argv[2]), int(sys.argv[3])
+    sock.bind(("127.0.0.1", mine))
     packets = [
         [(0x123, [1, 2, 3])],
         [(0x1ABCDEF0 | EFF, [0xAA] * 8), (0x7FF, [])],
@@ -37,7 +42,19 @@ if mode == "send":
             out.append({"id": cid & 0x1FFFFFFF, "ext": bool(cid & EFF), "rtr": bool(cid & RTR),
                         "data": bytes(data).hex().upper()})
         time.sleep(0.02)
+    # cannelloni keeps the good frames of a bad packet: trailing bytes...
+    sock.sendto(packet(3, [(0x124, [4])]) + b"\x00\x00", ("127.0.0.1", port))
+    out.append({"id": 0x124, "ext": False, "rtr": False, "data": "04"})
+    time.sleep(0.02)
+    # ... and a standard frame with a 12-bit id (rejected) before a good one.
+    sock.sendto(packet(4, [(0xFFF, [0xFF]), (0x125, [5])]), ("127.0.0.1", port))
+    out.append({"id": 0x125, "ext": False, "rtr": False, "data": "05"})
+    time.sleep(0.02)
     sock.sendto(b"\x02\x00\x09", ("127.0.0.1", port))  # truncated: must be counted, not crash
+    # A stranger's packet: not the configured peer, ignored.
+    stranger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    stranger.sendto(packet(5, [(0x126, [6])]), ("127.0.0.1", port))
+    time.sleep(0.02)
 elif mode == "receive":
     port, n, dbc = int(sys.argv[2]), int(sys.argv[3]), sys.argv[4]
     db = cantools.database.load_file(dbc)

@@ -2,6 +2,8 @@
 
   slcan_peer.py send LINK          sends a fixed set of frames, then malformed lines; prints them
   slcan_peer.py receive LINK N DBC receives N frames, decodes them with cantools; prints them
+  slcan_peer.py stall LINK A P B   reads A s, stops reading P s, reads B s more; prints the
+                                   counters (first 4 data bytes, little-endian) it got per phase
 """
 import json
 import sys
@@ -50,5 +52,20 @@ elif mode == "receive":
         except Exception as e:
             rec["error"] = str(e)
         out.append(rec)
+elif mode == "stall":
+    a, p, b = (float(x) for x in sys.argv[3:6])
+    phases = {"before": [], "after": []}
+    end = time.time() + a
+    while time.time() < end:
+        m = bus.recv(timeout=0.05)
+        if m is not None:
+            phases["before"].append(int.from_bytes(bytes(m.data[:4]), "little"))
+    time.sleep(p)  # the host stops reading: the pty's buffer fills, then the adapter's queue
+    end = time.time() + b
+    while time.time() < end:
+        m = bus.recv(timeout=0.05)
+        if m is not None:
+            phases["after"].append(int.from_bytes(bytes(m.data[:4]), "little"))
+    out = {k: {"n": len(v), "first": v[:1], "last": v[-1:]} for k, v in phases.items()}
 bus.shutdown()
 print(json.dumps(out))

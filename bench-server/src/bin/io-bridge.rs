@@ -8,7 +8,9 @@
 //! - `virtual-ecu`: the drivability controller as an external ECU on a bus (reads state frames,
 //!   sends torque requests), so ECU-in-the-loop runs end to end without hardware;
 //! - `virtual-pedal`: pedal frames from a scenario at the message's cycle time;
-//! - `record`: any bus to a candump log.
+//! - `record`: any bus to a candump log;
+//! - `send`, `replay`, `dump`, `busload`: cansend, canplayer, candump (with the DBC's signals)
+//!   and canbusload on any of these buses.
 //!
 //! Buses: `socketcan:IFACE`, `slcan:PATH[@BITRATE]`, `slcan-pty:LINK`, `udp://HOST:PORT[?bind=..]`,
 //! `log:FILE` (see `io_bridge::backend`).
@@ -19,6 +21,7 @@ use std::process::ExitCode;
 use anyhow::Result;
 use clap::{Parser, Subcommand};
 
+use bench_server::can_tools;
 use bench_server::can_process::{
     BridgeArgs, DbcFiles, bridge, decode, encode, record, virtual_ecu, virtual_pedal,
 };
@@ -104,6 +107,73 @@ enum Cmd {
         #[arg(long, default_value_t = 0)]
         delay_ms: u64,
     },
+    /// Send frames (cansend): `io-bridge send BUS 123#DEADBEEF [18FEF100#01]...`.
+    Send {
+        /// The bus.
+        bus: String,
+        /// Frames, `ID#DATA` (3 hex digits: standard, 8: extended) or `ID#R` (remote).
+        #[arg(required = true)]
+        frames: Vec<String>,
+        /// Rounds of the frames.
+        #[arg(long, default_value_t = 1)]
+        count: u64,
+        /// One round every this many ms (0: as fast as the bus takes them).
+        #[arg(long, default_value_t = 0.0)]
+        every_ms: f64,
+        /// Put the round number in the first 4 data bytes (little-endian).
+        #[arg(long)]
+        counter: bool,
+    },
+    /// Play a candump log onto a bus at its recorded timing (canplayer).
+    Replay {
+        /// The candump log.
+        log: PathBuf,
+        /// The bus.
+        #[arg(long)]
+        to: String,
+        /// Faster (2) or slower (0.5) than recorded.
+        #[arg(long, default_value_t = 1.0)]
+        speed: f64,
+        /// Play it again and again until stopped.
+        #[arg(long = "loop")]
+        looping: bool,
+        /// Play it this many times (with --loop: 0, until stopped).
+        #[arg(long)]
+        loops: Option<u64>,
+    },
+    /// Print a bus's frames as they come, with the DBC's signals (candump).
+    Dump {
+        /// The bus.
+        bus: String,
+        #[command(flatten)]
+        files: DbcFiles,
+        /// Only frames with `ID[:MASK]` (hex; several: any of them).
+        #[arg(long)]
+        filter: Vec<String>,
+        /// Stop after this many frames shown.
+        #[arg(long)]
+        count: Option<u64>,
+        /// Stop after this long, s.
+        #[arg(long)]
+        duration_s: Option<f64>,
+        /// One JSON object per frame.
+        #[arg(long)]
+        json: bool,
+    },
+    /// A bus's load (canbusload -e): bits on the wire with exact stuffing, per interval.
+    Busload {
+        /// The bus.
+        bus: String,
+        /// The bus's bitrate, bit/s.
+        #[arg(long)]
+        bitrate: u32,
+        /// Report every this many ms.
+        #[arg(long, default_value_t = 1000)]
+        interval_ms: u64,
+        /// Stop after this long, s.
+        #[arg(long)]
+        duration_s: Option<f64>,
+    },
     /// Record a bus to a candump log.
     Record {
         /// The bus.
@@ -175,5 +245,33 @@ fn dispatch(cli: Cli) -> Result<()> {
             duration_s,
             iface,
         } => record(&from, &to, duration_s, &iface),
+        Cmd::Send {
+            bus,
+            frames,
+            count,
+            every_ms,
+            counter,
+        } => can_tools::send(&bus, &frames, count, every_ms, counter),
+        Cmd::Replay {
+            log,
+            to,
+            speed,
+            looping,
+            loops,
+        } => can_tools::replay(&log, &to, speed, loops.unwrap_or(if looping { 0 } else { 1 })),
+        Cmd::Dump {
+            bus,
+            files,
+            filter,
+            count,
+            duration_s,
+            json,
+        } => can_tools::dump(&bus, &files, &filter, count, duration_s, json),
+        Cmd::Busload {
+            bus,
+            bitrate,
+            interval_ms,
+            duration_s,
+        } => can_tools::busload(&bus, bitrate, interval_ms, duration_s),
     }
 }

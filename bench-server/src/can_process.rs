@@ -41,11 +41,11 @@ pub fn load_db(files: &DbcFiles) -> Result<Database> {
     let Some(p) = &files.dbc else {
         return Ok(Database::bench_default());
     };
-    let text =
-        std::fs::read_to_string(p).with_context(|| format!("reading DBC {}", p.display()))?;
+    let bytes = std::fs::read(p).with_context(|| format!("reading DBC {}", p.display()))?;
+    let (text, encoding) = io_bridge::dbc::dbc_text(&bytes);
     let (db, warnings) =
         Database::parse(&text).map_err(|e| anyhow::anyhow!("DBC {}: {e}", p.display()))?;
-    for w in warnings {
+    for w in encoding.into_iter().chain(warnings) {
         eprintln!("io-bridge: warning: {}: {w}", p.display());
     }
     Ok(db)
@@ -112,10 +112,15 @@ pub fn decode(files: &DbcFiles, frame: &str, json: bool) -> Result<()> {
             .iter()
             .map(|(s, v)| {
                 let raw = s.raw_int(s.raw(&f.data));
+                // Integers exactly (a 64-bit counter is not an f64).
+                let value = match s.decode_int(&f.data) {
+                    Some(i) => int_json(i),
+                    None => json!(v),
+                };
                 json!({
                     "name": s.name,
-                    "value": v,
-                    "raw": raw as f64,
+                    "value": value,
+                    "raw": int_json(raw),
                     "unit": s.unit,
                     "label": s.value_name(raw),
                 })
@@ -150,6 +155,14 @@ pub fn decode(files: &DbcFiles, frame: &str, json: bool) -> Result<()> {
     Ok(())
 }
 
+/// An integer as JSON: exact within 64 bits.
+fn int_json(i: i128) -> serde_json::Value {
+    u64::try_from(i)
+        .map(|u| json!(u))
+        .or_else(|_| i64::try_from(i).map(|x| json!(x)))
+        .unwrap_or_else(|_| json!(i as f64))
+}
+
 /// Encodes a message from `NAME=VALUE` pairs and prints the frame.
 pub fn encode(files: &DbcFiles, message: &str, signals: &[String], json: bool) -> Result<()> {
     let db = load_db(files)?;
@@ -164,15 +177,23 @@ pub fn encode(files: &DbcFiles, message: &str, signals: &[String], json: bool) -
         let (k, v) = kv
             .split_once('=')
             .with_context(|| format!("{kv:?}: signal values are NAME=VALUE"))?;
-        let x: f64 = v
-            .parse()
-            .with_context(|| format!("{kv:?}: {v:?} is not a number"))?;
+        // An integer stays exact (all 64 bits); anything else is a number.
+        let x = match v.parse::<i128>() {
+            Ok(i) => Err(i),
+            Err(_) => Ok(v
+                .parse::<f64>()
+                .with_context(|| format!("{kv:?}: {v:?} is not a number"))?),
+        };
         let is_mux = m.signal(k).is_some_and(|s| s.mux == Mux::Multiplexor);
         pairs.push((!is_mux, k.to_string(), x));
     }
     pairs.sort_by_key(|p| p.0);
     for (_, k, x) in pairs {
-        if m.encode(&mut f, &k, x)? {
+        let c = match x {
+            Ok(x) => m.encode(&mut f, &k, x)?,
+            Err(i) => m.encode_int(&mut f, &k, i)?,
+        };
+        if c {
             clamped.push(k);
         }
     }

@@ -974,3 +974,42 @@ fn a_host_that_stops_reading_for_25_s_loses_frames_counted_and_then_gets_the_new
     let got = h["before"]["n"].as_u64().unwrap() + h["after"]["n"].as_u64().unwrap();
     assert!(got + dropped <= 30_000, "{h} {s}");
 }
+
+#[test]
+fn a_host_that_closes_the_adapter_and_comes_back_gets_traffic_again() {
+    let Some(py) = python() else { return };
+    let _s = serial();
+    let d = scratch("slcan-reopen");
+    let link = d.join("adapter.tty");
+    let sender = spawn_json(Command::new(exe("io-bridge")).args([
+        "send",
+        &format!("slcan-pty:{}", link.display()),
+        "123#0000000000000000",
+        "--count",
+        "5000",
+        "--every-ms",
+        "1",
+        "--counter",
+    ]));
+    wait_for(&link);
+    let host = Command::new(&py)
+        .arg(reference("slcan_peer.py"))
+        .args(["reopen", link.to_str().unwrap(), "1", "1.5", "1.5"])
+        .output()
+        .unwrap();
+    assert!(
+        host.status.success(),
+        "{}",
+        String::from_utf8_lossy(&host.stderr)
+    );
+    let h: Value = serde_json::from_slice(&host.stdout).unwrap();
+    let s = json_out(sender);
+    eprintln!("host {h}\nsender {s}");
+    assert_eq!(s["frames"], 5000, "{s}");
+    // While the channel was closed the adapter sent nothing (counted), then it resumed.
+    assert!(s["bus"]["dropped"].as_u64().unwrap() > 500, "{s}");
+    assert!(h["before"]["n"].as_u64().unwrap() > 500, "{h}");
+    let first_after = h["after"]["first"][0].as_u64().unwrap();
+    assert!(first_after > 2000, "{h}");
+    assert!(h["after"]["n"].as_u64().unwrap() > 500, "{h}");
+}

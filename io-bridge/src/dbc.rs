@@ -225,23 +225,55 @@ impl Signal {
             }
         }
         let factor = if self.factor == 0.0 { 1.0 } else { self.factor };
-        let r = ((v - self.offset) / factor).round();
+        // Half to even, as cantools rounds, so encodes are byte-identical; compared as integers
+        // (an f64 cannot tell 2^64 - 1 from 2^64, nor 2^63 - 1 from 2^63).
+        let r = ((v - self.offset) / factor).round_ties_even() as i128;
+        let (raw, c) = self.clamp_raw(r);
+        Ok((raw, clamped || c))
+    }
+
+    /// The raw bits of integer `r`, clamped to what the bits hold.
+    fn clamp_raw(&self, r: i128) -> (u64, bool) {
         let (lo, hi) = self.raw_range();
-        let r = if r < lo as f64 {
-            clamped = true;
-            lo
-        } else if r > hi as f64 {
-            clamped = true;
-            hi
-        } else {
-            r as i128
-        };
-        let mask = if self.size == 64 {
+        let c = r.clamp(lo, hi);
+        let mask = if self.size >= 64 {
             u64::MAX
         } else {
             (1u64 << self.size) - 1
         };
-        Ok(((r as u64) & mask, clamped))
+        ((c as u64) & mask, c != r)
+    }
+
+    /// Whether physical values are integers exactly (factor 1, an integer offset): then
+    /// [`Signal::decode_int`] and [`Signal::to_raw_int`] keep all 64 bits, which an f64 cannot.
+    pub fn is_integer(&self) -> bool {
+        self.factor == 1.0 && self.offset.fract() == 0.0 && self.offset.abs() < 2f64.powi(63)
+    }
+
+    /// The physical value as an exact integer ([`Signal::is_integer`] signals).
+    pub fn decode_int(&self, data: &[u8; 8]) -> Option<i128> {
+        self.is_integer()
+            .then(|| self.raw_int(self.raw(data)) + self.offset as i128)
+    }
+
+    /// The raw bits for an exact integer physical value ([`Signal::is_integer`] signals; others
+    /// go through [`Signal::to_raw`]), clamped to the DBC's range and the bits.
+    pub fn to_raw_int(&self, value: i128) -> Result<(u64, bool), CodecError> {
+        if !self.is_integer() {
+            return self.to_raw(value as f64);
+        }
+        let mut v = value;
+        let mut clamped = false;
+        if self.min < self.max {
+            // The range as integers (a 64-bit range's ends are not exact f64s: ceil/floor).
+            let (lo, hi) = (self.min.ceil() as i128, self.max.floor() as i128);
+            if v < lo || v > hi {
+                v = v.clamp(lo, hi);
+                clamped = true;
+            }
+        }
+        let (raw, c) = self.clamp_raw(v - self.offset as i128);
+        Ok((raw, clamped || c))
     }
 }
 
@@ -334,6 +366,22 @@ impl Message {
         s.put_raw(&mut frame.data, raw);
         Ok(clamped)
     }
+
+    /// [`Message::encode`] of an exact integer (all 64 bits of an integer signal).
+    pub fn encode_int(
+        &self,
+        frame: &mut CanFrame,
+        signal: &str,
+        value: i128,
+    ) -> Result<bool, CodecError> {
+        let s = self.signal(signal).ok_or_else(|| CodecError::NoSignal {
+            message: self.name.clone(),
+            signal: signal.to_string(),
+        })?;
+        let (raw, clamped) = s.to_raw_int(value)?;
+        s.put_raw(&mut frame.data, raw);
+        Ok(clamped)
+    }
 }
 
 fn numeric(v: &can_dbc::NumericValue) -> f64 {
@@ -360,6 +408,90 @@ fn split_id(id: can_dbc::MessageId) -> (u32, bool) {
     }
 }
 
+/// The keywords after which a DBC names a message by its id.
+const ID_KEYWORDS: [&str; 7] = [
+    "BO_",
+    "VAL_",
+    "SG_",
+    "SIG_VALTYPE_",
+    "SG_MUL_VAL_",
+    "BO_TX_BU_",
+    "SIG_GROUP_",
+];
+
+/// Messages whose id needs 29 bits but lacks the extended flag (bit 31), as some tools write
+/// them (123 messages in 16 opendbc files): read as extended ids, each with a warning naming the
+/// message and its line (cantools refuses such files; a bench is more useful reading them). An id
+/// beyond 29 bits is an error. Returns the text with the flag added wherever the DBC names those
+/// messages (`BO_`, `VAL_`, `CM_ BO_`/`SG_`, `BA_ .. BO_`/`SG_`, `SIG_VALTYPE_`, `SG_MUL_VAL_`,
+/// `BO_TX_BU_`, `SIG_GROUP_`), or None when nothing needs it.
+fn flag_extended_ids(text: &str, warnings: &mut Vec<String>) -> Result<Option<String>, DbcError> {
+    let mut ids: Vec<&str> = Vec::new();
+    for (n, line) in text.lines().enumerate() {
+        let mut t = line.split_whitespace();
+        if t.next() != Some("BO_") {
+            continue;
+        }
+        let (Some(id), Some(name)) = (t.next(), t.next()) else {
+            continue;
+        };
+        let Ok(v) = id.parse::<u64>() else { continue };
+        if v & (1 << 31) != 0 || v <= 0x7FF {
+            continue;
+        }
+        let name = name.trim_end_matches(':');
+        if v > 0x1FFF_FFFF {
+            return Err(DbcError(format!(
+                "line {}: message {name}: id {v} ({v:#x}) is beyond 29 bits",
+                n + 1
+            )));
+        }
+        warnings.push(format!(
+            "line {}: message {name}: id {v:#x} needs 29 bits but lacks the extended flag (bit 31): read as an extended id",
+            n + 1
+        ));
+        ids.push(id);
+    }
+    if ids.is_empty() {
+        return Ok(None);
+    }
+    let mut out = String::with_capacity(text.len() + 16 * ids.len());
+    for line in text.split_inclusive('\n') {
+        let mut last = 0;
+        let mut prev = "";
+        for tok in line.split_whitespace() {
+            let at = tok.as_ptr() as usize - line.as_ptr() as usize;
+            if ID_KEYWORDS.contains(&prev) && ids.contains(&tok) {
+                let v: u64 = tok.parse().unwrap_or(0);
+                out.push_str(&line[last..at]);
+                out.push_str(&(v | 1 << 31).to_string());
+                last = at + tok.len();
+            }
+            prev = tok;
+        }
+        out.push_str(&line[last..]);
+    }
+    Ok(Some(out))
+}
+
+/// A DBC file's text: UTF-8, or else Windows-1252 (what Vector's tools write), with a warning.
+pub fn dbc_text(bytes: &[u8]) -> (std::borrow::Cow<'_, str>, Option<String>) {
+    match std::str::from_utf8(bytes) {
+        Ok(s) => (std::borrow::Cow::Borrowed(s.strip_prefix('\u{feff}').unwrap_or(s)), None),
+        Err(e) => {
+            let (text, _, _) = encoding_rs::WINDOWS_1252.decode(bytes);
+            (
+                text,
+                Some(format!(
+                    "not UTF-8 (byte {:#04x} at offset {}): read as Windows-1252",
+                    bytes[e.valid_up_to()],
+                    e.valid_up_to()
+                )),
+            )
+        }
+    }
+}
+
 impl Database {
     /// The embedded database of the bench's own messages.
     pub fn bench_default() -> Database {
@@ -371,8 +503,10 @@ impl Database {
     /// Parses a DBC text; returns the database and warnings (things that were skipped: value
     /// tables of signals that do not exist, float signals, signals that do not fit their message).
     pub fn parse(text: &str) -> Result<(Database, Vec<String>), DbcError> {
-        let dbc = can_dbc::Dbc::try_from(text).map_err(|e| DbcError(format!("{e}")))?;
         let mut warnings = Vec::new();
+        let fixed = flag_extended_ids(text, &mut warnings)?;
+        let text = fixed.as_deref().unwrap_or(text);
+        let dbc = can_dbc::Dbc::try_from(text).map_err(|e| DbcError(format!("{e}")))?;
         let default_cycle = dbc
             .attribute_defaults
             .iter()

@@ -4,6 +4,7 @@
   slcan_peer.py receive LINK N DBC receives N frames, decodes them with cantools; prints them
   slcan_peer.py stall LINK A P B   reads A s, stops reading P s, reads B s more; prints the
                                    counters (first 4 data bytes, little-endian) it got per phase
+  slcan_peer.py reopen LINK A P B  reads A s, closes, is gone P s, opens again and reads B s
 """
 import json
 import sys
@@ -52,6 +53,20 @@ elif mode == "receive":
         except Exception as e:
             rec["error"] = str(e)
         out.append(rec)
+elif mode == "reopen":
+    a, p, b = (float(x) for x in sys.argv[3:6])
+    phases = {"before": [], "after": []}
+    for phase, secs in (("before", a), ("after", b)):
+        end = time.time() + secs
+        while time.time() < end:
+            m = bus.recv(timeout=0.05)
+            if m is not None:
+                phases[phase].append(int.from_bytes(bytes(m.data[:4]), "little"))
+        if phase == "before":
+            bus.shutdown()  # closes the channel (C) and the port: the host is gone
+            time.sleep(p)
+            bus = can.Bus(interface="slcan", channel=link, sleep_after_open=0, bitrate=1000000)
+    out = {k: {"n": len(v), "first": v[:1], "last": v[-1:]} for k, v in phases.items()}
 elif mode == "stall":
     a, p, b = (float(x) for x in sys.argv[3:6])
     phases = {"before": [], "after": []}

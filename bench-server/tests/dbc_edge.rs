@@ -1,0 +1,144 @@
+//! The edge cases of real DBC files against cantools: a 29-bit id without the extended flag,
+//! Windows-1252 text, 64-bit signals decoded and encoded exactly, and rounding half to even,
+//! through `io-bridge decode --json` and `encode --json` as a user runs them.
+
+use std::io::Write;
+use std::process::{Command, Stdio};
+
+use serde_json::{Value, json};
+
+mod common;
+use common::{exe, scratch};
+
+/// Windows-1252 bytes: the unit is "°C" (0xB0), as Vector's tools write it.
+fn edge_dbc() -> Vec<u8> {
+    let text = "VERSION \"\"\n\nNS_ :\n\nBS_:\n\nBU_: ECU\n\n\
+BO_ 419361024 Big29: 8 ECU\n SG_ Counter64 : 0|64@1+ (1,0) [0|18446744073709551615] \"\" ECU\n\n\
+BO_ 2147484672 Signed64: 8 ECU\n SG_ S64 : 7|64@0- (1,0) [-9223372036854775808|9223372036854775807] \"\" ECU\n\n\
+BO_ 300 Halves: 4 ECU\n SG_ Temp : 0|16@1- (0.5,0) [-100|100] \"\u{b0}C\" ECU\n SG_ Ratio : 16|16@1+ (0.1,0) [0|1000] \"\" ECU\n\n\
+CM_ BO_ 419361024 \"a 29-bit id without the extended flag\";\n\
+BA_DEF_ BO_ \"GenMsgCycleTime\" INT 0 10000;\n\
+BA_ \"GenMsgCycleTime\" BO_ 419361024 100;\n";
+    text.chars()
+        .map(|c| if c == '\u{b0}' { 0xB0 } else { c as u8 })
+        .collect()
+}
+
+fn io_bridge(args: &[&str]) -> (Value, String) {
+    let out = Command::new(exe("io-bridge")).args(args).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert!(out.status.success(), "{args:?}: {err}");
+    (serde_json::from_slice(&out.stdout).unwrap(), err)
+}
+
+#[test]
+fn edge_case_dbc_files_decode_and_encode_as_cantools_does() {
+    let Some(py) = common::python_with("cantools") else {
+        return;
+    };
+    let d = scratch("dbc-edge");
+    let dbc = d.join("edge.dbc");
+    std::fs::write(&dbc, edge_dbc()).unwrap();
+    let dbc_s = dbc.to_str().unwrap();
+    let frames = [
+        "18FEF100#0BB4312060F65E3A",
+        "18FEF100#FFFFFFFFFFFFFFFF",
+        "00000400#8000000000000001",
+        "00000400#FFFFFFFFFFFFFFFE",
+        "12C#FBFF0300",
+    ];
+    let encodes: Vec<(&str, Value)> = vec![
+        ("Big29", json!({"Counter64": 18446744073709551615u64})),
+        ("Big29", json!({"Counter64": 4206069994728043531u64})),
+        ("Signed64", json!({"S64": 9223372036854775807i64})),
+        ("Signed64", json!({"S64": -9223372036854775807i64})),
+        ("Halves", json!({"Temp": 0.25, "Ratio": 0.25})),
+        ("Halves", json!({"Temp": 0.75, "Ratio": 0.35})),
+        ("Halves", json!({"Temp": -0.25, "Ratio": 12.25})),
+        ("Halves", json!({"Temp": -1.25, "Ratio": 0.05})),
+    ];
+    let mut child = Command::new(&py)
+        .arg(
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("../tests/reference/dbc_edge.py"),
+        )
+        .args([dbc_s, "cp1252"])
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let req = json!({"decode": frames, "encode": encodes});
+    child
+        .stdin
+        .take()
+        .unwrap()
+        .write_all(req.to_string().as_bytes())
+        .unwrap();
+    let out = child.wait_with_output().unwrap();
+    assert!(out.status.success());
+    let want: Value = serde_json::from_slice(&out.stdout).unwrap();
+    for (i, f) in frames.iter().enumerate() {
+        let (got, err) = io_bridge(&["decode", "--dbc", dbc_s, "--json", "--frame", f]);
+        // The file's two oddities are said, not fatal.
+        assert!(err.contains("read as Windows-1252"), "{err}");
+        assert!(
+            err.contains("message Big29: id 0x18fef100 needs 29 bits"),
+            "{err}"
+        );
+        for s in got["signals"].as_array().unwrap() {
+            let name = s["name"].as_str().unwrap();
+            // Exactly: integers compare as integers (2^64 - 1 is not an f64).
+            assert_eq!(s["value"], want["decode"][i][name], "{f} {name}: {got}");
+            if name == "Temp" {
+                assert_eq!(s["unit"], "\u{b0}C");
+            }
+        }
+    }
+    for (i, (m, sigs)) in encodes.iter().enumerate() {
+        let args: Vec<String> = sigs
+            .as_object()
+            .unwrap()
+            .iter()
+            .map(|(k, v)| format!("{k}={v}"))
+            .collect();
+        let mut a = vec!["encode", "--dbc", dbc_s, "--json", "--message", m];
+        a.extend(args.iter().map(String::as_str));
+        let (got, _) = io_bridge(&a);
+        assert_eq!(got["frame"], want["encode"][i], "{m} {sigs}");
+        // Within range: nothing clamped (the maximum u64 no longer wraps to 0).
+        assert_eq!(got["clamped"], json!([]), "{m} {sigs}");
+    }
+    // Beyond 64 bits is clamped, and says so.
+    let (got, _) = io_bridge(&[
+        "encode",
+        "--dbc",
+        dbc_s,
+        "--json",
+        "--message",
+        "Big29",
+        "Counter64=18446744073709551616",
+    ]);
+    assert_eq!(got["frame"], "18FEF100#FFFFFFFFFFFFFFFF");
+    assert_eq!(got["clamped"], json!(["Counter64"]));
+}
+
+#[test]
+fn an_id_beyond_29_bits_is_an_error_naming_the_message_and_line() {
+    let d = scratch("dbc-id-range");
+    let dbc = d.join("bad.dbc");
+    std::fs::write(
+        &dbc,
+        "VERSION \"\"\n\nNS_ :\n\nBS_:\n\nBU_: ECU\n\nBO_ 1075054137 TooBig: 8 ECU\n SG_ A : 0|8@1+ (1,0) [0|0] \"\" ECU\n",
+    )
+    .unwrap();
+    let out = Command::new(exe("io-bridge"))
+        .args(["decode", "--dbc", dbc.to_str().unwrap(), "--frame", "123#00"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("line 9: message TooBig") && err.contains("beyond 29 bits"),
+        "{err}"
+    );
+}

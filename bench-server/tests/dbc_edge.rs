@@ -31,15 +31,86 @@ fn io_bridge(args: &[&str]) -> (Value, String) {
     (serde_json::from_slice(&out.stdout).unwrap(), err)
 }
 
+/// Decodes `frames` and encodes `encodes` with `io-bridge` and with cantools; both must agree
+/// exactly (the same signals present, the same values, the same bytes). Returns the stderr of
+/// the first decode.
+fn agree_with_cantools(
+    name: &str,
+    dbc_bytes: &[u8],
+    encoding: &str,
+    frames: &[&str],
+    encodes: &[(&str, Value)],
+) -> Option<String> {
+    let py = common::python_with("cantools")?;
+    let d = scratch(name);
+    let dbc = d.join("edge.dbc");
+    std::fs::write(&dbc, dbc_bytes).unwrap();
+    let dbc_s = dbc.to_str().unwrap();
+    let mut child = Command::new(&py)
+        .arg(
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("../tests/reference/dbc_edge.py"),
+        )
+        .args([dbc_s, encoding])
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let req = json!({"decode": frames, "encode": encodes});
+    child
+        .stdin
+        .take()
+        .unwrap()
+        .write_all(req.to_string().as_bytes())
+        .unwrap();
+    let out = child.wait_with_output().unwrap();
+    assert!(out.status.success());
+    let want: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let mut first_err = None;
+    for (i, f) in frames.iter().enumerate() {
+        let (got, err) = io_bridge(&["decode", "--dbc", dbc_s, "--json", "--frame", f]);
+        first_err.get_or_insert(err);
+        let names: Vec<&str> = got["signals"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|s| s["name"].as_str().unwrap())
+            .collect();
+        let mut want_names: Vec<&str> = want["decode"][i]
+            .as_object()
+            .unwrap()
+            .keys()
+            .map(String::as_str)
+            .collect();
+        let mut sorted = names.clone();
+        sorted.sort();
+        want_names.sort();
+        assert_eq!(sorted, want_names, "{f}: the signals present");
+        for s in got["signals"].as_array().unwrap() {
+            let name = s["name"].as_str().unwrap();
+            // Exactly: integers compare as integers (2^64 - 1 is not an f64).
+            assert_eq!(s["value"], want["decode"][i][name], "{f} {name}: {got}");
+        }
+    }
+    for (i, (m, sigs)) in encodes.iter().enumerate() {
+        let args: Vec<String> = sigs
+            .as_object()
+            .unwrap()
+            .iter()
+            .map(|(k, v)| format!("{k}={v}"))
+            .collect();
+        let mut a = vec!["encode", "--dbc", dbc_s, "--json", "--message", m];
+        a.extend(args.iter().map(String::as_str));
+        let (got, _) = io_bridge(&a);
+        assert_eq!(got["frame"], want["encode"][i], "{m} {sigs}");
+        // Within range: nothing clamped (the maximum u64 no longer wraps to 0).
+        assert_eq!(got["clamped"], json!([]), "{m} {sigs}");
+    }
+    Some(first_err.unwrap_or_default())
+}
+
 #[test]
 fn edge_case_dbc_files_decode_and_encode_as_cantools_does() {
-    let Some(py) = common::python_with("cantools") else {
-        return;
-    };
-    let d = scratch("dbc-edge");
-    let dbc = d.join("edge.dbc");
-    std::fs::write(&dbc, edge_dbc()).unwrap();
-    let dbc_s = dbc.to_str().unwrap();
     let frames = [
         "18FEF100#0BB4312060F65E3A",
         "18FEF100#FFFFFFFFFFFFFFFF",
@@ -57,62 +128,33 @@ fn edge_case_dbc_files_decode_and_encode_as_cantools_does() {
         ("Halves", json!({"Temp": -0.25, "Ratio": 12.25})),
         ("Halves", json!({"Temp": -1.25, "Ratio": 0.05})),
     ];
-    let mut child = Command::new(&py)
-        .arg(
-            std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-                .join("../tests/reference/dbc_edge.py"),
-        )
-        .args([dbc_s, "cp1252"])
-        .stdin(Stdio::piped())
-        .stdout(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let req = json!({"decode": frames, "encode": encodes});
-    child
-        .stdin
-        .take()
-        .unwrap()
-        .write_all(req.to_string().as_bytes())
-        .unwrap();
-    let out = child.wait_with_output().unwrap();
-    assert!(out.status.success());
-    let want: Value = serde_json::from_slice(&out.stdout).unwrap();
-    for (i, f) in frames.iter().enumerate() {
-        let (got, err) = io_bridge(&["decode", "--dbc", dbc_s, "--json", "--frame", f]);
-        // The file's two oddities are said, not fatal.
-        assert!(err.contains("read as Windows-1252"), "{err}");
-        assert!(
-            err.contains("message Big29: id 0x18fef100 needs 29 bits"),
-            "{err}"
-        );
-        for s in got["signals"].as_array().unwrap() {
-            let name = s["name"].as_str().unwrap();
-            // Exactly: integers compare as integers (2^64 - 1 is not an f64).
-            assert_eq!(s["value"], want["decode"][i][name], "{f} {name}: {got}");
-            if name == "Temp" {
-                assert_eq!(s["unit"], "\u{b0}C");
-            }
-        }
-    }
-    for (i, (m, sigs)) in encodes.iter().enumerate() {
-        let args: Vec<String> = sigs
-            .as_object()
-            .unwrap()
-            .iter()
-            .map(|(k, v)| format!("{k}={v}"))
-            .collect();
-        let mut a = vec!["encode", "--dbc", dbc_s, "--json", "--message", m];
-        a.extend(args.iter().map(String::as_str));
-        let (got, _) = io_bridge(&a);
-        assert_eq!(got["frame"], want["encode"][i], "{m} {sigs}");
-        // Within range: nothing clamped (the maximum u64 no longer wraps to 0).
-        assert_eq!(got["clamped"], json!([]), "{m} {sigs}");
-    }
+    let Some(err) = agree_with_cantools("dbc-edge", &edge_dbc(), "cp1252", &frames, &encodes)
+    else {
+        return;
+    };
+    // The file's two oddities are said, not fatal.
+    assert!(err.contains("read as Windows-1252"), "{err}");
+    assert!(
+        err.contains("message Big29: id 0x18fef100 needs 29 bits"),
+        "{err}"
+    );
+    let d = scratch("dbc-edge-more");
+    let dbc = d.join("edge.dbc");
+    std::fs::write(&dbc, edge_dbc()).unwrap();
+    let (got, _) = io_bridge(&[
+        "decode",
+        "--dbc",
+        dbc.to_str().unwrap(),
+        "--json",
+        "--frame",
+        "12C#FBFF0300",
+    ]);
+    assert_eq!(got["signals"][0]["unit"], "\u{b0}C");
     // Beyond 64 bits is clamped, and says so.
     let (got, _) = io_bridge(&[
         "encode",
         "--dbc",
-        dbc_s,
+        dbc.to_str().unwrap(),
         "--json",
         "--message",
         "Big29",
@@ -120,6 +162,41 @@ fn edge_case_dbc_files_decode_and_encode_as_cantools_does() {
     ]);
     assert_eq!(got["frame"], "18FEF100#FFFFFFFFFFFFFFFF");
     assert_eq!(got["clamped"], json!(["Counter64"]));
+}
+
+const EXT_MUX_AND_FLOATS: &str = "VERSION \"\"\n\nNS_ :\n\nBS_:\n\nBU_: ECU\n\n\
+BO_ 500 ExtMux: 8 ECU\n SG_ Top M : 0|8@1+ (1,0) [0|255] \"\" ECU\n SG_ Mid m1M : 8|8@1+ (1,0) [0|255] \"\" ECU\n\
+ SG_ LeafA m2 : 16|16@1+ (1,0) [0|65535] \"\" ECU\n SG_ LeafB m3 : 16|16@1+ (1,0) [0|65535] \"\" ECU\n\
+ SG_ Other m0 : 8|16@1+ (1,0) [0|65535] \"\" ECU\n\n\
+BO_ 501 Floats: 8 ECU\n SG_ F32 : 0|32@1- (1,0) [0|0] \"\" ECU\n SG_ F32b : 32|32@1- (2,1) [0|0] \"\" ECU\n\n\
+BO_ 502 Double: 8 ECU\n SG_ F64 : 7|64@0- (1,0) [0|0] \"\" ECU\n\n\
+SG_MUL_VAL_ 500 Mid Top 1-1;\nSG_MUL_VAL_ 500 LeafA Mid 2-2;\nSG_MUL_VAL_ 500 LeafB Mid 3-4;\n\
+SG_MUL_VAL_ 500 Other Top 0-0;\n\
+SIG_VALTYPE_ 501 F32 : 1;\nSIG_VALTYPE_ 501 F32b : 1;\nSIG_VALTYPE_ 502 F64 : 2;\n";
+
+#[test]
+fn extended_multiplexing_and_float_signals_as_cantools_has_them() {
+    let frames = [
+        // Top 1 -> Mid; Mid 2 -> LeafA, Mid 4 -> LeafB (its range 3-4); Top 0 -> Other.
+        "1F4#0102AABB00000000",
+        "1F4#0104AABB00000000",
+        "1F4#0009AABB00000000",
+        // IEEE single 1.5 and (3.25 x 2 + 1); a Motorola double.
+        "1F5#0000C03F00005040",
+        "1F6#4005BF0A8B145769",
+    ];
+    let encodes: Vec<(&str, Value)> = vec![
+        ("Floats", json!({"F32": 0.1, "F32b": 7.0})),
+        ("Double", json!({"F64": 1e300})),
+        ("Double", json!({"F64": -2.5})),
+    ];
+    agree_with_cantools(
+        "dbc-ext-mux",
+        EXT_MUX_AND_FLOATS.as_bytes(),
+        "utf-8",
+        &frames,
+        &encodes,
+    );
 }
 
 #[test]

@@ -36,10 +36,35 @@ pub enum ByteOrder {
 pub enum Mux {
     /// Always present.
     Plain,
-    /// The multiplexor switch.
+    /// The (top) multiplexor switch.
     Multiplexor,
     /// Present when the switch has this value.
     Multiplexed(u64),
+    /// Extended multiplexing (`m1M`): a switch of its own, present when its switch has this
+    /// value ([`Signal::mux_parent`] says which switch and which values, from `SG_MUL_VAL_`).
+    MultiplexedMultiplexor(u64),
+}
+
+/// Extended multiplexing (`SG_MUL_VAL_`): the switch a signal depends on and the raw values
+/// (inclusive ranges) for which it is present.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize)]
+pub struct MuxParent {
+    /// The switch: an index into the message's signals.
+    pub switch: usize,
+    /// Raw values of the switch, `(min, max)` inclusive.
+    pub ranges: Vec<(u64, u64)>,
+}
+
+/// How a signal's raw bits are read.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
+pub enum ValueKind {
+    /// An integer, signed or not.
+    #[default]
+    Integer,
+    /// IEEE 754 single (`SIG_VALTYPE_ .. : 1`, 32 bits).
+    Float32,
+    /// IEEE 754 double (`SIG_VALTYPE_ .. : 2`, 64 bits).
+    Float64,
 }
 
 /// One signal.
@@ -69,6 +94,10 @@ pub struct Signal {
     pub values: Vec<(i64, String)>,
     /// Multiplexing.
     pub mux: Mux,
+    /// Extended multiplexing: the switch this depends on (None: the simple rule of `mux`).
+    pub mux_parent: Option<MuxParent>,
+    /// Integer or IEEE float.
+    pub kind: ValueKind,
 }
 
 /// One message.
@@ -188,7 +217,13 @@ impl Signal {
 
     /// Physical value from a payload.
     pub fn decode(&self, data: &[u8; 8]) -> f64 {
-        self.raw_int(self.raw(data)) as f64 * self.factor + self.offset
+        let raw = self.raw(data);
+        let x = match self.kind {
+            ValueKind::Integer => self.raw_int(raw) as f64,
+            ValueKind::Float32 => f64::from(f32::from_bits(raw as u32)),
+            ValueKind::Float64 => f64::from_bits(raw),
+        };
+        x * self.factor + self.offset
     }
 
     /// The name of a raw value in the value table.
@@ -225,6 +260,14 @@ impl Signal {
             }
         }
         let factor = if self.factor == 0.0 { 1.0 } else { self.factor };
+        match self.kind {
+            ValueKind::Float32 => {
+                let x = ((v - self.offset) / factor) as f32;
+                return Ok((u64::from(x.to_bits()), clamped));
+            }
+            ValueKind::Float64 => return Ok((((v - self.offset) / factor).to_bits(), clamped)),
+            ValueKind::Integer => {}
+        }
         // Half to even, as cantools rounds, so encodes are byte-identical; compared as integers
         // (an f64 cannot tell 2^64 - 1 from 2^64, nor 2^63 - 1 from 2^63).
         let r = ((v - self.offset) / factor).round_ties_even() as i128;
@@ -247,7 +290,8 @@ impl Signal {
     /// Whether physical values are integers exactly (factor 1, an integer offset): then
     /// [`Signal::decode_int`] and [`Signal::to_raw_int`] keep all 64 bits, which an f64 cannot.
     pub fn is_integer(&self) -> bool {
-        self.factor == 1.0 && self.offset.fract() == 0.0 && self.offset.abs() < 2f64.powi(63)
+        self.kind == ValueKind::Integer
+            && self.factor == 1.0 && self.offset.fract() == 0.0 && self.offset.abs() < 2f64.powi(63)
     }
 
     /// The physical value as an exact integer ([`Signal::is_integer`] signals).
@@ -318,6 +362,25 @@ impl Message {
         self.signals.iter().find(|s| s.mux == Mux::Multiplexor)
     }
 
+    /// Whether signal `i` is in a frame with `data`: extended multiplexing follows the chain of
+    /// switches (each present, each value in range), simple multiplexing compares the top
+    /// switch's value.
+    fn present(&self, i: usize, data: &[u8; 8], top: Option<u64>, depth: usize) -> bool {
+        let s = &self.signals[i];
+        if let Some(p) = &s.mux_parent {
+            // A cycle in a broken file ends here.
+            if depth > self.signals.len() || !self.present(p.switch, data, top, depth + 1) {
+                return false;
+            }
+            let v = self.signals[p.switch].raw(data);
+            return p.ranges.iter().any(|(lo, hi)| (*lo..=*hi).contains(&v));
+        }
+        match s.mux {
+            Mux::Multiplexed(v) | Mux::MultiplexedMultiplexor(v) => top == Some(v),
+            Mux::Plain | Mux::Multiplexor => true,
+        }
+    }
+
     /// Decodes a frame of this message. A frame shorter than the message is rejected.
     pub fn decode(&self, frame: &CanFrame) -> Result<Decoded<'_>, CodecError> {
         if frame.dlc < self.size {
@@ -333,10 +396,8 @@ impl Message {
             signals: Vec::with_capacity(self.signals.len()),
             out_of_range: Vec::new(),
         };
-        for s in &self.signals {
-            if let Mux::Multiplexed(v) = s.mux
-                && switch != Some(v)
-            {
+        for (i, s) in self.signals.iter().enumerate() {
+            if !self.present(i, &frame.data, switch, 0) {
                 continue;
             }
             let v = s.decode(&frame.data);
@@ -532,16 +593,26 @@ impl Database {
             }
             let mut signals = Vec::new();
             for s in &m.signals {
-                let float = dbc.signal_extended_value_type_list.iter().any(|x| {
-                    x.message_id == m.id
-                        && x.signal_name == s.name
-                        && x.signal_extended_value_type
-                            != can_dbc::SignalExtendedValueType::SignedOrUnsignedInteger
-                });
-                if float {
+                let kind = dbc
+                    .signal_extended_value_type_list
+                    .iter()
+                    .find(|x| x.message_id == m.id && x.signal_name == s.name)
+                    .map_or(ValueKind::Integer, |x| match x.signal_extended_value_type {
+                        can_dbc::SignalExtendedValueType::SignedOrUnsignedInteger => {
+                            ValueKind::Integer
+                        }
+                        can_dbc::SignalExtendedValueType::IEEEfloat32Bit => ValueKind::Float32,
+                        can_dbc::SignalExtendedValueType::IEEEdouble64bit => ValueKind::Float64,
+                    });
+                let width = match kind {
+                    ValueKind::Integer => s.size,
+                    ValueKind::Float32 => 32,
+                    ValueKind::Float64 => 64,
+                };
+                if width != s.size {
                     warnings.push(format!(
-                        "signal {}.{}: IEEE float signals are not supported, skipped",
-                        m.name, s.name
+                        "signal {}.{}: an IEEE float of {} bits must be {width} bits long, skipped",
+                        m.name, s.name, s.size
                     ));
                     continue;
                 }
@@ -549,12 +620,8 @@ impl Database {
                     can_dbc::MultiplexIndicator::Plain => Mux::Plain,
                     can_dbc::MultiplexIndicator::Multiplexor => Mux::Multiplexor,
                     can_dbc::MultiplexIndicator::MultiplexedSignal(v) => Mux::Multiplexed(v),
-                    can_dbc::MultiplexIndicator::MultiplexorAndMultiplexedSignal(_) => {
-                        warnings.push(format!(
-                            "signal {}.{}: extended multiplexing is not supported, skipped",
-                            m.name, s.name
-                        ));
-                        continue;
+                    can_dbc::MultiplexIndicator::MultiplexorAndMultiplexedSignal(v) => {
+                        Mux::MultiplexedMultiplexor(v)
                     }
                 };
                 let values = dbc
@@ -577,6 +644,8 @@ impl Database {
                     unit: s.unit.clone(),
                     values,
                     mux,
+                    mux_parent: None,
+                    kind,
                 };
                 if !sig.fits(m.size as u8) {
                     warnings.push(format!(
@@ -598,6 +667,34 @@ impl Database {
                     m.name
                 ));
                 continue;
+            }
+            // Extended multiplexing: each entry names a signal's switch and its values.
+            for e in dbc.extended_multiplex.iter().filter(|e| e.message_id == m.id) {
+                let sw = signals
+                    .iter()
+                    .position(|s| s.name == e.multiplexor_signal_name);
+                let me = signals.iter().position(|s| s.name == e.signal_name);
+                match (me, sw) {
+                    (Some(me), Some(switch)) if me != switch => {
+                        let ranges = e
+                            .mappings
+                            .iter()
+                            .map(|r| (r.min_value, r.max_value))
+                            .collect::<Vec<_>>();
+                        match &mut signals[me].mux_parent {
+                            // Several entries for one signal and switch: their ranges add up.
+                            Some(p) if p.switch == switch => p.ranges.extend(ranges),
+                            p => *p = Some(MuxParent { switch, ranges }),
+                        }
+                    }
+                    _ => warnings.push(format!(
+                        "SG_MUL_VAL_ {} {} {}: no such signal in message {}, ignored",
+                        m.id.raw(),
+                        e.signal_name,
+                        e.multiplexor_signal_name,
+                        m.name
+                    )),
+                }
             }
             db.by_id.insert((id, extended), db.messages.len());
             db.messages.push(Message {
@@ -663,6 +760,8 @@ mod tests {
             unit: String::new(),
             values: vec![],
             mux: Mux::Plain,
+            mux_parent: None,
+            kind: ValueKind::Integer,
         }
     }
 

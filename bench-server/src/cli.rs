@@ -155,6 +155,11 @@ pub enum DefaultsArg {
     Scenario,
     Controller,
     Budgets,
+    /// The bench's CAN database (the messages of `run --ecu` and `--pedal`).
+    Dbc,
+    /// The signal mapping of that DBC (which signal carries what; the template for a foreign
+    /// ECU's DBC).
+    Mapping,
 }
 
 #[derive(Subcommand)]

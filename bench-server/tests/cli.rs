@@ -327,6 +327,13 @@ fn scenario_csv_and_defaults_round_trip() {
     plant::Params::from_toml_str(&params).unwrap();
     let sc = run_ok(bin().args(["defaults", "scenario"]));
     hil_runtime::scenario::Scenario::from_toml_str(&sc, None).unwrap();
+    // The CAN files too: the DBC parses without a warning, the mapping maps it.
+    let dbc = run_ok(bin().args(["defaults", "dbc"]));
+    let (db, warnings) = io_bridge::dbc::Database::parse(&dbc).unwrap();
+    assert!(warnings.is_empty(), "{warnings:?}");
+    let mapping = run_ok(bin().args(["defaults", "mapping"]));
+    let m = io_bridge::mapping::Mapping::from_toml(&mapping, db).unwrap();
+    assert_eq!(m.counter_modulus(), 16);
 }
 
 #[test]

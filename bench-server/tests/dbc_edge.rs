@@ -219,3 +219,37 @@ fn an_id_beyond_29_bits_is_an_error_naming_the_message_and_line() {
         "{err}"
     );
 }
+
+const J1939: &str = "VERSION \"\"\n\nNS_ :\n\nBS_:\n\nBU_: ECU\n\n\
+BO_ 2565866496 EEC1: 8 ECU\n SG_ EngineSpeed : 24|16@1+ (0.125,0) [0|8031.875] \"rpm\" ECU\n\n\
+BO_ 2348810489 TSC1: 8 ECU\n SG_ RequestedSpeed : 8|16@1+ (0.125,0) [0|8031.875] \"rpm\" ECU\n\n\
+BA_DEF_ BO_ \"VFrameFormat\" ENUM \"StandardCAN\",\"ExtendedCAN\",\"reserved\",\"J1939PG\";\n\
+BA_DEF_DEF_ \"VFrameFormat\" \"StandardCAN\";\n\
+BA_ \"VFrameFormat\" BO_ 2565866496 3;\nBA_ \"VFrameFormat\" BO_ 2348810489 3;\n";
+
+#[test]
+fn j1939_groups_match_by_pgn_from_any_source_and_priority() {
+    let frames = [
+        // EEC1 (PGN 0xF004, PDU2) as defined, then from source 0xEE at priority 3.
+        "0CF00400#00000068130000FF",
+        "0CF004EE#00000068130000FF",
+        "18F00417#0000000000000000",
+        // TSC1 (PGN 0, PDU1): to destination 0x03 from 0xAB; the destination is not the PGN.
+        "0C0003AB#00D0070000000000",
+    ];
+    agree_with_cantools("dbc-j1939", J1939.as_bytes(), "utf-8", &frames, &[]);
+    assert_eq!(io_bridge::dbc::j1939_pgn(0x18FEF1AB), 0xFEF1);
+    assert_eq!(io_bridge::dbc::j1939_pgn(0x0C0003AB), 0);
+    // The data page and reserved bits are the PGN's (cantools: 0x1fef1, 0x3ea00).
+    assert_eq!(io_bridge::dbc::j1939_pgn(0x19FEF1AB), 0x1FEF1);
+    assert_eq!(io_bridge::dbc::j1939_pgn(0x1BEA00AB), 0x3EA00);
+    // Not J1939: an id that is not the message's is no message.
+    let d = scratch("dbc-j1939-plain");
+    let dbc = d.join("plain.dbc");
+    std::fs::write(&dbc, J1939.replace("BO_ 2565866496 3;", "BO_ 2565866496 1;")).unwrap();
+    let out = Command::new(exe("io-bridge"))
+        .args(["decode", "--dbc", dbc.to_str().unwrap(), "--frame", "0CF004EE#00"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+}

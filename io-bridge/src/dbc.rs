@@ -113,6 +113,9 @@ pub struct Message {
     pub size: u8,
     /// `GenMsgCycleTime`, ms (None or 0: not cyclic).
     pub cycle_time_ms: Option<u32>,
+    /// A J1939 parameter group (`VFrameFormat` `J1939PG`): frames match it by PGN, whatever
+    /// their priority and source address.
+    pub j1939: bool,
     /// Signals.
     pub signals: Vec<Signal>,
 }
@@ -123,6 +126,16 @@ pub struct Database {
     /// Messages in file order.
     pub messages: Vec<Message>,
     by_id: HashMap<(u32, bool), usize>,
+    by_pgn: HashMap<u32, usize>,
+}
+
+/// The J1939 parameter group number of a 29-bit id: reserved and data page bits, the PDU format
+/// and, for PDU2 formats (240 and up), the group extension; the priority and source address are
+/// not part of it, nor is a PDU1 format's destination address (as `cantools.j1939` reads it).
+pub fn j1939_pgn(id: u32) -> u32 {
+    let pf = (id >> 16) & 0xFF;
+    let ps = if pf >= 240 { (id >> 8) & 0xFF } else { 0 };
+    (id >> 24 & 0x3) << 16 | pf << 8 | ps
 }
 
 /// A DBC that cannot be used.
@@ -574,8 +587,40 @@ impl Database {
             .find(|d| d.name == "GenMsgCycleTime")
             .and_then(|d| attr_number(&d.value));
         let mut db = Database::default();
+        // `VFrameFormat`: an enum attribute; its value is the choice's index (or its name).
+        let formats: Vec<String> = dbc
+            .attribute_definitions
+            .iter()
+            .find_map(|d| match d {
+                can_dbc::AttributeDefinition::Message(n, can_dbc::AttributeValueType::Enum(c))
+                    if n == "VFrameFormat" =>
+                {
+                    Some(c.clone())
+                }
+                _ => None,
+            })
+            .unwrap_or_default();
+        let format_of = |v: &can_dbc::AttributeValue| -> Option<String> {
+            match v {
+                can_dbc::AttributeValue::String(s) => Some(s.clone()),
+                other => attr_number(other).and_then(|i| formats.get(i as usize).cloned()),
+            }
+        };
+        let default_format = dbc
+            .attribute_defaults
+            .iter()
+            .find(|d| d.name == "VFrameFormat")
+            .and_then(|d| format_of(&d.value));
         for m in &dbc.messages {
             let (id, extended) = split_id(m.id);
+            let j1939 = extended
+                && dbc
+                    .attribute_values_message
+                    .iter()
+                    .find(|a| a.name == "VFrameFormat" && a.message_id == m.id)
+                    .and_then(|a| format_of(&a.value))
+                    .or(default_format.clone())
+                    .is_some_and(|f| f == "J1939PG");
             let cycle = dbc
                 .attribute_values_message
                 .iter()
@@ -696,6 +741,9 @@ impl Database {
                     )),
                 }
             }
+            if j1939 {
+                db.by_pgn.entry(j1939_pgn(id)).or_insert(db.messages.len());
+            }
             db.by_id.insert((id, extended), db.messages.len());
             db.messages.push(Message {
                 id,
@@ -703,6 +751,7 @@ impl Database {
                 name: m.name.clone(),
                 size: m.size as u8,
                 cycle_time_ms: cycle,
+                j1939,
                 signals,
             });
         }
@@ -733,7 +782,13 @@ impl Database {
 
     /// The message of a frame.
     pub fn message_of(&self, frame: &CanFrame) -> Option<&Message> {
-        self.message(frame.id, frame.extended)
+        self.message(frame.id, frame.extended).or_else(|| {
+            // A J1939 group from any source, at any priority.
+            (frame.extended && !self.by_pgn.is_empty())
+                .then(|| self.by_pgn.get(&j1939_pgn(frame.id)))
+                .flatten()
+                .map(|&i| &self.messages[i])
+        })
     }
 
     /// A message by name.

@@ -24,7 +24,13 @@ out = {"decode": [], "encode": []}
 for frame in req["decode"]:
     fid, data = frame.split("#")
     # 8 hex digits: an extended id (cantools keys those with bit 31).
-    msg = db.get_message_by_frame_id(int(fid, 16) | (1 << 31 if len(fid) == 8 else 0))
+    try:
+        msg = db.get_message_by_frame_id(int(fid, 16) | (1 << 31 if len(fid) == 8 else 0))
+    except KeyError:
+        # A J1939 group from another source or priority: cantools' PGN of the id.
+        pgn = cantools.j1939.pgn_from_frame_id(int(fid, 16))
+        msg = next(m for m in db.messages if m.protocol == "j1939"
+                   and cantools.j1939.pgn_from_frame_id(m.frame_id) == pgn)
     vals = msg.decode(bytes.fromhex(data), decode_choices=False, scaling=True)
     out["decode"].append({k: v for k, v in vals.items()})
 for name, sigs in req["encode"]:

@@ -12,6 +12,8 @@ pub fn run(what: DefaultsArg) -> Result<()> {
             DefaultsArg::Scenario => hil_runtime::scenario::DEFAULT_SCENARIO_TOML,
             DefaultsArg::Controller => controller::DEFAULT_CONTROLLER_TOML,
             DefaultsArg::Budgets => bench_server::budget::DEFAULT_BUDGETS_TOML,
+            DefaultsArg::Dbc => io_bridge::dbc::BENCH_DBC,
+            DefaultsArg::Mapping => io_bridge::mapping::DEFAULT_MAPPING_TOML,
         }
     );
     Ok(())

@@ -10,12 +10,17 @@ if ! "$venv/bin/python" -c "import numpy, scipy, hdrh, can, cantools, serial, js
   python3 -m venv "$venv"
   "$venv/bin/pip" install --quiet --disable-pip-version-check -r "$root/tests/requirements.txt"
 fi
-# stress-ng (Debian) loads the cores beside a realtime CAN run (bench-server/tests/can.rs).
-if ! command -v stress-ng >/dev/null && command -v apt-get >/dev/null && [ "$(id -u)" = 0 ]; then
-  echo "tests/run.sh: installing stress-ng (apt-get)" >&2
-  DEBIAN_FRONTEND=noninteractive apt-get install -y -q stress-ng >/dev/null 2>&1 \
-    || { apt-get update -q >/dev/null 2>&1 && DEBIAN_FRONTEND=noninteractive apt-get install -y -q stress-ng >/dev/null 2>&1; } \
-    || echo "tests/run.sh: stress-ng could not be installed; the CAN stress test will fail" >&2
+# Debian peers: stress-ng loads the cores beside a realtime CAN run, can-utils' log2asc and
+# asc2log read and write the bench's logs (bench-server/tests/can.rs).
+need=""
+command -v stress-ng >/dev/null || need="$need stress-ng"
+command -v log2asc >/dev/null || need="$need can-utils"
+if [ -n "$need" ] && command -v apt-get >/dev/null && [ "$(id -u)" = 0 ]; then
+  echo "tests/run.sh: installing$need (apt-get)" >&2
+  # shellcheck disable=SC2086
+  DEBIAN_FRONTEND=noninteractive apt-get install -y -q $need >/dev/null 2>&1 \
+    || { apt-get update -q >/dev/null 2>&1 && DEBIAN_FRONTEND=noninteractive apt-get install -y -q $need >/dev/null 2>&1; } \
+    || echo "tests/run.sh:$need could not be installed; the tests that use them will fail" >&2
 fi
 export HIL_PYTHON="$venv/bin/python"
 cd "$root"

@@ -45,7 +45,10 @@ pub fn send(spec: &str, frames: &[String], count: u64, every_ms: f64, counter: b
         .map(|f| CanFrame::parse_compact(f).with_context(|| format!("frame {f:?}")))
         .collect::<Result<_>>()?;
     if counter && let Some(f) = parsed.iter().find(|f| f.rtr || f.dlc < 4) {
-        bail!("--counter needs 4 data bytes in every frame ({f} has {})", f.dlc);
+        bail!(
+            "--counter needs 4 data bytes in every frame ({f} has {})",
+            f.dlc
+        );
     }
     let mut bus = open_for_sending(spec)?;
     let start = rt::monotonic_ns();
@@ -84,17 +87,8 @@ pub fn replay(log: &Path, spec: &str, speed: f64, loops: u64) -> Result<()> {
     if !(speed.is_finite() && speed > 0.0) {
         bail!("--speed must be > 0 (got {speed})");
     }
-    let text =
-        std::fs::read_to_string(log).with_context(|| format!("reading {}", log.display()))?;
-    let mut frames: Vec<(u64, CanFrame)> = Vec::new();
-    for (i, l) in text.lines().enumerate() {
-        if io_bridge::candump::is_comment(l) {
-            continue;
-        }
-        let p = io_bridge::candump::parse_line(l)
-            .with_context(|| format!("{}:{}", log.display(), i + 1))?;
-        frames.push((p.t_us, p.frame));
-    }
+    // candump or ASC, by extension; malformed lines are skipped (counted, warned).
+    let (frames, skipped) = io_bridge::backend::read_log(&log.to_string_lossy())?;
     let Some(&(t0, _)) = frames.first() else {
         bail!("{}: no frames", log.display());
     };
@@ -120,7 +114,7 @@ pub fn replay(log: &Path, spec: &str, speed: f64, loops: u64) -> Result<()> {
     let s = (rt::monotonic_ns() - start) as f64 / 1e9;
     println!(
         "{}",
-        json!({ "frames": sent, "loops": done, "seconds": s,
+        json!({ "frames": sent, "loops": done, "seconds": s, "skipped_lines": skipped,
                 "frames_per_s": sent as f64 / s.max(1e-9), "bus": bus.stats() })
     );
     Ok(())
@@ -219,7 +213,9 @@ pub fn dump(
                 let sig: Vec<String> = d
                     .signals
                     .iter()
-                    .map(|(s, v)| format!("{}={}{}", s.name, shown_value(*v, s.factor), unit(&s.unit)))
+                    .map(|(s, v)| {
+                        format!("{}={}{}", s.name, shown_value(*v, s.factor), unit(&s.unit))
+                    })
                     .collect();
                 writeln!(out, "  {}: {}", d.message.name, sig.join(", "))?;
             }

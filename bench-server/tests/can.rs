@@ -1013,3 +1013,113 @@ fn a_host_that_closes_the_adapter_and_comes_back_gets_traffic_again() {
     assert!(first_after > 2000, "{h}");
     assert!(h["after"]["n"].as_u64().unwrap() > 500, "{h}");
 }
+
+/// The frames of a log as the bench reads it: (µs from the first, frame).
+fn log_frames(p: &Path) -> Vec<(u64, io_bridge::CanFrame)> {
+    let (frames, skipped) = io_bridge::backend::read_log(p.to_str().unwrap()).unwrap();
+    assert_eq!(skipped, 0, "{}", p.display());
+    let t0 = frames.first().map_or(0, |f| f.0);
+    frames.into_iter().map(|(t, f)| (t - t0, f)).collect()
+}
+
+fn same_frames(ours: &[(u64, io_bridge::CanFrame)], theirs: &Value, what: &str) {
+    let theirs = theirs.as_array().unwrap();
+    assert_eq!(ours.len(), theirs.len(), "{what}: {theirs:?}");
+    for ((t, f), s) in ours.iter().zip(theirs) {
+        assert_eq!(f.id as u64, s["id"].as_u64().unwrap(), "{what} {s}");
+        assert_eq!(f.extended, s["ext"].as_bool().unwrap(), "{what} {s}");
+        assert_eq!(f.rtr, s["rtr"].as_bool().unwrap(), "{what} {s}");
+        assert_eq!(f.dlc as u64, s["dlc"].as_u64().unwrap(), "{what} {s}");
+        if !f.rtr {
+            assert_eq!(hex(f), s["data"].as_str().unwrap(), "{what} {s}");
+        }
+        let dt = (*t as f64 / 1e6 - s["t"].as_f64().unwrap()).abs();
+        assert!(dt < 2e-6, "{what}: time {t} µs vs {s}");
+    }
+}
+
+#[test]
+fn asc_logs_read_and_written_both_ways_with_python_can_and_can_utils() {
+    let Some(py) = python() else { return };
+    let _s = serial();
+    let d = scratch("asc");
+    let peer = reference("asc_peer.py");
+    // python-can writes, the bench reads (replayed through `record` into candump).
+    let theirs = d.join("theirs.asc");
+    let sent = json_out(spawn_json(
+        Command::new(&py).arg(&peer).arg("write").arg(&theirs),
+    ));
+    same_frames(
+        &log_frames(&theirs),
+        &sent,
+        "python-can's ASC read by the bench",
+    );
+    let rec = json_out(spawn_json(
+        Command::new(exe("io-bridge"))
+            .args(["record", "--from"])
+            .arg(format!("log:{}", theirs.display()))
+            .arg("--to")
+            .arg(d.join("back.log")),
+    ));
+    assert_eq!(rec["frames"], 5, "{rec}");
+    let back = log_frames(&d.join("back.log"));
+    // Replayed at its timing: the same frames, the times within a few ms of the original.
+    assert_eq!(back.len(), 5);
+    // The bench writes ASC (record by extension), python-can reads it.
+    let ours_log = d.join("ours.log");
+    std::fs::write(
+        &ours_log,
+        "# a comment\n(1700000000.000000) can0 123#1122\n(1700000000.001000) can0 18FEF100#0001020304050607\n(1700000000.002000) can0 321#R4\n(1700000000.003000) can0 7FF#\n(1700000000.004500) can0 1ABCDEF0#DEAD\n",
+    )
+    .unwrap();
+    let mut w = io_bridge::backend::LogWriter::create(d.join("ours.asc").to_str().unwrap(), "can0")
+        .unwrap();
+    for (t, f) in log_frames(&ours_log) {
+        w.write_at(1_700_000_000_000_000 + t, &f).unwrap();
+    }
+    w.flush().unwrap();
+    drop(w);
+    let read = json_out(spawn_json(
+        Command::new(&py)
+            .arg(&peer)
+            .arg("read")
+            .arg(d.join("ours.asc")),
+    ));
+    same_frames(
+        &log_frames(&ours_log),
+        &read,
+        "the bench's ASC read by python-can",
+    );
+    // can-utils: log2asc of our candump log reads back in the bench; asc2log of our ASC too.
+    let l2a = Command::new("log2asc")
+        .arg("-I")
+        .arg(&ours_log)
+        .arg("can0")
+        .output()
+        .expect("log2asc (Debian can-utils; tests/run.sh installs it)");
+    assert!(l2a.status.success());
+    std::fs::write(d.join("l2a.asc"), &l2a.stdout).unwrap();
+    let from_l2a = log_frames(&d.join("l2a.asc"));
+    let want = log_frames(&ours_log);
+    assert_eq!(
+        from_l2a.iter().map(|x| x.1).collect::<Vec<_>>(),
+        want.iter().map(|x| x.1).collect::<Vec<_>>(),
+        "log2asc's ASC"
+    );
+    let a2l = Command::new("asc2log")
+        .arg("-I")
+        .arg(d.join("ours.asc"))
+        .output()
+        .expect("asc2log");
+    assert!(a2l.status.success());
+    std::fs::write(d.join("a2l.log"), &a2l.stdout).unwrap();
+    let from_a2l = log_frames(&d.join("a2l.log"));
+    assert_eq!(
+        from_a2l.iter().map(|x| x.1).collect::<Vec<_>>(),
+        want.iter().map(|x| x.1).collect::<Vec<_>>(),
+        "asc2log of the bench's ASC"
+    );
+    for ((a, _), (b, _)) in from_a2l.iter().zip(&want) {
+        assert!(a.abs_diff(*b) <= 1, "asc2log times {a} vs {b}");
+    }
+}

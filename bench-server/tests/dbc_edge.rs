@@ -48,8 +48,7 @@ fn agree_with_cantools(
     let dbc_s = dbc.to_str().unwrap();
     let mut child = Command::new(&py)
         .arg(
-            std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-                .join("../tests/reference/dbc_edge.py"),
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/reference/dbc_edge.py"),
         )
         .args([dbc_s, encoding])
         .stdin(Stdio::piped())
@@ -209,7 +208,13 @@ fn an_id_beyond_29_bits_is_an_error_naming_the_message_and_line() {
     )
     .unwrap();
     let out = Command::new(exe("io-bridge"))
-        .args(["decode", "--dbc", dbc.to_str().unwrap(), "--frame", "123#00"])
+        .args([
+            "decode",
+            "--dbc",
+            dbc.to_str().unwrap(),
+            "--frame",
+            "123#00",
+        ])
         .output()
         .unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
@@ -246,9 +251,19 @@ fn j1939_groups_match_by_pgn_from_any_source_and_priority() {
     // Not J1939: an id that is not the message's is no message.
     let d = scratch("dbc-j1939-plain");
     let dbc = d.join("plain.dbc");
-    std::fs::write(&dbc, J1939.replace("BO_ 2565866496 3;", "BO_ 2565866496 1;")).unwrap();
+    std::fs::write(
+        &dbc,
+        J1939.replace("BO_ 2565866496 3;", "BO_ 2565866496 1;"),
+    )
+    .unwrap();
     let out = Command::new(exe("io-bridge"))
-        .args(["decode", "--dbc", dbc.to_str().unwrap(), "--frame", "0CF004EE#00"])
+        .args([
+            "decode",
+            "--dbc",
+            dbc.to_str().unwrap(),
+            "--frame",
+            "0CF004EE#00",
+        ])
         .output()
         .unwrap();
     assert_eq!(out.status.code(), Some(1));

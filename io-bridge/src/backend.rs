@@ -908,7 +908,10 @@ impl Bus for UdpBus {
                         self.stats.malformed += pk.bad_frames.max(1) as u64;
                         self.warn.warn(
                             &format!("udp://{}", self.remote),
-                            &format!("packet {seq}: {e} (its {} good frames kept)", pk.frames.len()),
+                            &format!(
+                                "packet {seq}: {e} (its {} good frames kept)",
+                                pk.frames.len()
+                            ),
                         );
                     }
                     for f in pk.frames {
@@ -965,6 +968,7 @@ pub struct LogReplay {
     done: bool,
     stats: BusStats,
     warn: RateLimited,
+    asc: Option<crate::asc::AscReader>,
 }
 
 impl LogReplay {
@@ -981,6 +985,7 @@ impl LogReplay {
             done: false,
             stats: BusStats::default(),
             warn: RateLimited::default(),
+            asc: (LogFormat::of(file) == LogFormat::Asc).then(crate::asc::AscReader::default),
         })
     }
 
@@ -996,12 +1001,22 @@ impl LogReplay {
                 Some(Err(e)) => return Err(BusError::Io(format!("log:{}: {e}", self.file))),
                 Some(Ok(l)) => {
                     self.line_no += 1;
-                    // Blank lines and `#` comments, as canplayer reads them.
-                    if candump::is_comment(&l) {
-                        continue;
-                    }
-                    match candump::parse_line(&l) {
-                        Ok(p) => self.next = Some((p.t_us, p.frame)),
+                    let got = match self.asc.as_mut() {
+                        Some(r) => match r.line(&l) {
+                            Ok(crate::asc::Event::Frame { t_s, frame, .. }) => {
+                                Ok(((t_s * 1e6).round() as u64, frame))
+                            }
+                            Ok(_) => continue,
+                            Err(e) => Err(e.to_string()),
+                        },
+                        // Blank lines and `#` comments, as canplayer reads them.
+                        None if candump::is_comment(&l) => continue,
+                        None => candump::parse_line(&l)
+                            .map(|p| (p.t_us, p.frame))
+                            .map_err(|e| e.to_string()),
+                    };
+                    match got {
+                        Ok(x) => self.next = Some(x),
                         Err(e) => {
                             self.stats.malformed += 1;
                             self.warn.warn(
@@ -1062,19 +1077,48 @@ impl Bus for LogReplay {
     }
 }
 
-/// Records frames to a candump log (`(seconds.micros) IFACE ID#DATA` per line).
+/// A log file's format, by its name: `.asc` Vector ASC, anything else candump.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LogFormat {
+    /// `(seconds.micros) IFACE ID#DATA` per line (can-utils).
+    Candump,
+    /// Vector ASC ([`crate::asc`]).
+    Asc,
+}
+
+impl LogFormat {
+    /// The format of `file`, by extension.
+    pub fn of(file: &str) -> LogFormat {
+        if file.to_ascii_lowercase().ends_with(".asc") {
+            LogFormat::Asc
+        } else {
+            LogFormat::Candump
+        }
+    }
+}
+
+/// Records frames to a log: candump, or ASC for a `.asc` file (its header at the first frame,
+/// its footer at [`LogWriter::flush`]... the last flush: the file is complete at every flush).
 pub struct LogWriter {
     out: std::io::BufWriter<std::fs::File>,
     iface: String,
+    format: LogFormat,
+    /// ASC: the first frame's wall-clock time, µs (the measurement's start).
+    start_us: Option<u64>,
+    /// ASC: bytes of the footer last written (rewound before the next frame).
+    footer_at: Option<u64>,
 }
 
 impl LogWriter {
-    /// Creates `file`; lines name the interface `iface`.
+    /// Creates `file`; candump lines name the interface `iface`.
     pub fn create(file: &str, iface: &str) -> Result<LogWriter, BusError> {
         let f = std::fs::File::create(file).map_err(|e| BusError::Open(format!("{file}: {e}")))?;
         Ok(LogWriter {
             out: std::io::BufWriter::new(f),
             iface: iface.to_string(),
+            format: LogFormat::of(file),
+            start_us: None,
+            footer_at: None,
         })
     }
 
@@ -1084,14 +1128,103 @@ impl LogWriter {
             .duration_since(std::time::UNIX_EPOCH)
             .map(|d| d.as_micros() as u64)
             .unwrap_or(0);
-        writeln!(self.out, "{}", candump::format_line(t_us, &self.iface, f))
-            .map_err(|e| BusError::Io(e.to_string()))
+        self.write_at(t_us, f)
     }
 
-    /// Flushes to disk.
-    pub fn flush(&mut self) -> Result<(), BusError> {
-        self.out.flush().map_err(|e| BusError::Io(e.to_string()))
+    /// Writes one frame at `t_us` (µs since the epoch).
+    pub fn write_at(&mut self, t_us: u64, f: &CanFrame) -> Result<(), BusError> {
+        let io = |e: std::io::Error| BusError::Io(e.to_string());
+        match self.format {
+            LogFormat::Candump => {
+                writeln!(self.out, "{}", candump::format_line(t_us, &self.iface, f)).map_err(io)
+            }
+            LogFormat::Asc => {
+                self.rewind_footer()?;
+                let start = *self.start_us.get_or_insert_with(|| {
+                    let _ = self
+                        .out
+                        .write_all(crate::asc::header(t_us / 1_000_000).as_bytes());
+                    t_us
+                });
+                let t_s = t_us.saturating_sub(start) as f64 / 1e6;
+                writeln!(self.out, "{}", crate::asc::format_frame(t_s, 1, f, false)).map_err(io)
+            }
+        }
     }
+
+    fn rewind_footer(&mut self) -> Result<(), BusError> {
+        use std::io::Seek;
+        if let Some(at) = self.footer_at.take() {
+            let io = |e: std::io::Error| BusError::Io(e.to_string());
+            self.out.flush().map_err(io)?;
+            let f = self.out.get_mut();
+            f.set_len(at).map_err(io)?;
+            f.seek(std::io::SeekFrom::Start(at)).map_err(io)?;
+        }
+        Ok(())
+    }
+
+    /// Flushes to disk (an ASC log gets its footer, so the file is complete as it stands).
+    pub fn flush(&mut self) -> Result<(), BusError> {
+        use std::io::Seek;
+        let io = |e: std::io::Error| BusError::Io(e.to_string());
+        if self.format == LogFormat::Asc && self.footer_at.is_none() {
+            if self.start_us.is_none() {
+                let now = std::time::SystemTime::now()
+                    .duration_since(std::time::UNIX_EPOCH)
+                    .map_or(0, |d| d.as_secs());
+                self.out
+                    .write_all(crate::asc::header(now).as_bytes())
+                    .map_err(io)?;
+                self.start_us = Some(now * 1_000_000);
+            }
+            self.out.flush().map_err(io)?;
+            let at = self.out.get_mut().stream_position().map_err(io)?;
+            self.out
+                .write_all(crate::asc::FOOTER.as_bytes())
+                .map_err(io)?;
+            self.footer_at = Some(at);
+        }
+        self.out.flush().map_err(io)
+    }
+}
+
+/// Every frame of a log file (candump or ASC, by extension), with its time in µs (ASC: from
+/// the measurement's start) and the number of lines skipped as malformed; comments, headers,
+/// events and CAN FD frames are not frames.
+pub fn read_log(file: &str) -> Result<(Vec<(u64, CanFrame)>, u64), BusError> {
+    let text = std::fs::read_to_string(file).map_err(|e| BusError::Open(format!("{file}: {e}")))?;
+    let mut frames = Vec::new();
+    let mut bad = 0u64;
+    let mut warn = RateLimited::default();
+    let mut asc = crate::asc::AscReader::default();
+    let format = LogFormat::of(file);
+    for (n, l) in text.lines().enumerate() {
+        let got = match format {
+            LogFormat::Candump if candump::is_comment(l) => continue,
+            LogFormat::Candump => candump::parse_line(l)
+                .map(|p| Some((p.t_us, p.frame)))
+                .map_err(|e| e.to_string()),
+            LogFormat::Asc => asc
+                .line(l)
+                .map(|e| match e {
+                    crate::asc::Event::Frame { t_s, frame, .. } => {
+                        Some(((t_s * 1e6).round() as u64, frame))
+                    }
+                    _ => None,
+                })
+                .map_err(|e| e.to_string()),
+        };
+        match got {
+            Ok(Some(x)) => frames.push(x),
+            Ok(None) => {}
+            Err(e) => {
+                bad += 1;
+                warn.warn(file, &format!("line {}: {e}", n + 1));
+            }
+        }
+    }
+    Ok((frames, bad))
 }
 
 #[cfg(test)]

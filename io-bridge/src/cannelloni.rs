@@ -146,7 +146,8 @@ pub fn decode_packet(p: &[u8]) -> Result<Packet, CannelloniError> {
         let extended = raw & EFF != 0;
         let id = raw & 0x1FFF_FFFF;
         if raw & ERR != 0 {
-            let mut f = CanFrame::new(0, false, data).map_err(|_| CannelloniError::Length(len_byte))?;
+            let mut f =
+                CanFrame::new(0, false, data).map_err(|_| CannelloniError::Length(len_byte))?;
             f.error = true;
             f.id = id;
             out.frames.push(f);

@@ -304,7 +304,9 @@ impl Signal {
     /// [`Signal::decode_int`] and [`Signal::to_raw_int`] keep all 64 bits, which an f64 cannot.
     pub fn is_integer(&self) -> bool {
         self.kind == ValueKind::Integer
-            && self.factor == 1.0 && self.offset.fract() == 0.0 && self.offset.abs() < 2f64.powi(63)
+            && self.factor == 1.0
+            && self.offset.fract() == 0.0
+            && self.offset.abs() < 2f64.powi(63)
     }
 
     /// The physical value as an exact integer ([`Signal::is_integer`] signals).
@@ -551,7 +553,10 @@ fn flag_extended_ids(text: &str, warnings: &mut Vec<String>) -> Result<Option<St
 /// A DBC file's text: UTF-8, or else Windows-1252 (what Vector's tools write), with a warning.
 pub fn dbc_text(bytes: &[u8]) -> (std::borrow::Cow<'_, str>, Option<String>) {
     match std::str::from_utf8(bytes) {
-        Ok(s) => (std::borrow::Cow::Borrowed(s.strip_prefix('\u{feff}').unwrap_or(s)), None),
+        Ok(s) => (
+            std::borrow::Cow::Borrowed(s.strip_prefix('\u{feff}').unwrap_or(s)),
+            None,
+        ),
         Err(e) => {
             let (text, _, _) = encoding_rs::WINDOWS_1252.decode(bytes);
             (
@@ -588,18 +593,17 @@ impl Database {
             .and_then(|d| attr_number(&d.value));
         let mut db = Database::default();
         // `VFrameFormat`: an enum attribute; its value is the choice's index (or its name).
-        let formats: Vec<String> = dbc
-            .attribute_definitions
-            .iter()
-            .find_map(|d| match d {
-                can_dbc::AttributeDefinition::Message(n, can_dbc::AttributeValueType::Enum(c))
-                    if n == "VFrameFormat" =>
-                {
-                    Some(c.clone())
-                }
-                _ => None,
-            })
-            .unwrap_or_default();
+        let formats: Vec<String> =
+            dbc.attribute_definitions
+                .iter()
+                .find_map(|d| match d {
+                    can_dbc::AttributeDefinition::Message(
+                        n,
+                        can_dbc::AttributeValueType::Enum(c),
+                    ) if n == "VFrameFormat" => Some(c.clone()),
+                    _ => None,
+                })
+                .unwrap_or_default();
         let format_of = |v: &can_dbc::AttributeValue| -> Option<String> {
             match v {
                 can_dbc::AttributeValue::String(s) => Some(s.clone()),
@@ -714,7 +718,11 @@ impl Database {
                 continue;
             }
             // Extended multiplexing: each entry names a signal's switch and its values.
-            for e in dbc.extended_multiplex.iter().filter(|e| e.message_id == m.id) {
+            for e in dbc
+                .extended_multiplex
+                .iter()
+                .filter(|e| e.message_id == m.id)
+            {
                 let sw = signals
                     .iter()
                     .position(|s| s.name == e.multiplexor_signal_name);

@@ -21,6 +21,7 @@
 //! assert_eq!(d.value("PedalPosition"), Some(50.0));
 //! ```
 
+pub mod asc;
 pub mod backend;
 pub mod busload;
 pub mod candump;

@@ -21,10 +21,10 @@ use std::process::ExitCode;
 use anyhow::Result;
 use clap::{Parser, Subcommand};
 
-use bench_server::can_tools;
 use bench_server::can_process::{
     BridgeArgs, DbcFiles, bridge, decode, encode, record, virtual_ecu, virtual_pedal,
 };
+use bench_server::can_tools;
 
 #[derive(Parser)]
 #[command(name = "io-bridge", about = "CAN side of the HEV HIL bench")]
@@ -258,7 +258,12 @@ fn dispatch(cli: Cli) -> Result<()> {
             speed,
             looping,
             loops,
-        } => can_tools::replay(&log, &to, speed, loops.unwrap_or(if looping { 0 } else { 1 })),
+        } => can_tools::replay(
+            &log,
+            &to,
+            speed,
+            loops.unwrap_or(if looping { 0 } else { 1 }),
+        ),
         Cmd::Dump {
             bus,
             files,

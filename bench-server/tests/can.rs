@@ -339,6 +339,8 @@ fn cannelloni_udp_exchange_with_a_peer_written_from_the_spec() {
         assert_eq!(f.extended, s["ext"].as_bool().unwrap());
         assert_eq!(f.rtr, s["rtr"].as_bool().unwrap());
         assert_eq!(hex(f), s["data"].as_str().unwrap());
+        assert_eq!(f.fd, s["fd"].as_bool().unwrap_or(false), "{s}");
+        assert_eq!(f.brs, s["brs"].as_bool().unwrap_or(false), "{s}");
     }
     // The truncated packet, the trailing bytes, the 12-bit standard id; the stranger ignored.
     assert_eq!(r["bus"]["malformed"], 3, "{r}");
@@ -1030,6 +1032,8 @@ fn same_frames(ours: &[(u64, io_bridge::CanFrame)], theirs: &Value, what: &str) 
         assert_eq!(f.extended, s["ext"].as_bool().unwrap(), "{what} {s}");
         assert_eq!(f.rtr, s["rtr"].as_bool().unwrap(), "{what} {s}");
         assert_eq!(f.dlc as u64, s["dlc"].as_u64().unwrap(), "{what} {s}");
+        assert_eq!(f.fd, s["fd"].as_bool().unwrap(), "{what} {s}");
+        assert_eq!(f.brs, s["brs"].as_bool().unwrap(), "{what} {s}");
         if !f.rtr {
             assert_eq!(hex(f), s["data"].as_str().unwrap(), "{what} {s}");
         }
@@ -1061,15 +1065,18 @@ fn asc_logs_read_and_written_both_ways_with_python_can_and_can_utils() {
             .arg("--to")
             .arg(d.join("back.log")),
     ));
-    assert_eq!(rec["frames"], 5, "{rec}");
+    assert_eq!(rec["frames"], 7, "{rec}");
     let back = log_frames(&d.join("back.log"));
     // Replayed at its timing: the same frames, the times within a few ms of the original.
-    assert_eq!(back.len(), 5);
+    assert_eq!(back.len(), 7);
     // The bench writes ASC (record by extension), python-can reads it.
     let ours_log = d.join("ours.log");
     std::fs::write(
         &ours_log,
-        "# a comment\n(1700000000.000000) can0 123#1122\n(1700000000.001000) can0 18FEF100#0001020304050607\n(1700000000.002000) can0 321#R4\n(1700000000.003000) can0 7FF#\n(1700000000.004500) can0 1ABCDEF0#DEAD\n",
+        format!(
+            "# a comment\n(1700000000.000000) can0 123#1122\n(1700000000.001000) can0 18FEF100#0001020304050607\n(1700000000.002000) can0 321#R4\n(1700000000.003000) can0 7FF#\n(1700000000.004500) can0 1ABCDEF0#DEAD\n(1700000000.005000) can0 124##1000102030405060708090A0B\n(1700000000.006000) can0 18DAF110##0{}\n",
+            "77".repeat(64)
+        ),
     )
     .unwrap();
     let mut w = io_bridge::backend::LogWriter::create(d.join("ours.asc").to_str().unwrap(), "can0")
@@ -1121,5 +1128,78 @@ fn asc_logs_read_and_written_both_ways_with_python_can_and_can_utils() {
     );
     for ((a, _), (b, _)) in from_a2l.iter().zip(&want) {
         assert!(a.abs_diff(*b) <= 1, "asc2log times {a} vs {b}");
+    }
+}
+
+#[test]
+fn can_fd_over_slcan_both_ways_with_python_can() {
+    let Some(py) = python() else { return };
+    let _s = serial();
+    let d = scratch("slcan-fd");
+    // python-can sends FD frames into the virtual adapter; the bench records them.
+    let link = d.join("in.tty");
+    let rec = spawn_json(
+        Command::new(exe("io-bridge"))
+            .args(["record", "--duration-s", "8", "--from"])
+            .arg(format!("slcan-pty:{}", link.display()))
+            .arg("--to")
+            .arg(d.join("in.log")),
+    );
+    wait_for(&link);
+    let sent = json_out(spawn_json(
+        Command::new(&py)
+            .arg(reference("slcan_peer.py"))
+            .args(["fdsend", link.to_str().unwrap()]),
+    ));
+    stop(&rec);
+    let r = json_out(rec);
+    let got = read_log(&d.join("in.log"));
+    let sent = sent.as_array().unwrap();
+    assert_eq!(got.len(), sent.len(), "{r}");
+    for (f, s) in got.iter().zip(sent) {
+        assert_eq!(f.id as u64, s["id"].as_u64().unwrap(), "{s}");
+        assert_eq!(f.extended, s["ext"].as_bool().unwrap(), "{s}");
+        assert_eq!(f.fd, s["fd"].as_bool().unwrap(), "{s}");
+        assert_eq!(f.brs, s["brs"].as_bool().unwrap(), "{s}");
+        assert_eq!(hex(f), s["data"].as_str().unwrap(), "{s}");
+    }
+    // The bench sends FD frames (cansend's `##` form); python-can receives them.
+    let link = d.join("out.tty");
+    let frames = [
+        format!("123##1{}", "A5".repeat(12)),
+        format!("1ABCDEF0##0{}", "3C".repeat(64)),
+        "321#0102".to_string(),
+    ];
+    // Rounds every 50 ms until the host has seen them all (it opens the channel when it is
+    // ready; what comes before goes nowhere, as on a real adapter).
+    let mut cmd = Command::new(exe("io-bridge"));
+    cmd.arg("send")
+        .arg(format!("slcan-pty:{}", link.display()))
+        .args(&frames)
+        .args(["--count", "200", "--every-ms", "50"]);
+    let sender = spawn_json(&mut cmd);
+    wait_for(&link);
+    let recv = json_out(spawn_json(
+        Command::new(&py).arg(reference("slcan_peer.py")).args([
+            "fdrecv",
+            link.to_str().unwrap(),
+            "6",
+        ]),
+    ));
+    stop(&sender);
+    let s = json_out(sender);
+    assert!(s["bus"]["frames_out"].as_u64().unwrap() >= 6, "{s}");
+    let recv = recv.as_array().unwrap();
+    assert_eq!(recv.len(), 6, "{recv:?}");
+    for text in &frames {
+        let f = io_bridge::CanFrame::parse_compact(text).unwrap();
+        let m = recv
+            .iter()
+            .find(|m| m["id"].as_u64() == Some(f.id as u64))
+            .unwrap_or_else(|| panic!("{text} not received: {recv:?}"));
+        assert_eq!(f.id as u64, m["id"].as_u64().unwrap(), "{m}");
+        assert_eq!(f.fd, m["fd"].as_bool().unwrap(), "{m}");
+        assert_eq!(f.brs, m["brs"].as_bool().unwrap(), "{m}");
+        assert_eq!(hex(&f), m["data"].as_str().unwrap(), "{m}");
     }
 }

@@ -268,3 +268,30 @@ fn j1939_groups_match_by_pgn_from_any_source_and_priority() {
         .unwrap();
     assert_eq!(out.status.code(), Some(1));
 }
+
+const FD: &str = "VERSION \"\"\n\nNS_ :\n\nBS_:\n\nBU_: ECU\n\n\
+BO_ 1200 Radar: 64 ECU\n SG_ Head : 0|8@1+ (1,0) [0|255] \"\" ECU\n\
+ SG_ Range : 400|16@1+ (0.01,0) [0|655.35] \"m\" ECU\n SG_ Tail64 : 448|64@1+ (1,0) [0|18446744073709551615] \"\" ECU\n\n\
+BO_ 2147484929 Wide: 12 ECU\n SG_ W : 64|32@1- (1,0) [-2147483648|2147483647] \"\" ECU\n\n\
+BA_DEF_ BO_ \"VFrameFormat\" ENUM \"StandardCAN\",\"ExtendedCAN\",\"reserved\",\"J1939PG\",\"reserved\",\"reserved\",\"reserved\",\"reserved\",\"reserved\",\"reserved\",\"reserved\",\"reserved\",\"reserved\",\"reserved\",\"StandardCAN_FD\",\"ExtendedCAN_FD\";\n\
+BA_ \"VFrameFormat\" BO_ 1200 14;\nBA_ \"VFrameFormat\" BO_ 2147484929 15;\n";
+
+#[test]
+fn can_fd_messages_decode_and_encode_as_cantools_does() {
+    let data64: String = (0..64)
+        .map(|i| format!("{:02X}", (i * 37 + 11) % 256))
+        .collect();
+    let frames = [
+        format!("4B0##1{data64}"),
+        "00000501##00000000000000000FFFFFF7F".to_string(),
+    ];
+    let frames: Vec<&str> = frames.iter().map(String::as_str).collect();
+    let encodes: Vec<(&str, Value)> = vec![
+        (
+            "Radar",
+            json!({"Head": 7, "Range": 123.45, "Tail64": 18446744073709551615u64}),
+        ),
+        ("Wide", json!({"W": -2147483648i64})),
+    ];
+    agree_with_cantools("dbc-fd", FD.as_bytes(), "utf-8", &frames, &encodes);
+}

@@ -1,8 +1,9 @@
 //! Vector ASC logs (the text format of CANalyzer and CANoe, read by python-can, `asc2log` and
 //! most CAN tools) for classic frames: a header (`date`, `base hex|dec  timestamps
 //! absolute|relative`), then one event per line, `TIME CHANNEL ID[x] Rx|Tx d DLC DATA...`,
-//! remote frames `... r [DLC]`, `TIME CHANNEL ErrorFrame`. Other events (CAN FD lines, status,
-//! statistics, comments) are told apart from frames and skipped by the caller's choice.
+//! remote frames `... r [DLC]`, `TIME CHANNEL ErrorFrame`, CAN FD frames `TIME CANFD CHANNEL
+//! Rx|Tx ID[x] [NAME] BRS ESI DLC LENGTH DATA... [timing fields]`. Other events (status,
+//! statistics, comments) are no frames.
 //!
 //! ```
 //! use io_bridge::{CanFrame, asc};
@@ -27,8 +28,6 @@ pub enum Event {
         /// The frame.
         frame: CanFrame,
     },
-    /// A CAN FD frame (not read: the bench's frames are classic).
-    CanFd,
     /// Header, trigger block, comment, status or statistics: no frame.
     Other,
 }
@@ -83,7 +82,7 @@ impl AscReader {
             return Ok(Event::Other);
         };
         if *second == "CANFD" {
-            return Ok(Event::CanFd);
+            return self.fd_line(&t, t_s).map_err(|why| err(why));
         }
         let Ok(channel) = second.parse::<u32>() else {
             return Ok(Event::Other); // "Start of measurement", "Statistic:", ...
@@ -147,6 +146,63 @@ impl AscReader {
     }
 }
 
+impl AscReader {
+    fn fd_line(&self, t: &[&str], t_s: f64) -> Result<Event, &'static str> {
+        let channel: u32 = t.get(2).and_then(|c| c.parse().ok()).ok_or("channel")?;
+        let id_tok = *t.get(4).ok_or("identifier")?;
+        if id_tok.eq_ignore_ascii_case("errorframe") {
+            let frame = CanFrame {
+                error: true,
+                ..Default::default()
+            };
+            return Ok(Event::Frame {
+                t_s,
+                channel,
+                frame,
+            });
+        }
+        let (id_text, extended) = match id_tok.strip_suffix(['x', 'X']) {
+            Some(i) => (i, true),
+            None => (id_tok, false),
+        };
+        let radix = if self.decimal { 10 } else { 16 };
+        let id = u32::from_str_radix(id_text, radix).map_err(|_| "identifier")?;
+        // An optional symbolic name before the BRS flag.
+        let mut i = 5;
+        if t.get(i)
+            .is_some_and(|x| !x.bytes().all(|b| b.is_ascii_digit()))
+        {
+            i += 1;
+        }
+        let flag = |k: usize| t.get(k).map(|x| *x == "1").ok_or("BRS/ESI");
+        let (brs, esi) = (flag(i)?, flag(i + 1)?);
+        let len: usize = t
+            .get(i + 3)
+            .and_then(|x| x.parse().ok())
+            .ok_or("data length")?;
+        if len > 64 {
+            return Err("data length above 64");
+        }
+        let bytes: Result<Vec<u8>, _> = t
+            .iter()
+            .skip(i + 4)
+            .take(len)
+            .map(|b| u8::from_str_radix(b, radix))
+            .collect();
+        let bytes = bytes.map_err(|_| "data byte")?;
+        if bytes.len() != len {
+            return Err("fewer data bytes than the length");
+        }
+        let mut frame = CanFrame::new_fd(id, extended, &bytes, brs).map_err(|_| "frame")?;
+        frame.esi = esi;
+        Ok(Event::Frame {
+            t_s,
+            channel,
+            frame,
+        })
+    }
+}
+
 /// The header of a log that starts at `unix_s` (seconds since the epoch, UTC), with absolute
 /// timestamps in hex, as CANoe writes it.
 pub fn header(unix_s: u64) -> String {
@@ -171,6 +227,26 @@ pub fn format_frame(t_s: f64, channel: u32, f: &CanFrame, tx: bool) -> String {
         format!("{:X}", f.id)
     };
     let dir = if tx { "Tx" } else { "Rx" };
+    if f.fd {
+        // CANoe's layout; the timing fields after the data (duration, bit count, flags, CRC,
+        // bit timings) are not known here: 0.
+        let code = crate::frame::fd_dlc_code(f.dlc as usize).unwrap_or(15);
+        let mut s = format!(
+            "{t_s:11.6} CANFD {channel:>3} {dir:<4} {id:>8} {} {} {code:X} {:>2}",
+            u8::from(f.brs),
+            u8::from(f.esi),
+            f.dlc
+        );
+        for b in f.payload() {
+            s.push_str(&format!(" {b:02X}"));
+        }
+        // Flags: 0x1000 EDL (an FD frame), 0x2000 BRS, 0x4000 ESI (asc2log reads them here).
+        let flags = 0x1000 | u32::from(f.brs) << 13 | u32::from(f.esi) << 14;
+        s.push_str(&format!(
+            "        0    0 {flags:>8X}        0        0        0        0        0"
+        ));
+        return s;
+    }
     if f.rtr {
         return format!("{t_s:11.6} {channel}  {id:<15} {dir}   r {:X}", f.dlc);
     }
@@ -249,10 +325,36 @@ mod tests {
             r.line("   1.000000 1  ErrorFrame").unwrap(),
             Event::Frame { frame, .. } if frame.error
         ));
+        let fd =
+            CanFrame::new_fd(0x123, false, &[1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12], true).unwrap();
         assert_eq!(
-            r.line("   2.0 CANFD 1 Rx 123 1 0 8 8 01 02 03 04 05 06 07 08 0 0 0 0 0")
+            r.line("   2.0 CANFD 1 Rx 123 1 0 9 12 01 02 03 04 05 06 07 08 09 0A 0B 0C 0 0 0 0 0")
                 .unwrap(),
-            Event::CanFd
+            Event::Frame {
+                t_s: 2.0,
+                channel: 1,
+                frame: fd
+            }
+        );
+        // With a symbolic name, and written back as it is read.
+        assert_eq!(
+            r.line("   2.5 CANFD 1 Tx 123 Name 1 0 9 12 01 02 03 04 05 06 07 08 09 0A 0B 0C 0")
+                .unwrap(),
+            Event::Frame {
+                t_s: 2.5,
+                channel: 1,
+                frame: fd
+            }
+        );
+        let l = format_frame(3.0, 1, &fd, false);
+        assert_eq!(
+            r.line(&l).unwrap(),
+            Event::Frame {
+                t_s: 3.0,
+                channel: 1,
+                frame: fd
+            },
+            "{l}"
         );
         assert!(r.line("   2.0 1  12G Rx d 1 00").is_err());
         assert!(r.line("   2.0 1  123 Rx d 2 00").is_err());

@@ -305,9 +305,10 @@ pub fn open(spec: &str) -> Result<Box<dyn Bus>, BusError> {
 // ---------------------------------------------------------------------------------------------
 // SocketCAN
 
-/// A SocketCAN interface.
+/// A SocketCAN interface, classic and CAN FD frames (a `CAN_RAW_FD_FRAMES` socket: an FD frame
+/// on an interface without FD is refused by the kernel, counted as a send error).
 pub struct SocketCanBus {
-    sock: socketcan::CanSocket,
+    sock: socketcan::CanFdSocket,
     iface: String,
     stats: BusStats,
 }
@@ -316,7 +317,7 @@ impl SocketCanBus {
     /// Opens `iface`; on a kernel without CAN the error says so and what to use instead.
     pub fn open(iface: &str) -> Result<SocketCanBus, BusError> {
         use socketcan::Socket;
-        match socketcan::CanSocket::open(iface) {
+        match socketcan::CanFdSocket::open(iface) {
             Ok(sock) => Ok(SocketCanBus {
                 sock,
                 iface: iface.to_string(),
@@ -338,20 +339,35 @@ impl SocketCanBus {
 
 impl Bus for SocketCanBus {
     fn send(&mut self, f: &CanFrame) -> Result<(), BusError> {
-        use socketcan::{EmbeddedFrame, ExtendedId, Id, Socket, StandardId};
+        use socketcan::{ExtendedId, Id, Socket, StandardId};
         let id: Id = if f.extended {
             ExtendedId::new(f.id).map(Id::Extended)
         } else {
             StandardId::new(f.id as u16).map(Id::Standard)
         }
         .ok_or_else(|| BusError::Io(format!("identifier {:#x} out of range", f.id)))?;
-        let frame = if f.rtr {
-            socketcan::CanFrame::new_remote(id, f.dlc as usize)
+        let built = || BusError::Io("frame cannot be built".into());
+        let written = if f.fd {
+            let mut flags = socketcan::frame::FdFlags::empty();
+            if f.brs {
+                flags |= socketcan::frame::FdFlags::BRS;
+            }
+            if f.esi {
+                flags |= socketcan::frame::FdFlags::ESI;
+            }
+            let fr = socketcan::CanFdFrame::with_flags(id, f.payload(), flags).ok_or_else(built)?;
+            self.sock.write_frame(&fr)
         } else {
-            socketcan::CanFrame::new(id, f.payload())
-        }
-        .ok_or_else(|| BusError::Io("frame cannot be built".into()))?;
-        match self.sock.write_frame(&frame) {
+            use socketcan::EmbeddedFrame;
+            let fr = if f.rtr {
+                socketcan::CanFrame::new_remote(id, f.dlc as usize)
+            } else {
+                socketcan::CanFrame::new(id, f.payload())
+            }
+            .ok_or_else(built)?;
+            self.sock.write_frame(&fr)
+        };
+        match written {
             Ok(()) => self.stats.frames_out += 1,
             // The interface's queue is full (ENOBUFS: the bus is busy or nobody acknowledges):
             // the frame is lost, counted, and the next one tried.
@@ -368,10 +384,12 @@ impl Bus for SocketCanBus {
 
     fn recv(&mut self, timeout: Duration) -> Result<Option<CanFrame>, BusError> {
         use socketcan::{EmbeddedFrame, Frame, Socket};
-        let fr = match self
-            .sock
-            .read_frame_timeout(timeout.max(Duration::from_micros(1)))
-        {
+        use std::os::fd::AsRawFd;
+        // The crate's own timed read polls in whole ms (a 20 µs wait would spin): ppoll.
+        if !wait_readable(self.sock.as_raw_fd(), timeout) {
+            return Ok(None);
+        }
+        let fr = match self.sock.read_frame() {
             Ok(fr) => fr,
             Err(e)
                 if matches!(
@@ -385,24 +403,39 @@ impl Bus for SocketCanBus {
             }
             Err(e) => return Err(BusError::Io(format!("socketcan:{}: {e}", self.iface))),
         };
-        let raw = fr.raw_id();
         let mut f = CanFrame {
-            id: raw & 0x1FFF_FFFF,
+            id: fr.raw_id() & 0x1FFF_FFFF,
             extended: fr.is_extended(),
-            rtr: fr.is_remote_frame(),
-            dlc: fr.dlc().min(8) as u8,
             ..Default::default()
         };
-        if let socketcan::CanFrame::Error(_) = fr {
-            f.error = true;
-            f.extended = false;
-            self.stats.error_frames += 1;
-            if f.is_bus_off() {
-                self.stats.bus_off += 1;
+        let d: &[u8] = match &fr {
+            socketcan::CanAnyFrame::Normal(x) => x.data(),
+            socketcan::CanAnyFrame::Remote(x) => {
+                f.rtr = true;
+                f.dlc = x.dlc().min(8) as u8;
+                &[]
             }
+            socketcan::CanAnyFrame::Error(x) => {
+                f.error = true;
+                f.extended = false;
+                self.stats.error_frames += 1;
+                x.data()
+            }
+            socketcan::CanAnyFrame::Fd(x) => {
+                f.fd = true;
+                f.brs = x.is_brs();
+                f.esi = x.is_esi();
+                x.data()
+            }
+        };
+        let n = d.len().min(64);
+        f.data[..n].copy_from_slice(&d[..n]);
+        if !f.rtr {
+            f.dlc = n as u8;
         }
-        let d = fr.data();
-        f.data[..d.len().min(8)].copy_from_slice(&d[..d.len().min(8)]);
+        if f.is_bus_off() {
+            self.stats.bus_off += 1;
+        }
         self.stats.frames_in += 1;
         Ok(Some(f))
     }
@@ -1190,8 +1223,8 @@ impl LogWriter {
 }
 
 /// Every frame of a log file (candump or ASC, by extension), with its time in µs (ASC: from
-/// the measurement's start) and the number of lines skipped as malformed; comments, headers,
-/// events and CAN FD frames are not frames.
+/// the measurement's start) and the number of lines skipped as malformed; comments, headers and
+/// events are not frames.
 pub fn read_log(file: &str) -> Result<(Vec<(u64, CanFrame)>, u64), BusError> {
     let text = std::fs::read_to_string(file).map_err(|e| BusError::Open(format!("{file}: {e}")))?;
     let mut frames = Vec::new();

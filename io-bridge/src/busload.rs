@@ -52,11 +52,45 @@ fn stuff_bits(bits: &[bool]) -> u32 {
     n
 }
 
-/// A classic frame's length on the wire, bits: start of frame to the end of the interframe
-/// space (an error frame: 0).
+/// A frame's length on the wire, bits: start of frame to the end of the interframe space (an
+/// error frame: 0). A CAN FD frame is counted as if all of it went at the nominal bit rate (its
+/// data phase is shorter with a bit-rate switch: an upper bound), its CRC-17/21 field with the
+/// fixed stuff bits of ISO 11898-1:2015 and the stuff count.
 pub fn frame_bits(f: &CanFrame) -> u32 {
     if f.error {
         return 0;
+    }
+    if f.fd {
+        let mut bits = Vec::with_capacity(600);
+        bits.push(false); // SOF
+        if f.extended {
+            push(&mut bits, u64::from(f.id >> 18), 11);
+            bits.push(true); // SRR
+            bits.push(true); // IDE
+            push(&mut bits, u64::from(f.id & 0x3FFFF), 18);
+        } else {
+            push(&mut bits, u64::from(f.id & 0x7FF), 11);
+        }
+        bits.push(false); // RRS
+        if !f.extended {
+            bits.push(false); // IDE
+        }
+        bits.push(true); // FDF
+        bits.push(false); // res
+        bits.push(f.brs);
+        bits.push(f.esi);
+        push(
+            &mut bits,
+            u64::from(crate::frame::fd_dlc_code(f.dlc as usize).unwrap_or(15)),
+            4,
+        );
+        for b in f.payload() {
+            push(&mut bits, u64::from(*b), 8);
+        }
+        let crc_len = if f.dlc <= 16 { 17 } else { 21 };
+        // Stuff count (4) and CRC, with a fixed stuff bit before and every 4 bits after.
+        let fixed = 4 + crc_len;
+        return bits.len() as u32 + stuff_bits(&bits) + fixed + fixed.div_ceil(4) + 13;
     }
     let mut bits = Vec::with_capacity(160);
     bits.push(false); // SOF
@@ -110,6 +144,17 @@ mod tests {
         // All zeros: a stuff bit every four bits after the first five.
         let z = CanFrame::new(0, false, &[0; 8]).unwrap();
         assert!(frame_bits(&z) > 47 + 64 + 15, "{}", frame_bits(&z));
+    }
+
+    #[test]
+    fn an_fd_frame_is_longer_than_its_classic_twin_and_grows_with_its_data() {
+        let c = CanFrame::new(0x123, false, &[0x55; 8]).unwrap();
+        let f8 = CanFrame::new_fd(0x123, false, &[0x55; 8], false).unwrap();
+        let f64 = CanFrame::new_fd(0x123, false, &[0x55; 64], false).unwrap();
+        let (bc, b8, b64) = (frame_bits(&c), frame_bits(&f8), frame_bits(&f64));
+        assert!(b8 > bc && b64 > b8 + 8 * 56, "{bc} {b8} {b64}");
+        // 64 bytes: at least the 512 data bits, the 21-bit CRC and the fixed fields.
+        assert!((512 + 21 + 40..700).contains(&b64), "{b64}");
     }
 
     #[test]

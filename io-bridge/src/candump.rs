@@ -65,9 +65,6 @@ pub fn parse_line(line: &str) -> Result<LogLine, CandumpError> {
         .ok_or_else(|| err("timestamp out of range"))?;
     let iface = parts.next().ok_or_else(|| err("no interface"))?.to_string();
     let f = parts.next().ok_or_else(|| err("no frame"))?;
-    if f.contains("##") {
-        return Err(err("CAN FD frame (##): not supported"));
-    }
     let frame = CanFrame::parse_compact(f).map_err(|e| err(&e.to_string()))?;
     // A trailing direction flag (`T`/`R`, candump -x) is allowed; anything else is not.
     match parts.next() {
@@ -96,6 +93,7 @@ mod tests {
             "(0.000001) can0 123#",
             "(1700000000.500000) slcan0 1ABCDEF0#0102030405060708",
             "(12.000000) vcan0 7FF#R",
+            "(13.000000) can1 123##1000102030405060708090A0B",
         ] {
             let p = parse_line(l).unwrap();
             assert_eq!(format_line(p.t_us, &p.iface, &p.frame), l);
@@ -112,7 +110,7 @@ mod tests {
             "(1.x) can0 123#00",
             "(1.0) can0",
             "(1.0) can0 123#0",
-            "(1.0) can0 123##0112",
+            "(1.0) can0 123##G112",
             "(1.0) can0 123#00 extra",
             "(99999999999999999999.0) can0 123#00",
         ] {

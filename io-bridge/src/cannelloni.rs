@@ -66,7 +66,14 @@ pub fn encode(seq: u8, frames: &[CanFrame], out: &mut Vec<u8>) {
             id |= ERR;
         }
         out.extend_from_slice(&id.to_be_bytes());
-        out.push(f.dlc.min(8));
+        if f.fd {
+            // Length with the FD bit, then the flags byte (BRS 0x01, ESI 0x02, as CANFD_BRS and
+            // CANFD_ESI of SocketCAN).
+            out.push(f.dlc.min(64) | FD);
+            out.push(u8::from(f.brs) | u8::from(f.esi) << 1);
+        } else {
+            out.push(f.dlc.min(8));
+        }
         out.extend_from_slice(f.payload());
     }
 }
@@ -119,15 +126,32 @@ pub fn decode_packet(p: &[u8]) -> Result<Packet, CannelloniError> {
         i += 5;
         let rtr = raw & RTR != 0;
         if len_byte & FD != 0 {
-            // A flags byte, then up to 64 bytes: skipped whole, the next frame read.
+            // A flags byte, then the data (0-64 bytes).
             let len = (len_byte & !FD) as usize;
             if p.len() < i + 1 + len {
                 note(&mut out, CannelloniError::Truncated(p.len()));
                 return Ok(out);
             }
+            let flags = p[i];
+            let data = &p[i + 1..i + 1 + len];
             i += 1 + len;
-            out.bad_frames += 1;
-            note(&mut out, CannelloniError::CanFd);
+            let extended = raw & EFF != 0;
+            let id = raw & 0x1FFF_FFFF;
+            if raw & (RTR | ERR) != 0 || (!extended && id > 0x7FF) || len > 64 {
+                out.bad_frames += 1;
+                note(&mut out, CannelloniError::StandardId(id));
+                continue;
+            }
+            match CanFrame::new_fd(id, extended, data, flags & 0x01 != 0) {
+                Ok(mut f) => {
+                    f.esi = flags & 0x02 != 0;
+                    out.frames.push(f);
+                }
+                Err(_) => {
+                    out.bad_frames += 1;
+                    note(&mut out, CannelloniError::Length(len_byte));
+                }
+            }
             continue;
         }
         let len = len_byte as usize;
@@ -240,7 +264,7 @@ mod tests {
         let pk = decode_packet(&q).unwrap();
         assert_eq!((pk.frames.as_slice(), pk.bad_frames), (&good[1..], 1));
         assert_eq!(pk.problem, Some(CannelloniError::StandardId(0xFFF)));
-        // An FD frame (flags byte, 12 bytes) between two classic ones: skipped whole.
+        // An FD frame (flags byte, 12 bytes) between two classic ones: all three read.
         let mut q = vec![2, 0, 9, 0, 3];
         q.extend(0x100u32.to_be_bytes());
         q.extend([1, 1]);
@@ -250,7 +274,14 @@ mod tests {
         q.extend(0x200u32.to_be_bytes());
         q.extend([2, 2, 2]);
         let pk = decode_packet(&q).unwrap();
-        assert_eq!((pk.frames.as_slice(), pk.bad_frames), (&good[..], 1));
-        assert_eq!(pk.problem, Some(CannelloniError::CanFd));
+        let fd = CanFrame::new_fd(0x555, false, &[7; 12], true).unwrap();
+        assert_eq!(pk.frames, vec![good[0], fd, good[1]]);
+        assert_eq!((pk.bad_frames, pk.problem), (0, None));
+        // And FD frames round-trip, flags included.
+        let mut e = CanFrame::new_fd(0x1ABCDEF, true, &[9; 64], false).unwrap();
+        e.esi = true;
+        let mut p = Vec::new();
+        encode(1, &[fd, e], &mut p);
+        assert_eq!(decode(&p).unwrap(), (1, vec![fd, e]));
     }
 }

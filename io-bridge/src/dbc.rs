@@ -113,6 +113,9 @@ pub struct Message {
     pub size: u8,
     /// `GenMsgCycleTime`, ms (None or 0: not cyclic).
     pub cycle_time_ms: Option<u32>,
+    /// A CAN FD message (`VFrameFormat` `StandardCAN_FD`/`ExtendedCAN_FD`, or longer than 8
+    /// bytes).
+    pub fd: bool,
     /// A J1939 parameter group (`VFrameFormat` `J1939PG`): frames match it by PGN, whatever
     /// their priority and source address.
     pub j1939: bool,
@@ -199,21 +202,23 @@ impl Signal {
     }
 
     /// The raw value from a payload.
-    pub fn raw(&self, data: &[u8; 8]) -> u64 {
+    pub fn raw(&self, data: &[u8]) -> u64 {
         let mut v = 0u64;
         for p in bit_positions(self.start_bit, self.size, self.order) {
-            let bit = (data[(p / 8) as usize] >> (p % 8)) & 1;
+            let bit = (data.get((p / 8) as usize).copied().unwrap_or(0) >> (p % 8)) & 1;
             v = (v << 1) | bit as u64;
         }
         v
     }
 
     /// Writes a raw value into a payload (bits beyond `size` are ignored).
-    pub fn put_raw(&self, data: &mut [u8; 8], raw: u64) {
+    pub fn put_raw(&self, data: &mut [u8], raw: u64) {
         for (i, p) in bit_positions(self.start_bit, self.size, self.order).enumerate() {
             let bit = (raw >> (self.size as usize - 1 - i)) & 1;
             let (byte, b) = ((p / 8) as usize, p % 8);
-            data[byte] = (data[byte] & !(1 << b)) | ((bit as u8) << b);
+            if let Some(x) = data.get_mut(byte) {
+                *x = (*x & !(1 << b)) | ((bit as u8) << b);
+            }
         }
     }
 
@@ -229,7 +234,7 @@ impl Signal {
     }
 
     /// Physical value from a payload.
-    pub fn decode(&self, data: &[u8; 8]) -> f64 {
+    pub fn decode(&self, data: &[u8]) -> f64 {
         let raw = self.raw(data);
         let x = match self.kind {
             ValueKind::Integer => self.raw_int(raw) as f64,
@@ -310,7 +315,7 @@ impl Signal {
     }
 
     /// The physical value as an exact integer ([`Signal::is_integer`] signals).
-    pub fn decode_int(&self, data: &[u8; 8]) -> Option<i128> {
+    pub fn decode_int(&self, data: &[u8]) -> Option<i128> {
         self.is_integer()
             .then(|| self.raw_int(self.raw(data)) + self.offset as i128)
     }
@@ -360,6 +365,18 @@ impl Decoded<'_> {
 impl Message {
     /// A zeroed frame with this message's id and length.
     pub fn empty_frame(&self) -> CanFrame {
+        if self.fd {
+            let len = crate::frame::fd_dlc_code(self.size as usize)
+                .map_or(64, |c| crate::frame::FD_LENGTHS[c as usize]);
+            return CanFrame {
+                id: self.id,
+                extended: self.extended,
+                dlc: len,
+                fd: true,
+                brs: true,
+                ..Default::default()
+            };
+        }
         CanFrame {
             id: self.id,
             extended: self.extended,
@@ -380,7 +397,7 @@ impl Message {
     /// Whether signal `i` is in a frame with `data`: extended multiplexing follows the chain of
     /// switches (each present, each value in range), simple multiplexing compares the top
     /// switch's value.
-    fn present(&self, i: usize, data: &[u8; 8], top: Option<u64>, depth: usize) -> bool {
+    fn present(&self, i: usize, data: &[u8], top: Option<u64>, depth: usize) -> bool {
         let s = &self.signals[i];
         if let Some(p) = &s.mux_parent {
             // A cycle in a broken file ends here.
@@ -633,9 +650,16 @@ impl Database {
                 .or(default_cycle)
                 .filter(|c| *c > 0.0)
                 .map(|c| c.round() as u32);
-            if m.size > 8 {
+            let format = dbc
+                .attribute_values_message
+                .iter()
+                .find(|a| a.name == "VFrameFormat" && a.message_id == m.id)
+                .and_then(|a| format_of(&a.value))
+                .or(default_format.clone());
+            let fd = m.size > 8 || format.as_deref().is_some_and(|f| f.ends_with("_FD"));
+            if m.size > 64 {
                 warnings.push(format!(
-                    "message {} ({:#x}): {} bytes is CAN FD, skipped (classic CAN only)",
+                    "message {} ({:#x}): {} bytes is more than CAN FD's 64, skipped",
                     m.name, id, m.size
                 ));
                 continue;
@@ -759,6 +783,7 @@ impl Database {
                 name: m.name.clone(),
                 size: m.size as u8,
                 cycle_time_ms: cycle,
+                fd,
                 j1939,
                 signals,
             });

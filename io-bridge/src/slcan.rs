@@ -17,13 +17,17 @@ pub const OK: u8 = b'\r';
 /// The error response (BEL).
 pub const ERROR: u8 = 0x07;
 /// Longest line the protocol has (`T` + 8 id + 1 dlc + 16 data + 4 timestamp), plus slack.
-pub const MAX_LINE: usize = 40;
+pub const MAX_LINE: usize = 160;
 
 /// One line of the protocol (without its `\r`).
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum Line {
-    /// A data or remote frame (`t`, `T`, `r`, `R`; a trailing 4-digit timestamp is ignored).
+    /// A data or remote frame (`t`, `T`, `r`, `R`; CAN FD `d`, `D`, and with bit-rate switch
+    /// `b`, `B`, as the CANable 2.0 firmware and python-can write them; a trailing 4-digit
+    /// timestamp is ignored).
     Frame(CanFrame),
+    /// `Yn`: the CAN FD data bitrate, n Mbit/s.
+    DataBitrate(u32),
     /// `O`: open the channel.
     Open,
     /// `L`: open listen-only.
@@ -127,6 +131,32 @@ pub fn parse_line(line: &[u8]) -> Result<Line, SlcanError> {
                 .map(Line::Frame)
                 .map_err(|_| err("identifier out of range"))
         }
+        b'd' | b'D' | b'b' | b'B' => {
+            let ext = c == b'D' || c == b'B';
+            let id_len = if ext { 8 } else { 3 };
+            if rest.len() < id_len + 1 {
+                return Err(err("too short for id and length"));
+            }
+            let id = hex(&rest[..id_len]).ok_or_else(|| err("identifier is not hex"))?;
+            let code =
+                hex(&rest[id_len..id_len + 1]).ok_or_else(|| err("length code is not hex"))?;
+            let len = crate::frame::FD_LENGTHS[code as usize] as usize;
+            let data = &rest[id_len + 1..];
+            if !(data.len() == 2 * len || data.len() == 2 * len + 4) {
+                return Err(err("data length does not match the length code"));
+            }
+            let mut bytes = [0u8; 64];
+            for (i, b) in bytes.iter_mut().take(len).enumerate() {
+                *b = hex(&data[2 * i..2 * i + 2]).ok_or_else(|| err("data is not hex"))? as u8;
+            }
+            CanFrame::new_fd(id, ext, &bytes[..len], c == b'b' || c == b'B')
+                .map(Line::Frame)
+                .map_err(|_| err("identifier out of range"))
+        }
+        b'Y' => match rest {
+            [d @ b'1'..=b'9'] => Ok(Line::DataBitrate(u32::from(d - b'0') * 1_000_000)),
+            _ => Err(err("Y needs one digit 1-9 (Mbit/s)")),
+        },
         b'O' => Ok(Line::Open),
         b'L' => Ok(Line::ListenOnly),
         b'C' => Ok(Line::Close),
@@ -156,11 +186,15 @@ pub fn parse_line(line: &[u8]) -> Result<Line, SlcanError> {
 pub fn frame_line(f: &CanFrame) -> String {
     use std::fmt::Write;
     let mut s = String::with_capacity(MAX_LINE);
-    let c = match (f.rtr, f.extended) {
-        (false, false) => 't',
-        (false, true) => 'T',
-        (true, false) => 'r',
-        (true, true) => 'R',
+    let c = match (f.fd, f.brs, f.rtr, f.extended) {
+        (true, false, _, false) => 'd',
+        (true, false, _, true) => 'D',
+        (true, true, _, false) => 'b',
+        (true, true, _, true) => 'B',
+        (false, _, false, false) => 't',
+        (false, _, false, true) => 'T',
+        (false, _, true, false) => 'r',
+        (false, _, true, true) => 'R',
     };
     s.push(c);
     if f.extended {
@@ -168,7 +202,15 @@ pub fn frame_line(f: &CanFrame) -> String {
     } else {
         let _ = write!(s, "{:03X}", f.id);
     }
-    let _ = write!(s, "{}", f.dlc.min(8));
+    if f.fd {
+        let _ = write!(
+            s,
+            "{:X}",
+            crate::frame::fd_dlc_code(f.dlc as usize).unwrap_or(15)
+        );
+    } else {
+        let _ = write!(s, "{}", f.dlc.min(8));
+    }
     for b in f.payload() {
         let _ = write!(s, "{b:02X}");
     }
@@ -266,11 +308,35 @@ mod tests {
     }
 
     #[test]
+    fn fd_lines_as_python_can_writes_them() {
+        // python-can: f"b{id:03X}{len2dlc(dlc):X}" + data; 12 bytes is code 9.
+        let l = b"b1239000102030405060708090A0B";
+        let Line::Frame(f) = parse_line(l).unwrap() else {
+            panic!("a frame")
+        };
+        assert_eq!((f.id, f.fd, f.brs, f.dlc), (0x123, true, true, 12));
+        assert_eq!(frame_line(&f).as_bytes(), [&l[..], b"\r"].concat());
+        let long = format!("D1ABCDEF0F{}", "5A".repeat(64));
+        let Line::Frame(e) = parse_line(long.as_bytes()).unwrap() else {
+            panic!("a frame")
+        };
+        assert_eq!(
+            (e.extended, e.brs, e.dlc, e.data[63]),
+            (true, false, 64, 0x5A)
+        );
+        assert_eq!(parse_line(b"Y5").unwrap(), Line::DataBitrate(5_000_000));
+        assert!(
+            parse_line(b"d1232001").is_err(),
+            "2 bytes announced, 1 given"
+        );
+    }
+
+    #[test]
     fn splitter_bounds_lines() {
         let mut s = LineSplitter::default();
         let mut got = Vec::new();
         s.feed(b"O\rt1230\r\x07", |c| got.push(c));
-        s.feed(&[b'x'; 100], |c| got.push(c));
+        s.feed(&[b'x'; MAX_LINE + 10], |c| got.push(c));
         s.feed(b"\rC\r", |c| got.push(c));
         assert_eq!(
             got,

@@ -13,6 +13,7 @@ import can
 def rec(m, t0):
     return {"t": round(m.timestamp - t0, 6), "id": m.arbitration_id, "ext": m.is_extended_id,
             "rtr": m.is_remote_frame, "err": m.is_error_frame, "dlc": m.dlc,
+            "fd": m.is_fd, "brs": m.bitrate_switch,
             "data": bytes(m.data).hex().upper() if not m.is_remote_frame else ""}
 
 
@@ -27,6 +28,10 @@ if mode == "write":
         can.Message(timestamp=t0 + 0.002, arbitration_id=0x321, is_remote_frame=True, dlc=4, is_extended_id=False),
         can.Message(timestamp=t0 + 0.003, arbitration_id=0x7FF, data=[], is_extended_id=False),
         can.Message(timestamp=t0 + 0.0045, arbitration_id=0x1ABCDEF0, data=[0xDE, 0xAD], is_extended_id=True),
+        can.Message(timestamp=t0 + 0.005, arbitration_id=0x124, data=list(range(12)), is_fd=True,
+                    bitrate_switch=True, is_extended_id=False),
+        can.Message(timestamp=t0 + 0.006, arbitration_id=0x18DAF110, data=[0x77] * 64, is_fd=True,
+                    bitrate_switch=False, is_extended_id=True),
     ]
     for m in msgs:
         w.on_message_received(m)

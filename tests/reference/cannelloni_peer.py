@@ -21,7 +21,16 @@ EFF, RTR = 0x80000000, 0x40000000
 
 
 def packet(seq, frames):
-    body = b"".join(struct.pack(">IB", cid, len(data)) + bytes(data) for cid, data in frames)
+    """frames: (can_id, data) classic, or (can_id, data, flags) CAN FD: the length byte with
+    bit 7 set (CANFD_FRAME), then the flags byte (CANFD_BRS 0x01, CANFD_ESI 0x02)."""
+    body = b""
+    for f in frames:
+        if len(f) == 3:
+            cid, data, flags = f
+            body += struct.pack(">IBB", cid, 0x80 | len(data), flags) + bytes(data)
+        else:
+            cid, data = f
+            body += struct.pack(">IB", cid, len(data)) + bytes(data)
     return struct.pack(">BBBH", 2, 0, seq, len(frames)) + body
 
 
@@ -51,6 +60,14 @@ if mode == "send":
     out.append({"id": 0x125, "ext": False, "rtr": False, "data": "05"})
     time.sleep(0.02)
     sock.sendto(b"\x02\x00\x09", ("127.0.0.1", port))  # truncated: must be counted, not crash
+    # CAN FD: a 12-byte frame with the bit-rate switch and a 64-byte extended one.
+    sock.sendto(packet(5, [(0x130, list(range(12)), 1), (0x18DAF110 | EFF, [0x66] * 64, 0)]),
+                ("127.0.0.1", port))
+    out.append({"id": 0x130, "ext": False, "rtr": False, "fd": True, "brs": True,
+                "data": bytes(range(12)).hex().upper()})
+    out.append({"id": 0x18DAF110, "ext": True, "rtr": False, "fd": True, "brs": False,
+                "data": (b"\x66" * 64).hex().upper()})
+    time.sleep(0.02)
     # A stranger's packet: not the configured peer, ignored.
     stranger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     stranger.sendto(packet(5, [(0x126, [6])]), ("127.0.0.1", port))

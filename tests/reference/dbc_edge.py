@@ -22,7 +22,9 @@ db = cantools.database.load_string(text, "dbc", strict=False)
 req = json.load(sys.stdin)
 out = {"decode": [], "encode": []}
 for frame in req["decode"]:
-    fid, data = frame.split("#")
+    fid, data = frame.split("#", 1)
+    if data.startswith("#"):  # an FD frame: `##F` and its flags nibble
+        data = data[2:]
     # 8 hex digits: an extended id (cantools keys those with bit 31).
     try:
         msg = db.get_message_by_frame_id(int(fid, 16) | (1 << 31 if len(fid) == 8 else 0))
@@ -39,5 +41,7 @@ for name, sigs in req["encode"]:
     full.update(sigs)
     data = msg.encode(full, scaling=True, strict=False)
     fid = msg.frame_id
-    out["encode"].append(("%08X" if msg.is_extended_frame else "%03X") % fid + "#" + data.hex().upper())
+    # An FD message is an FD frame with the bit-rate switch (candump's `##1`), as the bench sends.
+    sep = "##1" if msg.is_fd else "#"
+    out["encode"].append(("%08X" if msg.is_extended_frame else "%03X") % fid + sep + data.hex().upper())
 print(json.dumps(out))

@@ -5,6 +5,8 @@
   slcan_peer.py stall LINK A P B   reads A s, stops reading P s, reads B s more; prints the
                                    counters (first 4 data bytes, little-endian) it got per phase
   slcan_peer.py reopen LINK A P B  reads A s, closes, is gone P s, opens again and reads B s
+  slcan_peer.py fdsend LINK        sends a classic frame and three CAN FD frames; prints them
+  slcan_peer.py fdrecv LINK N      receives N frames (FD or not); prints them
 """
 import json
 import sys
@@ -53,6 +55,30 @@ elif mode == "receive":
         except Exception as e:
             rec["error"] = str(e)
         out.append(rec)
+elif mode == "fdsend":
+    # CAN FD frames as python-can writes them (d/b/D/B lines), after a classic one.
+    frames = [
+        can.Message(arbitration_id=0x100, data=[1], is_extended_id=False),
+        can.Message(arbitration_id=0x123, data=list(range(12)), is_fd=True, bitrate_switch=True,
+                    is_extended_id=False),
+        can.Message(arbitration_id=0x1ABCDEF0, data=[0x5A] * 64, is_fd=True, bitrate_switch=False,
+                    is_extended_id=True),
+        can.Message(arbitration_id=0x7FF, data=[9] * 20, is_fd=True, bitrate_switch=True,
+                    is_extended_id=False),
+    ]
+    for m in frames:
+        bus.send(m)
+        out.append({"id": m.arbitration_id, "ext": m.is_extended_id, "fd": m.is_fd,
+                    "brs": m.bitrate_switch, "data": bytes(m.data).hex().upper()})
+    time.sleep(0.3)
+elif mode == "fdrecv":
+    n = int(sys.argv[3])
+    deadline = time.time() + 10
+    while len(out) < n and time.time() < deadline:
+        m = bus.recv(timeout=0.2)
+        if m is not None:
+            out.append({"id": m.arbitration_id, "ext": m.is_extended_id, "fd": m.is_fd,
+                        "brs": m.bitrate_switch, "data": bytes(m.data).hex().upper()})
 elif mode == "reopen":
     a, p, b = (float(x) for x in sys.argv[3:6])
     phases = {"before": [], "after": []}

@@ -82,7 +82,7 @@ impl AscReader {
             return Ok(Event::Other);
         };
         if *second == "CANFD" {
-            return self.fd_line(&t, t_s).map_err(|why| err(why));
+            return self.fd_line(&t, t_s).map_err(err);
         }
         let Ok(channel) = second.parse::<u32>() else {
             return Ok(Event::Other); // "Start of measurement", "Statistic:", ...

@@ -295,3 +295,30 @@ fn can_fd_messages_decode_and_encode_as_cantools_does() {
     ];
     agree_with_cantools("dbc-fd", FD.as_bytes(), "utf-8", &frames, &encodes);
 }
+
+/// The README's example of mapping a foreign ECU's DBC is a mapping the bench accepts (on a DBC
+/// with those messages), so the documentation cannot drift from the format.
+#[test]
+fn the_readme_mapping_example_maps_a_foreign_dbc() {
+    let readme = std::fs::read_to_string(
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../README.md"),
+    )
+    .unwrap();
+    let after = readme
+        .split("a foreign ECU's DBC is used by writing")
+        .nth(1)
+        .expect("the README's mapping section");
+    let toml = after
+        .split("```toml\n")
+        .nth(1)
+        .and_then(|b| b.split("```").next())
+        .expect("a toml block");
+    let dbc = "VERSION \"\"\n\nNS_ :\n\nBS_:\n\nBU_: ECU\n\n\
+BO_ 100 AccelPedal: 4 ECU\n SG_ PedalPos : 0|10@1+ (0.1,0) [0|100] \"%\" ECU\n SG_ BrakeTq : 16|14@1+ (1,0) [0|10000] \"Nm\" ECU\n SG_ AliveCtr : 10|4@1+ (1,0) [0|15] \"\" ECU\n\n\
+BO_ 200 VehicleDyn: 8 ECU\n SG_ VehSpd : 0|16@1+ (0.01,0) [0|655.35] \"m/s\" ECU\n SG_ LongAcc : 16|16@1- (0.001,0) [-32.768|32.767] \"m/s^2\" ECU\n SG_ StepCtr : 32|8@1+ (1,0) [0|255] \"\" ECU\n\n\
+BO_ 300 HybridTorqueReq: 8 ECU\n SG_ EngTqReq : 0|16@1- (0.1,0) [-3276.8|3276.7] \"Nm\" ECU\n SG_ FrontMotTqReq : 16|16@1- (0.1,0) [-3276.8|3276.7] \"Nm\" ECU\n SG_ RearMotTqReq : 32|16@1- (0.1,0) [-3276.8|3276.7] \"Nm\" ECU\n SG_ EchoCtr : 48|8@1+ (1,0) [0|255] \"\" ECU\n";
+    let (db, warnings) = io_bridge::dbc::Database::parse(dbc).unwrap();
+    assert!(warnings.is_empty(), "{warnings:?}");
+    let m = io_bridge::mapping::Mapping::from_toml(toml, db).unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(m.counter_modulus(), 256);
+}

@@ -34,7 +34,7 @@ if mode == "send":
                     "dlc": m.dlc, "data": bytes(m.data).hex().upper()})
     # Bad input, straight on the serial line: the adapter must count it and carry on.
     ser = bus.serialPortOrig
-    for junk in [b"tXYZ1\r", b"t12\r", b"t1239\r", b"Q\x01\x02\r", b"x" * 100 + b"\r"]:
+    for junk in [b"tXYZ1\r", b"t12\r", b"t1239\r", b"Q\x01\x02\r", b"x" * 200 + b"\r"]:
         ser.write(junk)
     ser.flush()
     bus.send(can.Message(arbitration_id=0x321, data=[9], is_extended_id=False))

@@ -3,7 +3,9 @@
 //! `decode_frame`: a VehicleState frame decoded with the bench's DBC (all signals);
 //! `encode_state_step`: one step's state frames (three) from plant values;
 //! `decode_torque`: a torque request through the mapping (what the bridge does per answer);
-//! `slcan_parse`: one `t...` line parsed.
+//! `slcan_parse`: one `t...` line parsed;
+//! `decode_fd_frame`: a 64-byte CAN FD frame with 16 signals (one 64-bit) decoded;
+//! `slcan_parse_fd`: its `b...` line parsed.
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use io_bridge::mapping::{Mapping, PlantValues, TorqueRequest};
 use io_bridge::slcan;
@@ -49,6 +51,28 @@ fn bench(c: &mut Criterion) {
     let line = line.trim_end_matches('\r').as_bytes().to_vec();
     g.bench_function("slcan_parse", |b| {
         b.iter(|| black_box(slcan::parse_line(black_box(&line)).unwrap()))
+    });
+    // CAN FD: a 64-byte message, 16 signals of 32 bits (the last a 64-bit one), Intel.
+    let mut text =
+        String::from("VERSION \"\"\n\nNS_ :\n\nBS_:\n\nBU_: ECU\n\nBO_ 1200 Radar: 64 ECU\n");
+    for i in 0..15 {
+        text.push_str(&format!(
+            " SG_ S{i} : {}|32@1- (0.01,0) [0|0] \"\" ECU\n",
+            i * 32
+        ));
+    }
+    text.push_str(" SG_ Tail : 480|32@1+ (1,0) [0|0] \"\" ECU\n");
+    let (fd_db, _) = io_bridge::dbc::Database::parse(&text).unwrap();
+    let fd_msg = fd_db.message_by_name("Radar").unwrap().clone();
+    let payload: Vec<u8> = (0..64u32).map(|i| (i * 37 + 11) as u8).collect();
+    let fd = io_bridge::CanFrame::new_fd(1200, false, &payload, true).unwrap();
+    g.bench_function("decode_fd_frame", |b| {
+        b.iter(|| black_box(fd_msg.decode(black_box(&fd)).unwrap().signals.len()))
+    });
+    let fd_line = slcan::frame_line(&fd);
+    let fd_line = fd_line.trim_end_matches('\r').as_bytes().to_vec();
+    g.bench_function("slcan_parse_fd", |b| {
+        b.iter(|| black_box(slcan::parse_line(black_box(&fd_line)).unwrap()))
     });
     g.finish();
 }

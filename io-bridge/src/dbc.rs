@@ -201,8 +201,45 @@ impl Signal {
                 .all(|p| (p as u32) < bytes as u32 * 8)
     }
 
-    /// The raw value from a payload.
+    /// The raw value from a payload (bits past its end read as 0).
     pub fn raw(&self, data: &[u8]) -> u64 {
+        // The bytes the signal spans as one integer, shifted and masked: a signal of up to 64
+        // bits at any offset spans at most 9 bytes, which a u128 holds.
+        let size = self.size as usize;
+        if (1..=64).contains(&size) {
+            let mask = |v: u128| (v as u64) & (u64::MAX >> (64 - size));
+            let s = self.start_bit as usize;
+            match self.order {
+                ByteOrder::Intel => {
+                    let (first, last) = (s / 8, (s + size - 1) / 8);
+                    if last < data.len() {
+                        let w = data[first..=last]
+                            .iter()
+                            .rev()
+                            .fold(0u128, |w, b| w << 8 | u128::from(*b));
+                        return mask(w >> (s % 8));
+                    }
+                }
+                ByteOrder::Motorola => {
+                    // Big-endian bit numbering: the MSB at `pos`, the LSB at `pos + size - 1`.
+                    let pos = s / 8 * 8 + (7 - s % 8);
+                    let (first, last) = (pos / 8, (pos + size - 1) / 8);
+                    if last < data.len() {
+                        let w = data[first..=last]
+                            .iter()
+                            .fold(0u128, |w, b| w << 8 | u128::from(*b));
+                        let bits = (last - first + 1) * 8;
+                        return mask(w >> (bits - pos % 8 - size));
+                    }
+                }
+            }
+        }
+        self.raw_bits(data)
+    }
+
+    /// [`Signal::raw`] bit by bit (for a signal that runs past the payload, and the reference the
+    /// fast path is tested against).
+    fn raw_bits(&self, data: &[u8]) -> u64 {
         let mut v = 0u64;
         for p in bit_positions(self.start_bit, self.size, self.order) {
             let bit = (data.get((p / 8) as usize).copied().unwrap_or(0) >> (p % 8)) & 1;
@@ -851,6 +888,39 @@ mod tests {
             mux_parent: None,
             kind: ValueKind::Integer,
         }
+    }
+
+    #[test]
+    fn the_word_at_a_time_read_equals_the_bit_by_bit_one_everywhere() {
+        let mut x = 0x9E37_79B9_7F4A_7C15u64;
+        let data: Vec<u8> = (0..64)
+            .map(|_| {
+                x ^= x << 13;
+                x ^= x >> 7;
+                x ^= x << 17;
+                x as u8
+            })
+            .collect();
+        let mut n = 0;
+        for order in [ByteOrder::Intel, ByteOrder::Motorola] {
+            for start in 0..512u16 {
+                for size in 1..=64u16 {
+                    let s = sig(start, size, order, false);
+                    if !s.fits(64) {
+                        continue;
+                    }
+                    assert_eq!(s.raw(&data), s.raw_bits(&data), "{order:?} {start}|{size}");
+                    // Past the end of a shorter payload: the bits there read as 0.
+                    assert_eq!(
+                        s.raw(&data[..8]),
+                        s.raw_bits(&data[..8]),
+                        "{order:?} {start}|{size}"
+                    );
+                    n += 1;
+                }
+            }
+        }
+        assert!(n > 50_000, "{n} layouts");
     }
 
     #[test]

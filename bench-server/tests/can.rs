@@ -1203,3 +1203,46 @@ fn can_fd_over_slcan_both_ways_with_python_can() {
         assert_eq!(hex(&f), m["data"].as_str().unwrap(), "{m}");
     }
 }
+
+#[test]
+fn blf_logs_read_and_written_both_ways_with_python_can() {
+    let Some(py) = python() else { return };
+    let d = scratch("blf");
+    let peer = reference("asc_peer.py");
+    // python-can writes BLF, the bench reads it (through `record`, by extension, into candump).
+    let theirs = d.join("theirs.blf");
+    let sent = json_out(spawn_json(
+        Command::new(&py).arg(&peer).arg("write").arg(&theirs),
+    ));
+    same_frames(
+        &log_frames(&theirs),
+        &sent,
+        "python-can's BLF read by the bench",
+    );
+    let rec = json_out(spawn_json(
+        Command::new(exe("io-bridge"))
+            .args(["record", "--from"])
+            .arg(format!("log:{}", theirs.display()))
+            .arg("--to")
+            .arg(d.join("ours.blf")),
+    ));
+    assert_eq!(rec["frames"], 7, "{rec}");
+    // The bench writes BLF, python-can reads it: the same frames (the times are the replay's).
+    let back = json_out(spawn_json(
+        Command::new(&py)
+            .arg(&peer)
+            .arg("read")
+            .arg(d.join("ours.blf")),
+    ));
+    let back = back.as_array().unwrap();
+    let sent = sent.as_array().unwrap();
+    assert_eq!(back.len(), sent.len(), "{back:?}");
+    for (b, s) in back.iter().zip(sent) {
+        for k in ["id", "ext", "rtr", "dlc", "data", "fd", "brs"] {
+            assert_eq!(b[k], s[k], "{k}: {b} vs {s}");
+        }
+    }
+    // Frames 1 ms apart stay about 1 ms apart after a replay at their timing.
+    let dt = back[1]["t"].as_f64().unwrap() - back[0]["t"].as_f64().unwrap();
+    assert!((0.0005..0.02).contains(&dt), "{dt}");
+}

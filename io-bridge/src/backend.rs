@@ -1002,6 +1002,8 @@ pub struct LogReplay {
     stats: BusStats,
     warn: RateLimited,
     asc: Option<crate::asc::AscReader>,
+    /// A BLF log, read whole at open (its containers are compressed, not line by line).
+    blf: Option<std::collections::VecDeque<(u64, CanFrame)>>,
 }
 
 impl LogReplay {
@@ -1019,6 +1021,10 @@ impl LogReplay {
             stats: BusStats::default(),
             warn: RateLimited::default(),
             asc: (LogFormat::of(file) == LogFormat::Asc).then(crate::asc::AscReader::default),
+            blf: match LogFormat::of(file) {
+                LogFormat::Blf => Some(read_blf(file)?.0.into()),
+                _ => None,
+            },
         })
     }
 
@@ -1028,6 +1034,13 @@ impl LogReplay {
     }
 
     fn fill(&mut self) -> Result<(), BusError> {
+        if let Some(q) = self.blf.as_mut() {
+            if self.next.is_none() {
+                self.next = q.pop_front();
+                self.done = self.next.is_none();
+            }
+            return Ok(());
+        }
         while self.next.is_none() && !self.done {
             match self.lines.next() {
                 None => self.done = true,
@@ -1110,30 +1123,50 @@ impl Bus for LogReplay {
     }
 }
 
-/// A log file's format, by its name: `.asc` Vector ASC, anything else candump.
+/// A log file's format, by its name: `.asc` Vector ASC, `.blf` Vector BLF, anything else
+/// candump.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum LogFormat {
     /// `(seconds.micros) IFACE ID#DATA` per line (can-utils).
     Candump,
     /// Vector ASC ([`crate::asc`]).
     Asc,
+    /// Vector BLF ([`crate::blf`]).
+    Blf,
 }
 
 impl LogFormat {
     /// The format of `file`, by extension.
     pub fn of(file: &str) -> LogFormat {
-        if file.to_ascii_lowercase().ends_with(".asc") {
+        let f = file.to_ascii_lowercase();
+        if f.ends_with(".asc") {
             LogFormat::Asc
+        } else if f.ends_with(".blf") {
+            LogFormat::Blf
         } else {
             LogFormat::Candump
         }
     }
 }
 
+/// The frames of a BLF file, µs since the epoch.
+fn read_blf(file: &str) -> Result<(Vec<(u64, CanFrame)>, u64), BusError> {
+    let bytes = std::fs::read(file).map_err(|e| BusError::Open(format!("{file}: {e}")))?;
+    let log = crate::blf::read(&bytes).map_err(|e| BusError::Open(format!("{file}: {e}")))?;
+    let frames = log
+        .frames
+        .iter()
+        .map(|(t_ns, _, f)| (log.start_us + t_ns / 1000, *f))
+        .collect();
+    Ok((frames, log.skipped))
+}
+
 /// Records frames to a log: candump, or ASC for a `.asc` file (its header at the first frame,
 /// its footer at [`LogWriter::flush`]... the last flush: the file is complete at every flush).
 pub struct LogWriter {
     out: std::io::BufWriter<std::fs::File>,
+    /// BLF: the writer of the objects (over its own handle of the file).
+    blf: Option<crate::blf::BlfWriter<std::io::BufWriter<std::fs::File>>>,
     iface: String,
     format: LogFormat,
     /// ASC: the first frame's wall-clock time, µs (the measurement's start).
@@ -1146,7 +1179,20 @@ impl LogWriter {
     /// Creates `file`; candump lines name the interface `iface`.
     pub fn create(file: &str, iface: &str) -> Result<LogWriter, BusError> {
         let f = std::fs::File::create(file).map_err(|e| BusError::Open(format!("{file}: {e}")))?;
+        let blf = match LogFormat::of(file) {
+            LogFormat::Blf => {
+                let now = std::time::SystemTime::now()
+                    .duration_since(std::time::UNIX_EPOCH)
+                    .map_or(0, |d| d.as_micros() as u64);
+                let g = f
+                    .try_clone()
+                    .map_err(|e| BusError::Open(format!("{file}: {e}")))?;
+                Some(crate::blf::BlfWriter::new(std::io::BufWriter::new(g), now))
+            }
+            _ => None,
+        };
         Ok(LogWriter {
+            blf,
             out: std::io::BufWriter::new(f),
             iface: iface.to_string(),
             format: LogFormat::of(file),
@@ -1168,6 +1214,10 @@ impl LogWriter {
     pub fn write_at(&mut self, t_us: u64, f: &CanFrame) -> Result<(), BusError> {
         let io = |e: std::io::Error| BusError::Io(e.to_string());
         match self.format {
+            LogFormat::Blf => match self.blf.as_mut() {
+                Some(w) => w.write(t_us, 1, f).map_err(io),
+                None => Ok(()),
+            },
             LogFormat::Candump => {
                 writeln!(self.out, "{}", candump::format_line(t_us, &self.iface, f)).map_err(io)
             }
@@ -1197,10 +1247,21 @@ impl LogWriter {
         Ok(())
     }
 
-    /// Flushes to disk (an ASC log gets its footer, so the file is complete as it stands).
+    /// Flushes to disk (an ASC log gets its footer, a BLF log its header's counts, so the file
+    /// is complete as it stands).
     pub fn flush(&mut self) -> Result<(), BusError> {
         use std::io::Seek;
         let io = |e: std::io::Error| BusError::Io(e.to_string());
+        if let Some(w) = self.blf.as_mut() {
+            w.flush().map_err(io)?;
+            let header = w.final_header();
+            let f = w.get_mut().get_mut();
+            let end = f.stream_position().map_err(io)?;
+            f.seek(std::io::SeekFrom::Start(0)).map_err(io)?;
+            f.write_all(&header).map_err(io)?;
+            f.seek(std::io::SeekFrom::Start(end)).map_err(io)?;
+            return f.sync_data().map_err(io);
+        }
         if self.format == LogFormat::Asc && self.footer_at.is_none() {
             if self.start_us.is_none() {
                 let now = std::time::SystemTime::now()
@@ -1226,6 +1287,9 @@ impl LogWriter {
 /// the measurement's start) and the number of lines skipped as malformed; comments, headers and
 /// events are not frames.
 pub fn read_log(file: &str) -> Result<(Vec<(u64, CanFrame)>, u64), BusError> {
+    if LogFormat::of(file) == LogFormat::Blf {
+        return read_blf(file);
+    }
     let text = std::fs::read_to_string(file).map_err(|e| BusError::Open(format!("{file}: {e}")))?;
     let mut frames = Vec::new();
     let mut bad = 0u64;
@@ -1234,6 +1298,8 @@ pub fn read_log(file: &str) -> Result<(Vec<(u64, CanFrame)>, u64), BusError> {
     let format = LogFormat::of(file);
     for (n, l) in text.lines().enumerate() {
         let got = match format {
+            // Read whole above (a binary file has no lines).
+            LogFormat::Blf => continue,
             LogFormat::Candump if candump::is_comment(l) => continue,
             LogFormat::Candump => candump::parse_line(l)
                 .map(|p| Some((p.t_us, p.frame)))

@@ -23,6 +23,7 @@
 
 pub mod asc;
 pub mod backend;
+pub mod blf;
 pub mod busload;
 pub mod candump;
 pub mod cannelloni;

@@ -1,7 +1,8 @@
-"""python-can's Vector ASC writer and reader, against the bench's.
+"""python-can's Vector ASC and BLF writers and readers, against the bench's.
 
-  asc_peer.py write OUT.asc   writes a fixed set of frames with can.ASCWriter; prints them
-  asc_peer.py read IN.asc     reads every frame with can.ASCReader; prints them
+  asc_peer.py write OUT.asc|OUT.blf   writes a fixed set of frames with can.ASCWriter or
+                                      can.BLFWriter (by extension); prints them
+  asc_peer.py read IN.asc|IN.blf      reads every frame with can.ASCReader or can.BLFReader
 Frames print as {"t": seconds, "id", "ext", "rtr", "err", "data": hex}.
 """
 import json
@@ -20,7 +21,7 @@ def rec(m, t0):
 mode, path = sys.argv[1], sys.argv[2]
 out = []
 if mode == "write":
-    w = can.ASCWriter(path)
+    w = can.BLFWriter(path) if path.endswith(".blf") else can.ASCWriter(path)
     t0 = 1700000000.0
     msgs = [
         can.Message(timestamp=t0 + 0.000, arbitration_id=0x123, data=[0x11, 0x22], is_extended_id=False),
@@ -38,7 +39,7 @@ if mode == "write":
         out.append(rec(m, t0))
     w.stop()
 else:
-    msgs = list(can.ASCReader(path))
+    msgs = list(can.BLFReader(path) if path.endswith(".blf") else can.ASCReader(path))
     t0 = msgs[0].timestamp if msgs else 0.0
     out = [rec(m, t0) for m in msgs]
 print(json.dumps(out))

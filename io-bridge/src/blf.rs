@@ -254,7 +254,7 @@ fn frame_of(kind: u32, b: &[u8]) -> Option<(u16, CanFrame)> {
             // channel u8, dlc u8, valid bytes u8, tx count u8, id u32, frame length u32,
             // flags u32, bit timings 3 x u32, time offsets 2 x u32, bit count u16, dir u8,
             // ext data offset u8, crc u32, then the data.
-            let ch = u16::from(*b.get(0)?);
+            let ch = u16::from(*b.first()?);
             let len = (*b.get(2)?).min(64) as usize;
             let (id, ext) = id_of(u32_at(b, 4)?);
             let flags = u32_at(b, 12)?;

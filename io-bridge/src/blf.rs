@@ -12,7 +12,7 @@
 //! w.write(1_700_000_000_000_500, 1, &f).unwrap();
 //! let bytes = w.finish().unwrap();
 //! let r = blf::read(&bytes).unwrap();
-//! assert_eq!(r.frames, vec![(500, 1, f)]);
+//! assert_eq!(r.frames, vec![(500_000, 1, f)]); // ns from the start
 //! ```
 
 use std::io::Write;

@@ -25,7 +25,7 @@ def main():
             problems.append(msg)
 
     enforced = {b["name"]: b for b in r["budgets"] if b["enforced"]}
-    for name in ("late_commands_pct", "safe_state_steps"):
+    for name in ("late_commands_pct", "safe_state_steps", "can_frames_dropped"):
         want(name in enforced, f"{name} is not enforced")
     # The budgets count what injected faults do not explain.
     want(t["late_commands_outside_faults"] <= t["late_commands"], "more late commands outside faults than in all")
@@ -37,6 +37,9 @@ def main():
     lim = enforced.get("safe_state_steps", {}).get("limit", 0)
     want((t["safe_state_steps_outside_faults"] > lim) == ("safe_state_steps" in whats),
          f"safe-state steps {t['safe_state_steps_outside_faults']} outside faults: verdict says {whats!r}")
+    lim = enforced.get("can_frames_dropped", {}).get("limit", 0)
+    want((t["can_frames_dropped"] > lim) == ("can_frames_dropped" in whats),
+         f"CAN frames dropped {t['can_frames_dropped']}: verdict says {whats!r}")
     lost = t["samples_lost"]
     want(lost["total"] == lost["commands"] + lost["states"] + lost["trace_rows"] + lost["driver_inputs"],
          f"samples_lost total is not the sum of its streams: {lost}")

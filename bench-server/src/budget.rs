@@ -44,6 +44,9 @@ limit = 1.0
 [[budget]]
 name = "safe_state_steps"
 limit = 0
+[[budget]]
+name = "can_frames_dropped"
+limit = 0
 "#;
 
 /// One budget of a file.
@@ -270,17 +273,30 @@ mod tests {
         };
         assert_eq!(c.get(Count::LateCommandsPct), 3.0);
         let limits = BudgetFile::defaults().verdict_limits_not_in();
-        assert_eq!(limits.budget.len(), 2);
+        assert_eq!(limits.budget.len(), 3);
         let mine =
             BudgetFile::from_toml_str("[[budget]]\nname = \"late_commands_pct\"\nlimit = 5\n")
                 .unwrap()
                 .verdict_limits_not_in();
         assert_eq!(
             mine.budget.len(),
-            1,
+            2,
             "the file's own limit replaces the default"
         );
         assert_eq!(mine.budget[0].name, "safe_state_steps");
+        assert_eq!(mine.budget[1].name, "can_frames_dropped");
+        // A bus that lost frames fails its budget.
+        let c = Counts {
+            can_frames_dropped: 2,
+            ..Default::default()
+        };
+        let v = limits.judge_parts(&c, &Default::default(), true);
+        assert!(
+            !v.iter()
+                .find(|x| x.name == "can_frames_dropped")
+                .unwrap()
+                .pass
+        );
         // Every hop of the report can be budgeted; one the run cannot measure is refused.
         for h in Hop::ALL {
             assert!(lookup_key(&format!("{h}_p99_ns")).is_some(), "{h}");

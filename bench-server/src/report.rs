@@ -94,6 +94,10 @@ pub struct TimingReport {
     pub stale_commands: u64,
     /// Samples lost.
     pub samples_lost: SamplesLost,
+    /// CAN frames the bench's buses lost (a peer that did not take them, a full receive queue,
+    /// cannelloni packets missing, a closed channel; not the injected CAN faults): what the
+    /// `can_frames_dropped` budget limits.
+    pub can_frames_dropped: u64,
     /// The realtime setup is not what it should be.
     pub degraded: bool,
     /// Why.
@@ -111,6 +115,8 @@ pub struct Counts {
     pub safe_state_steps: u64,
     /// Samples lost (total).
     pub samples_lost: u64,
+    /// CAN frames the buses lost.
+    pub can_frames_dropped: u64,
     /// Steps executed (the base of the percentages).
     pub steps: u64,
 }
@@ -128,16 +134,19 @@ pub enum Count {
     SafeStateSteps,
     /// Samples lost (total).
     SamplesLost,
+    /// CAN frames the buses lost.
+    CanFramesDropped,
 }
 
 impl Count {
     /// Every count, with its budget name.
-    pub const ALL: [(Count, &'static str); 5] = [
+    pub const ALL: [(Count, &'static str); 6] = [
         (Count::DeadlineMisses, "deadline_misses"),
         (Count::LateCommands, "late_commands"),
         (Count::LateCommandsPct, "late_commands_pct"),
         (Count::SafeStateSteps, "safe_state_steps"),
         (Count::SamplesLost, "samples_lost"),
+        (Count::CanFramesDropped, "can_frames_dropped"),
     ];
 }
 
@@ -154,6 +163,7 @@ impl Counts {
             }
             Count::SafeStateSteps => self.safe_state_steps as f64,
             Count::SamplesLost => self.samples_lost as f64,
+            Count::CanFramesDropped => self.can_frames_dropped as f64,
         }
     }
 }
@@ -344,6 +354,7 @@ impl TimingReport {
             late_commands: self.late_commands_outside_faults,
             safe_state_steps: self.safe_state_steps_outside_faults,
             samples_lost: self.samples_lost.total,
+            can_frames_dropped: self.can_frames_dropped,
             steps: self.steps,
         }
     }
@@ -579,6 +590,13 @@ impl RunReport {
                     .map_or(0, |p| p.commands.safe_state_steps_outside_faults),
                 stale_commands: p.map_or(0, |p| p.stale_commands),
                 samples_lost: lost,
+                can_frames_dropped: o.bridge.as_ref().map_or(0, |b| {
+                    [b.ecu_bus, b.pedal_bus]
+                        .iter()
+                        .flatten()
+                        .map(|s| s.tx_dropped + s.rx_overrun + s.packets_lost + s.dropped)
+                        .sum()
+                }),
                 degraded: plan.realtime() && !degraded_reasons.is_empty(),
                 degraded_reasons,
             },

@@ -151,6 +151,12 @@ pub fn assert_verdict_matches_counters(r: &Value) {
         has("budget", "late_commands_pct"),
         "{v}"
     );
+    let can_limit = enforced_limit("can_frames_dropped");
+    assert_eq!(
+        n(&t["can_frames_dropped"]) as f64 > can_limit,
+        has("budget", "can_frames_dropped"),
+        "{v}"
+    );
     let safe_limit = enforced_limit("safe_state_steps");
     assert_eq!(
         n(&t["safe_state_steps_outside_faults"]) as f64 > safe_limit,

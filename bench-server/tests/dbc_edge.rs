@@ -248,6 +248,16 @@ fn j1939_groups_match_by_pgn_from_any_source_and_priority() {
     // The data page and reserved bits are the PGN's (cantools: 0x1fef1, 0x3ea00).
     assert_eq!(io_bridge::dbc::j1939_pgn(0x19FEF1AB), 0x1FEF1);
     assert_eq!(io_bridge::dbc::j1939_pgn(0x1BEA00AB), 0x3EA00);
+    // The bridge's mapping matches a J1939 group the same way: a pedal group from any source.
+    let (db, _) = io_bridge::dbc::Database::parse(J1939).unwrap();
+    let m = io_bridge::mapping::Mapping::from_toml(
+        "[pedal]\nmessage = \"EEC1\"\npedal_pct = \"EngineSpeed\"\n",
+        db,
+    )
+    .unwrap();
+    let f = io_bridge::CanFrame::parse_compact("0CF004EE#0000006813000000").unwrap();
+    let (p, _) = m.decode_pedal(&f).expect("a pedal frame").unwrap();
+    assert_eq!(p.pedal_pct, 0x1368 as f64 * 0.125);
     // Not J1939: an id that is not the message's is no message.
     let d = scratch("dbc-j1939-plain");
     let dbc = d.join("plain.dbc");

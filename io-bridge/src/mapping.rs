@@ -28,6 +28,13 @@ use serde::Deserialize;
 use crate::CanFrame;
 use crate::dbc::{CodecError, Database, Message, Mux};
 
+/// Whether `f` is a frame of message `m`: its id, or for a J1939 group its PGN from any source
+/// address and priority (as [`Database::message_of`] matches them).
+fn is_frame_of(f: &CanFrame, m: &crate::dbc::Message) -> bool {
+    (f.id == m.id && f.extended == m.extended)
+        || (m.j1939 && f.extended && crate::dbc::j1939_pgn(f.id) == crate::dbc::j1939_pgn(m.id))
+}
+
 /// The embedded mapping of the bench's own DBC.
 pub const DEFAULT_MAPPING_TOML: &str = r#"# Signal mapping of the bench's own DBC (io-bridge/src/bench.dbc).
 [pedal]
@@ -396,7 +403,7 @@ impl Mapping {
     pub fn decode_identity(&self, f: &CanFrame) -> Option<EcuIdentity> {
         let (mi, ms, hs) = self.identity?;
         let m = self.msg(mi);
-        if f.id != m.id || f.extended != m.extended || f.rtr || f.error || f.dlc < m.size {
+        if !is_frame_of(f, m) || f.rtr || f.error || f.dlc < m.size {
             return None;
         }
         Some(EcuIdentity {
@@ -537,7 +544,7 @@ impl Mapping {
     pub fn decode_torque(&self, f: &CanFrame) -> Option<Result<TorqueRequest, CodecError>> {
         let (mi, sigs, ci) = self.ecu?;
         let m = self.msg(mi);
-        if f.id != m.id || f.extended != m.extended || f.rtr || f.error {
+        if !is_frame_of(f, m) || f.rtr || f.error {
             return None;
         }
         if f.dlc < m.size {
@@ -592,7 +599,7 @@ impl Mapping {
     pub fn decode_pedal(&self, f: &CanFrame) -> Option<Result<(PedalInput, bool), CodecError>> {
         let (mi, ps, bs, cs) = self.pedal?;
         let m = self.msg(mi);
-        if f.id != m.id || f.extended != m.extended || f.rtr || f.error {
+        if !is_frame_of(f, m) || f.rtr || f.error {
             return None;
         }
         if f.dlc < m.size {
@@ -630,7 +637,7 @@ impl Mapping {
     pub fn decode_mode(&self, f: &CanFrame) -> Option<(i128, Option<String>)> {
         let (mi, si) = self.mode?;
         let m = self.msg(mi);
-        if f.id != m.id || f.extended != m.extended || f.dlc < m.size {
+        if !is_frame_of(f, m) || f.dlc < m.size {
             return None;
         }
         let s = &m.signals[si];

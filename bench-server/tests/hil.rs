@@ -597,7 +597,8 @@ fn budgets_are_judged_and_an_enforced_failure_fails_the_run() {
             "samples_lost",
             "wake_up_max_ns",
             "late_commands_pct",
-            "safe_state_steps"
+            "safe_state_steps",
+            "can_frames_dropped"
         ]
     );
     // Embedded defaults: enforced exactly where doctor says the host is real-time capable.
@@ -605,7 +606,8 @@ fn budgets_are_judged_and_an_enforced_failure_fails_the_run() {
     let r = common::realtime_report_of(out);
     assert_eq!(r["budgets_enforced"], r["host"]["realtime_capable"]);
     let b = r["budgets"].as_array().unwrap();
-    assert_eq!(b.len(), 6);
+    // 4 PREEMPT_RT defaults, then the 3 limits of every host.
+    assert_eq!(b.len(), 7);
     for x in &b[..4] {
         assert_eq!(x["enforced"], r["host"]["realtime_capable"], "{x}");
     }

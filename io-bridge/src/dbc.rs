@@ -250,6 +250,51 @@ impl Signal {
 
     /// Writes a raw value into a payload (bits beyond `size` are ignored).
     pub fn put_raw(&self, data: &mut [u8], raw: u64) {
+        // As `raw`: the spanned bytes as one integer, the field replaced, the bytes written back.
+        let size = self.size as usize;
+        if (1..=64).contains(&size) {
+            let field = u128::from(raw & (u64::MAX >> (64 - size)));
+            let ones = (1u128 << size) - 1;
+            let s = self.start_bit as usize;
+            match self.order {
+                ByteOrder::Intel => {
+                    let (first, last) = (s / 8, (s + size - 1) / 8);
+                    if last < data.len() {
+                        let span = &mut data[first..=last];
+                        let w = span
+                            .iter()
+                            .rev()
+                            .fold(0u128, |w, b| w << 8 | u128::from(*b));
+                        let sh = s % 8;
+                        let w = (w & !(ones << sh)) | field << sh;
+                        for (i, b) in span.iter_mut().enumerate() {
+                            *b = (w >> (8 * i)) as u8;
+                        }
+                        return;
+                    }
+                }
+                ByteOrder::Motorola => {
+                    let pos = s / 8 * 8 + (7 - s % 8);
+                    let (first, last) = (pos / 8, (pos + size - 1) / 8);
+                    if last < data.len() {
+                        let span = &mut data[first..=last];
+                        let w = span.iter().fold(0u128, |w, b| w << 8 | u128::from(*b));
+                        let sh = span.len() * 8 - pos % 8 - size;
+                        let w = (w & !(ones << sh)) | field << sh;
+                        let n = span.len();
+                        for (i, b) in span.iter_mut().enumerate() {
+                            *b = (w >> (8 * (n - 1 - i))) as u8;
+                        }
+                        return;
+                    }
+                }
+            }
+        }
+        self.put_raw_bits(data, raw)
+    }
+
+    /// [`Signal::put_raw`] bit by bit (past the payload's end, and the fast path's reference).
+    fn put_raw_bits(&self, data: &mut [u8], raw: u64) {
         for (i, p) in bit_positions(self.start_bit, self.size, self.order).enumerate() {
             let bit = (raw >> (self.size as usize - 1 - i)) & 1;
             let (byte, b) = ((p / 8) as usize, p % 8);
@@ -916,6 +961,16 @@ mod tests {
                         s.raw_bits(&data[..8]),
                         "{order:?} {start}|{size}"
                     );
+                    // Writing: the same bytes as bit by bit, the neighbours untouched.
+                    let v = s.raw(&data).rotate_left(7) ^ 0x5A5A_5A5A_5A5A_5A5A;
+                    let (mut a, mut b) = (data.clone(), data.clone());
+                    s.put_raw(&mut a, v);
+                    s.put_raw_bits(&mut b, v);
+                    assert_eq!(a, b, "{order:?} {start}|{size}");
+                    let (mut a, mut b) = (data[..8].to_vec(), data[..8].to_vec());
+                    s.put_raw(&mut a, v);
+                    s.put_raw_bits(&mut b, v);
+                    assert_eq!(a, b, "short {order:?} {start}|{size}");
                     n += 1;
                 }
             }

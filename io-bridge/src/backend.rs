@@ -70,6 +70,16 @@ pub struct BusStats {
     pub foreign_packets: u64,
 }
 
+/// An I/O error that only means "nothing now" (a timed-out or non-blocking call, a signal).
+fn not_now(e: &std::io::Error) -> bool {
+    matches!(
+        e.kind(),
+        std::io::ErrorKind::TimedOut
+            | std::io::ErrorKind::WouldBlock
+            | std::io::ErrorKind::Interrupted
+    )
+}
+
 /// Lines waiting for a slow tty reader, at most.
 pub const TX_QUEUE_LINES: usize = 1024;
 /// Frames received and not yet taken, at most.
@@ -134,14 +144,7 @@ impl TxQueue {
                         self.begun = 0;
                     }
                 }
-                Err(e)
-                    if matches!(
-                        e.kind(),
-                        std::io::ErrorKind::TimedOut
-                            | std::io::ErrorKind::WouldBlock
-                            | std::io::ErrorKind::Interrupted
-                    ) =>
-                {
+                Err(e) if not_now(&e) => {
                     return Ok(());
                 }
                 Err(e) => return Err(e),
@@ -391,14 +394,7 @@ impl Bus for SocketCanBus {
         }
         let fr = match self.sock.read_frame() {
             Ok(fr) => fr,
-            Err(e)
-                if matches!(
-                    e.kind(),
-                    std::io::ErrorKind::WouldBlock
-                        | std::io::ErrorKind::TimedOut
-                        | std::io::ErrorKind::Interrupted
-                ) =>
-            {
+            Err(e) if not_now(&e) => {
                 return Ok(None);
             }
             Err(e) => return Err(BusError::Io(format!("socketcan:{}: {e}", self.iface))),
@@ -455,16 +451,7 @@ impl Bus for SocketCanBus {
 fn read_some(port: &mut dyn Read, buf: &mut [u8]) -> Result<usize, BusError> {
     match port.read(buf) {
         Ok(n) => Ok(n),
-        Err(e)
-            if matches!(
-                e.kind(),
-                std::io::ErrorKind::TimedOut
-                    | std::io::ErrorKind::WouldBlock
-                    | std::io::ErrorKind::Interrupted
-            ) =>
-        {
-            Ok(0)
-        }
+        Err(e) if not_now(&e) => Ok(0),
         Err(e) => Err(BusError::Io(e.to_string())),
     }
 }
@@ -964,16 +951,7 @@ impl Bus for UdpBus {
                     Ok(None)
                 }
             },
-            Err(e)
-                if matches!(
-                    e.kind(),
-                    std::io::ErrorKind::WouldBlock
-                        | std::io::ErrorKind::TimedOut
-                        | std::io::ErrorKind::Interrupted
-                ) =>
-            {
-                Ok(None)
-            }
+            Err(e) if not_now(&e) => Ok(None),
             Err(e) => Err(BusError::Io(format!("udp://{}: {e}", self.remote))),
         }
     }

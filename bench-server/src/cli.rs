@@ -47,13 +47,31 @@ pub struct JsonArg {
     pub json: bool,
 }
 
-/// Whether the configured controller is in the loop.
-#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum OnOff {
-    /// The controller file's controller (default: the paper's).
+/// The controller in the loop (`--controller`).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum ControllerArg {
+    /// `on`: the controller file's controller (default: the paper's).
     On,
-    /// The uncontrolled vehicle (pass-through).
+    /// `off`: the uncontrolled vehicle (pass-through).
     Off,
+    /// `fmu:PATH`: a co-simulation FMU (FMI 2.0 or 3.0).
+    Fmu(PathBuf),
+    /// `external`: a process the user starts over the shared-memory ABI (`run` only).
+    External,
+}
+
+fn parse_controller(s: &str) -> Result<ControllerArg, String> {
+    match s {
+        "on" => Ok(ControllerArg::On),
+        "off" => Ok(ControllerArg::Off),
+        "external" => Ok(ControllerArg::External),
+        _ => match s.strip_prefix("fmu:") {
+            Some(p) if !p.is_empty() => Ok(ControllerArg::Fmu(PathBuf::from(p))),
+            _ => Err(format!(
+                "expected on, off, fmu:PATH or external (got {s:?})"
+            )),
+        },
+    }
 }
 
 /// The input files of a run; each defaults to its embedded version.
@@ -63,6 +81,10 @@ pub struct RunFiles {
     /// controller; `bench-server defaults controller`).
     #[arg(long)]
     pub controller_config: Option<PathBuf>,
+    /// Mapping TOML of a controller FMU (`--controller fmu:...`): renamed variables, parameter
+    /// start values (default: the bench's variable names, units checked).
+    #[arg(long)]
+    pub fmu_mapping: Option<PathBuf>,
     /// Scenario TOML (default: embedded tip-in at 1 s, tip-out at 6 s, end at 9 s).
     #[arg(long)]
     pub scenario: Option<PathBuf>,
@@ -166,9 +188,10 @@ pub enum DefaultsArg {
 pub enum Cmd {
     /// Simulate a scenario offline (single process, deterministic) and report its drivability.
     Simulate {
-        /// `on`: the controller file's controller; `off`: the uncontrolled vehicle.
-        #[arg(long, value_enum, default_value = "on")]
-        controller: OnOff,
+        /// `on`: the controller file's controller; `off`: the uncontrolled vehicle; `fmu:PATH`:
+        /// a co-simulation FMU (FMI 2.0/3.0).
+        #[arg(long, value_parser = parse_controller, default_value = "on")]
+        controller: ControllerArg,
         #[command(flatten)]
         files: RunFiles,
         /// Output directory for trace.csv and report.json.
@@ -225,13 +248,22 @@ pub enum Cmd {
     },
     /// Run the plant, controller and recorder as separate processes over iceoryx2 shared memory.
     Run {
-        /// `on`: the controller file's controller; `off`: the uncontrolled vehicle.
-        #[arg(long, value_enum, default_value = "on")]
-        controller: OnOff,
+        /// `on`: the controller file's controller; `off`: the uncontrolled vehicle; `fmu:PATH`:
+        /// a co-simulation FMU (FMI 2.0/3.0) in the controller process; `external`: a process
+        /// you start over the shared-memory ABI (docs/abi.md), given the --run-id.
+        #[arg(long, value_parser = parse_controller, default_value = "on")]
+        controller: ControllerArg,
         #[command(flatten)]
         files: RunFiles,
         #[command(flatten)]
         timing: TimingArgs,
+        /// The run id, which names the run's shared-memory services (default: a new one); an
+        /// external controller opens them by it.
+        #[arg(long)]
+        run_id: Option<String>,
+        /// How long the plant waits for an external controller to connect, s.
+        #[arg(long, default_value_t = 60.0)]
+        external_wait_s: f64,
         /// Budget TOML, enforced (default: embedded PREEMPT_RT budgets, enforced only on a host
         /// `doctor` finds real-time capable).
         #[arg(long)]

@@ -204,7 +204,10 @@ pub fn run_processes_with(
     // Start order: the recorder first (the plant waits for it), the plant last. A process that
     // cannot be started stops the ones already running.
     let mut wanted = vec![("recorder", "recorder", &[][..])];
-    if plan.ecu().is_none() {
+    if matches!(
+        plan.commands,
+        CommandSource::Process { .. } | CommandSource::Fmu { .. }
+    ) {
         wanted.push(("controller", "controller", &[][..]));
     }
     if plan.can.is_some() {
@@ -325,6 +328,10 @@ pub fn run_processes_with(
     let plant = read("plant").and_then(|n| collect::<PlantSummary>(out, &n, &mut failures));
     let controller =
         read("controller").and_then(|n| collect::<ControllerSummary>(out, &n, &mut failures));
+    if let Some(f) = controller.as_ref().and_then(|c| c.failure.as_ref()) {
+        // It ran to the end answering "no command": a failure all the same.
+        failures.push(format!("the controller process: {f}"));
+    }
     let bridge = read("io-bridge").and_then(|n| collect::<BridgeSummary>(out, &n, &mut failures));
     let recorder = read("recorder")
         .and_then(|n| collect::<RecorderSummary>(out, &n, &mut failures))
@@ -383,6 +390,17 @@ fn salvage_spill(plan: &RunPlan) -> Option<RecorderSummary> {
     })
 }
 
+/// Who answers the plant's states in a run without an ECU.
+#[derive(Debug, Clone)]
+pub enum ControllerChoice {
+    /// One of the bench's controllers, in the controller process.
+    Native(controller::ControllerSpec),
+    /// A controller FMU, in the controller process.
+    Fmu(hil_fmu::FmuSpec),
+    /// A process the user starts (`docs/abi.md`); the bench waits for it.
+    External,
+}
+
 /// What a run is made of, before it is planned: the command line's choices (tests and `bench`
 /// fill one too).
 #[derive(Debug, Clone)]
@@ -394,7 +412,11 @@ pub struct PlanArgs {
     /// Scenario TOML (None: embedded).
     pub scenario: Option<PathBuf>,
     /// The controller in the loop (ignored with an ECU).
-    pub controller: controller::ControllerSpec,
+    pub controller: ControllerChoice,
+    /// The run id (None: a new one); an external controller needs to know it.
+    pub run_id: Option<String>,
+    /// How long the plant waits for an external controller to connect, s.
+    pub external_wait_s: f64,
     /// Timing.
     pub timing: Timing,
     /// Run this long instead of the scenario's duration, s.
@@ -433,7 +455,9 @@ impl PlanArgs {
             mode: None,
             params: None,
             scenario: None,
-            controller: controller::ControllerSpec::default(),
+            controller: ControllerChoice::Native(controller::ControllerSpec::default()),
+            run_id: None,
+            external_wait_s: 60.0,
             timing: Timing::Lockstep,
             duration_s: None,
             overrun: OverrunPolicy::Skip,
@@ -510,16 +534,18 @@ pub fn plan(a: &PlanArgs) -> Result<(RunPlan, hil_runtime::scenario::Scenario)> 
     }
     let (commands, signals) = match &a.ecu {
         Some(bus) => (CommandSource::Ecu { bus: bus.clone() }, Vec::new()),
-        None => {
-            let signals = crate::offline::signals_of(&a.controller, &params, mode)
-                .context("designing the controller")?;
-            (
-                CommandSource::Process {
-                    spec: a.controller.clone(),
-                },
-                signals,
-            )
-        }
+        None => match &a.controller {
+            ControllerChoice::Native(spec) => {
+                let signals = crate::offline::signals_of(spec, &params, mode)
+                    .context("designing the controller")?;
+                (CommandSource::Process { spec: spec.clone() }, signals)
+            }
+            ControllerChoice::Fmu(f) => {
+                let signals = crate::offline::fmu_signals_of(f, &params, mode, &scenario)?;
+                (CommandSource::Fmu { fmu: f.clone() }, signals)
+            }
+            ControllerChoice::External => (CommandSource::External, Vec::new()),
+        },
     };
     let topology = plant::Topology::new(&params, mode);
     let columns = hil_runtime::stepper::trace_columns(&topology, &signals);
@@ -532,7 +558,22 @@ pub fn plan(a: &PlanArgs) -> Result<(RunPlan, hil_runtime::scenario::Scenario)> 
             hil_samples::TRACE_MAX_COLUMNS
         );
     }
-    let run_id = new_run_id();
+    let run_id = match &a.run_id {
+        Some(id) => {
+            if id.is_empty()
+                || id.len() > 64
+                || !id
+                    .chars()
+                    .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
+            {
+                bail!(
+                    "--run-id {id:?}: 1-64 letters, digits, '-' or '_' (it names shared-memory services)"
+                );
+            }
+            id.clone()
+        }
+        None => new_run_id(),
+    };
     let out = run_dir(&a.out, &run_id);
     let plan = RunPlan {
         run_id,
@@ -551,6 +592,10 @@ pub fn plan(a: &PlanArgs) -> Result<(RunPlan, hil_runtime::scenario::Scenario)> 
         scenario: a.scenario.clone(),
         trace_columns: columns,
         signals,
+        peer_wait_ms: match (&commands, a.external_wait_s) {
+            (CommandSource::External, w) => (w * 1000.0) as u64,
+            _ => 10_000,
+        },
         commands,
         can: (a.ecu.is_some() || a.pedal.is_some()).then(|| CanPlan {
             ecu: a.ecu.clone(),

@@ -20,6 +20,8 @@ pub enum Drive {
     Scenario(ControllerSpec),
     /// Recorded machine torques (Nm, ICE/FEM/REM) per step, e.g. from a measured trace.
     MachineTorques(Vec<[f64; 3]>),
+    /// The scenario through a controller FMU.
+    Fmu(hil_fmu::FmuSpec),
 }
 
 /// Options of an offline run.
@@ -52,6 +54,9 @@ pub struct Run {
     pub tip_in: Option<TipMetrics>,
     /// Tip-out metrics, if the scenario has a tip-out.
     pub tip_out: Option<TipMetrics>,
+    /// Why the controller stopped answering (a controller FMU's failed call): the steps from
+    /// then on were unanswered (held, then the safe state) and the run failed.
+    pub controller_failure: Option<String>,
 }
 
 /// Most trace memory an offline run holds (it keeps the whole trace): 4 GiB.
@@ -88,6 +93,9 @@ pub enum RunError {
     /// The controller could not be designed.
     #[error(transparent)]
     Design(#[from] controller::DesignError),
+    /// A controller FMU could not be loaded.
+    #[error(transparent)]
+    Fmu(#[from] hil_fmu::FmuError),
 }
 
 /// Runs a scenario offline.
@@ -117,18 +125,49 @@ fn run_inner(spec: &RunSpec, design_params: &Params) -> Result<Run, RunError> {
     match &spec.drive {
         Drive::Scenario(c) => {
             let mut ctl = c.build(design_params, spec.mode, DT_S)?;
-            let names = ctl.signal_names().to_vec();
-            let n = names.len();
-            run_loop(&spec.params, spec.mode, &spec.scenario, &names, |v| {
-                Command::from_controller(ctl.as_mut(), v, n)
-            })
+            controlled(ctl.as_mut(), spec)
+        }
+        Drive::Fmu(f) => {
+            let mut ctl = open_fmu_controller(f, design_params, spec.mode, &spec.scenario)?;
+            controlled(&mut ctl, spec)
         }
         Drive::MachineTorques(tq) => run_loop(&spec.params, spec.mode, &spec.scenario, &[], |v| {
             let i = (v.k as usize).min(tq.len().saturating_sub(1));
             let t = MachineTorques::from_array(tq.get(i).copied().unwrap_or([0.0; 3]));
-            Command::wheel_only(f64::NAN, t)
+            Some(Command::wheel_only(f64::NAN, t))
         }),
     }
+}
+
+/// Loads a controller FMU for the vehicle `params` in `mode` (its stop time: the scenario's end).
+pub fn open_fmu_controller(
+    f: &hil_fmu::FmuSpec,
+    params: &Params,
+    mode: Mode,
+    scenario: &Scenario,
+) -> Result<hil_fmu::FmuController, hil_fmu::FmuError> {
+    let mapping = hil_fmu::FmuMapping::read(f.mapping.as_deref())?;
+    hil_fmu::FmuController::open(
+        &f.path,
+        &mapping,
+        params,
+        mode,
+        DT_S,
+        Some(scenario.duration_s),
+    )
+}
+
+/// The run through `ctl`: once it reports a failure its steps go unanswered (the gate holds,
+/// then enters the safe state), and the run carries the failure.
+fn controlled(ctl: &mut dyn DriveController, spec: &RunSpec) -> Result<Run, RunError> {
+    let names = ctl.signal_names().to_vec();
+    let n = names.len();
+    let mut run = run_loop(&spec.params, spec.mode, &spec.scenario, &names, |v| {
+        let c = Command::from_controller(ctl, v, n);
+        ctl.failure().is_none().then_some(c)
+    })?;
+    run.controller_failure = ctl.failure().map(str::to_string);
+    Ok(run)
 }
 
 /// The bench's fixed-step loop in one process, keeping the trace in memory, hashed and evaluated
@@ -138,7 +177,7 @@ pub fn run_loop(
     mode: Mode,
     scenario: &Scenario,
     signals: &[String],
-    mut decide: impl FnMut(&hil_runtime::stepper::StepView) -> Command,
+    mut decide: impl FnMut(&hil_runtime::stepper::StepView) -> Option<Command>,
 ) -> Result<Run, RunError> {
     if let Some((index, f)) = scenario
         .faults
@@ -166,10 +205,9 @@ pub fn run_loop(
         // An injected stall: the controller's answers do not come (it sees every state, as a
         // stalled process works through its backlog; a lockstep run does the same).
         let cmd = decide(&v);
-        let reply = if stepper.faults().stalls_controller(v.k) {
-            Reply::Missing
-        } else {
-            Reply::Fresh(cmd)
+        let reply = match cmd {
+            Some(cmd) if !stepper.faults().stalls_controller(v.k) => Reply::Fresh(cmd),
+            _ => Reply::Missing,
         };
         for (c, x) in trace.cols.iter_mut().zip(stepper.apply_reply(reply)) {
             c.push(*x);
@@ -197,6 +235,7 @@ pub fn finish(trace: Table, scenario: &Scenario, steps: u64, substepped_steps: u
         trace_sha256,
         steps,
         substepped_steps,
+        controller_failure: None,
         trace,
     }
 }
@@ -326,4 +365,17 @@ pub fn signals_of(
 ) -> Result<Vec<String>, controller::DesignError> {
     let c: Box<dyn DriveController> = spec.build(params, mode, DT_S)?;
     Ok(c.signal_names().to_vec())
+}
+
+/// The internal signals of a controller FMU (loaded, checked against its mapping and
+/// initialised once here, so that a bad FMU fails before any process starts).
+pub fn fmu_signals_of(
+    f: &hil_fmu::FmuSpec,
+    params: &Params,
+    mode: Mode,
+    scenario: &Scenario,
+) -> Result<Vec<String>, hil_fmu::FmuError> {
+    Ok(open_fmu_controller(f, params, mode, scenario)?
+        .signal_names()
+        .to_vec())
 }

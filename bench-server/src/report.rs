@@ -31,6 +31,13 @@ pub enum CommandedBy {
         /// The bus.
         bus: String,
     },
+    /// A controller FMU in the controller process.
+    Fmu {
+        /// The `.fmu` file.
+        path: String,
+    },
+    /// A controller process the user started (`docs/abi.md`).
+    External,
 }
 
 /// Samples lost, per stream; each lost sample counted once.
@@ -555,6 +562,10 @@ impl RunReport {
                     kind: spec.kind().into(),
                 },
                 CommandSource::Ecu { bus } => CommandedBy::Ecu { bus: bus.clone() },
+                CommandSource::Fmu { fmu } => CommandedBy::Fmu {
+                    path: fmu.path.display().to_string(),
+                },
+                CommandSource::External => CommandedBy::External,
             },
             scenario: scenario.name.clone(),
             duration_s: scenario.duration_s,

@@ -46,6 +46,13 @@ pub trait DriveController: Send {
 
     /// Back to the state before the first step (at rest).
     fn reset(&mut self);
+
+    /// Why the controller can no longer answer (an FMU's call failed, or gave a NaN): from the
+    /// step this became `Some` on, the bench treats its steps as unanswered (the command held,
+    /// then the safe state) and the run fails with this message. Checked after every step.
+    fn failure(&self) -> Option<&str> {
+        None
+    }
 }
 
 /// The signals of the paper's controller.

@@ -35,6 +35,8 @@ pub struct ControllerInput {
     pub k: u64,
     /// Accelerator pedal, 0-100 %.
     pub pedal_pct: f64,
+    /// Service brake torque at the wheels, Nm.
+    pub brake_torque_nm: f64,
     /// Measured vehicle acceleration, m/s^2.
     pub accel_mps2: f64,
     /// Measured vehicle speed, m/s.

@@ -79,6 +79,14 @@ pub enum CommandSource {
         /// The controller's kind and configuration.
         spec: controller::ControllerSpec,
     },
+    /// The controller process, running a controller FMU.
+    Fmu {
+        /// The FMU and its mapping.
+        fmu: hil_fmu::FmuSpec,
+    },
+    /// A controller process the user starts, over the documented shared-memory ABI
+    /// (`docs/abi.md`): the bench waits for it.
+    External,
     /// An external ECU on a CAN bus, through the io-bridge process.
     Ecu {
         /// The bus spec (`slcan-pty:LINK`, `udp://...`, ...).
@@ -197,6 +205,9 @@ pub struct RunPlan {
     pub scenario: Option<PathBuf>,
     /// Who answers the states.
     pub commands: CommandSource,
+    /// How long the plant waits for whoever answers its states to connect, ms (an external
+    /// controller is started by the user: longer).
+    pub peer_wait_ms: u64,
     /// The internal signals the commands carry, by name, in order (trace columns).
     pub signals: Vec<String>,
     /// The trace's columns, in order.
@@ -274,7 +285,9 @@ impl RunPlan {
     pub fn ecu(&self) -> Option<&str> {
         match &self.commands {
             CommandSource::Ecu { bus } => Some(bus),
-            CommandSource::Process { .. } => None,
+            CommandSource::Process { .. } | CommandSource::Fmu { .. } | CommandSource::External => {
+                None
+            }
         }
     }
 

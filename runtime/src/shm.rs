@@ -437,6 +437,7 @@ pub fn state_sample(v: &crate::stepper::StepView, t_ns: u64) -> PlantState {
         t_ns,
         pedal_pct: v.pedal_pct,
         wheel_torque_req_nm: v.wheel_torque_req_nm.unwrap_or(f64::NAN),
+        brake_torque_nm: v.brake_torque_nm,
         accel_mps2: v.sample.accel_mps2,
         speed_mps: v.sample.speed_mps,
         machine_speed_rad_s: v.sample.machine_speed_rad_s,
@@ -453,7 +454,7 @@ pub fn view_of(s: &PlantState) -> crate::stepper::StepView {
     crate::stepper::StepView {
         k: s.k,
         pedal_pct: s.pedal_pct,
-        brake_torque_nm: 0.0,
+        brake_torque_nm: s.brake_torque_nm,
         wheel_torque_req_nm: (!s.wheel_torque_req_nm.is_nan()).then_some(s.wheel_torque_req_nm),
         sample: plant::Sample {
             k: s.k,

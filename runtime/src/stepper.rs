@@ -55,6 +55,7 @@ impl StepView {
         controller::ControllerInput {
             k: self.k,
             pedal_pct: self.pedal_pct,
+            brake_torque_nm: self.brake_torque_nm,
             accel_mps2: self.sample.accel_mps2,
             speed_mps: self.sample.speed_mps,
             machine_speed_rad_s: self.sample.machine_speed_rad_s,

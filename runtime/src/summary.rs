@@ -145,6 +145,11 @@ pub struct PlantSummary {
 pub struct ControllerSummary {
     /// The controller's kind.
     pub kind: String,
+    /// Why it stopped answering (a controller FMU's failed call or non-finite output): the run
+    /// fails with it.
+    pub failure: Option<String>,
+    /// States answered "no command" after the failure.
+    pub states_unanswered: u64,
     /// States answered.
     pub states: u64,
     /// States missing from the received sequence.

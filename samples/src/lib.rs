@@ -115,6 +115,8 @@ pub struct PlantState {
     pub pedal_pct: f64,
     /// Wheel-torque request of the scenario, Nm (NaN when the scenario uses the pedal).
     pub wheel_torque_req_nm: f64,
+    /// Service brake torque at `k`, Nm.
+    pub brake_torque_nm: f64,
     /// Measured acceleration, m/s^2.
     pub accel_mps2: f64,
     /// Measured speed, m/s.
@@ -245,7 +247,7 @@ mod tests {
     #[test]
     fn layouts_are_fixed() {
         // 8-byte fields then four u32: no implicit padding anywhere.
-        assert_eq!(std::mem::size_of::<PlantState>(), 8 * 15 + 16);
+        assert_eq!(std::mem::size_of::<PlantState>(), 8 * 16 + 16);
         assert_eq!(
             std::mem::size_of::<TorqueCommand>(),
             8 * (3 + 3 + 1 + MAX_SIGNALS) + 8

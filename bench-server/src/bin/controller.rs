@@ -14,6 +14,7 @@ use std::time::{Duration, Instant, SystemTime};
 use anyhow::{Context, Result, bail};
 use clap::Parser;
 
+use controller::DriveController;
 use hil_runtime::faults::Faults;
 use hil_runtime::latency::{Hop, HopRecorder};
 use hil_runtime::plan::{CONTROLLER_PRIORITY, CommandSource, RunPlan};
@@ -55,16 +56,31 @@ fn run(args: Args) -> Result<()> {
     rt::install_stop_handler().map_err(anyhow::Error::msg)?;
     let plan = RunPlan::read(&args.plan)?;
     rt::die_with_parent(plan.supervisor_pid).map_err(anyhow::Error::msg)?;
-    let CommandSource::Process { spec } = &plan.commands else {
-        bail!("the plan's commands come from an ECU, not from a controller process");
-    };
     let params = files::params(plan.params.as_deref())?;
+    let mut scenario = files::scenario(plan.scenario.as_deref())?;
+    if let Some(d) = plan.duration_s {
+        scenario.duration_s = d;
+    }
     // The controller owns the injected stalls: in realtime it sleeps through them, in lockstep
     // it skips their states (the plant knows and does not wait).
-    let faults = Faults::new(&files::scenario(plan.scenario.as_deref())?.faults);
-    let mut ctl = spec
-        .build(&params, plan.mode, DT_S)
-        .context("designing the controller")?;
+    let faults = Faults::new(&scenario.faults);
+    // Built (an FMU loaded and initialised) before anything else: nothing is loaded per step.
+    let (kind, mut ctl): (String, Box<dyn DriveController>) = match &plan.commands {
+        CommandSource::Process { spec } => (
+            spec.kind().to_string(),
+            spec.build(&params, plan.mode, DT_S)
+                .context("designing the controller")?,
+        ),
+        CommandSource::Fmu { fmu } => (
+            "fmu".to_string(),
+            Box::new(bench_server::offline::open_fmu_controller(
+                fmu, &params, plan.mode, &scenario,
+            )?),
+        ),
+        CommandSource::Ecu { .. } | CommandSource::External => {
+            bail!("the plan's commands do not come from the controller process")
+        }
+    };
     if ctl.signal_names() != plan.signals.as_slice() {
         bail!(
             "the controller's signals {:?} are not the plan's {:?}",
@@ -93,6 +109,7 @@ fn run(args: Args) -> Result<()> {
     let mut probe = rt::AllocProbe::new(1000.min(plan.steps / 2));
     let mut states = 0u64;
     let (mut stalled, mut lost_seen, mut lost_in_faults) = (0u64, 0u64, 0u64);
+    let mut unanswered = 0u64;
     let mut last = Instant::now();
     let mut next_due: Option<u64> = None;
     // Realtime: spin (at real-time priority) until this time, then poll with short sleeps.
@@ -159,7 +176,14 @@ fn run(args: Args) -> Result<()> {
             continue;
         }
         let sent = if realtime { rt::monotonic_ns() } else { 0 };
-        ports.send(command_sample(s.k, sent, &cmd, n_signals))?;
+        let mut sample = command_sample(s.k, sent, &cmd, n_signals);
+        if ctl.failure().is_some() {
+            // The controller cannot answer (its FMU failed): say so at once, so the plant holds,
+            // then enters the safe state, without waiting for its watchdog; the run fails.
+            sample.flags |= hil_samples::COMMAND_NONE;
+            unanswered += 1;
+        }
+        ports.send(sample)?;
         if realtime {
             if s.t_ns > 0 {
                 p2c.record(states, received.saturating_sub(s.t_ns));
@@ -182,7 +206,9 @@ fn run(args: Args) -> Result<()> {
             .collect();
     }
     let summary = ControllerSummary {
-        kind: spec.kind().to_string(),
+        kind,
+        failure: ctl.failure().map(str::to_string),
+        states_unanswered: unanswered,
         states,
         states_lost: ports.lost(),
         states_lost_in_faults: lost_in_faults,

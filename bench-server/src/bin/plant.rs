@@ -78,7 +78,7 @@ fn run(args: Args) -> Result<()> {
         .live_driver()
         .then(|| link.driver_inbox())
         .transpose()?;
-    link.wait_for_peer(true, Duration::from_secs(10))?;
+    link.wait_for_peer(true, Duration::from_millis(plan.peer_wait_ms))?;
     link.wait_for_recorder(Duration::from_secs(10))?;
     // Held until the process ends (the PM QoS request is released with it).
     let mut setup = match realtime {

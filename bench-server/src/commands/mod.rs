@@ -15,7 +15,7 @@ use std::path::Path;
 
 use anyhow::{Context, Result};
 
-use crate::cli::{OnOff, RunFiles};
+use crate::cli::{ControllerArg, RunFiles};
 use controller::ControllerSpec;
 use plant::{Mode, Params};
 
@@ -40,8 +40,12 @@ pub fn inputs(files: &RunFiles) -> Result<Inputs> {
 
 /// The controller in the loop: the file's (default: the paper's) or the pass-through. A
 /// scenario that requests wheel torque directly bypasses any controller's pedal map.
-pub fn controller_spec(on: OnOff, files: &RunFiles, inputs: &Inputs) -> Result<ControllerSpec> {
-    if on == OnOff::Off {
+pub fn controller_spec(
+    on: &ControllerArg,
+    files: &RunFiles,
+    inputs: &Inputs,
+) -> Result<ControllerSpec> {
+    if *on == ControllerArg::Off {
         return Ok(ControllerSpec::Uncontrolled {});
     }
     if inputs.scenario.uses_wheel_torque {
@@ -53,6 +57,33 @@ pub fn controller_spec(on: OnOff, files: &RunFiles, inputs: &Inputs) -> Result<C
     Ok(hil_runtime::files::controller_spec(
         files.controller_config.as_deref(),
     )?)
+}
+
+/// The controller in the loop, by kind: a native one designed here (a bad file fails with its
+/// name), an FMU (loaded when planned), or an external process.
+pub fn controller_choice(
+    on: &ControllerArg,
+    files: &RunFiles,
+    inputs: &Inputs,
+) -> Result<bench_server::hil::ControllerChoice> {
+    use bench_server::hil::ControllerChoice;
+    if files.fmu_mapping.is_some() && !matches!(on, ControllerArg::Fmu(_)) {
+        anyhow::bail!(
+            "--fmu-mapping is the mapping of a controller FMU: give --controller fmu:PATH"
+        );
+    }
+    Ok(match on {
+        ControllerArg::Fmu(p) => ControllerChoice::Fmu(hil_fmu::FmuSpec {
+            path: p.clone(),
+            mapping: files.fmu_mapping.clone(),
+        }),
+        ControllerArg::External => ControllerChoice::External,
+        _ => {
+            let spec = controller_spec(on, files, inputs)?;
+            design(&spec, files, inputs)?;
+            ControllerChoice::Native(spec)
+        }
+    })
 }
 
 /// The signals of `spec`'s controller, designed once here so that a bad file fails with its name

@@ -15,31 +15,44 @@ use hil_runtime::plan::RunPlan;
 use hil_runtime::rt;
 
 use super::render::print_tip_table;
-use super::{Verdict, controller_spec, design, inputs, pretty, write_out};
-use crate::cli::{CanArgs, OnOff, RunFiles, TimingArgs};
+use super::{Verdict, controller_choice, inputs, pretty, write_out};
+use crate::cli::{CanArgs, ControllerArg, RunFiles, TimingArgs};
+
+/// The flags of `run` beyond the shared groups.
+pub struct Extra {
+    pub run_id: Option<String>,
+    pub external_wait_s: f64,
+}
 
 /// Builds the plan from the command line.
 fn plan(
-    on: OnOff,
+    on: &ControllerArg,
     files: &RunFiles,
+    x: &Extra,
     t: &TimingArgs,
     can: &CanArgs,
     out: &Path,
 ) -> Result<(RunPlan, hil_runtime::scenario::Scenario)> {
     let inp = inputs(files)?;
     let controller = match &can.ecu {
-        Some(_) => controller::ControllerSpec::Uncontrolled {},
-        None => {
-            let spec = controller_spec(on, files, &inp)?;
-            design(&spec, files, &inp)?;
-            spec
+        Some(_) => {
+            bench_server::hil::ControllerChoice::Native(controller::ControllerSpec::Uncontrolled {})
         }
+        None => controller_choice(on, files, &inp)?,
     };
+    if !(x.external_wait_s.is_finite() && x.external_wait_s > 0.0 && x.external_wait_s <= 3600.0) {
+        anyhow::bail!(
+            "--external-wait-s must be in (0, 3600] (got {})",
+            x.external_wait_s
+        );
+    }
     bench_server::hil::plan(&PlanArgs {
         mode: Some(inp.mode),
         params: files.params.params.clone(),
         scenario: files.scenario.clone(),
         controller,
+        run_id: x.run_id.clone(),
+        external_wait_s: x.external_wait_s,
         timing: t.timing,
         duration_s: t.duration,
         overrun: t.overrun,
@@ -58,8 +71,9 @@ fn plan(
 }
 
 pub fn run(
-    on: OnOff,
+    on: &ControllerArg,
     files: &RunFiles,
+    x: &Extra,
     t: &TimingArgs,
     budgets: Option<&Path>,
     can: &CanArgs,
@@ -68,7 +82,15 @@ pub fn run(
 ) -> Result<()> {
     rt::install_stop_handler().map_err(anyhow::Error::msg)?;
     let host = bench_server::doctor::inspect();
-    let (plan, scenario) = plan(on, files, t, can, out)?;
+    let (plan, scenario) = plan(on, files, x, t, can, out)?;
+    if let hil_runtime::plan::CommandSource::External = plan.commands {
+        eprintln!(
+            "run: waiting up to {:.0} s for an external controller on run id {} (services {}, docs/abi.md)",
+            x.external_wait_s,
+            plan.run_id,
+            hil_samples::service_name(&plan.run_id, "*")
+        );
+    }
     let hops = plan.hops();
     let (budget_file, enforced) = match budgets {
         Some(p) => {
@@ -225,6 +247,8 @@ fn render(r: &RunReport) {
     let by = match &r.commanded_by {
         CommandedBy::Controller { kind } => format!("controller {kind}"),
         CommandedBy::Ecu { bus } => format!("external ECU on {bus}"),
+        CommandedBy::Fmu { path } => format!("controller FMU {path}"),
+        CommandedBy::External => "external controller process".to_string(),
     };
     println!(
         "run ({}, plant, controller/io-bridge and recorder processes over iceoryx2): mode {}, {by}, {} steps{}",

@@ -9,15 +9,15 @@ use bench_server::metrics::TipMetrics;
 use bench_server::offline::{self, DT_S, Drive, RunSpec};
 
 use super::render::print_tip_table;
-use super::{controller_spec, design, inputs, pretty, write_out};
-use crate::cli::{OnOff, RunFiles};
+use super::{controller_choice, inputs, pretty, write_out};
+use crate::cli::{ControllerArg, RunFiles};
 
 /// `report.json` of `simulate`.
 #[derive(Serialize)]
 struct SimulateReport {
     command: &'static str,
     mode: plant::Mode,
-    controller: &'static str,
+    controller: String,
     scenario: String,
     dt_s: f64,
     steps: u64,
@@ -26,18 +26,25 @@ struct SimulateReport {
     tip_out: Option<TipMetrics>,
     trace_sha256: String,
     trace_csv: String,
+    /// Why the controller stopped answering (a controller FMU's failed call): the run failed.
+    controller_failure: Option<String>,
 }
 
-pub fn run(on: OnOff, files: &RunFiles, out: &Path, json: bool) -> Result<()> {
+pub fn run(on: &ControllerArg, files: &RunFiles, out: &Path, json: bool) -> Result<()> {
+    use bench_server::hil::ControllerChoice;
     let inp = inputs(files)?;
-    let spec = controller_spec(on, files, &inp)?;
-    design(&spec, files, &inp)?;
-    let kind = spec.kind();
+    let (kind, drive) = match controller_choice(on, files, &inp)? {
+        ControllerChoice::Native(spec) => (spec.kind().to_string(), Drive::Scenario(spec)),
+        ControllerChoice::Fmu(f) => (format!("fmu {}", f.path.display()), Drive::Fmu(f)),
+        ControllerChoice::External => anyhow::bail!(
+            "--controller external waits for a process of yours over shared memory: use `run`"
+        ),
+    };
     let run = offline::run(&RunSpec {
         params: inp.params.clone(),
         mode: inp.mode,
         scenario: inp.scenario.clone(),
-        drive: Drive::Scenario(spec),
+        drive,
     })
     .map_err(|e| match (&e, &files.scenario) {
         // A scenario's mistake names the scenario.
@@ -48,7 +55,7 @@ pub fn run(on: OnOff, files: &RunFiles, out: &Path, json: bool) -> Result<()> {
     let report = SimulateReport {
         command: "simulate",
         mode: inp.mode,
-        controller: kind,
+        controller: kind.clone(),
         scenario: inp.scenario.name.clone(),
         dt_s: DT_S,
         steps: run.steps,
@@ -57,6 +64,7 @@ pub fn run(on: OnOff, files: &RunFiles, out: &Path, json: bool) -> Result<()> {
         tip_out: run.tip_out.clone(),
         trace_sha256: run.trace_sha256.clone(),
         trace_csv: trace_path.display().to_string(),
+        controller_failure: run.controller_failure.clone(),
     };
     let png = out.join("trace.png");
     trace_figure(
@@ -68,9 +76,20 @@ pub fn run(on: OnOff, files: &RunFiles, out: &Path, json: bool) -> Result<()> {
         run.tip_out.as_ref(),
     )?;
     let report_path = write_out(out, "report.json", pretty(&report)?.as_bytes())?;
+    // Written whole, and failed: the controller stopped answering (the trace shows the held
+    // command and the safe state that followed).
+    let failed = |r: &SimulateReport| -> Result<()> {
+        match &r.controller_failure {
+            Some(f) => Err(anyhow::anyhow!(
+                "{f}; its steps from then on went unanswered (held, then the safe state): see {}",
+                report_path.display()
+            )),
+            None => Ok(()),
+        }
+    };
     if json {
         print!("{}", pretty(&report)?);
-        return Ok(());
+        return failed(&report);
     }
     println!(
         "simulate: mode {}, controller {kind}, scenario {:?}, {} steps of {} ms",
@@ -87,7 +106,7 @@ pub fn run(on: OnOff, files: &RunFiles, out: &Path, json: bool) -> Result<()> {
     );
     println!("figure  {}", png.display());
     println!("report  {}", report_path.display());
-    Ok(())
+    failed(&report)
 }
 
 /// The trace figure of a run (`trace.png`): its tip windows marked with their metrics.

@@ -329,6 +329,23 @@ pub enum Cmd {
         core: usize,
     },
     /// Print an embedded default file to start editing from.
+    /// Write the bench's plant as a co-simulation FMU (FMI 3.0, or 2.0) whose doStep runs the
+    /// same Plant::step; the parameter file's numbers become its parameters.
+    ExportFmu {
+        #[command(flatten)]
+        mode: ModeArg,
+        #[command(flatten)]
+        params: ParamsArg,
+        /// FMI version: 3 or 2.
+        #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u8).range(2..=3))]
+        fmi: u8,
+        /// The default experiment's stop time, s.
+        #[arg(long, default_value_t = 9.0)]
+        stop_time_s: f64,
+        /// The FMU file to write.
+        #[arg(long, default_value = "plant.fmu")]
+        out: PathBuf,
+    },
     Defaults {
         /// Which file.
         #[arg(value_enum)]

@@ -88,6 +88,13 @@ fn main() -> ExitCode {
         Cmd::BenchPong { run_id, core } => {
             bench_server::bench::pong(&run_id, core).map_err(anyhow::Error::from)
         }
+        Cmd::ExportFmu {
+            mode,
+            params,
+            fmi,
+            stop_time_s,
+            out,
+        } => commands::export_fmu::run(mode.mode, params.params.as_deref(), fmi, stop_time_s, &out),
         Cmd::Defaults { what } => commands::defaults::run(what),
         Cmd::Schema => commands::defaults::schema(),
     };

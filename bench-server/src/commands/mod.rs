@@ -4,6 +4,7 @@ pub mod bench;
 pub mod compare;
 pub mod defaults;
 pub mod doctor;
+pub mod export_fmu;
 pub mod metrics;
 pub mod model;
 pub mod render;

@@ -60,6 +60,41 @@ pub enum ControllerArg {
     External,
 }
 
+/// The plant (`--plant`).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum PlantArg {
+    /// The bench's plant.
+    Native,
+    /// A co-simulation FMU.
+    Fmu(PathBuf),
+}
+
+fn parse_plant(s: &str) -> Result<PlantArg, String> {
+    match s {
+        "native" => Ok(PlantArg::Native),
+        _ => match s.strip_prefix("fmu:") {
+            Some(p) if !p.is_empty() => Ok(PlantArg::Fmu(PathBuf::from(p))),
+            _ => Err(format!("expected native or fmu:PATH (got {s:?})")),
+        },
+    }
+}
+
+impl RunFiles {
+    /// The plant FMU, if the run has one.
+    pub fn plant_fmu(&self) -> Result<Option<hil_fmu::FmuSpec>, String> {
+        match (&self.plant, &self.plant_mapping) {
+            (PlantArg::Native, Some(_)) => {
+                Err("--plant-mapping is the mapping of a plant FMU: give --plant fmu:PATH".into())
+            }
+            (PlantArg::Native, None) => Ok(None),
+            (PlantArg::Fmu(p), m) => Ok(Some(hil_fmu::FmuSpec {
+                path: p.clone(),
+                mapping: m.clone(),
+            })),
+        }
+    }
+}
+
 fn parse_controller(s: &str) -> Result<ControllerArg, String> {
     match s {
         "on" => Ok(ControllerArg::On),
@@ -85,6 +120,13 @@ pub struct RunFiles {
     /// start values (default: the bench's variable names, units checked).
     #[arg(long)]
     pub fmu_mapping: Option<PathBuf>,
+    /// The plant: `native` (the bench's) or `fmu:PATH`, a co-simulation FMU (FMI 2.0/3.0)
+    /// stepped at 1 ms; `--params`/`--mode` still give the uncontrolled split and the limits.
+    #[arg(long, value_parser = parse_plant, default_value = "native")]
+    pub plant: PlantArg,
+    /// Mapping TOML of a plant FMU (`--plant fmu:...`).
+    #[arg(long)]
+    pub plant_mapping: Option<PathBuf>,
     /// Scenario TOML (default: embedded tip-in at 1 s, tip-out at 6 s, end at 9 s).
     #[arg(long)]
     pub scenario: Option<PathBuf>,

@@ -413,6 +413,8 @@ pub struct PlanArgs {
     pub scenario: Option<PathBuf>,
     /// The controller in the loop (ignored with an ECU).
     pub controller: ControllerChoice,
+    /// A plant FMU instead of the bench's plant.
+    pub plant: Option<hil_fmu::FmuSpec>,
     /// The run id (None: a new one); an external controller needs to know it.
     pub run_id: Option<String>,
     /// How long the plant waits for an external controller to connect, s.
@@ -456,6 +458,7 @@ impl PlanArgs {
             params: None,
             scenario: None,
             controller: ControllerChoice::Native(controller::ControllerSpec::default()),
+            plant: None,
             run_id: None,
             external_wait_s: 60.0,
             timing: Timing::Lockstep,
@@ -548,7 +551,17 @@ pub fn plan(a: &PlanArgs) -> Result<(RunPlan, hil_runtime::scenario::Scenario)> 
         },
     };
     let topology = plant::Topology::new(&params, mode);
-    let columns = hil_runtime::stepper::trace_columns(&topology, &signals);
+    if let Some(f) = &a.plant {
+        // Loaded and initialised once here, so that a bad FMU or mapping fails before any
+        // process starts.
+        let mut m = crate::offline::plant_model(&params, mode, &scenario, Some(f))?;
+        m.set_initial_speed(scenario.initial_speed_mps);
+        if let Some(e) = m.failure() {
+            bail!("{e}");
+        }
+    }
+    let columns =
+        hil_runtime::stepper::trace_columns_with(&topology, a.plant.is_none(), &signals);
     if signals.len() > hil_samples::MAX_SIGNALS || columns.len() > hil_samples::TRACE_MAX_COLUMNS {
         bail!(
             "the controller's {} internal signals make a trace of {} columns: a command carries at most {} signals, a trace row {} columns",
@@ -592,6 +605,7 @@ pub fn plan(a: &PlanArgs) -> Result<(RunPlan, hil_runtime::scenario::Scenario)> 
         scenario: a.scenario.clone(),
         trace_columns: columns,
         signals,
+        plant_fmu: a.plant.clone(),
         peer_wait_ms: match (&commands, a.external_wait_s) {
             (CommandSource::External, w) => (w * 1000.0) as u64,
             _ => 10_000,

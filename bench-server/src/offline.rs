@@ -93,14 +93,49 @@ pub enum RunError {
     /// The controller could not be designed.
     #[error(transparent)]
     Design(#[from] controller::DesignError),
-    /// A controller FMU could not be loaded.
+    /// A controller or plant FMU could not be loaded.
     #[error(transparent)]
     Fmu(#[from] hil_fmu::FmuError),
+    /// The plant model failed during the run (a plant FMU's call): the run is void.
+    #[error("{0}")]
+    Plant(String),
 }
 
 /// Runs a scenario offline.
 pub fn run(spec: &RunSpec) -> Result<Run, RunError> {
-    run_inner(spec, &spec.params)
+    run_inner(spec, &spec.params, None)
+}
+
+/// Runs a scenario offline on a plant FMU instead of the bench's plant (None: the bench's).
+pub fn run_on(spec: &RunSpec, plant: Option<&hil_fmu::FmuSpec>) -> Result<Run, RunError> {
+    run_inner(spec, &spec.params, plant)
+}
+
+/// The plant model of a run: the bench's, or a plant FMU loaded for the vehicle `params` in
+/// `mode` (its stop time: the scenario's end).
+pub fn plant_model(
+    params: &Params,
+    mode: Mode,
+    scenario: &Scenario,
+    fmu: Option<&hil_fmu::FmuSpec>,
+) -> Result<Box<dyn plant::PlantModel>, RunError> {
+    Ok(match fmu {
+        None => Box::new(
+            plant::Plant::new(params, mode, DT_S)
+                .map_err(hil_runtime::stepper::StepperError::from)?,
+        ),
+        Some(f) => {
+            let mapping = hil_fmu::FmuMapping::read(f.mapping.as_deref())?;
+            Box::new(hil_fmu::FmuPlant::open(
+                &f.path,
+                &mapping,
+                params,
+                mode,
+                DT_S,
+                Some(scenario.duration_s),
+            )?)
+        }
+    })
 }
 
 /// Runs the controlled scenario on a plant of `plant_params` with the controller designed on
@@ -118,20 +153,25 @@ pub fn run_with_design(
         scenario: scenario.clone(),
         drive: Drive::Scenario(ControllerSpec::Paper(cfg.clone())),
     };
-    run_inner(&spec, design_params)
+    run_inner(&spec, design_params, None)
 }
 
-fn run_inner(spec: &RunSpec, design_params: &Params) -> Result<Run, RunError> {
+fn run_inner(
+    spec: &RunSpec,
+    design_params: &Params,
+    plant: Option<&hil_fmu::FmuSpec>,
+) -> Result<Run, RunError> {
+    let model = || plant_model(&spec.params, spec.mode, &spec.scenario, plant);
     match &spec.drive {
         Drive::Scenario(c) => {
             let mut ctl = c.build(design_params, spec.mode, DT_S)?;
-            controlled(ctl.as_mut(), spec)
+            controlled(ctl.as_mut(), spec, model()?)
         }
         Drive::Fmu(f) => {
             let mut ctl = open_fmu_controller(f, design_params, spec.mode, &spec.scenario)?;
-            controlled(&mut ctl, spec)
+            controlled(&mut ctl, spec, model()?)
         }
-        Drive::MachineTorques(tq) => run_loop(&spec.params, spec.mode, &spec.scenario, &[], |v| {
+        Drive::MachineTorques(tq) => run_loop(model()?, &spec.scenario, &[], |v| {
             let i = (v.k as usize).min(tq.len().saturating_sub(1));
             let t = MachineTorques::from_array(tq.get(i).copied().unwrap_or([0.0; 3]));
             Some(Command::wheel_only(f64::NAN, t))
@@ -159,10 +199,14 @@ pub fn open_fmu_controller(
 
 /// The run through `ctl`: once it reports a failure its steps go unanswered (the gate holds,
 /// then enters the safe state), and the run carries the failure.
-fn controlled(ctl: &mut dyn DriveController, spec: &RunSpec) -> Result<Run, RunError> {
+fn controlled(
+    ctl: &mut dyn DriveController,
+    spec: &RunSpec,
+    model: Box<dyn plant::PlantModel>,
+) -> Result<Run, RunError> {
     let names = ctl.signal_names().to_vec();
     let n = names.len();
-    let mut run = run_loop(&spec.params, spec.mode, &spec.scenario, &names, |v| {
+    let mut run = run_loop(model, &spec.scenario, &names, |v| {
         let c = Command::from_controller(ctl, v, n);
         ctl.failure().is_none().then_some(c)
     })?;
@@ -173,8 +217,7 @@ fn controlled(ctl: &mut dyn DriveController, spec: &RunSpec) -> Result<Run, RunE
 /// The bench's fixed-step loop in one process, keeping the trace in memory, hashed and evaluated
 /// at the end. The HIL plant process drives the same [`Stepper`], so traces compare bit for bit.
 pub fn run_loop(
-    params: &Params,
-    mode: Mode,
+    model: Box<dyn plant::PlantModel>,
     scenario: &Scenario,
     signals: &[String],
     mut decide: impl FnMut(&hil_runtime::stepper::StepView) -> Option<Command>,
@@ -190,7 +233,10 @@ pub fn run_loop(
             kind: f.kind.name(),
         });
     }
-    let mut stepper = Stepper::with_signals(params, mode, scenario, signals)?;
+    let mut stepper = Stepper::with_model(model, scenario, signals)?;
+    if let Some(f) = stepper.plant_failure() {
+        return Err(RunError::Plant(f.to_string()));
+    }
     let bytes = (stepper.steps() + 1) as f64 * stepper.columns().len() as f64 * 8.0;
     if bytes > MAX_OFFLINE_TRACE_BYTES {
         return Err(RunError::TooLong {
@@ -211,6 +257,9 @@ pub fn run_loop(
         };
         for (c, x) in trace.cols.iter_mut().zip(stepper.apply_reply(reply)) {
             c.push(*x);
+        }
+        if let Some(f) = stepper.plant_failure() {
+            return Err(RunError::Plant(f.to_string()));
         }
     }
     let end = stepper.end();

@@ -272,6 +272,55 @@ pub struct OpenOptions {
     pub python: Option<PathBuf>,
 }
 
+/// Attributes of FMI 3.0 float variables that `fmi-schema` 0.8 rejects (its `Float64` lacks
+/// them, strictly): the bench reads them itself ([`ModelInfo::parse`]) and hands the `fmi` crate
+/// a description without them.
+const FMI3_FLOAT_ATTRIBUTES_UNREAD: [&str; 6] = [
+    "unit",
+    "displayUnit",
+    "quantity",
+    "relativeQuantity",
+    "nominal",
+    "unbounded",
+];
+
+/// `xml` without the attributes of [`FMI3_FLOAT_ATTRIBUTES_UNREAD`] on `<Float32>`/`<Float64>`.
+pub fn fmi3_description_for_fmi_crate(xml: &str) -> Result<String, String> {
+    let doc = roxmltree::Document::parse(xml).map_err(|e| e.to_string())?;
+    let mut cut: Vec<std::ops::Range<usize>> = Vec::new();
+    for n in doc.descendants().filter(|n| {
+        n.is_element() && matches!(n.tag_name().name(), "Float32" | "Float64")
+    }) {
+        for a in n.attributes() {
+            if FMI3_FLOAT_ATTRIBUTES_UNREAD.contains(&a.name()) {
+                // The attribute and the whitespace before it.
+                let r = a.range();
+                let start = xml[..r.start].trim_end().len();
+                cut.push(start..r.end);
+            }
+        }
+    }
+    cut.sort_by_key(|r| r.start);
+    let mut out = String::with_capacity(xml.len());
+    let mut at = 0;
+    for r in cut {
+        out.push_str(&xml[at..r.start]);
+        at = r.end;
+    }
+    out.push_str(&xml[at..]);
+    Ok(out)
+}
+
+fn import_fmi3(path: &Path, xml: &str) -> Result<fmi::fmi3::import::Fmi3Import, fmi::Error> {
+    use fmi::traits::FmiImport;
+    let f = std::fs::File::open(path)?;
+    let mut archive = zip::ZipArchive::new(f)?;
+    let dir = tempfile::Builder::new().prefix("hil-fmu").tempdir()?;
+    archive.extract(&dir)?;
+    let clean = fmi3_description_for_fmi_crate(xml).map_err(fmi::Error::ArchiveStructure)?;
+    fmi::fmi3::import::Fmi3Import::new(dir, &clean)
+}
+
 /// An instantiated co-simulation FMU.
 pub struct Fmu {
     // Some until a Fatal status: after one, the standard allows no call, not even a free.
@@ -314,8 +363,7 @@ impl Fmu {
                 Instance::V2(i, import)
             }
             FmiVersion::V3 => {
-                let import: fmi::fmi3::import::Fmi3Import =
-                    fmi::import::from_path(path).map_err(open)?;
+                let import = import_fmi3(path, &xml).map_err(open)?;
                 let i = import
                     .instantiate_cs(instance, false, false, false, false, &[])
                     .map_err(open)?;
@@ -541,6 +589,12 @@ mod tests {
                 .contains("1.0")
         );
         assert!(ModelInfo::parse("<x/>").unwrap_err().contains("<x>"));
+        // What the fmi crate gets: the same variables without the unit attributes it rejects.
+        let clean = fmi3_description_for_fmi_crate(v3).unwrap();
+        assert!(!clean.contains("unit=") && clean.contains("declaredType=\"Speed\""), "{clean}");
+        let m2 = ModelInfo::parse(&clean).unwrap();
+        assert_eq!(m2.variable("grade_pct").unwrap().start, Some(1.5));
+        assert_eq!(m2.variable("grade_pct").unwrap().unit, None);
     }
 }
 

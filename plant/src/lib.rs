@@ -47,4 +47,4 @@ pub use mode::{Mode, UnknownMode};
 pub use model::{Axle, Axles, MachineTorques, PerSource, Source, Topology, TopologyParts};
 pub use nalgebra;
 pub use params::Params;
-pub use sim::{Plant, PlantInput, Sample};
+pub use sim::{Plant, PlantInput, PlantModel, Sample};

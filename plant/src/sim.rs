@@ -594,3 +594,57 @@ fn transition(topo: &Topology, mask: u32, h: f64) -> Result<Transition, ModelErr
         Err(ModelError::Discretisation(h))
     }
 }
+
+/// A fixed-step plant the bench's engine can drive: its own [`Plant`], or an imported model (a
+/// plant FMU). `step` and `measure` must not allocate, lock or read a clock.
+pub trait PlantModel: Send {
+    /// The bench's structure of the vehicle (the uncontrolled split, the torque limits).
+    fn topology(&self) -> &Topology;
+    /// Whether the model reports its springs' twists ([`Sample::twist_rad`], trace columns).
+    fn reports_twists(&self) -> bool {
+        true
+    }
+    /// Sets every node rolling with the vehicle at `speed_mps` (before the first step).
+    fn set_initial_speed(&mut self, speed_mps: f64);
+    /// The measurement at the current step.
+    fn measure(&self) -> Sample;
+    /// One step with `input` held (`grade_pct` is `input.grade_rad` as the scenario gave it, for
+    /// a model whose input is in %); the torques applied.
+    fn step(&mut self, input: &PlantInput, grade_pct: f64) -> MachineTorques;
+    /// The torques it would apply for `input` now, without stepping.
+    fn limited_torques(&self, input: &PlantInput) -> MachineTorques;
+    /// Each machine's admissible torque interval now.
+    fn torque_bounds(&self) -> PerSource<(f64, f64)>;
+    /// Steps that took a sub-stepped path.
+    fn substepped_steps(&self) -> u64 {
+        0
+    }
+    /// Why the model cannot go on (an FMU's failed call): the run ends with it.
+    fn failure(&self) -> Option<&str> {
+        None
+    }
+}
+
+impl PlantModel for Plant {
+    fn topology(&self) -> &Topology {
+        Plant::topology(self)
+    }
+    fn set_initial_speed(&mut self, speed_mps: f64) {
+        Plant::set_initial_speed(self, speed_mps)
+    }
+    fn measure(&self) -> Sample {
+        Plant::measure(self)
+    }
+    fn step(&mut self, input: &PlantInput, _grade_pct: f64) -> MachineTorques {
+        Plant::step(self, input)
+    }
+    fn limited_torques(&self, input: &PlantInput) -> MachineTorques {
+        Plant::limited_torques(self, input)
+    }
+    fn torque_bounds(&self) -> PerSource<(f64, f64)> {
+        Plant::torque_bounds(self)
+    }
+    fn substepped_steps(&self) -> u64 {
+        Plant::substepped_steps(self)
+    }
+}

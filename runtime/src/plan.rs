@@ -205,6 +205,8 @@ pub struct RunPlan {
     pub scenario: Option<PathBuf>,
     /// Who answers the states.
     pub commands: CommandSource,
+    /// A plant FMU in the plant process instead of the bench's plant.
+    pub plant_fmu: Option<hil_fmu::FmuSpec>,
     /// How long the plant waits for whoever answers its states to connect, ms (an external
     /// controller is started by the user: longer).
     pub peer_wait_ms: u64,

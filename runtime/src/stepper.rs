@@ -21,7 +21,7 @@
 //! ```
 
 use hil_samples::MAX_SIGNALS;
-use plant::{MachineTorques, Mode, Params, Plant, PlantInput, Source};
+use plant::{MachineTorques, Mode, Params, Plant, PlantInput, PlantModel, Source};
 
 use crate::DT_S;
 use crate::faults::Faults;
@@ -109,6 +109,15 @@ impl Command {
 /// Trace column names for a plant topology and a controller's signals: inputs, requests, applied
 /// torques, outputs, twists, then the controller's internal signals.
 pub fn trace_columns(topology: &plant::Topology, signals: &[String]) -> Vec<String> {
+    trace_columns_with(topology, true, signals)
+}
+
+/// [`trace_columns`] of a plant that reports its twists or not (a plant FMU does not).
+pub fn trace_columns_with(
+    topology: &plant::Topology,
+    twists: bool,
+    signals: &[String],
+) -> Vec<String> {
     let mut c: Vec<String> = [
         "t_s",
         "pedal_pct",
@@ -130,8 +139,10 @@ pub fn trace_columns(topology: &plant::Topology, signals: &[String]) -> Vec<Stri
     for s in Source::ALL {
         c.push(format!("speed_{}_rad_s", s.as_str()));
     }
-    for sp in topology.springs() {
-        c.push(format!("twist_{}_rad", sp.name));
+    if twists {
+        for sp in topology.springs() {
+            c.push(format!("twist_{}_rad", sp.name));
+        }
     }
     // What the plant did with the step's command (0 fresh, 1 held, 2 safe state, 3 ramping back)
     // and the injected faults active (bits of crate::faults::FaultKind::bit).
@@ -191,7 +202,7 @@ pub enum StepperError {
 
 /// The fixed-step engine of one run.
 pub struct Stepper {
-    plant: Plant,
+    plant: Box<dyn PlantModel>,
     scenario: Scenario,
     columns: Vec<String>,
     n_signals: usize,
@@ -224,12 +235,20 @@ impl Stepper {
         scenario: &Scenario,
         signals: &[String],
     ) -> Result<Stepper, StepperError> {
+        Self::with_model(Box::new(Plant::new(params, mode, DT_S)?), scenario, signals)
+    }
+
+    /// As [`Stepper::with_signals`], on any plant model (a plant FMU, ...).
+    pub fn with_model(
+        mut plant: Box<dyn PlantModel>,
+        scenario: &Scenario,
+        signals: &[String],
+    ) -> Result<Stepper, StepperError> {
         if signals.len() > MAX_SIGNALS {
             return Err(StepperError::TooManySignals { n: signals.len() });
         }
-        let mut plant = Plant::new(params, mode, DT_S)?;
         plant.set_initial_speed(scenario.initial_speed_mps);
-        let columns = trace_columns(plant.topology(), signals);
+        let columns = trace_columns_with(plant.topology(), plant.reports_twists(), signals);
         if columns.len() > hil_samples::TRACE_MAX_COLUMNS {
             return Err(StepperError::TooManyColumns {
                 n: columns.len(),
@@ -278,6 +297,11 @@ impl Stepper {
     /// The plant's topology.
     pub fn topology(&self) -> &plant::Topology {
         self.plant.topology()
+    }
+
+    /// Why the plant model cannot go on (a plant FMU's failed call); check after each step.
+    pub fn plant_failure(&self) -> Option<&str> {
+        self.plant.failure()
     }
 
     /// The uncontrolled split of a wheel-torque request in this mode.
@@ -380,12 +404,15 @@ impl Stepper {
         };
         let applied = if self.k < self.steps {
             self.end.steps += 1;
-            self.plant.step(&input)
+            self.plant.step(&input, self.grade_pct)
         } else {
             self.plant.limited_torques(&input)
         };
         let y = v.sample;
-        let n_springs = self.plant.topology().springs().len();
+        let n_springs = match self.plant.reports_twists() {
+            true => self.plant.topology().springs().len(),
+            false => 0,
+        };
         let wheel_req = cmd.wheel_torque_req_nm;
         let mut j = 0;
         let row = &mut self.row;

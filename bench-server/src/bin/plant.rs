@@ -53,7 +53,17 @@ fn run(args: Args) -> Result<()> {
     if let Some(d) = plan.duration_s {
         scenario.duration_s = d;
     }
-    let mut stepper = Stepper::with_signals(&params, plan.mode, &scenario, &plan.signals)?;
+    // Built (a plant FMU loaded and initialised) before anything else.
+    let model = bench_server::offline::plant_model(
+        &params,
+        plan.mode,
+        &scenario,
+        plan.plant_fmu.as_ref(),
+    )?;
+    let mut stepper = Stepper::with_model(model, &scenario, &plan.signals)?;
+    if let Some(e) = stepper.plant_failure() {
+        bail!("{e}");
+    }
     stepper.set_recovery(plan.safe_after_steps, plan.ramp_nm_per_step);
     if stepper.columns() != plan.trace_columns || plan.trace_columns.len() > TRACE_MAX_COLUMNS {
         bail!(
@@ -160,10 +170,18 @@ fn run(args: Args) -> Result<()> {
             }
         };
         last_answer = Instant::now();
-        let row = stepper.apply_reply(reply);
+        let n = {
+            let row = stepper.apply_reply(reply);
+            row_sample.values[..row.len()].copy_from_slice(row);
+            row.len()
+        };
+        debug_assert_eq!(n, row_sample.n_values as usize);
         row_sample.k = k;
+        if let Some(e) = stepper.plant_failure() {
+            // The step's row is not the plant's: end the run on the failure.
+            break Some(Stop::Failed(e.to_string()));
+        }
         row_sample.t_ns = if realtime { rt::monotonic_ns() } else { 0 };
-        row_sample.values[..row.len()].copy_from_slice(row);
         if let Err(e) = trace_out.send(row_sample) {
             break Some(e.into());
         }

@@ -51,6 +51,7 @@ fn plan(
         params: files.params.params.clone(),
         scenario: files.scenario.clone(),
         controller,
+        plant: files.plant_fmu().map_err(anyhow::Error::msg)?,
         run_id: x.run_id.clone(),
         external_wait_s: x.external_wait_s,
         timing: t.timing,

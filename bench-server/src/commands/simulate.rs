@@ -40,15 +40,20 @@ pub fn run(on: &ControllerArg, files: &RunFiles, out: &Path, json: bool) -> Resu
             "--controller external waits for a process of yours over shared memory: use `run`"
         ),
     };
-    let run = offline::run(&RunSpec {
-        params: inp.params.clone(),
-        mode: inp.mode,
-        scenario: inp.scenario.clone(),
-        drive,
-    })
+    let plant = files.plant_fmu().map_err(anyhow::Error::msg)?;
+    let run = offline::run_on(
+        &RunSpec {
+            params: inp.params.clone(),
+            mode: inp.mode,
+            scenario: inp.scenario.clone(),
+            drive,
+        },
+        plant.as_ref(),
+    )
     .map_err(|e| match (&e, &files.scenario) {
         // A scenario's mistake names the scenario.
         (offline::RunError::NoCanBus { .. }, Some(p)) => anyhow::anyhow!("{}: {e}", p.display()),
+        (offline::RunError::Plant(_), _) => anyhow::Error::new(e).context("the plant FMU failed"),
         _ => anyhow::Error::new(e).context("building the plant and controller"),
     })?;
     let trace_path = write_out(out, "trace.csv", run.csv.as_bytes())?;

@@ -3,9 +3,14 @@
 //! stepped with `doStep` of one bench period at each step `k`; and the bench's own plant written
 //! out as an FMU ([`export`]).
 //!
-//! Loading and calling go through the `fmi` crate (rust-fmi: unpacking, `libloading` bindings
-//! generated from the standard's headers); the model description is read here for what that crate
-//! does not expose uniformly across versions (units of FMI 2.0 variables, declared types).
+//! Why not the `fmi` crates (rust-fmi): `fmi-sys` generates its bindings with bindgen, so the
+//! bench would need libclang to build (the README's first command on a fresh machine would
+//! fail); `fmi-schema` 0.8 rejects FMI 3.0 `Float64` variables that carry a `unit` (its strict
+//! parser lacks the attribute: most real FMI 3.0 FMUs); `fmi-export` writes FMI 3.0 only, with
+//! variables and start values fixed at compile time, where the bench's plant FMU takes its
+//! parameter file at export. So the ~20 co-simulation functions the bench calls are declared in
+//! [`ffi`] (checked against fmpy and PythonFMU's binaries in the tests), the model description is
+//! read with `roxmltree`, archives with `zip`, libraries with `libloading`.
 //! Everything is loaded, instantiated and initialised before the loop; a step sets the inputs,
 //! calls `doStep` and gets the outputs into buffers allocated at construction.
 //!
@@ -34,6 +39,7 @@ use std::path::{Path, PathBuf};
 
 pub mod controller_fmu;
 pub mod export;
+pub mod ffi;
 pub mod mapping;
 pub mod model;
 pub mod plant_fmu;

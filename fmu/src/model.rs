@@ -1,10 +1,12 @@
-//! One co-simulation FMU, FMI 2.0 or 3.0: unpacked, its model description read, instantiated,
-//! and called through the `fmi` crate's bindings. Only `Real`/`Float64` variables are exchanged.
+//! One co-simulation FMU, FMI 2.0 or 3.0: unpacked, its model description read, its binary
+//! loaded, instantiated and called through [`crate::ffi`]. Only `Real`/`Float64` scalars are
+//! exchanged.
 
 use std::path::{Path, PathBuf};
 
-use fmi::fmi2::instance::{CoSimulation as _, Common as _};
-use fmi::fmi3::{CoSimulation as _, Fmi3Model as _, GetSet as _};
+use std::ffi::CString;
+
+use crate::ffi;
 
 use crate::FmuError;
 
@@ -71,6 +73,10 @@ pub struct ModelInfo {
     pub generation_tool: Option<String>,
     /// Whether it has a `CoSimulation` element.
     pub co_simulation: bool,
+    /// The co-simulation `modelIdentifier` (the binary's name).
+    pub model_identifier: String,
+    /// FMI 2.0 `guid`, FMI 3.0 `instantiationToken`.
+    pub token: String,
     /// Its variables in document order.
     pub variables: Vec<Variable>,
 }
@@ -181,6 +187,17 @@ impl ModelInfo {
             model_name: root.attribute("modelName").unwrap_or("").to_string(),
             generation_tool: root.attribute("generationTool").map(str::to_string),
             co_simulation: child("CoSimulation").is_some(),
+            model_identifier: child("CoSimulation")
+                .and_then(|c| c.attribute("modelIdentifier"))
+                .unwrap_or("")
+                .to_string(),
+            token: root
+                .attribute(match version {
+                    FmiVersion::V2 => "guid",
+                    FmiVersion::V3 => "instantiationToken",
+                })
+                .unwrap_or("")
+                .to_string(),
             variables,
         })
     }
@@ -214,47 +231,22 @@ impl std::fmt::Display for CallFailure {
     }
 }
 
-fn v2(
-    call: &'static str,
-    r: Result<fmi::fmi2::Fmi2Res, fmi::fmi2::Fmi2Error>,
-) -> Result<(), CallFailure> {
-    use fmi::fmi2::{Fmi2Error as E, Fmi2Res as R};
-    let status = match r {
-        Ok(R::OK) | Ok(R::Warning) => return Ok(()),
-        Ok(R::Pending) => Status::Pending,
-        Err(E::Discard) => Status::Discard,
-        Err(E::Fatal) => Status::Fatal,
-        Err(_) => Status::Error,
+fn status(call: &'static str, raw: ffi::RawStatus) -> Result<(), CallFailure> {
+    let status = match raw {
+        0 | 1 => return Ok(()),
+        2 => Status::Discard,
+        4 => Status::Fatal,
+        5 => Status::Pending,
+        _ => Status::Error,
     };
     Err(CallFailure { call, status })
 }
 
-fn v3(
-    call: &'static str,
-    r: Result<fmi::fmi3::Fmi3Res, fmi::fmi3::Fmi3Error>,
-) -> Result<(), CallFailure> {
-    use fmi::fmi3::Fmi3Error as E;
-    let status = match r {
-        Ok(_) => return Ok(()),
-        Err(E::Discard) => Status::Discard,
-        Err(E::Fatal) => Status::Fatal,
-        Err(_) => Status::Error,
-    };
-    Err(CallFailure { call, status })
-}
-
-// Field order is drop order: the instance is freed before its library's archive goes. The
-// import is never read: it owns the unpacked archive (binary, resources) the instance uses.
-#[allow(dead_code)]
-enum Instance {
-    V2(
-        fmi::fmi2::instance::InstanceCS,
-        fmi::fmi2::import::Fmi2Import,
-    ),
-    V3(
-        fmi::fmi3::instance::InstanceCS,
-        fmi::fmi3::import::Fmi3Import,
-    ),
+// The functions and the instance. Field order is drop order in `Fmu`: the instance is freed
+// (by `Drop for Fmu`) before the library is unloaded and the unpacked archive deleted.
+enum Api {
+    V2(ffi::Fmi2),
+    V3(ffi::Fmi3),
 }
 
 /// Libraries an FMU needs in the global namespace before its own binary loads (a PythonFMU's
@@ -272,62 +264,41 @@ pub struct OpenOptions {
     pub python: Option<PathBuf>,
 }
 
-/// Attributes of FMI 3.0 float variables that `fmi-schema` 0.8 rejects (its `Float64` lacks
-/// them, strictly): the bench reads them itself ([`ModelInfo::parse`]) and hands the `fmi` crate
-/// a description without them.
-const FMI3_FLOAT_ATTRIBUTES_UNREAD: [&str; 6] = [
-    "unit",
-    "displayUnit",
-    "quantity",
-    "relativeQuantity",
-    "nominal",
-    "unbounded",
-];
-
-/// `xml` without the attributes of [`FMI3_FLOAT_ATTRIBUTES_UNREAD`] on `<Float32>`/`<Float64>`.
-pub fn fmi3_description_for_fmi_crate(xml: &str) -> Result<String, String> {
-    let doc = roxmltree::Document::parse(xml).map_err(|e| e.to_string())?;
-    let mut cut: Vec<std::ops::Range<usize>> = Vec::new();
-    for n in doc.descendants().filter(|n| {
-        n.is_element() && matches!(n.tag_name().name(), "Float32" | "Float64")
-    }) {
-        for a in n.attributes() {
-            if FMI3_FLOAT_ATTRIBUTES_UNREAD.contains(&a.name()) {
-                // The attribute and the whitespace before it.
-                let r = a.range();
-                let start = xml[..r.start].trim_end().len();
-                cut.push(start..r.end);
-            }
-        }
-    }
-    cut.sort_by_key(|r| r.start);
-    let mut out = String::with_capacity(xml.len());
-    let mut at = 0;
-    for r in cut {
-        out.push_str(&xml[at..r.start]);
-        at = r.end;
-    }
-    out.push_str(&xml[at..]);
-    Ok(out)
-}
-
-fn import_fmi3(path: &Path, xml: &str) -> Result<fmi::fmi3::import::Fmi3Import, fmi::Error> {
-    use fmi::traits::FmiImport;
-    let f = std::fs::File::open(path)?;
-    let mut archive = zip::ZipArchive::new(f)?;
-    let dir = tempfile::Builder::new().prefix("hil-fmu").tempdir()?;
-    archive.extract(&dir)?;
-    let clean = fmi3_description_for_fmi_crate(xml).map_err(fmi::Error::ArchiveStructure)?;
-    fmi::fmi3::import::Fmi3Import::new(dir, &clean)
-}
-
 /// An instantiated co-simulation FMU.
 pub struct Fmu {
-    // Some until a Fatal status: after one, the standard allows no call, not even a free.
-    instance: Option<Instance>,
+    api: Api,
+    // Null after a Fatal status: the standard then allows no call, not even a free.
+    instance: *mut std::ffi::c_void,
+    // FMI 2.0 keeps a pointer to its callbacks for the life of the instance.
+    _callbacks: Box<ffi::Fmi2Callbacks>,
+    _lib: libloading::os::unix::Library,
+    _dir: tempfile::TempDir,
     info: ModelInfo,
     label: String,
     _preloaded: Vec<crate::python::Preloaded>,
+}
+
+fn platform_dir(v: FmiVersion) -> &'static str {
+    match (v, std::env::consts::ARCH) {
+        (FmiVersion::V2, _) => "linux64",
+        (FmiVersion::V3, "aarch64") => "aarch64-linux",
+        (FmiVersion::V3, _) => "x86_64-linux",
+    }
+}
+
+/// `path` as a `file://` URI (FMI 2.0's resource location), percent-encoding what a URI path
+/// cannot hold.
+fn file_uri(path: &Path) -> String {
+    let mut s = String::from("file://");
+    for b in path.to_string_lossy().bytes() {
+        match b {
+            b'A'..=b'Z' | b'a'..=b'z' | b'0'..=b'9' | b'/' | b'-' | b'_' | b'.' | b'~' => {
+                s.push(b as char)
+            }
+            _ => s.push_str(&format!("%{b:02X}")),
+        }
+    }
+    s
 }
 
 impl Fmu {
@@ -349,29 +320,91 @@ impl Fmu {
             });
         }
         let preloaded = crate::python::preload_for(&info, opts, path)?;
-        let open = |e: fmi::Error| FmuError::Open {
+        let open = |msg: String| FmuError::Open {
             path: path.to_path_buf(),
-            msg: e.to_string(),
+            msg,
         };
-        let inst = match info.version {
-            FmiVersion::V2 => {
-                let import: fmi::fmi2::import::Fmi2Import =
-                    fmi::import::from_path(path).map_err(open)?;
-                let i = import
-                    .instantiate_cs(instance, false, false)
-                    .map_err(open)?;
-                Instance::V2(i, import)
-            }
-            FmiVersion::V3 => {
-                let import = import_fmi3(path, &xml).map_err(open)?;
-                let i = import
-                    .instantiate_cs(instance, false, false, false, false, &[])
-                    .map_err(open)?;
-                Instance::V3(i, import)
+        let dir = tempfile::Builder::new()
+            .prefix("hil-fmu-")
+            .tempdir()
+            .map_err(|e| open(format!("a directory to unpack it: {e}")))?;
+        let f = std::fs::File::open(path).map_err(|e| open(e.to_string()))?;
+        zip::ZipArchive::new(f)
+            .and_then(|mut z| z.extract(dir.path()))
+            .map_err(|e| open(format!("unpacking: {e}")))?;
+        let bin = dir
+            .path()
+            .join("binaries")
+            .join(platform_dir(info.version))
+            .join(format!("{}.so", info.model_identifier));
+        if !bin.is_file() {
+            return Err(open(format!(
+                "no binary for this platform: binaries/{}/{}.so",
+                platform_dir(info.version),
+                info.model_identifier
+            )));
+        }
+        let lib = ffi::open(&bin).map_err(|e| open(format!("loading its binary: {e}")))?;
+        let api = match info.version {
+            FmiVersion::V2 => Api::V2(ffi::Fmi2::load(&lib).map_err(open)?),
+            FmiVersion::V3 => Api::V3(ffi::Fmi3::load(&lib).map_err(open)?),
+        };
+        let resources = dir.path().join("resources");
+        let name = CString::new(instance).map_err(|e| open(e.to_string()))?;
+        let token = CString::new(info.token.as_str()).map_err(|e| open(e.to_string()))?;
+        let callbacks = Box::new(ffi::Fmi2Callbacks::bench());
+        // SAFETY: the standard's instantiation with valid strings; the callbacks outlive the
+        // instance (kept in the Fmu).
+        let inst = unsafe {
+            match &api {
+                Api::V2(f) => {
+                    let uri = CString::new(file_uri(&resources)).map_err(|e| open(e.to_string()))?;
+                    (f.instantiate)(
+                        name.as_ptr(),
+                        1, // fmi2CoSimulation
+                        token.as_ptr(),
+                        uri.as_ptr(),
+                        &*callbacks,
+                        0,
+                        0,
+                    )
+                }
+                Api::V3(f) => {
+                    let mut p = resources.to_string_lossy().into_owned();
+                    p.push('/');
+                    let p = CString::new(p).map_err(|e| open(e.to_string()))?;
+                    (f.instantiate_co_simulation)(
+                        name.as_ptr(),
+                        token.as_ptr(),
+                        p.as_ptr(),
+                        false,
+                        false,
+                        false,
+                        false,
+                        std::ptr::null(),
+                        0,
+                        std::ptr::null_mut(),
+                        Some(ffi::fmi3_logger),
+                        std::ptr::null_mut(),
+                    )
+                }
             }
         };
+        if inst.is_null() {
+            return Err(open(format!(
+                "{} returned no instance (its log, if any, is above)",
+                match info.version {
+                    FmiVersion::V2 => "fmi2Instantiate",
+                    FmiVersion::V3 => "fmi3InstantiateCoSimulation",
+                }
+            )));
+        }
         Ok(Fmu {
-            instance: Some(inst),
+            api,
+            instance: inst,
+            _callbacks: callbacks,
+            _lib: lib,
+            _dir: dir,
             info,
             label,
             _preloaded: preloaded,
@@ -388,13 +421,26 @@ impl Fmu {
         &self.label
     }
 
-    fn failed(&mut self, f: CallFailure) -> CallFailure {
-        if f.status == Status::Fatal
-            && let Some(i) = self.instance.take()
-        {
-            std::mem::forget(i);
+    fn call(
+        &mut self,
+        call: &'static str,
+        f: impl FnOnce(&Api, *mut std::ffi::c_void) -> ffi::RawStatus,
+    ) -> Result<(), CallFailure> {
+        if self.instance.is_null() {
+            return Err(CallFailure {
+                call,
+                status: Status::Fatal,
+            });
         }
-        f
+        let r = status(call, f(&self.api, self.instance));
+        if let Err(CallFailure {
+            status: Status::Fatal,
+            ..
+        }) = r
+        {
+            self.instance = std::ptr::null_mut();
+        }
+        r
     }
 
     fn name(&self, v2: &'static str, v3: &'static str) -> &'static str {
@@ -404,33 +450,38 @@ impl Fmu {
         }
     }
 
-    fn dead(&self, call: &'static str) -> CallFailure {
-        CallFailure {
-            call,
-            status: Status::Fatal,
-        }
-    }
-
     /// Sets Real/Float64 values.
     pub fn set_real(&mut self, vrs: &[u32], values: &[f64]) -> Result<(), CallFailure> {
+        assert_eq!(vrs.len(), values.len());
         let call = self.name("fmi2SetReal", "fmi3SetFloat64");
-        let r = match self.instance.as_mut() {
-            None => Err(self.dead(call)),
-            Some(Instance::V2(i, _)) => v2(call, i.set_real(vrs, values)),
-            Some(Instance::V3(i, _)) => v3(call, i.set_float64(vrs, values)),
-        };
-        r.map_err(|f| self.failed(f))
+        // SAFETY: a live instance; arrays of the lengths passed.
+        self.call(call, |api, i| unsafe {
+            match api {
+                Api::V2(f) => (f.set_real)(i, vrs.as_ptr(), vrs.len(), values.as_ptr()),
+                Api::V3(f) => {
+                    (f.set_float64)(i, vrs.as_ptr(), vrs.len(), values.as_ptr(), values.len())
+                }
+            }
+        })
     }
 
     /// Gets Real/Float64 values.
     pub fn get_real(&mut self, vrs: &[u32], values: &mut [f64]) -> Result<(), CallFailure> {
+        assert_eq!(vrs.len(), values.len());
         let call = self.name("fmi2GetReal", "fmi3GetFloat64");
-        let r = match self.instance.as_mut() {
-            None => Err(self.dead(call)),
-            Some(Instance::V2(i, _)) => v2(call, i.get_real(vrs, values)),
-            Some(Instance::V3(i, _)) => v3(call, i.get_float64(vrs, values)),
-        };
-        r.map_err(|f| self.failed(f))
+        // SAFETY: a live instance; arrays of the lengths passed.
+        self.call(call, |api, i| unsafe {
+            match api {
+                Api::V2(f) => (f.get_real)(i, vrs.as_ptr(), vrs.len(), values.as_mut_ptr()),
+                Api::V3(f) => (f.get_float64)(
+                    i,
+                    vrs.as_ptr(),
+                    vrs.len(),
+                    values.as_mut_ptr(),
+                    values.len(),
+                ),
+            }
+        })
     }
 
     /// Enters initialisation mode (FMI 2.0: after `fmi2SetupExperiment`) at `start_s`.
@@ -439,46 +490,50 @@ impl Fmu {
         start_s: f64,
         stop_s: Option<f64>,
     ) -> Result<(), CallFailure> {
+        let (defined, stop) = (stop_s.is_some(), stop_s.unwrap_or(0.0));
+        if self.info.version == FmiVersion::V2 {
+            // SAFETY: a live instance.
+            self.call("fmi2SetupExperiment", |api, i| unsafe {
+                match api {
+                    Api::V2(f) => (f.setup_experiment)(i, 0, 0.0, start_s, defined as _, stop),
+                    Api::V3(_) => 0,
+                }
+            })?;
+        }
         let call = self.name("fmi2EnterInitializationMode", "fmi3EnterInitializationMode");
-        let r = match self.instance.as_mut() {
-            None => Err(self.dead(call)),
-            Some(Instance::V2(i, _)) => v2(
-                call,
-                fmi::traits::FmiInstance::enter_initialization_mode(i, None, start_s, stop_s),
-            ),
-            Some(Instance::V3(i, _)) => v3(
-                call,
-                fmi::fmi3::Common::enter_initialization_mode(i, None, start_s, stop_s),
-            ),
-        };
-        r.map_err(|f| self.failed(f))
+        // SAFETY: a live instance.
+        self.call(call, |api, i| unsafe {
+            match api {
+                Api::V2(f) => (f.enter_initialization_mode)(i),
+                Api::V3(f) => (f.enter_initialization_mode)(i, false, 0.0, start_s, defined, stop),
+            }
+        })
     }
 
     /// Leaves initialisation mode (FMI 3.0 co-simulation: into step mode).
     pub fn exit_initialization(&mut self) -> Result<(), CallFailure> {
         let call = self.name("fmi2ExitInitializationMode", "fmi3ExitInitializationMode");
-        let r = match self.instance.as_mut() {
-            None => Err(self.dead(call)),
-            Some(Instance::V2(i, _)) => {
-                v2(call, fmi::traits::FmiInstance::exit_initialization_mode(i))
+        // SAFETY: a live instance.
+        self.call(call, |api, i| unsafe {
+            match api {
+                Api::V2(f) => (f.exit_initialization_mode)(i),
+                Api::V3(f) => (f.exit_initialization_mode)(i),
             }
-            Some(Instance::V3(i, _)) => v3(call, fmi::fmi3::Common::exit_initialization_mode(i)),
-        };
-        r.map_err(|f| self.failed(f))
+        })
     }
 
     /// One communication step from `t_s` of `h_s`.
     pub fn do_step(&mut self, t_s: f64, h_s: f64) -> Result<(), CallFailure> {
         let call = self.name("fmi2DoStep", "fmi3DoStep");
-        let r = match self.instance.as_mut() {
-            None => Err(self.dead(call)),
-            Some(Instance::V2(i, _)) => v2(call, i.do_step(t_s, h_s, true)),
-            Some(Instance::V3(i, _)) => {
-                let (mut event, mut terminate, mut early) = (false, false, false);
-                let mut last = t_s;
-                let r = v3(
-                    call,
-                    i.do_step(
+        let mut terminate = false;
+        // SAFETY: a live instance; the output arguments are locals.
+        self.call(call, |api, i| unsafe {
+            match api {
+                Api::V2(f) => (f.do_step)(i, t_s, h_s, 1),
+                Api::V3(f) => {
+                    let (mut event, mut early, mut last) = (false, false, t_s);
+                    (f.do_step)(
+                        i,
                         t_s,
                         h_s,
                         true,
@@ -486,41 +541,59 @@ impl Fmu {
                         &mut terminate,
                         &mut early,
                         &mut last,
-                    ),
-                );
-                match r {
-                    // The FMU asks to stop: the bench treats it as an error of the step.
-                    Ok(()) if terminate => Err(CallFailure {
-                        call,
-                        status: Status::Error,
-                    }),
-                    r => r,
+                    )
                 }
             }
-        };
-        r.map_err(|f| self.failed(f))
+        })?;
+        if terminate {
+            // The FMU asks to stop: the bench treats it as an error of the step.
+            return Err(CallFailure {
+                call,
+                status: Status::Error,
+            });
+        }
+        Ok(())
     }
 
     /// Back to the instantiated state (before initialisation).
     pub fn reset(&mut self) -> Result<(), CallFailure> {
         let call = self.name("fmi2Reset", "fmi3Reset");
-        let r = match self.instance.as_mut() {
-            None => Err(self.dead(call)),
-            Some(Instance::V2(i, _)) => v2(call, fmi::traits::FmiInstance::reset(i)),
-            Some(Instance::V3(i, _)) => v3(call, fmi::fmi3::Common::reset(i)),
-        };
-        r.map_err(|f| self.failed(f))
+        // SAFETY: a live instance.
+        self.call(call, |api, i| unsafe {
+            match api {
+                Api::V2(f) => (f.reset)(i),
+                Api::V3(f) => (f.reset)(i),
+            }
+        })
     }
 
     /// Ends the simulation (the instance is freed on drop).
     pub fn terminate(&mut self) -> Result<(), CallFailure> {
         let call = self.name("fmi2Terminate", "fmi3Terminate");
-        let r = match self.instance.as_mut() {
-            None => Err(self.dead(call)),
-            Some(Instance::V2(i, _)) => v2(call, fmi::traits::FmiInstance::terminate(i)),
-            Some(Instance::V3(i, _)) => v3(call, fmi::fmi3::Common::terminate(i)),
-        };
-        r.map_err(|f| self.failed(f))
+        // SAFETY: a live instance.
+        self.call(call, |api, i| unsafe {
+            match api {
+                Api::V2(f) => (f.terminate)(i),
+                Api::V3(f) => (f.terminate)(i),
+            }
+        })
+    }
+}
+
+impl Drop for Fmu {
+    fn drop(&mut self) {
+        if self.instance.is_null() {
+            return;
+        }
+        // SAFETY: the live instance, freed once; the library is still loaded (fields drop
+        // after this).
+        unsafe {
+            match &self.api {
+                Api::V2(f) => (f.free_instance)(self.instance),
+                Api::V3(f) => (f.free_instance)(self.instance),
+            }
+        }
+        self.instance = std::ptr::null_mut();
     }
 }
 
@@ -589,12 +662,9 @@ mod tests {
                 .contains("1.0")
         );
         assert!(ModelInfo::parse("<x/>").unwrap_err().contains("<x>"));
-        // What the fmi crate gets: the same variables without the unit attributes it rejects.
-        let clean = fmi3_description_for_fmi_crate(v3).unwrap();
-        assert!(!clean.contains("unit=") && clean.contains("declaredType=\"Speed\""), "{clean}");
-        let m2 = ModelInfo::parse(&clean).unwrap();
-        assert_eq!(m2.variable("grade_pct").unwrap().start, Some(1.5));
-        assert_eq!(m2.variable("grade_pct").unwrap().unit, None);
+        assert_eq!(m.model_identifier, "p");
+        assert_eq!(m.token, "t");
+        assert_eq!(file_uri(Path::new("/tmp/a b/r")), "file:///tmp/a%20b/r");
     }
 }
 

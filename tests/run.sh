@@ -5,7 +5,7 @@
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 venv="$root/target/pyenv"
-if ! "$venv/bin/python" -c "import numpy, scipy, hdrh, can, cantools, serial, jsonschema" 2>/dev/null; then
+if ! "$venv/bin/python" -c "import numpy, scipy, hdrh, can, cantools, serial, jsonschema, fmpy, pythonfmu, iceoryx2" 2>/dev/null; then
   echo "tests/run.sh: creating $venv with tests/requirements.txt" >&2
   python3 -m venv "$venv"
   "$venv/bin/pip" install --quiet --disable-pip-version-check -r "$root/tests/requirements.txt"
@@ -23,5 +23,7 @@ if [ -n "$need" ] && command -v apt-get >/dev/null && [ "$(id -u)" = 0 ]; then
     || echo "tests/run.sh:$need could not be installed; the tests that use them will fail" >&2
 fi
 export HIL_PYTHON="$venv/bin/python"
+# The interpreter a PythonFMU gets when the bench hosts it (libpython, sys.path).
+export HIL_FMU_PYTHON="$venv/bin/python"
 cd "$root"
 exec cargo test --workspace --release "$@"

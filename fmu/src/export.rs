@@ -106,7 +106,10 @@ pub fn model_description(e: &Export) -> Result<String, FmuError> {
         "HEV driveline plant of Jauch et al. (2018), mode {}: the hev-hil-bench plant stepped at 1 ms (inputs held over each step)",
         e.mode
     );
-    let tool = format!("hev-hil-bench {} (bench-server export-fmu)", env!("CARGO_PKG_VERSION"));
+    let tool = format!(
+        "hev-hil-bench {} (bench-server export-fmu)",
+        env!("CARGO_PKG_VERSION")
+    );
     let mut x = String::from("<?xml version=\"1.0\" encoding=\"UTF-8\"?>\n");
     let stop = e.stop_time_s;
     match e.version {

@@ -46,7 +46,8 @@ pub struct Fmi2 {
         c_int,
     ) -> *mut c_void,
     pub free_instance: unsafe extern "C" fn(*mut c_void),
-    pub setup_experiment: unsafe extern "C" fn(*mut c_void, c_int, f64, f64, c_int, f64) -> RawStatus,
+    pub setup_experiment:
+        unsafe extern "C" fn(*mut c_void, c_int, f64, f64, c_int, f64) -> RawStatus,
     pub enter_initialization_mode: unsafe extern "C" fn(*mut c_void) -> RawStatus,
     pub exit_initialization_mode: unsafe extern "C" fn(*mut c_void) -> RawStatus,
     pub terminate: unsafe extern "C" fn(*mut c_void) -> RawStatus,

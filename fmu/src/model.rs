@@ -358,7 +358,8 @@ impl Fmu {
         let inst = unsafe {
             match &api {
                 Api::V2(f) => {
-                    let uri = CString::new(file_uri(&resources)).map_err(|e| open(e.to_string()))?;
+                    let uri =
+                        CString::new(file_uri(&resources)).map_err(|e| open(e.to_string()))?;
                     (f.instantiate)(
                         name.as_ptr(),
                         1, // fmi2CoSimulation

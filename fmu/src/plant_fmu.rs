@@ -150,9 +150,10 @@ impl FmuPlant {
         if speed_mps != 0.0 {
             match self.initial_speed_vr {
                 Some(_) => {
-                    mapping
-                        .parameters
-                        .insert(self.mapping.fmu_name("initial_speed_mps").to_string(), speed_mps);
+                    mapping.parameters.insert(
+                        self.mapping.fmu_name("initial_speed_mps").to_string(),
+                        speed_mps,
+                    );
                 }
                 None => {
                     return Err(format!(
@@ -260,9 +261,21 @@ impl PlantModel for FmuPlant {
             self.failure = Some(e);
         }
         MachineTorques {
-            ice_nm: if self.declares(5) { self.sample.applied.ice_nm } else { req.ice_nm },
-            fem_nm: if self.declares(6) { self.sample.applied.fem_nm } else { req.fem_nm },
-            rem_nm: if self.declares(7) { self.sample.applied.rem_nm } else { req.rem_nm },
+            ice_nm: if self.declares(5) {
+                self.sample.applied.ice_nm
+            } else {
+                req.ice_nm
+            },
+            fem_nm: if self.declares(6) {
+                self.sample.applied.fem_nm
+            } else {
+                req.fem_nm
+            },
+            rem_nm: if self.declares(7) {
+                self.sample.applied.rem_nm
+            } else {
+                req.rem_nm
+            },
         }
     }
 

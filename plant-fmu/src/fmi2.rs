@@ -90,7 +90,11 @@ unsafe extern "C" fn fmi2SetDebugLogging(
     _categories: *const *const c_char,
 ) -> Status {
     // SAFETY: an instance of ours.
-    if unsafe { inst(c) }.is_some() { OK } else { ERROR }
+    if unsafe { inst(c) }.is_some() {
+        OK
+    } else {
+        ERROR
+    }
 }
 
 #[unsafe(no_mangle)]
@@ -116,7 +120,9 @@ unsafe extern "C" fn fmi2Instantiate(
         return fail("this FMU is for co-simulation only".into());
     }
     let Some(uri) = cstr(resource_location) else {
-        return fail("no resource location: the mode and parameters are in the FMU's resources".into());
+        return fail(
+            "no resource location: the mode and parameters are in the FMU's resources".into(),
+        );
     };
     let dir = crate::uri_to_path(&uri);
     let want = std::fs::read_to_string(dir.join(vars::TOKEN_RESOURCE)).unwrap_or_default();
@@ -170,7 +176,11 @@ unsafe extern "C" fn fmi2SetupExperiment(
 #[unsafe(no_mangle)]
 unsafe extern "C" fn fmi2EnterInitializationMode(c: *mut c_void) -> Status {
     // SAFETY: an instance of ours.
-    if unsafe { inst(c) }.is_some() { OK } else { ERROR }
+    if unsafe { inst(c) }.is_some() {
+        OK
+    } else {
+        ERROR
+    }
 }
 
 #[unsafe(no_mangle)]
@@ -186,7 +196,11 @@ unsafe extern "C" fn fmi2ExitInitializationMode(c: *mut c_void) -> Status {
 #[unsafe(no_mangle)]
 unsafe extern "C" fn fmi2Terminate(c: *mut c_void) -> Status {
     // SAFETY: an instance of ours.
-    if unsafe { inst(c) }.is_some() { OK } else { ERROR }
+    if unsafe { inst(c) }.is_some() {
+        OK
+    } else {
+        ERROR
+    }
 }
 
 #[unsafe(no_mangle)]
@@ -202,7 +216,12 @@ unsafe extern "C" fn fmi2Reset(c: *mut c_void) -> Status {
 }
 
 #[unsafe(no_mangle)]
-unsafe extern "C" fn fmi2GetReal(c: *mut c_void, vrs: *const u32, n: usize, values: *mut f64) -> Status {
+unsafe extern "C" fn fmi2GetReal(
+    c: *mut c_void,
+    vrs: *const u32,
+    n: usize,
+    values: *mut f64,
+) -> Status {
     // SAFETY: an instance of ours.
     let Some(i) = (unsafe { inst(c) }) else {
         return ERROR;
@@ -230,7 +249,12 @@ unsafe extern "C" fn fmi2GetReal(c: *mut c_void, vrs: *const u32, n: usize, valu
 }
 
 #[unsafe(no_mangle)]
-unsafe extern "C" fn fmi2SetReal(c: *mut c_void, vrs: *const u32, n: usize, values: *const f64) -> Status {
+unsafe extern "C" fn fmi2SetReal(
+    c: *mut c_void,
+    vrs: *const u32,
+    n: usize,
+    values: *const f64,
+) -> Status {
     // SAFETY: an instance of ours.
     let Some(i) = (unsafe { inst(c) }) else {
         return ERROR;

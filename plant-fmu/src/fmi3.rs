@@ -65,7 +65,11 @@ unsafe extern "C" fn fmi3SetDebugLogging(
 ) -> Status {
     // Errors are always logged (they are what an importer needs to see); there is nothing else.
     // SAFETY: an instance of ours (FMI 3.0 calling sequence).
-    if unsafe { inst(instance) }.is_some() { OK } else { ERROR }
+    if unsafe { inst(instance) }.is_some() {
+        OK
+    } else {
+        ERROR
+    }
 }
 
 #[unsafe(no_mangle)]
@@ -107,11 +111,7 @@ unsafe extern "C" fn fmi3InstantiateCoSimulation(
         ));
     }
     match Model::from_resources(&dir) {
-        Ok(model) => Box::into_raw(Box::new(Instance {
-            model,
-            env,
-            log,
-        })) as *mut c_void,
+        Ok(model) => Box::into_raw(Box::new(Instance { model, env, log })) as *mut c_void,
         Err(e) => fail(e),
     }
 }
@@ -158,7 +158,11 @@ unsafe extern "C" fn fmi3ExitInitializationMode(instance: *mut c_void) -> Status
 #[unsafe(no_mangle)]
 unsafe extern "C" fn fmi3Terminate(instance: *mut c_void) -> Status {
     // SAFETY: an instance of ours.
-    if unsafe { inst(instance) }.is_some() { OK } else { ERROR }
+    if unsafe { inst(instance) }.is_some() {
+        OK
+    } else {
+        ERROR
+    }
 }
 
 #[unsafe(no_mangle)]
@@ -186,7 +190,9 @@ unsafe extern "C" fn fmi3GetFloat64(
         return ERROR;
     };
     if n_vrs != n_values || (n_vrs > 0 && (vrs.is_null() || values.is_null())) {
-        return i.status(Err("fmi3GetFloat64: nValues must equal nValueReferences (scalars only)".into()));
+        return i.status(Err(
+            "fmi3GetFloat64: nValues must equal nValueReferences (scalars only)".into(),
+        ));
     }
     if n_vrs == 0 {
         return OK;
@@ -220,7 +226,9 @@ unsafe extern "C" fn fmi3SetFloat64(
         return ERROR;
     };
     if n_vrs != n_values || (n_vrs > 0 && (vrs.is_null() || values.is_null())) {
-        return i.status(Err("fmi3SetFloat64: nValues must equal nValueReferences (scalars only)".into()));
+        return i.status(Err(
+            "fmi3SetFloat64: nValues must equal nValueReferences (scalars only)".into(),
+        ));
     }
     if n_vrs == 0 {
         return OK;
@@ -274,7 +282,11 @@ unsafe extern "C" fn fmi3DoStep(
 #[unsafe(no_mangle)]
 unsafe extern "C" fn fmi3EnterStepMode(instance: *mut c_void) -> Status {
     // SAFETY: an instance of ours.
-    if unsafe { inst(instance) }.is_some() { OK } else { ERROR }
+    if unsafe { inst(instance) }.is_some() {
+        OK
+    } else {
+        ERROR
+    }
 }
 
 #[unsafe(no_mangle)]

@@ -235,8 +235,14 @@ mod tests {
 
     #[test]
     fn uris_and_steps() {
-        assert_eq!(uri_to_path("file:///tmp/a%20b/resources"), std::path::PathBuf::from("/tmp/a b/resources"));
-        assert_eq!(uri_to_path("file:/tmp/r"), std::path::PathBuf::from("/tmp/r"));
+        assert_eq!(
+            uri_to_path("file:///tmp/a%20b/resources"),
+            std::path::PathBuf::from("/tmp/a b/resources")
+        );
+        assert_eq!(
+            uri_to_path("file:/tmp/r"),
+            std::path::PathBuf::from("/tmp/r")
+        );
         let mut m = Model::new(Mode::CsSeries, plant::params::DEFAULT_PARAMS_TOML).unwrap();
         assert!(m.do_step(0.0, 0.001).is_err(), "before initialisation");
         m.set(VR_PARAMS0, m.get(VR_PARAMS0).unwrap()).unwrap();
@@ -258,13 +264,21 @@ mod tests {
             let rem = if k > 100 { 180.0 } else { 0.0 };
             m.set(3, rem).unwrap();
             let a = p.step(&PlantInput {
-                torque_request: MachineTorques { ice_nm: 0.0, fem_nm: 0.0, rem_nm: rem },
+                torque_request: MachineTorques {
+                    ice_nm: 0.0,
+                    fem_nm: 0.0,
+                    rem_nm: rem,
+                },
                 brake_torque_nm: 0.0,
                 grade_rad: 0.0,
             });
             m.do_step(k as f64 * DT_S, DT_S).unwrap();
             let s = p.measure();
-            assert_eq!(m.get(10).unwrap().to_bits(), s.accel_mps2.to_bits(), "k {k}");
+            assert_eq!(
+                m.get(10).unwrap().to_bits(),
+                s.accel_mps2.to_bits(),
+                "k {k}"
+            );
             assert_eq!(m.get(17).unwrap().to_bits(), a.rem_nm.to_bits());
         }
     }

@@ -7,23 +7,58 @@ pub const VR_TIME: u32 = 0;
 
 /// Inputs, value references 1-5, held over each communication step.
 pub const INPUTS: [(&str, u32, &str, &str); 5] = [
-    ("torque_req_ice_nm", 1, "N.m", "ICE torque request (clamped to its limit at its speed)"),
+    (
+        "torque_req_ice_nm",
+        1,
+        "N.m",
+        "ICE torque request (clamped to its limit at its speed)",
+    ),
     ("torque_req_fem_nm", 2, "N.m", "FEM torque request"),
     ("torque_req_rem_nm", 3, "N.m", "REM torque request"),
-    ("brake_torque_nm", 4, "N.m", "Service brake torque at the wheels (>= 0)"),
+    (
+        "brake_torque_nm",
+        4,
+        "N.m",
+        "Service brake torque at the wheels (>= 0)",
+    ),
     ("grade_pct", 5, "%", "Road grade (positive uphill)"),
 ];
 
 /// Outputs, value references 10-19: the plant's measurement at the communication point.
 pub const OUTPUTS: [(&str, u32, &str, &str); 10] = [
-    ("accel_mps2", 10, "m/s2", "Longitudinal vehicle acceleration"),
+    (
+        "accel_mps2",
+        10,
+        "m/s2",
+        "Longitudinal vehicle acceleration",
+    ),
     ("speed_mps", 11, "m/s", "Vehicle speed"),
-    ("speed_ice_rad_s", 12, "rad/s", "ICE speed (0 when not connected)"),
+    (
+        "speed_ice_rad_s",
+        12,
+        "rad/s",
+        "ICE speed (0 when not connected)",
+    ),
     ("speed_fem_rad_s", 13, "rad/s", "FEM speed"),
     ("speed_rem_rad_s", 14, "rad/s", "REM speed"),
-    ("torque_ice_nm", 15, "N.m", "ICE torque applied over the last step (after limits)"),
-    ("torque_fem_nm", 16, "N.m", "FEM torque applied over the last step"),
-    ("torque_rem_nm", 17, "N.m", "REM torque applied over the last step"),
+    (
+        "torque_ice_nm",
+        15,
+        "N.m",
+        "ICE torque applied over the last step (after limits)",
+    ),
+    (
+        "torque_fem_nm",
+        16,
+        "N.m",
+        "FEM torque applied over the last step",
+    ),
+    (
+        "torque_rem_nm",
+        17,
+        "N.m",
+        "REM torque applied over the last step",
+    ),
     ("wheel_speed_front_rad_s", 18, "rad/s", "Front wheel speed"),
     ("wheel_speed_rear_rad_s", 19, "rad/s", "Rear wheel speed"),
 ];
@@ -143,7 +178,10 @@ mod tests {
     fn leaves_round_trip_through_the_file() {
         let mut t: toml::Table = plant::params::DEFAULT_PARAMS_TOML.parse().unwrap();
         let leaves = parameter_leaves(&t);
-        assert!(leaves.iter().any(|l| l.name == "vehicle.mass_kg"), "{leaves:?}");
+        assert!(
+            leaves.iter().any(|l| l.name == "vehicle.mass_kg"),
+            "{leaves:?}"
+        );
         assert!(leaves.iter().any(|l| l.name == "ice.map_max_torque_nm[1]"));
         let mass = leaves.iter().find(|l| l.name == "vehicle.mass_kg").unwrap();
         set_leaf(&mut t, mass, 2100.5);

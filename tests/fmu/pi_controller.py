@@ -6,8 +6,8 @@ co-simulation FMU with the bench's variable names, so it needs no mapping file.
 The pedal maps linearly to a desired acceleration (pedal_pct / 100 * accel_max_mps2); the PI
 acts on the acceleration error and commands a wheel-torque request, which the bench splits over
 the machines as for the uncontrolled vehicle. `fail_at_s` (a parameter, default off) makes
-doStep return an error from that time on, so that the bench's handling of a failing FMU can be
-tested with a real third-party FMU.
+doStep fail from that time on, `nan_at_s` makes its torque output NaN from then: the bench's
+handling of a misbehaving FMU is tested with a real third-party FMU.
 """
 
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
@@ -29,11 +29,12 @@ class PiController(Fmi2Slave):
         self.ki_nm_per_m = 6000.0
         self.accel_max_mps2 = 3.0
         self.fail_at_s = -1.0
+        self.nan_at_s = -1.0
         for name in ("accel_mps2", "pedal_pct", "speed_mps"):
             self.register_variable(Real(name, causality=Fmi2Causality.input))
         for name in ("wheel_torque_req_nm", "accel_desired_mps2", "u_i_nm"):
             self.register_variable(Real(name, causality=Fmi2Causality.output))
-        for name in ("kp_nm_per_mps2", "ki_nm_per_m", "accel_max_mps2", "fail_at_s"):
+        for name in ("kp_nm_per_mps2", "ki_nm_per_m", "accel_max_mps2", "fail_at_s", "nan_at_s"):
             self.register_variable(
                 Real(name, causality=Fmi2Causality.parameter, variability=Fmi2Variability.tunable)
             )
@@ -45,4 +46,6 @@ class PiController(Fmi2Slave):
         e = self.accel_desired_mps2 - self.accel_mps2
         self.u_i_nm += self.ki_nm_per_m * e * step_size
         self.wheel_torque_req_nm = self.kp_nm_per_mps2 * e + self.u_i_nm
+        if 0.0 <= self.nan_at_s <= current_time:
+            self.wheel_torque_req_nm = float("nan")
         return True

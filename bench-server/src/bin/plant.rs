@@ -54,12 +54,8 @@ fn run(args: Args) -> Result<()> {
         scenario.duration_s = d;
     }
     // Built (a plant FMU loaded and initialised) before anything else.
-    let model = bench_server::offline::plant_model(
-        &params,
-        plan.mode,
-        &scenario,
-        plan.plant_fmu.as_ref(),
-    )?;
+    let model =
+        bench_server::offline::plant_model(&params, plan.mode, &scenario, plan.plant_fmu.as_ref())?;
     let mut stepper = Stepper::with_model(model, &scenario, &plan.signals)?;
     if let Some(e) = stepper.plant_failure() {
         bail!("{e}");

@@ -29,7 +29,11 @@ pub fn run(
     let e = Export {
         mode: mode.unwrap_or(parsed.mode),
         params_toml,
-        version: if fmi == 2 { FmiVersion::V2 } else { FmiVersion::V3 },
+        version: if fmi == 2 {
+            FmiVersion::V2
+        } else {
+            FmiVersion::V3
+        },
         stop_time_s,
         binary: find_binary()?,
     };

@@ -1,0 +1,396 @@
+//! FMUs in the loop, checked against tools this project did not write: a PythonFMU-built
+//! controller (FMI 2.0) closes the loop and fmpy, replaying it on the run's trace, gives the same
+//! commands; the exported plant FMU (FMI 3.0 and 2.0) passes fmpy's model-description checks and
+//! gives `simulate`'s trace bit for bit; the exported plant under the native controller is the
+//! native run. Misbehaving FMUs hold the command, enter the safe state and fail the run, named.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use serde_json::Value;
+
+mod common;
+use common::{assert_verdict_matches_counters, exe, json_of, python_with, scratch, serial};
+
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .unwrap()
+        .to_path_buf()
+}
+
+/// The PythonFMU controller of tests/fmu/pi_controller.py, built by pythonfmu into `dir`.
+fn pi_controller_fmu(py: &str, dir: &Path) -> PathBuf {
+    let pythonfmu = Path::new(py).with_file_name("pythonfmu");
+    let out = Command::new(&pythonfmu)
+        .args(["build", "-f"])
+        .arg(root().join("tests/fmu/pi_controller.py"))
+        .arg("--dest")
+        .arg(dir)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let f = dir.join("PiController.fmu");
+    assert!(f.is_file());
+    f
+}
+
+/// bench-server with the PythonFMU's interpreter set.
+fn bench(py: &str) -> Command {
+    let mut c = Command::new(exe("bench-server"));
+    c.env("HIL_FMU_PYTHON", py);
+    c
+}
+
+fn column(trace: &Path, name: &str) -> Vec<f64> {
+    let t = hil_runtime::trace::Table::read_path(trace).unwrap();
+    t.column(name).unwrap().to_vec()
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+#[test]
+fn a_pythonfmu_controller_closes_the_loop_and_fmpy_replaying_it_gives_the_same_commands() {
+    let Some(py) = python_with("fmpy, pythonfmu") else {
+        return;
+    };
+    let _serial = serial();
+    let d = scratch("fmu-pi");
+    let fmu = pi_controller_fmu(&py, &d);
+    let spec = format!("fmu:{}", fmu.display());
+    let sim = json_of(
+        bench(&py)
+            .args(["simulate", "--json", "--controller", &spec, "--out"])
+            .arg(d.join("sim")),
+    );
+    let run = json_of(
+        bench(&py)
+            .args([
+                "run",
+                "--timing",
+                "lockstep",
+                "--json",
+                "--controller",
+                &spec,
+                "--out",
+            ])
+            .arg(d.join("run")),
+    );
+    assert_eq!(run["verdict"]["pass"], true, "{}", run["verdict"]);
+    assert_verdict_matches_counters(&run);
+    assert_eq!(run["commanded_by"]["source"], "fmu");
+    assert_eq!(run["commanded_by"]["path"], fmu.display().to_string());
+    // One process or three, the same trace bit for bit.
+    assert_eq!(sim["trace_sha256"], run["trace_sha256"]);
+    let trace = PathBuf::from(run["trace_csv"].as_str().unwrap());
+    // The FMU's internal outputs are trace columns under their own names.
+    let desired = column(&trace, "accel_desired_mps2");
+    assert!(desired.iter().any(|&a| a > 1.0), "the pedal map's output");
+    let integrator = column(&trace, "u_i_nm");
+    assert!(integrator.iter().any(|&u| u != 0.0));
+    // It drove the car: the PI followed the pedal.
+    let speed = column(&trace, "speed_mps");
+    assert!(*speed.last().unwrap() > 1.0, "{}", speed.last().unwrap());
+    // fmpy, on its own, fed the trace's plant outputs: the same commands, bit for bit.
+    let out = Command::new(&py)
+        .arg(root().join("tests/reference/fmu_controller.py"))
+        .arg(&fmu)
+        .arg(&trace)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    let r: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(r["differing_values"], 0, "{r}");
+    assert_eq!(r["rows"], 9001);
+    assert_eq!(r["outputs"][0], "wheel_torque_req_nm");
+}
+
+#[test]
+fn a_controller_fmu_that_fails_or_writes_nan_is_held_then_safe_and_fails_the_run_by_name() {
+    let Some(py) = python_with("fmpy, pythonfmu") else {
+        return;
+    };
+    let _serial = serial();
+    let d = scratch("fmu-fail");
+    let fmu = pi_controller_fmu(&py, &d);
+    let spec = format!("fmu:{}", fmu.display());
+    for (key, at_s, says) in [
+        ("fail_at_s", 2.0, "fmi2DoStep returned Discard at step 2000"),
+        (
+            "nan_at_s",
+            3.0,
+            "fmi2GetReal gave wheel_torque_req_nm = NaN at step 3000",
+        ),
+    ] {
+        let mapping = d.join(format!("{key}.toml"));
+        std::fs::write(&mapping, format!("[parameters]\n{key} = {at_s:?}\n")).unwrap();
+        let out_dir = d.join(key);
+        let o = bench(&py)
+            .args(["simulate", "--controller", &spec, "--fmu-mapping"])
+            .arg(&mapping)
+            .arg("--out")
+            .arg(&out_dir)
+            .output()
+            .unwrap();
+        assert!(!o.status.success());
+        let e = stderr(&o);
+        assert!(e.contains("PiController.fmu") && e.contains(says), "{e}");
+        // The trace is whole: the command held, then the safe state, to the end.
+        let state = column(&out_dir.join("trace.csv"), "command_state");
+        let k = (at_s * 1000.0) as usize;
+        assert_eq!(state.len(), 9001);
+        assert!(state[..k].iter().all(|&s| s == 0.0));
+        assert_eq!(state[k], 1.0, "held");
+        assert!(state[k + 100..9000].iter().all(|&s| s == 2.0), "safe state");
+        // As a HIL run: invalid (exit 4), the FMU and its call named.
+        let o = bench(&py)
+            .args([
+                "run",
+                "--timing",
+                "lockstep",
+                "--json",
+                "--controller",
+                &spec,
+            ])
+            .arg("--fmu-mapping")
+            .arg(&mapping)
+            .arg("--out")
+            .arg(d.join(format!("{key}-run")))
+            .output()
+            .unwrap();
+        assert_eq!(o.status.code(), Some(4), "{}", stderr(&o));
+        let r: Value = serde_json::from_slice(&o.stdout).unwrap();
+        assert_verdict_matches_counters(&r);
+        let failures = r["verdict"]["failures"].to_string();
+        assert!(
+            failures.contains("process_failed") && failures.contains(says),
+            "{failures}"
+        );
+    }
+}
+
+#[test]
+fn bad_fmus_and_mappings_are_refused_before_the_run_naming_what_is_wrong() {
+    let _serial = serial();
+    let d = scratch("fmu-bad");
+    let plant = d.join("plant.fmu");
+    let o = Command::new(exe("bench-server"))
+        .args(["export-fmu", "--out"])
+        .arg(&plant)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    let not_fmu = d.join("x.fmu");
+    std::fs::write(&not_fmu, "not a zip").unwrap();
+    let cases: Vec<(Vec<String>, &str, &str)> = vec![
+        (
+            vec![format!("--controller=fmu:{}", not_fmu.display())],
+            "",
+            "not an FMU archive",
+        ),
+        (
+            vec![format!(
+                "--controller=fmu:{}",
+                d.join("missing.fmu").display()
+            )],
+            "",
+            "missing.fmu",
+        ),
+        // The plant FMU as a controller: it commands no torque.
+        (
+            vec![format!("--controller=fmu:{}", plant.display())],
+            "",
+            "has causality Output, the bench needs Input",
+        ),
+        (
+            vec![format!("--plant=fmu:{}", plant.display())],
+            "[variables]\naccel_mps2 = \"a_body\"\n",
+            "no output \"a_body\"",
+        ),
+        (
+            vec![format!("--plant=fmu:{}", plant.display())],
+            "[variables]\nspeed_mps = \"accel_mps2\"\n",
+            "has unit \"m/s2\"",
+        ),
+        (
+            vec![format!("--plant=fmu:{}", plant.display())],
+            "[parameters]\n\"vehicle.mass\" = 1.0\n",
+            "\"vehicle.mass\" is not a variable",
+        ),
+        (
+            vec![format!("--plant=fmu:{}", plant.display())],
+            "[variables]\nspeed = \"v\"\n",
+            "not a bench variable",
+        ),
+        (
+            vec![format!("--plant=fmu:{}", plant.display())],
+            "check_units = true\n[variables\n",
+            "line 2",
+        ),
+    ];
+    for (args, mapping, says) in cases {
+        let mut c = Command::new(exe("bench-server"));
+        c.args(["run", "--timing", "lockstep"]).args(&args);
+        if !mapping.is_empty() {
+            let m = d.join("m.toml");
+            std::fs::write(&m, mapping).unwrap();
+            let flag = if args[0].starts_with("--plant") {
+                "--plant-mapping"
+            } else {
+                "--fmu-mapping"
+            };
+            c.arg(flag).arg(&m);
+        }
+        let o = c.arg("--out").arg(d.join("out")).output().unwrap();
+        assert_eq!(o.status.code(), Some(1), "{args:?}: {}", stderr(&o));
+        assert!(stderr(&o).contains(says), "{args:?}: {}", stderr(&o));
+    }
+    // Refused before anything ran: no run directory.
+    assert!(!d.join("out").join("runs").exists());
+}
+
+#[test]
+fn the_exported_plant_fmu_passes_fmpy_and_gives_the_simulate_trace_bit_for_bit() {
+    let Some(py) = python_with("fmpy, numpy") else {
+        return;
+    };
+    let _serial = serial();
+    let d = scratch("fmu-export");
+    // A vehicle of its own: 2100 kg, in charge-depleting mode (FMI 2.0), and the default in
+    // series mode (FMI 3.0).
+    let heavy = d.join("heavy.toml");
+    std::fs::write(
+        &heavy,
+        plant::params::DEFAULT_PARAMS_TOML.replacen("mass_kg = 1900", "mass_kg = 2100", 1),
+    )
+    .unwrap();
+    assert_ne!(
+        std::fs::read_to_string(&heavy).unwrap(),
+        plant::params::DEFAULT_PARAMS_TOML
+    );
+    for (fmi, mode, params) in [("3", "cs-series", None), ("2", "cd", Some(&heavy))] {
+        let fmu = d.join(format!("plant{fmi}.fmu"));
+        let mut c = Command::new(exe("bench-server"));
+        c.args(["export-fmu", "--fmi", fmi, "--mode", mode, "--out"])
+            .arg(&fmu);
+        let mut s = Command::new(exe("bench-server"));
+        s.args([
+            "simulate",
+            "--controller",
+            "off",
+            "--json",
+            "--mode",
+            mode,
+            "--out",
+        ])
+        .arg(d.join(format!("sim{fmi}")));
+        if let Some(p) = params {
+            c.arg("--params").arg(p);
+            s.arg("--params").arg(p);
+        }
+        let o = c.output().unwrap();
+        assert!(o.status.success(), "{}", stderr(&o));
+        let sim = json_of(&mut s);
+        let out = Command::new(&py)
+            .arg(root().join("tests/reference/fmu_plant.py"))
+            .arg(&fmu)
+            .arg(sim["trace_csv"].as_str().unwrap())
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{}", stderr(&out));
+        let r: Value = serde_json::from_slice(&out.stdout).unwrap();
+        assert_eq!(r["fmi_version"], format!("{fmi}.0"));
+        assert_eq!(r["validation_problems"], serde_json::json!([]), "{r}");
+        assert_eq!(r["rows"], 9001);
+        assert_eq!(r["differing_values"], 0, "{r}");
+        // fmpy's own master (input table, its time grid): within 1e-12 of the scale.
+        let scale = r["scale"].as_f64().unwrap();
+        assert!(scale > 1.0);
+        assert!(
+            r["simulate_fmu_max_abs_difference"].as_f64().unwrap() <= 1e-12 * scale,
+            "{r}"
+        );
+        // The parameter file's numbers are the FMU's parameters, with their start values.
+        let xml = hil_fmu::read_model_description(&fmu).unwrap();
+        let info = hil_fmu::ModelInfo::parse(&xml).unwrap();
+        let mass = info.variable("vehicle.mass_kg").unwrap();
+        assert_eq!(mass.causality, hil_fmu::Causality::Parameter);
+        assert_eq!(
+            mass.start,
+            Some(if params.is_some() { 2100.0 } else { 1900.0 })
+        );
+    }
+}
+
+#[test]
+fn the_exported_plant_fmu_under_the_native_controller_is_the_native_run() {
+    let _serial = serial();
+    let d = scratch("fmu-plant-loop");
+    let fmu = d.join("plant.fmu");
+    let o = Command::new(exe("bench-server"))
+        .args(["export-fmu", "--out"])
+        .arg(&fmu)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    let plant = format!("fmu:{}", fmu.display());
+    let native = json_of(
+        Command::new(exe("bench-server"))
+            .args(["simulate", "--json", "--out"])
+            .arg(d.join("native")),
+    );
+    let sim = json_of(
+        Command::new(exe("bench-server"))
+            .args(["simulate", "--json", "--plant", &plant, "--out"])
+            .arg(d.join("sim")),
+    );
+    let run = json_of(
+        Command::new(exe("bench-server"))
+            .args([
+                "run", "--timing", "lockstep", "--json", "--plant", &plant, "--out",
+            ])
+            .arg(d.join("run")),
+    );
+    assert_eq!(run["verdict"]["pass"], true, "{}", run["verdict"]);
+    assert_eq!(sim["trace_sha256"], run["trace_sha256"]);
+    let a = hil_runtime::trace::Table::read_path(Path::new(native["trace_csv"].as_str().unwrap()))
+        .unwrap();
+    let b = hil_runtime::trace::Table::read_path(Path::new(sim["trace_csv"].as_str().unwrap()))
+        .unwrap();
+    // Every column the FMU run has (all but the twists, which it does not report), bit for bit.
+    assert_eq!(b.names.len() + 2, a.names.len(), "{:?}", b.names);
+    for name in &b.names {
+        let (x, y) = (a.column(name).unwrap(), b.column(name).unwrap());
+        assert_eq!(x.len(), y.len());
+        for (k, (p, q)) in x.iter().zip(y).enumerate() {
+            assert_eq!(p.to_bits(), q.to_bits(), "{name} row {k}: {p} vs {q}");
+        }
+    }
+    assert_eq!(native["tip_in"], sim["tip_in"]);
+}
+
+#[test]
+fn a_pythonfmu_controller_in_realtime_loses_nothing_and_its_verdict_matches_its_counters() {
+    let Some(py) = python_with("pythonfmu") else {
+        return;
+    };
+    let _serial = serial();
+    let d = scratch("fmu-rt");
+    let fmu = pi_controller_fmu(&py, &d);
+    let r = common::realtime_report(
+        bench(&py)
+            .args(["run", "--json", "--duration", "3", "--controller"])
+            .arg(format!("fmu:{}", fmu.display()))
+            .arg("--out")
+            .arg(d.join("out")),
+    );
+    assert_eq!(r["timing"]["samples_lost"]["total"], 0, "{}", r["timing"]);
+    assert_eq!(r["trace_complete"], true);
+    assert_eq!(r["timing"]["steps"], 3000);
+}

@@ -101,9 +101,33 @@ struct Proc {
     name: &'static str,
     child: Child,
     status: Option<std::process::ExitStatus>,
+    // The last error line the process wrote to stderr (stderr itself is passed through live).
+    last_error: std::sync::Arc<std::sync::Mutex<Option<String>>>,
+    reader: Option<std::thread::JoinHandle<()>>,
 }
 
 impl Proc {
+    /// Once it has ended: everything it wrote to stderr has been read.
+    fn settle(&mut self) {
+        if self.status.is_some()
+            && let Some(r) = self.reader.take()
+        {
+            let _ = r.join();
+        }
+    }
+
+    /// How it ended, with its own last word on stderr when it failed.
+    fn ended(&self, st: std::process::ExitStatus) -> String {
+        let why = self
+            .last_error
+            .lock()
+            .ok()
+            .and_then(|e| e.clone())
+            .map(|e| format!(": {e}"))
+            .unwrap_or_default();
+        format!("{}{why}", describe(st))
+    }
+
     fn poll(&mut self) -> Result<bool> {
         if self.status.is_none() {
             self.status = self.child.try_wait()?;
@@ -153,14 +177,33 @@ fn spawn(name: &'static str, exe: &str, args: &[&str], plan: &Path, log: &Path) 
     let mut cmd = Command::new(sibling_exe(exe)?);
     cmd.args(args).arg("--plan").arg(plan);
     let f = std::fs::File::create(log).with_context(|| format!("creating {}", log.display()))?;
-    cmd.stdout(Stdio::from(f));
-    let child = cmd
+    cmd.stdout(Stdio::from(f)).stderr(Stdio::piped());
+    let mut child = cmd
         .spawn()
         .with_context(|| format!("starting the {name} process"))?;
+    // Passed through as it comes; the last `error:` line is kept for the verdict.
+    let last_error = std::sync::Arc::new(std::sync::Mutex::new(None));
+    let mut reader = None;
+    if let Some(err) = child.stderr.take() {
+        let last = last_error.clone();
+        reader = Some(std::thread::spawn(move || {
+            use std::io::{BufRead, Write};
+            for line in std::io::BufReader::new(err).lines().map_while(Result::ok) {
+                let _ = writeln!(std::io::stderr(), "{line}");
+                if line.contains("error:")
+                    && let Ok(mut l) = last.lock()
+                {
+                    *l = Some(line);
+                }
+            }
+        }));
+    }
     Ok(Proc {
         name,
         child,
         status: None,
+        last_error,
+        reader,
     })
 }
 
@@ -260,7 +303,7 @@ pub fn run_processes_with(
                 early.push(format!(
                     "the {} process failed before the plant's end ({}) {:.3} s into the run",
                     p.name,
-                    describe(st),
+                    p.ended(st),
                     started.elapsed().as_secs_f64()
                 ));
             }
@@ -308,6 +351,9 @@ pub fn run_processes_with(
         p.wait_or_kill(Duration::from_secs(3))?;
     }
     let mut failures = early;
+    for p in procs.iter_mut() {
+        p.settle();
+    }
     for p in &procs {
         if let Some(st) = p.status
             && !st.success()
@@ -315,11 +361,7 @@ pub fn run_processes_with(
                 .iter()
                 .any(|f| f.contains(&format!("the {} process", p.name)))
         {
-            failures.push(format!(
-                "the {} process ended with {}",
-                p.name,
-                describe(st)
-            ));
+            failures.push(format!("the {} process ended with {}", p.name, p.ended(st)));
         }
     }
     // A process that ran and wrote no (valid) summary is a failure that names it.

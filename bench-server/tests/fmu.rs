@@ -394,3 +394,118 @@ fn a_pythonfmu_controller_in_realtime_loses_nothing_and_its_verdict_matches_its_
     assert_eq!(r["trace_complete"], true);
     assert_eq!(r["timing"]["steps"], 3000);
 }
+
+/// `bench-server run --controller external` beside examples/external_controller.py.
+fn external_run(py: &str, d: &Path, id: &str, timing: &str, duration: &str) -> (Value, String) {
+    let bench = Command::new(exe("bench-server"))
+        .args(["run", "--json", "--controller", "external", "--run-id", id])
+        .args(["--timing", timing, "--duration", duration, "--out"])
+        .arg(d.join(id))
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let ctl = Command::new(py)
+        .arg(root().join("examples/external_controller.py"))
+        .args(["--run-id", id])
+        .output()
+        .unwrap();
+    let out = bench.wait_with_output().unwrap();
+    let said = String::from_utf8_lossy(&ctl.stdout).into_owned();
+    assert!(ctl.status.success(), "{said} {}", stderr(&ctl));
+    if timing == "realtime" {
+        (common::realtime_report_of(out), said)
+    } else {
+        assert!(out.status.success(), "{}", stderr(&out));
+        (serde_json::from_slice(&out.stdout).unwrap(), said)
+    }
+}
+
+#[test]
+fn a_python_controller_over_iceoryx2_closes_the_loop_as_the_bench_s_own() {
+    let Some(py) = python_with("iceoryx2") else {
+        return;
+    };
+    let _serial = serial();
+    let d = scratch("external");
+    let id = format!("ext-{}", std::process::id());
+    let (r, said) = external_run(&py, &d, &id, "lockstep", "9");
+    assert_eq!(r["commanded_by"]["source"], "external");
+    assert_eq!(r["verdict"]["pass"], true, "{}", r["verdict"]);
+    assert!(said.contains("9001 states answered, 0 lost"), "{said}");
+    // Its control law is the uncontrolled pedal map, in the same floating-point operations:
+    // the trace of the bench's own pass-through, bit for bit (every field of both samples read
+    // and written where the ABI says).
+    let off = json_of(
+        Command::new(exe("bench-server"))
+            .args([
+                "run",
+                "--timing",
+                "lockstep",
+                "--json",
+                "--controller",
+                "off",
+                "--out",
+            ])
+            .arg(d.join("off")),
+    );
+    assert_eq!(r["trace_sha256"], off["trace_sha256"]);
+    // Realtime: nothing lost, a verdict that matches its counters.
+    let rid = format!("{id}-rt");
+    let (r, said) = external_run(&py, &d, &rid, "realtime", "2");
+    assert_eq!(r["timing"]["samples_lost"]["total"], 0, "{}", r["timing"]);
+    assert!(said.contains("0 lost"), "{said}");
+}
+
+#[test]
+fn an_external_controller_that_never_comes_fails_the_run_saying_so() {
+    let _serial = serial();
+    let d = scratch("external-none");
+    let o = Command::new(exe("bench-server"))
+        .args([
+            "run",
+            "--timing",
+            "lockstep",
+            "--json",
+            "--controller",
+            "external",
+        ])
+        .args(["--external-wait-s", "1", "--out"])
+        .arg(&d)
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(4), "{}", stderr(&o));
+    let r: Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_verdict_matches_counters(&r);
+    assert!(
+        r["verdict"]["failures"]
+            .to_string()
+            .contains("did not connect within 1000 ms"),
+        "{}",
+        r["verdict"]
+    );
+    assert!(
+        stderr(&o).contains("waiting up to 1 s for an external controller"),
+        "{}",
+        stderr(&o)
+    );
+    let o = Command::new(exe("bench-server"))
+        .args([
+            "run",
+            "--controller",
+            "external",
+            "--run-id",
+            "a/b",
+            "--out",
+        ])
+        .arg(&d)
+        .output()
+        .unwrap();
+    assert!(stderr(&o).contains("--run-id \"a/b\""), "{}", stderr(&o));
+    let o = Command::new(exe("bench-server"))
+        .args(["simulate", "--controller", "external", "--out"])
+        .arg(&d)
+        .output()
+        .unwrap();
+    assert!(stderr(&o).contains("use `run`"), "{}", stderr(&o));
+}

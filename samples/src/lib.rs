@@ -104,6 +104,7 @@ impl Sequenced for TorqueCommand {
 /// driver's input at `k`.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("hil_samples::PlantState")]
 pub struct PlantState {
     /// Sequence number of this publisher's samples.
     pub seq: u64,
@@ -143,6 +144,7 @@ pub struct PlantState {
 /// What the controller answers for step `k`.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("hil_samples::TorqueCommand")]
 pub struct TorqueCommand {
     /// Sequence number of this publisher's samples.
     pub seq: u64,
@@ -172,6 +174,7 @@ pub const COMMAND_NONE: u32 = 1;
 /// published after each step for the recorder, which writes `trace.csv` off the real-time path.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("hil_samples::TraceRow")]
 pub struct TraceRow {
     /// Sequence number of this publisher's samples.
     pub seq: u64,
@@ -203,6 +206,7 @@ impl Default for TraceRow {
 /// The driver's input from a pedal (real over CAN, or virtual).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("hil_samples::DriverInput")]
 pub struct DriverInput {
     /// Sequence number of this publisher's samples.
     pub seq: u64,
@@ -222,6 +226,7 @@ pub struct DriverInput {
 /// a reader that misses some sees the next one).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("hil_samples::Progress")]
 pub struct Progress {
     /// Sequence number of this publisher's samples.
     pub seq: u64,

@@ -205,6 +205,8 @@ pub enum BenchArg {
     Lockstep,
     Realtime,
     Memory,
+    /// FMU and external controllers against the native ones (needs --fmu).
+    Fmu,
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -356,6 +358,13 @@ pub enum Cmd {
         /// Wall-clock seconds of the realtime benchmark (and of cyclictest after it).
         #[arg(long, default_value_t = 30.0)]
         realtime_seconds: f64,
+        /// `bench fmu`: the controller FMU measured against the native controller.
+        #[arg(long)]
+        fmu: Option<PathBuf>,
+        /// `bench fmu`: also an external controller, started as `CMD --run-id ID` (e.g.
+        /// "python3 examples/external_controller.py").
+        #[arg(long)]
+        external_cmd: Option<String>,
         /// Output directory: bench.json and the round-trip histogram ipc_rtt.hgrm.
         #[arg(long, default_value = "out/bench")]
         out: PathBuf,
@@ -370,7 +379,6 @@ pub enum Cmd {
         #[arg(long, default_value_t = 1)]
         core: usize,
     },
-    /// Print an embedded default file to start editing from.
     /// Write the bench's plant as a co-simulation FMU (FMI 3.0, or 2.0) whose doStep runs the
     /// same Plant::step; the parameter file's numbers become its parameters.
     ExportFmu {
@@ -388,6 +396,7 @@ pub enum Cmd {
         #[arg(long, default_value = "plant.fmu")]
         out: PathBuf,
     },
+    /// Print an embedded default file to start editing from.
     Defaults {
         /// Which file.
         #[arg(value_enum)]

@@ -73,6 +73,8 @@ fn main() -> ExitCode {
             round_trips,
             lockstep_seconds,
             realtime_seconds,
+            fmu,
+            external_cmd,
             out,
             json,
         } => commands::bench::run(
@@ -81,6 +83,8 @@ fn main() -> ExitCode {
                 round_trips,
                 lockstep_seconds,
                 realtime_seconds,
+                fmu,
+                external_cmd,
             },
             &out,
             json.json,

@@ -1,5 +1,8 @@
 //! The samples that cross process boundaries, as `#[repr(C)]` [`ZeroCopySend`] structs, and the
-//! names of the services that carry them.
+//! names of the services that carry them. Together with the services' QoS this is the ABI a
+//! controller process of the user's speaks (`bench-server run --controller external`): the
+//! layouts, type names, QoS and step handshake are documented in `docs/abi.md`, and the
+//! layouts and names are fixed by this crate's tests.
 //!
 //! Every sample carries a sequence number (`seq`, +1 per sample from one publisher, so a gap is
 //! seen) and the step index `k` it belongs to, plus the publisher's monotonic timestamp `t_ns`
@@ -248,6 +251,34 @@ pub const PROGRESS_EVERY: u64 = 100;
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_abi_of_docs_abi_md() {
+        use std::mem::offset_of;
+        // Type names: what iceoryx2 checks when a port opens a service (other languages
+        // give the same string).
+        // SAFETY: `type_name` is the derive's; it reads nothing.
+        unsafe {
+            assert_eq!(PlantState::type_name(), "hil_samples::PlantState");
+            assert_eq!(TorqueCommand::type_name(), "hil_samples::TorqueCommand");
+        }
+        assert_eq!(offset_of!(PlantState, pedal_pct), 24);
+        assert_eq!(offset_of!(PlantState, brake_torque_nm), 40);
+        assert_eq!(offset_of!(PlantState, machine_speed_rad_s), 64);
+        assert_eq!(offset_of!(PlantState, applied_torque_nm), 104);
+        assert_eq!(offset_of!(PlantState, command_state), 128);
+        assert_eq!(offset_of!(PlantState, flags), 136);
+        assert_eq!(offset_of!(TorqueCommand, torque_nm), 24);
+        assert_eq!(offset_of!(TorqueCommand, wheel_torque_req_nm), 48);
+        assert_eq!(offset_of!(TorqueCommand, signals), 56);
+        assert_eq!(offset_of!(TorqueCommand, n_signals), 168);
+        assert_eq!(offset_of!(TorqueCommand, flags), 172);
+        assert_eq!(std::mem::size_of::<TorqueCommand>(), 176);
+        assert_eq!(std::mem::size_of::<PlantState>(), 144);
+        // The documented service names.
+        assert_eq!(service_name("demo", TOPIC_PLANT_STATE), "hev-hil/demo/plant-state");
+        assert_eq!(service_name("demo", TOPIC_TORQUE_COMMAND), "hev-hil/demo/torque-command");
+    }
 
     #[test]
     fn layouts_are_fixed() {

@@ -20,6 +20,8 @@ pub struct Opts {
     pub round_trips: u64,
     pub lockstep_seconds: f64,
     pub realtime_seconds: f64,
+    pub fmu: Option<std::path::PathBuf>,
+    pub external_cmd: Option<String>,
 }
 
 #[derive(Serialize)]
@@ -70,6 +72,7 @@ struct BenchReport {
     lockstep: Option<Lockstep>,
     realtime: Option<Realtime>,
     memory: Option<MemoryBench>,
+    fmu: Option<super::bench_fmu::FmuBench>,
 }
 
 /// A benchmark run: cs-parallel, the paper's controller, as `run` plans it.
@@ -145,14 +148,21 @@ pub fn run(which: &[BenchArg], o: &Opts, out: &Path, json: bool) -> Result<()> {
         }
     }
     rt::install_stop_handler().map_err(anyhow::Error::msg)?;
-    let want = |b: BenchArg| which.is_empty() || which.contains(&b);
+    // `fmu` needs an FMU: part of "all" only when one is given.
+    let want = |b: BenchArg| {
+        which.contains(&b) || (which.is_empty() && (b != BenchArg::Fmu || o.fmu.is_some()))
+    };
+    if want(BenchArg::Fmu) && o.fmu.is_none() {
+        bail!("bench fmu measures a controller FMU: give --fmu PATH");
+    }
     let me = std::env::current_exe().context("locating the bench-server executable")?;
     let mut report = BenchReport::default();
     let phases = [BenchArg::Ipc, BenchArg::Lockstep, BenchArg::Realtime]
         .iter()
         .filter(|b| want(**b))
         .count()
-        + usize::from(want(BenchArg::Realtime));
+        + usize::from(want(BenchArg::Realtime))
+        + usize::from(want(BenchArg::Fmu));
     let bar = super::run::progress_bar(json, phases as u64, "phases");
     let phase = |msg: &str| {
         if let Some(b) = &bar {
@@ -243,6 +253,13 @@ pub fn run(which: &[BenchArg], o: &Opts, out: &Path, json: bool) -> Result<()> {
             steady_state_controller: oc.controller.as_ref().and_then(|c| c.memory.steady_state),
         });
     }
+    if want(BenchArg::Fmu)
+        && let Some(f) = &o.fmu
+    {
+        phase("fmu and external controllers");
+        report.fmu = Some(super::bench_fmu::run(f, o.external_cmd.as_deref(), &out.join("fmu"))?);
+        done();
+    }
     if let Some(b) = &bar {
         b.finish_and_clear();
     }
@@ -257,6 +274,9 @@ pub fn run(which: &[BenchArg], o: &Opts, out: &Path, json: bool) -> Result<()> {
 
 fn render(r: &BenchReport) {
     let us = |v: u64| v as f64 / 1000.0;
+    if let Some(f) = &r.fmu {
+        super::bench_fmu::render(f);
+    }
     if let Some(f) = &r.ipc {
         let p = &f.rtt_ns;
         println!(

@@ -1,6 +1,7 @@
 //! One module per subcommand; each computes with the libraries, then renders text or JSON.
 
 pub mod bench;
+pub mod bench_fmu;
 pub mod compare;
 pub mod defaults;
 pub mod doctor;

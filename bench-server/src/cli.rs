@@ -229,6 +229,8 @@ pub enum DefaultsArg {
 }
 
 #[derive(Subcommand)]
+// Parsed once per process: the size of the largest variant costs nothing.
+#[allow(clippy::large_enum_variant)]
 pub enum Cmd {
     /// Simulate a scenario offline (single process, deterministic) and report its drivability.
     Simulate {

@@ -53,9 +53,9 @@ fn main() -> ExitCode {
             &commands::run::Extra {
                 run_id,
                 external_wait_s,
+                budgets,
             },
             &timing,
-            budgets.as_deref(),
             &can,
             &out,
             json.json,

@@ -393,6 +393,29 @@ fn a_pythonfmu_controller_in_realtime_loses_nothing_and_its_verdict_matches_its_
     assert_eq!(r["timing"]["samples_lost"]["total"], 0, "{}", r["timing"]);
     assert_eq!(r["trace_complete"], true);
     assert_eq!(r["timing"]["steps"], 3000);
+    // An FMU that overruns the period from 1.5 s on: its answers come late, the plant holds,
+    // then enters the safe state; the controller, three times too slow, loses states from its
+    // buffer: the run is invalid (exit 4), every count in its verdict, the trace whole.
+    let slow = d.join("slow.toml");
+    std::fs::write(&slow, "[parameters]\nslow_at_s = 1.5\n").unwrap();
+    let o = bench(&py)
+        .args(["run", "--json", "--duration", "3", "--controller"])
+        .arg(format!("fmu:{}", fmu.display()))
+        .arg("--fmu-mapping")
+        .arg(&slow)
+        .arg("--out")
+        .arg(d.join("slow"))
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(4), "{}", stderr(&o));
+    let r: Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_verdict_matches_counters(&r);
+    let t = &r["timing"];
+    assert!(t["late_commands"].as_u64().unwrap() > 500, "{t}");
+    assert!(t["safe_state_steps"].as_u64().unwrap() > 500, "{t}");
+    assert!(t["samples_lost"]["states"].as_u64().unwrap() > 0, "{t}");
+    assert_eq!(t["samples_lost"]["commands"], 0, "{t}");
+    assert_eq!(r["trace_complete"], true);
 }
 
 /// `bench-server run --controller external` beside examples/external_controller.py.

@@ -15,6 +15,7 @@ fn bench(c: &mut Criterion) {
                 black_box(ctl.step(black_box(&ControllerInput {
                     k,
                     pedal_pct: 40.0,
+                    brake_torque_nm: 0.0,
                     accel_mps2: 1.9,
                     speed_mps: 5.0,
                     machine_speed_rad_s: [200.0, 280.0, 110.0],

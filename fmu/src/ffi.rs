@@ -148,6 +148,9 @@ impl Fmi3 {
 }
 
 /// What the FMU logs goes to stderr, prefixed with its instance (the process's log file).
+///
+/// # Safety
+/// The strings are null or NUL-terminated (the FMU calls it as the standard says).
 pub unsafe extern "C" fn fmi2_logger(
     _env: *mut c_void,
     name: *const c_char,
@@ -165,6 +168,9 @@ pub unsafe extern "C" fn fmi2_logger(
 }
 
 /// FMI 3.0's log callback (the instance environment is not used).
+///
+/// # Safety
+/// The strings are null or NUL-terminated (the FMU calls it as the standard says).
 pub unsafe extern "C" fn fmi3_logger(
     _env: *mut c_void,
     status: RawStatus,

@@ -608,6 +608,10 @@ impl std::fmt::Debug for Fmu {
     }
 }
 
+// SAFETY: an FMU instance may be used from any thread as long as calls are not concurrent (FMI
+// 2.0 §2.1.2, FMI 3.0 §2.2.1 "thread safety"): `Fmu` is only reachable through `&mut`.
+unsafe impl Send for Fmu {}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -668,7 +672,3 @@ mod tests {
         assert_eq!(file_uri(Path::new("/tmp/a b/r")), "file:///tmp/a%20b/r");
     }
 }
-
-// SAFETY: an FMU instance may be used from any thread as long as calls are not concurrent (FMI
-// 2.0 §2.1.2, FMI 3.0 §2.2.1 "thread safety"): `Fmu` is only reachable through `&mut`.
-unsafe impl Send for Fmu {}

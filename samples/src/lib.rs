@@ -276,8 +276,14 @@ mod tests {
         assert_eq!(std::mem::size_of::<TorqueCommand>(), 176);
         assert_eq!(std::mem::size_of::<PlantState>(), 144);
         // The documented service names.
-        assert_eq!(service_name("demo", TOPIC_PLANT_STATE), "hev-hil/demo/plant-state");
-        assert_eq!(service_name("demo", TOPIC_TORQUE_COMMAND), "hev-hil/demo/torque-command");
+        assert_eq!(
+            service_name("demo", TOPIC_PLANT_STATE),
+            "hev-hil/demo/plant-state"
+        );
+        assert_eq!(
+            service_name("demo", TOPIC_TORQUE_COMMAND),
+            "hev-hil/demo/torque-command"
+        );
     }
 
     #[test]

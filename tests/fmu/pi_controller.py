@@ -6,9 +6,12 @@ co-simulation FMU with the bench's variable names, so it needs no mapping file.
 The pedal maps linearly to a desired acceleration (pedal_pct / 100 * accel_max_mps2); the PI
 acts on the acceleration error and commands a wheel-torque request, which the bench splits over
 the machines as for the uncontrolled vehicle. `fail_at_s` (a parameter, default off) makes
-doStep fail from that time on, `nan_at_s` makes its torque output NaN from then: the bench's
+doStep fail from that time on, `nan_at_s` makes its torque output NaN from then, `slow_at_s` makes each doStep take
+3 ms (an overrun of the 1 ms period) from then: the bench's
 handling of a misbehaving FMU is tested with a real third-party FMU.
 """
+
+import time
 
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
 
@@ -30,11 +33,12 @@ class PiController(Fmi2Slave):
         self.accel_max_mps2 = 3.0
         self.fail_at_s = -1.0
         self.nan_at_s = -1.0
+        self.slow_at_s = -1.0
         for name in ("accel_mps2", "pedal_pct", "speed_mps"):
             self.register_variable(Real(name, causality=Fmi2Causality.input))
         for name in ("wheel_torque_req_nm", "accel_desired_mps2", "u_i_nm"):
             self.register_variable(Real(name, causality=Fmi2Causality.output))
-        for name in ("kp_nm_per_mps2", "ki_nm_per_m", "accel_max_mps2", "fail_at_s", "nan_at_s"):
+        for name in ("kp_nm_per_mps2", "ki_nm_per_m", "accel_max_mps2", "fail_at_s", "nan_at_s", "slow_at_s"):
             self.register_variable(
                 Real(name, causality=Fmi2Causality.parameter, variability=Fmi2Variability.tunable)
             )
@@ -42,6 +46,8 @@ class PiController(Fmi2Slave):
     def do_step(self, current_time, step_size):
         if 0.0 <= self.fail_at_s <= current_time:
             return False
+        if 0.0 <= self.slow_at_s <= current_time:
+            time.sleep(0.003)  # overruns the 1 ms period
         self.accel_desired_mps2 = self.pedal_pct / 100.0 * self.accel_max_mps2
         e = self.accel_desired_mps2 - self.accel_mps2
         self.u_i_nm += self.ki_nm_per_m * e * step_size

@@ -31,6 +31,7 @@ fn closed_loop(
         let o = ctl.step(&ControllerInput {
             k: k as u64,
             pedal_pct: if k >= 100 { 40.0 } else { 0.0 },
+            brake_torque_nm: 0.0,
             accel_mps2: y.accel_mps2,
             speed_mps: y.speed_mps,
             machine_speed_rad_s: y.machine_speed_rad_s,
@@ -272,6 +273,7 @@ fn discrete_closed_loop_is_stable_with_zero_and_one_sample_delay() {
             let o = ctl.step(&ControllerInput {
                 k: 0,
                 pedal_pct: 0.0,
+                brake_torque_nm: 0.0,
                 accel_mps2: w[0],
                 speed_mps: w[1],
                 machine_speed_rad_s: [w[2], w[3], w[4]],

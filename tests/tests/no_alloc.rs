@@ -82,6 +82,7 @@ fn step_and_measure_do_not_allocate() {
             let o = ctl.step(&controller::ControllerInput {
                 k,
                 pedal_pct: if (500..2000).contains(&k) { 60.0 } else { 0.0 },
+                brake_torque_nm: 0.0,
                 accel_mps2: y.accel_mps2,
                 speed_mps: y.speed_mps,
                 machine_speed_rad_s: y.machine_speed_rad_s,

@@ -257,7 +257,11 @@ pub fn run(which: &[BenchArg], o: &Opts, out: &Path, json: bool) -> Result<()> {
         && let Some(f) = &o.fmu
     {
         phase("fmu and external controllers");
-        report.fmu = Some(super::bench_fmu::run(f, o.external_cmd.as_deref(), &out.join("fmu"))?);
+        report.fmu = Some(super::bench_fmu::run(
+            f,
+            o.external_cmd.as_deref(),
+            &out.join("fmu"),
+        )?);
         done();
     }
     if let Some(b) = &bar {

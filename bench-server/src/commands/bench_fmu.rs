@@ -85,7 +85,11 @@ fn plant_cost(p: &mut dyn PlantModel) -> Result<StepCost> {
     p.set_initial_speed(0.0);
     let mut t = Vec::with_capacity(9000);
     for k in 0..9000u64 {
-        let rem = if (1000..6000).contains(&k) { 150.0 } else { 0.0 };
+        let rem = if (1000..6000).contains(&k) {
+            150.0
+        } else {
+            0.0
+        };
         let input = PlantInput {
             torque_request: MachineTorques {
                 ice_nm: 0.0,
@@ -167,10 +171,14 @@ pub fn run(fmu: &Path, external_cmd: Option<&str>, out: &Path) -> Result<FmuBenc
     };
     let sc = Scenario::default_scenario();
     let mut f = bench_server::offline::open_fmu_controller(&spec, &params, mode, &sc)?;
-    let mut native = controller::ControllerSpec::default().build(&params, mode, hil_runtime::DT_S)?;
+    let mut native =
+        controller::ControllerSpec::default().build(&params, mode, hil_runtime::DT_S)?;
     let controller_step = vec![
         ("fmu".to_string(), controller_cost(&mut f, &params, mode)?),
-        ("native paper".to_string(), controller_cost(native.as_mut(), &params, mode)?),
+        (
+            "native paper".to_string(),
+            controller_cost(native.as_mut(), &params, mode)?,
+        ),
     ];
     drop(f);
     // The bench's own plant as an FMU, against itself.
@@ -196,14 +204,24 @@ pub fn run(fmu: &Path, external_cmd: Option<&str>, out: &Path) -> Result<FmuBenc
         ("native plant".to_string(), plant_cost(pn.as_mut())?),
     ];
     drop(pf);
-    let mut kinds: Vec<(&str, ControllerChoice, Option<hil_fmu::FmuSpec>, Option<&str>)> = vec![
+    let mut kinds: Vec<(
+        &str,
+        ControllerChoice,
+        Option<hil_fmu::FmuSpec>,
+        Option<&str>,
+    )> = vec![
         (
             "native paper",
             ControllerChoice::Native(controller::ControllerSpec::default()),
             None,
             None,
         ),
-        ("fmu controller", ControllerChoice::Fmu(spec.clone()), None, None),
+        (
+            "fmu controller",
+            ControllerChoice::Fmu(spec.clone()),
+            None,
+            None,
+        ),
         (
             "plant fmu",
             ControllerChoice::Native(controller::ControllerSpec::default()),
@@ -217,8 +235,22 @@ pub fn run(fmu: &Path, external_cmd: Option<&str>, out: &Path) -> Result<FmuBenc
     let mut lockstep = Vec::new();
     let mut realtime = Vec::new();
     for (kind, c, p, ext) in &kinds {
-        lockstep.push(kind_run(kind, Timing::Lockstep, c.clone(), p.clone(), *ext, &out.join("lockstep"))?);
-        realtime.push(kind_run(kind, Timing::Realtime, c.clone(), p.clone(), *ext, &out.join("realtime"))?);
+        lockstep.push(kind_run(
+            kind,
+            Timing::Lockstep,
+            c.clone(),
+            p.clone(),
+            *ext,
+            &out.join("lockstep"),
+        )?);
+        realtime.push(kind_run(
+            kind,
+            Timing::Realtime,
+            c.clone(),
+            p.clone(),
+            *ext,
+            &out.join("realtime"),
+        )?);
     }
     Ok(FmuBench {
         fmu: fmu.display().to_string(),

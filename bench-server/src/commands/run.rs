@@ -22,6 +22,7 @@ use crate::cli::{CanArgs, ControllerArg, RunFiles, TimingArgs};
 pub struct Extra {
     pub run_id: Option<String>,
     pub external_wait_s: f64,
+    pub budgets: Option<std::path::PathBuf>,
 }
 
 /// Builds the plan from the command line.
@@ -76,7 +77,6 @@ pub fn run(
     files: &RunFiles,
     x: &Extra,
     t: &TimingArgs,
-    budgets: Option<&Path>,
     can: &CanArgs,
     out: &Path,
     json: bool,
@@ -93,7 +93,7 @@ pub fn run(
         );
     }
     let hops = plan.hops();
-    let (budget_file, enforced) = match budgets {
+    let (budget_file, enforced) = match x.budgets.as_deref() {
         Some(p) => {
             let text = std::fs::read_to_string(p)
                 .with_context(|| format!("reading budget file {}", p.display()))?;

@@ -5,7 +5,7 @@
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 venv="$root/target/pyenv"
-if ! "$venv/bin/python" -c "import numpy, scipy, hdrh, can, cantools, serial, jsonschema, fmpy, pythonfmu, iceoryx2" 2>/dev/null; then
+if ! "$venv/bin/python" -c "import numpy, scipy, hdrh, can, cantools, serial, jsonschema, fmpy, pythonfmu, pythonfmu3, iceoryx2" 2>/dev/null; then
   echo "tests/run.sh: creating $venv with tests/requirements.txt" >&2
   python3 -m venv "$venv"
   "$venv/bin/pip" install --quiet --disable-pip-version-check -r "$root/tests/requirements.txt"

@@ -532,3 +532,105 @@ fn an_external_controller_that_never_comes_fails_the_run_saying_so() {
         .unwrap();
     assert!(stderr(&o).contains("use `run`"), "{}", stderr(&o));
 }
+
+/// The FMI 3.0 PI of tests/fmu/pi_controller_fmi3.py, built by pythonfmu3 into `dir`.
+fn pi_controller_fmi3_fmu(py: &str, dir: &Path) -> PathBuf {
+    let out = Command::new(Path::new(py).with_file_name("pythonfmu3"))
+        .args(["build", "-f"])
+        .arg(root().join("tests/fmu/pi_controller_fmi3.py"))
+        .arg("--dest")
+        .arg(dir)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    dir.join("PiControllerFmi3.fmu")
+}
+
+#[test]
+fn an_fmi3_controller_from_pythonfmu3_with_units_commands_the_rem_as_its_fmi2_twin() {
+    let Some(py) = python_with("fmpy, pythonfmu, pythonfmu3") else {
+        return;
+    };
+    let _serial = serial();
+    let d = scratch("fmu-fmi3");
+    let v2 = pi_controller_fmu(&py, &d);
+    let v3 = pi_controller_fmi3_fmu(&py, &d);
+    let xml = hil_fmu::read_model_description(&v3).unwrap();
+    let info = hil_fmu::ModelInfo::parse(&xml).unwrap();
+    assert_eq!(info.version, hil_fmu::FmiVersion::V3);
+    assert_eq!(
+        info.variable("accel_mps2").unwrap().unit.as_deref(),
+        Some("m/s2")
+    );
+    let sim = |fmu: &Path, name: &str| {
+        json_of(
+            bench(&py)
+                .args(["simulate", "--json", "--controller"])
+                .arg(format!("fmu:{}", fmu.display()))
+                .arg("--out")
+                .arg(d.join(name)),
+        )
+    };
+    let s2 = sim(&v2, "sim2");
+    let s3 = sim(&v3, "sim3");
+    // The same law through FMI 2.0 (wheel torque, split by the bench) and FMI 3.0 (REM torque):
+    // the same requests and integrator, bit for bit.
+    let (t2, t3) = (
+        PathBuf::from(s2["trace_csv"].as_str().unwrap()),
+        PathBuf::from(s3["trace_csv"].as_str().unwrap()),
+    );
+    for c in ["torque_req_rem_nm", "u_i_nm", "accel_mps2"] {
+        let (a, b) = (column(&t2, c), column(&t3, c));
+        assert!(
+            a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()),
+            "{c}"
+        );
+    }
+    assert!(column(&t3, "torque_req_rem_nm").iter().any(|&t| t > 50.0));
+    let run = json_of(
+        bench(&py)
+            .args(["run", "--timing", "lockstep", "--json", "--controller"])
+            .arg(format!("fmu:{}", v3.display()))
+            .arg("--out")
+            .arg(d.join("run3")),
+    );
+    assert_eq!(run["trace_sha256"], s3["trace_sha256"]);
+    let out = Command::new(&py)
+        .arg(root().join("tests/reference/fmu_controller.py"))
+        .arg(&v3)
+        .arg(run["trace_csv"].as_str().unwrap())
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    let r: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(r["differing_values"], 0, "{r}");
+    assert_eq!(r["outputs"][0], "torque_req_rem_nm");
+    // Its units are checked: the pedal bound to a variable in m/s2 is refused.
+    let m = d.join("m.toml");
+    std::fs::write(
+        &m,
+        "[variables]\npedal_pct = \"accel_mps2\"\naccel_mps2 = \"pedal_pct\"\n",
+    )
+    .unwrap();
+    let o = bench(&py)
+        .args(["simulate", "--controller"])
+        .arg(format!("fmu:{}", v3.display()))
+        .arg("--fmu-mapping")
+        .arg(&m)
+        .arg("--out")
+        .arg(d.join("bad"))
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert!(
+        stderr(&o).contains(
+            "variable \"pedal_pct\" has unit \"%\", the bench's accel_mps2 is in \"m/s2\""
+        ),
+        "{}",
+        stderr(&o)
+    );
+}

@@ -373,6 +373,62 @@ fn the_exported_plant_fmu_under_the_native_controller_is_the_native_run() {
         }
     }
     assert_eq!(native["tip_in"], sim["tip_in"]);
+    // A parameter set through FMI (the mapping's start value) is the parameter file's: the FMU
+    // at 2100 kg is the native plant of a 2100 kg file.
+    let heavy = d.join("heavy.toml");
+    std::fs::write(
+        &heavy,
+        plant::params::DEFAULT_PARAMS_TOML.replacen("mass_kg = 1900", "mass_kg = 2100", 1),
+    )
+    .unwrap();
+    let m = d.join("mass.toml");
+    std::fs::write(&m, "[parameters]\n\"vehicle.mass_kg\" = 2100.0\n").unwrap();
+    let fmu_heavy = json_of(
+        Command::new(exe("bench-server"))
+            .args([
+                "simulate",
+                "--json",
+                "--controller",
+                "off",
+                "--plant",
+                &plant,
+            ])
+            .arg("--plant-mapping")
+            .arg(&m)
+            .arg("--out")
+            .arg(d.join("fmu-heavy")),
+    );
+    let native_heavy = json_of(
+        Command::new(exe("bench-server"))
+            .args(["simulate", "--json", "--controller", "off", "--params"])
+            .arg(&heavy)
+            .arg("--out")
+            .arg(d.join("native-heavy")),
+    );
+    let (a, b) = (
+        PathBuf::from(fmu_heavy["trace_csv"].as_str().unwrap()),
+        PathBuf::from(native_heavy["trace_csv"].as_str().unwrap()),
+    );
+    let (va, vb) = (column(&a, "speed_mps"), column(&b, "speed_mps"));
+    assert!(va.iter().zip(&vb).all(|(x, y)| x.to_bits() == y.to_bits()));
+    let light = column(Path::new(sim["trace_csv"].as_str().unwrap()), "speed_mps");
+    assert_ne!(va.last(), light.last(), "the mass changed the run");
+    // Realtime on the plant FMU: nothing lost, the verdict its counters'.
+    let r = common::realtime_report(
+        Command::new(exe("bench-server"))
+            .args([
+                "run",
+                "--json",
+                "--duration",
+                "2",
+                "--plant",
+                &plant,
+                "--out",
+            ])
+            .arg(d.join("rt")),
+    );
+    assert_eq!(r["timing"]["samples_lost"]["total"], 0, "{}", r["timing"]);
+    assert_eq!(r["trace_complete"], true);
 }
 
 #[test]

@@ -239,7 +239,10 @@ impl RunVerdict {
         let mut fail = |kind, what: String| f.push(Failure { kind, what });
         for p in &r.failures {
             let why = match &r.plant_error {
-                Some(e) if p.starts_with("the plant process") => format!(": {e}"),
+                // Unless the plant's own last word (its stderr) already says it.
+                Some(e) if p.starts_with("the plant process") && !p.contains(e.as_str()) => {
+                    format!(": {e}")
+                }
                 _ => String::new(),
             };
             fail(FailureKind::ProcessFailed, format!("{p}{why}"));

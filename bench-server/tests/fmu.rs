@@ -690,3 +690,91 @@ fn an_fmi3_controller_from_pythonfmu3_with_units_commands_the_rem_as_its_fmi2_tw
         stderr(&o)
     );
 }
+
+#[test]
+fn a_third_party_plant_fmu_behind_a_mapping_drives_and_its_failure_mid_run_ends_the_run_named() {
+    let Some(py) = python_with("pythonfmu") else {
+        return;
+    };
+    let _serial = serial();
+    let d = scratch("fmu-point-mass");
+    let out = Command::new(Path::new(&py).with_file_name("pythonfmu"))
+        .args(["build", "-f"])
+        .arg(root().join("tests/fmu/point_mass_plant.py"))
+        .arg("--dest")
+        .arg(&d)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    let fmu = format!("fmu:{}", d.join("PointMassPlant.fmu").display());
+    let names = "[variables]\ntorque_req_rem_nm = \"T_rem\"\nbrake_torque_nm = \"T_brake\"\naccel_mps2 = \"a\"\nspeed_mps = \"v\"\nspeed_rem_rad_s = \"w_rem\"\n";
+    let map = d.join("map.toml");
+    std::fs::write(&map, names).unwrap();
+    let sim = json_of(
+        bench(&py)
+            .args(["simulate", "--json", "--controller", "off", "--plant", &fmu])
+            .arg("--plant-mapping")
+            .arg(&map)
+            .arg("--out")
+            .arg(d.join("sim")),
+    );
+    let trace = PathBuf::from(sim["trace_csv"].as_str().unwrap());
+    // The uncontrolled pedal map: 40 % of 3500 Nm at the wheels from 1 s, 200 Nm at the REM
+    // through its 7:1 gear; the point mass: a = T i / r / m, v its Euler integral.
+    let a = column(&trace, "accel_mps2");
+    let v = column(&trace, "speed_mps");
+    let want = 200.0 * 7.0 / 0.33 / 1900.0;
+    assert!(
+        (a[2000] - want).abs() < 1e-9 * want,
+        "{} vs {want}",
+        a[2000]
+    );
+    assert!((v[6000] - 5.0 * want).abs() < 1e-6, "{}", v[6000]);
+    assert!(column(&trace, "speed_rem_rad_s")[6000] > 0.0);
+    // Failing from 2 s on: the run ends there, the FMU and its call named, the trace kept.
+    let fail = d.join("fail.toml");
+    std::fs::write(&fail, format!("{names}[parameters]\nfail_at_s = 2.0\n")).unwrap();
+    let o = bench(&py)
+        .args([
+            "simulate",
+            "--controller",
+            "off",
+            "--plant",
+            &fmu,
+            "--plant-mapping",
+        ])
+        .arg(&fail)
+        .arg("--out")
+        .arg(d.join("simf"))
+        .output()
+        .unwrap();
+    let says = "plant FMU PointMassPlant.fmu: fmi2DoStep returned Discard at step 2000";
+    assert!(
+        !o.status.success() && stderr(&o).contains(says),
+        "{}",
+        stderr(&o)
+    );
+    let o = bench(&py)
+        .args([
+            "run",
+            "--timing",
+            "lockstep",
+            "--json",
+            "--controller",
+            "off",
+        ])
+        .args(["--plant", &fmu, "--plant-mapping"])
+        .arg(&fail)
+        .arg("--out")
+        .arg(d.join("runf"))
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(4), "{}", stderr(&o));
+    let r: Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_verdict_matches_counters(&r);
+    let failures = r["verdict"]["failures"].to_string();
+    assert!(failures.contains(says), "{failures}");
+    assert_eq!(failures.matches(says).count(), 1, "said once: {failures}");
+    let rows = column(Path::new(r["trace_csv"].as_str().unwrap()), "t_s");
+    assert_eq!(rows.len(), 2000, "every step before the failure");
+}

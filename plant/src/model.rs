@@ -492,8 +492,8 @@ impl Builder<'_> {
         let inp = self.node(Node {
             name: "amt_input",
             inertia_kgm2: p.input_inertia_kgm2,
-            viscous_nm_s_per_rad: 0.0,
-            coulomb_nm: 0.0,
+            viscous_nm_s_per_rad: p.input_viscous_nm_s_per_rad,
+            coulomb_nm: p.input_coulomb_nm,
             coulomb_speed_rad_s: 1.0,
         });
         let fem = self.node(Node {

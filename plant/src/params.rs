@@ -174,6 +174,13 @@ pub struct FrontSpec {
     pub belt_ratio: f64,
     /// AMT input: clutch disc, belt pulley, input shaft, kg m^2.
     pub input_inertia_kgm2: InertiaSpec,
+    /// Viscous losses at the AMT input node (input shaft bearings, belt), Nm s/rad (optional,
+    /// 0 when absent: files written before the key existed keep their vehicle).
+    #[serde(default)]
+    pub input_viscous_friction_nm_s_per_rad: f64,
+    /// Coulomb friction at the AMT input node, Nm (optional, 0 when absent).
+    #[serde(default)]
+    pub input_coulomb_friction_nm: f64,
     /// AMT gear ratios, 1st gear first.
     pub gear_ratios: Vec<f64>,
     /// Engaged gear, 1-based (the model does not shift, paper §3.2.1).
@@ -292,6 +299,8 @@ pub struct Params {
     pub rem: Machine,
     pub belt_ratio: f64,
     pub input_inertia_kgm2: f64,
+    pub input_viscous_nm_s_per_rad: f64,
+    pub input_coulomb_nm: f64,
     pub gear_ratio_front: f64,
     pub gear: u32,
     pub final_drive_ratio: f64,
@@ -489,6 +498,12 @@ impl Params {
         let f = &s.front;
         let belt_ratio = ck.positive("front.belt_ratio", f.belt_ratio);
         let input_j = ck.inertia("front.input_inertia_kgm2", &f.input_inertia_kgm2);
+        let input_visc = ck.non_negative(
+            "front.input_viscous_friction_nm_s_per_rad",
+            f.input_viscous_friction_nm_s_per_rad,
+        );
+        let input_coulomb =
+            ck.non_negative("front.input_coulomb_friction_nm", f.input_coulomb_friction_nm);
         for (n, g) in f.gear_ratios.iter().enumerate() {
             ck.positive(&format!("front.gear_ratios[{n}]"), *g);
         }
@@ -560,6 +575,8 @@ impl Params {
             rem,
             belt_ratio,
             input_inertia_kgm2: input_j,
+            input_viscous_nm_s_per_rad: input_visc,
+            input_coulomb_nm: input_coulomb,
             gear_ratio_front,
             gear: f.gear,
             final_drive_ratio,

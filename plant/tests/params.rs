@@ -95,3 +95,40 @@ fn unknown_keys_and_syntax_errors_name_line_and_key() {
     let m = message(Params::from_toml_str("mode = \"cd\"\n"));
     assert!(m.contains("missing field"), "{m}");
 }
+
+#[test]
+fn the_amt_input_node_has_friction_when_given_and_none_when_absent() {
+    // Issue 13's fidelity point: the AMT input node's friction was fixed at 0; it is a parameter.
+    let base = Params::default();
+    let without = DEFAULT_PARAMS_TOML
+        .lines()
+        .filter(|l| !l.starts_with("input_viscous_friction") && !l.starts_with("input_coulomb"))
+        .collect::<Vec<_>>()
+        .join("\n");
+    // A file written before the keys existed is the same vehicle.
+    let old = Params::from_toml_str(&without).unwrap();
+    assert_eq!(format!("{old:?}"), format!("{base:?}"));
+    let rubbing = with(
+        "input_viscous_friction_nm_s_per_rad = 0.0",
+        "input_viscous_friction_nm_s_per_rad = 0.05",
+    )
+    .unwrap();
+    let m = message(with(
+        "input_coulomb_friction_nm = 0.0",
+        "input_coulomb_friction_nm = -1.0",
+    ));
+    assert!(m.contains("front.input_coulomb_friction_nm"), "{m}");
+    // The node exists in cd and cs-parallel; coasting from 20 m/s, its losses slow the car.
+    for mode in [Mode::ChargeDepleting, Mode::CsParallel] {
+        let coast = |p: &Params| {
+            let mut plant = plant::Plant::new(p, mode, 0.001).unwrap();
+            plant.set_initial_speed(20.0);
+            for _ in 0..3000 {
+                plant.step(&plant::PlantInput::default());
+            }
+            plant.measure().speed_mps
+        };
+        let (v0, v1) = (coast(&base), coast(&rubbing));
+        assert!(v1 < v0 - 1e-3, "{mode}: {v1} vs {v0}");
+    }
+}

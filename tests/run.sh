@@ -26,4 +26,7 @@ export HIL_PYTHON="$venv/bin/python"
 # The interpreter a PythonFMU gets when the bench hosts it (libpython, sys.path).
 export HIL_FMU_PYTHON="$venv/bin/python"
 cd "$root"
+# The plant FMU's shared library (plant-fmu, a cdylib) is built by `cargo build`, not by
+# `cargo test`: export-fmu and its tests pack it.
+cargo build --workspace --release
 exec cargo test --workspace --release "$@"

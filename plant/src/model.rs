@@ -206,6 +206,8 @@ pub struct Spring {
     pub damping_nm_s_per_rad: f64,
     /// Half-width of the dead zone, rad (0: no backlash).
     pub backlash_half_rad: f64,
+    /// How the flanks transmit torque beyond the gap.
+    pub contact: crate::params::BacklashContact,
 }
 
 /// Torque limits of one source.
@@ -463,6 +465,7 @@ impl Builder<'_> {
             stiffness_nm_per_rad: p.rear_half_shaft.stiffness_nm_per_rad,
             damping_nm_s_per_rad: p.rear_half_shaft.damping_nm_s_per_rad,
             backlash_half_rad: p.rear_half_shaft.backlash_rad / 2.0,
+            contact: p.backlash_contact,
         });
         self.spring(Spring {
             name: "rear_tyre",
@@ -472,6 +475,7 @@ impl Builder<'_> {
             stiffness_nm_per_rad: p.rear_tyre.stiffness_nm_per_rad,
             damping_nm_s_per_rad: p.rear_tyre.damping_nm_s_per_rad,
             backlash_half_rad: 0.0,
+            contact: p.backlash_contact,
         });
         (
             Axle {
@@ -520,6 +524,7 @@ impl Builder<'_> {
             stiffness_nm_per_rad: p.fem_shaft.stiffness_nm_per_rad * ib * ib,
             damping_nm_s_per_rad: p.fem_shaft.damping_nm_s_per_rad * ib * ib,
             backlash_half_rad: 0.0,
+            contact: p.backlash_contact,
         });
         let half_shaft = self.spring(Spring {
             name: "front_half_shaft",
@@ -529,6 +534,7 @@ impl Builder<'_> {
             stiffness_nm_per_rad: p.front_half_shaft.stiffness_nm_per_rad,
             damping_nm_s_per_rad: p.front_half_shaft.damping_nm_s_per_rad,
             backlash_half_rad: p.front_half_shaft.backlash_rad / 2.0,
+            contact: p.backlash_contact,
         });
         self.spring(Spring {
             name: "front_tyre",
@@ -538,6 +544,7 @@ impl Builder<'_> {
             stiffness_nm_per_rad: p.front_tyre.stiffness_nm_per_rad,
             damping_nm_s_per_rad: p.front_tyre.damping_nm_s_per_rad,
             backlash_half_rad: 0.0,
+            contact: p.backlash_contact,
         });
         (
             Axle {
@@ -568,6 +575,7 @@ impl Builder<'_> {
             stiffness_nm_per_rad: p.clutch_shaft.stiffness_nm_per_rad,
             damping_nm_s_per_rad: p.clutch_shaft.damping_nm_s_per_rad,
             backlash_half_rad: 0.0,
+            contact: p.backlash_contact,
         });
         ice
     }

@@ -86,12 +86,29 @@ pub struct ShaftSpec {
     pub backlash_rad: Option<f64>,
 }
 
+/// How a backlash flank in contact transmits torque (`backlash_contact` in the file).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum BacklashContact {
+    /// Beyond the gap the flanks push, never pull: when `c (x - a sign x) + d x'` would be of
+    /// the other sign (the damper pulling while the flanks separate) the contact is open. The
+    /// bench's rule since the start (and the default).
+    #[default]
+    NoTension,
+    /// The textbook dead-zone spring-damper: beyond the gap `c (x - a sign x) + d x'`, whatever
+    /// its sign (the damper may pull the flanks apart).
+    DeadZone,
+}
+
 /// The whole parameter file.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ParamsSpec {
     /// Default operating mode: `cs-series`, `cd` or `cs-parallel`.
     pub mode: String,
+    /// The backlash contact rule of every lash (optional; default `no-tension`).
+    #[serde(default)]
+    pub backlash_contact: BacklashContact,
     /// Vehicle body and road loads.
     pub vehicle: VehicleSpec,
     /// Internal combustion engine.
@@ -285,6 +302,7 @@ pub struct Ice {
 #[allow(missing_docs)] // fields mirror the documented `*Spec` keys one to one
 pub struct Params {
     pub mode: Mode,
+    pub backlash_contact: BacklashContact,
     pub mass_kg: f64,
     pub tyre_radius_m: f64,
     pub drag_coefficient: f64,
@@ -502,8 +520,10 @@ impl Params {
             "front.input_viscous_friction_nm_s_per_rad",
             f.input_viscous_friction_nm_s_per_rad,
         );
-        let input_coulomb =
-            ck.non_negative("front.input_coulomb_friction_nm", f.input_coulomb_friction_nm);
+        let input_coulomb = ck.non_negative(
+            "front.input_coulomb_friction_nm",
+            f.input_coulomb_friction_nm,
+        );
         for (n, g) in f.gear_ratios.iter().enumerate() {
             ck.positive(&format!("front.gear_ratios[{n}]"), *g);
         }
@@ -561,6 +581,7 @@ impl Params {
         }
         Ok(Params {
             mode,
+            backlash_contact: s.backlash_contact,
             mass_kg,
             tyre_radius_m,
             drag_coefficient,

@@ -96,6 +96,8 @@ struct SpringK {
     c: f64,
     d: f64,
     alpha: f64,
+    // The dead-zone rule: the contact may pull (crate::params::BacklashContact::DeadZone).
+    pulls: bool,
 }
 
 #[derive(Clone)]
@@ -169,6 +171,7 @@ impl Plant {
             c: 0.0,
             d: 0.0,
             alpha: 0.0,
+            pulls: false,
         };
         let mut springs = [zero; MAX_SPRINGS];
         let mut backlash = [0; MAX_BACKLASH];
@@ -182,6 +185,7 @@ impl Plant {
                 c: sp.stiffness_nm_per_rad,
                 d: sp.damping_nm_s_per_rad,
                 alpha: sp.backlash_half_rad,
+                pulls: sp.contact == crate::params::BacklashContact::DeadZone,
             };
             if sp.backlash_half_rad > 0.0 {
                 assert!(n_backlash < MAX_BACKLASH, "at most one lash per axle");
@@ -498,13 +502,13 @@ impl Plant {
 #[inline]
 fn lash_state(twist: f64, rate: f64, s: &SpringK) -> i8 {
     if twist >= s.alpha {
-        if s.c * (twist - s.alpha) + s.d * rate > 0.0 {
+        if s.pulls || s.c * (twist - s.alpha) + s.d * rate > 0.0 {
             1
         } else {
             0
         }
     } else if twist <= -s.alpha {
-        if s.c * (twist + s.alpha) + s.d * rate < 0.0 {
+        if s.pulls || s.c * (twist + s.alpha) + s.d * rate < 0.0 {
             -1
         } else {
             0

@@ -71,6 +71,9 @@ class Model:
             c, dmp = s["stiffness_nm_per_rad"], s["damping_nm_s_per_rad"]
             if al == 0.0:
                 T = c * x + dmp * xd
+            elif s.get("contact", "no-tension") == "dead-zone":
+                # The textbook dead zone: beyond the gap, spring and damper whatever the sign.
+                T = c * (x - math.copysign(al, x)) + dmp * xd if abs(x) >= al else 0.0
             elif x >= al:
                 # A contact pushes, it never pulls: open while the damper would pull.
                 T = max(0.0, c * (x - al) + dmp * xd)
@@ -92,7 +95,8 @@ class Model:
         for s in self.lash:
             for sign in (1.0, -1.0):
                 evs.append(self._boundary(s, sign))
-                evs.append(self._release(s, sign))
+                if s.get("contact", "no-tension") != "dead-zone":
+                    evs.append(self._release(s, sign))
         return evs
 
     def _boundary(self, s, sign):

@@ -59,8 +59,20 @@ fn errors(t: &[f64], a: &[f64], reference: &[f64], tip_in: (f64, f64), t_end: f6
 fn integrator_matches_scipy_radau_reference_in_every_mode() {
     let Some(py) = reference_python() else { return };
     let script = workspace_root().join("tests/reference/reference.py");
-    for mode in Mode::ALL {
-        let params = Params::default();
+    // Both backlash contact rules (issue 13: the no-tension contact and the textbook dead zone),
+    // each against the reference solving the same rule.
+    for (mode, contact) in Mode::ALL.into_iter().flat_map(|m| {
+        [
+            plant::params::BacklashContact::NoTension,
+            plant::params::BacklashContact::DeadZone,
+        ]
+        .map(|c| (m, c))
+    }) {
+        let params = Params {
+            backlash_contact: contact,
+            ..Params::default()
+        };
+        let mode_name = format!("{mode} {contact:?}");
         let scenario = Scenario::default_scenario();
         let r = run(&RunSpec {
             params: params.clone(),
@@ -69,7 +81,7 @@ fn integrator_matches_scipy_radau_reference_in_every_mode() {
             drive: Drive::Scenario(ControllerSpec::Uncontrolled {}),
         })
         .unwrap();
-        let dir = scratch_dir(&format!("reference-{mode}"));
+        let dir = scratch_dir(&format!("reference-{mode}-{contact:?}"));
         let model = serde_json::json!({ "topology": Topology::new(&params, mode) });
         std::fs::write(dir.join("model.json"), model.to_string()).unwrap();
         std::fs::write(dir.join("trace.csv"), &r.csv).unwrap();
@@ -81,7 +93,7 @@ fn integrator_matches_scipy_radau_reference_in_every_mode() {
             .arg(&out)
             .status()
             .expect("run reference.py");
-        assert!(status.success(), "{mode}: reference.py failed");
+        assert!(status.success(), "{mode_name}: reference.py failed");
         let reference = Table::read_path(&out).unwrap();
         let t = r.trace.column("t_s").unwrap();
         let a = r.trace.column("accel_mps2").unwrap();
@@ -90,7 +102,7 @@ fn integrator_matches_scipy_radau_reference_in_every_mode() {
         let tip_in = scenario.tip_windows().0.unwrap();
         let e = errors(t, a, a_ref, tip_in, scenario.duration_s);
         eprintln!(
-            "{mode}: steady {:.4} m/s2; tip-in max error {:.2e} ({:.3} %); run max {:.2e} ({:.3} %), rms {:.2e} ({:.4} %)",
+            "{mode_name}: steady {:.4} m/s2; tip-in max error {:.2e} ({:.3} %); run max {:.2e} ({:.3} %), rms {:.2e} ({:.4} %)",
             e.steady,
             e.tip_in_max,
             100.0 * e.tip_in_max / e.steady,
@@ -101,15 +113,15 @@ fn integrator_matches_scipy_radau_reference_in_every_mode() {
         );
         assert!(
             e.steady > 1.0,
-            "{mode}: the tip-in did not accelerate the vehicle"
+            "{mode_name}: the tip-in did not accelerate the vehicle"
         );
         assert!(
             e.tip_in_max < 0.01 * e.steady,
-            "{mode}: tip-in max error too large"
+            "{mode_name}: tip-in max error too large"
         );
         assert!(
             e.run_rms < 0.01 * e.steady,
-            "{mode}: run RMS error too large"
+            "{mode_name}: run RMS error too large"
         );
         // Speeds agree too (the integral of the acceleration).
         let v = r.trace.column("speed_mps").unwrap();
@@ -119,7 +131,7 @@ fn integrator_matches_scipy_radau_reference_in_every_mode() {
             .zip(v_ref)
             .map(|(x, y)| (x - y).abs())
             .fold(0.0, f64::max);
-        assert!(v_err < 1e-3, "{mode}: speed error {v_err}");
+        assert!(v_err < 1e-3, "{mode_name}: speed error {v_err}");
     }
 }
 
@@ -185,4 +197,50 @@ fn integrator_matches_fine_rk4_on_a_tip_in_and_out() {
         assert!(steady > 1.0);
         assert!(max_err < 0.01 * steady, "{mode}: {max_err}");
     }
+}
+
+/// The two backlash contact rules: a tip-in loads the lash without tension (the same kick); at
+/// the tip-out the no-tension flank opens where the dead zone's damper pulls (kicks differ).
+#[test]
+fn the_backlash_contact_rules_agree_at_tip_in_and_differ_at_tip_out() {
+    let kicks = |contact| {
+        let r = run(&RunSpec {
+            params: Params {
+                backlash_contact: contact,
+                ..Params::default()
+            },
+            mode: Mode::CsSeries,
+            scenario: Scenario::default_scenario(),
+            drive: Drive::Scenario(ControllerSpec::Uncontrolled {}),
+        })
+        .unwrap();
+        (
+            r.tip_in.unwrap().kick_mps2.unwrap(),
+            r.tip_out.unwrap().kick_mps2.unwrap(),
+        )
+    };
+    let (in_nt, out_nt) = kicks(plant::params::BacklashContact::NoTension);
+    let (in_dz, out_dz) = kicks(plant::params::BacklashContact::DeadZone);
+    assert!((in_nt - in_dz).abs() < 1e-3 * in_nt, "{in_nt} vs {in_dz}");
+    assert!(
+        (out_nt - out_dz).abs() > 0.02 * out_nt,
+        "{out_nt} vs {out_dz}"
+    );
+    // The file key selects it, named in errors when wrong.
+    let text = plant::params::DEFAULT_PARAMS_TOML.replacen(
+        "backlash_contact = \"no-tension\"",
+        "backlash_contact = \"dead-zone\"",
+        1,
+    );
+    assert_eq!(
+        Params::from_toml_str(&text).unwrap().backlash_contact,
+        plant::params::BacklashContact::DeadZone
+    );
+    let bad = plant::params::DEFAULT_PARAMS_TOML.replacen(
+        "backlash_contact = \"no-tension\"",
+        "backlash_contact = \"loose\"",
+        1,
+    );
+    let e = Params::from_toml_str(&bad).unwrap_err().to_string();
+    assert!(e.contains("backlash_contact") || e.contains("loose"), "{e}");
 }

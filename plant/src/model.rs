@@ -601,6 +601,16 @@ impl Builder<'_> {
             fem: front.map(|a| a.machine_node),
             rem: Some(rear.machine_node),
         };
+        let ratios = [front_ratio, front_ratio * p.belt_ratio, p.rear_gear_ratio];
+        // Shares of a machine-level request (eq. 10) as the equivalent shares of the wheel
+        // torque: share_n ratio_n / sum_i share_i ratio_i (sources not connected have share 0).
+        let split = match p.split_basis {
+            crate::params::SplitBasis::Wheel => split,
+            crate::params::SplitBasis::Machine => {
+                let total: f64 = (0..3).map(|i| split[i] * ratios[i]).sum();
+                std::array::from_fn(|i| split[i] * ratios[i] / total)
+            }
+        };
         Topology {
             mode,
             body,

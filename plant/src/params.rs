@@ -234,10 +234,28 @@ pub struct RearSpec {
     pub tyre: ShaftSpec,
 }
 
+/// What the split's shares divide (`split.basis` in the file).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SplitBasis {
+    /// The shares divide the wheel torque: machine `n` gets `share_n · w / ratio_n` (the bench's
+    /// rule since the start, and the default; k = 0.5 in cd gives REM 100 Nm, FEM 34 Nm at
+    /// w = 1400 Nm).
+    #[default]
+    Wheel,
+    /// The paper's eq. (10): the shares divide a machine-level request `T_req`, machine `n`
+    /// gets `share_n · T_req`, with `T_req = w / Σ share_i ratio_i` so the wheels still get `w`
+    /// (k = 0.5 gives REM = FEM = 50.7 Nm at w = 1400 Nm).
+    Machine,
+}
+
 /// Torque split of a wheel-torque request (paper §3.2.5 and §6.3).
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SplitSpec {
+    /// What the shares divide (optional; default `wheel`).
+    #[serde(default)]
+    pub basis: SplitBasis,
     /// Wheel torque the uncontrolled input path requests at 100 % pedal, Nm (a linear pedal map).
     pub full_pedal_wheel_torque_nm: f64,
     /// Charge depleting: share k of the wheel torque from the REM (the rest from the FEM).
@@ -335,6 +353,7 @@ pub struct Params {
     pub rear_tyre: Shaft,
     pub cd_rear_share: f64,
     pub parallel_shares: [f64; 3],
+    pub split_basis: SplitBasis,
     pub full_pedal_wheel_torque_nm: f64,
 }
 
@@ -614,6 +633,7 @@ impl Params {
             rear_tyre,
             cd_rear_share,
             parallel_shares: shares,
+            split_basis: sp.basis,
             full_pedal_wheel_torque_nm: full_pedal,
         })
     }

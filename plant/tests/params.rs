@@ -132,3 +132,33 @@ fn the_amt_input_node_has_friction_when_given_and_none_when_absent() {
         assert!(v1 < v0 - 1e-3, "{mode}: {v1} vs {v0}");
     }
 }
+
+#[test]
+fn the_split_basis_divides_the_wheel_torque_or_the_papers_machine_request() {
+    // Issue 13's fidelity point: the shares k, b divide the wheel torque (the default, as
+    // before); `basis = "machine"` is the paper's eq. (10), k T_req at the REM, (1 - k) T_req at
+    // the FEM, with T_req the machine-level request that gives the same wheel torque.
+    let wheel = plant::Topology::new(&Params::default(), Mode::ChargeDepleting);
+    let t = wheel.split_wheel_torque(1400.0);
+    assert!((t.rem_nm - 100.0).abs() < 1e-9, "{t:?}");
+    assert!((t.fem_nm - 34.0).abs() < 1.0, "{t:?}");
+    let p = with("basis = \"wheel\"", "basis = \"machine\"").unwrap();
+    let machine = plant::Topology::new(&p, Mode::ChargeDepleting);
+    let m = machine.split_wheel_torque(1400.0);
+    assert!(
+        (m.rem_nm - m.fem_nm).abs() < 1e-9,
+        "k = 0.5 at the machines: {m:?}"
+    );
+    let ratio = machine.wheel_ratios();
+    let at_wheels = m.rem_nm * ratio.rem + m.fem_nm * ratio.fem;
+    assert!((at_wheels - 1400.0).abs() < 1e-9, "{at_wheels}");
+    // cs-parallel: b = (0.4, 0.2, 0.4) of the machine request, the same wheel torque.
+    let par = plant::Topology::new(&p, Mode::CsParallel).split_wheel_torque(1000.0);
+    assert!((par.ice_nm / par.fem_nm - 2.0).abs() < 1e-9 && (par.ice_nm - par.rem_nm).abs() < 1e-9);
+    // cs-series has one machine: the same either way.
+    let s0 = plant::Topology::new(&Params::default(), Mode::CsSeries).split_wheel_torque(700.0);
+    let s1 = plant::Topology::new(&p, Mode::CsSeries).split_wheel_torque(700.0);
+    assert_eq!(s0, s1);
+    let e = message(with("basis = \"wheel\"", "basis = \"axle\""));
+    assert!(e.contains("axle") || e.contains("basis"), "{e}");
+}

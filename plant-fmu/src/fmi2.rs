@@ -222,30 +222,14 @@ unsafe extern "C" fn fmi2GetReal(
     n: usize,
     values: *mut f64,
 ) -> Status {
-    // SAFETY: an instance of ours.
-    let Some(i) = (unsafe { inst(c) }) else {
-        return ERROR;
-    };
-    if n == 0 {
-        return OK;
-    }
-    if vrs.is_null() || values.is_null() {
-        return ERROR;
-    }
-    // SAFETY: arrays of n elements (fmi2GetReal's contract).
-    let (vrs, values) = unsafe {
-        (
-            std::slice::from_raw_parts(vrs, n),
-            std::slice::from_raw_parts_mut(values, n),
-        )
-    };
-    for (vr, v) in vrs.iter().zip(values.iter_mut()) {
-        match i.model.get(*vr) {
-            Ok(x) => *v = x,
-            Err(e) => return i.status(Err(e)),
+    // SAFETY: an instance of ours; arrays of n elements (fmi2GetReal's contract).
+    match unsafe { inst(c) } {
+        Some(i) => {
+            let r = unsafe { crate::get_into(&i.model, vrs, values, n) };
+            i.status(r)
         }
+        None => ERROR,
     }
-    OK
 }
 
 #[unsafe(no_mangle)]
@@ -255,29 +239,14 @@ unsafe extern "C" fn fmi2SetReal(
     n: usize,
     values: *const f64,
 ) -> Status {
-    // SAFETY: an instance of ours.
-    let Some(i) = (unsafe { inst(c) }) else {
-        return ERROR;
-    };
-    if n == 0 {
-        return OK;
-    }
-    if vrs.is_null() || values.is_null() {
-        return ERROR;
-    }
-    // SAFETY: arrays of n elements (fmi2SetReal's contract).
-    let (vrs, values) = unsafe {
-        (
-            std::slice::from_raw_parts(vrs, n),
-            std::slice::from_raw_parts(values, n),
-        )
-    };
-    for (vr, v) in vrs.iter().zip(values) {
-        if let Err(e) = i.model.set(*vr, *v) {
-            return i.status(Err(e));
+    // SAFETY: an instance of ours; arrays of n elements (fmi2SetReal's contract).
+    match unsafe { inst(c) } {
+        Some(i) => {
+            let r = unsafe { crate::set_from(&mut i.model, vrs, values, n) };
+            i.status(r)
         }
+        None => ERROR,
     }
-    OK
 }
 
 #[unsafe(no_mangle)]

@@ -185,32 +185,17 @@ unsafe extern "C" fn fmi3GetFloat64(
     values: *mut f64,
     n_values: usize,
 ) -> Status {
-    // SAFETY: an instance of ours.
-    let Some(i) = (unsafe { inst(instance) }) else {
-        return ERROR;
-    };
-    if n_vrs != n_values || (n_vrs > 0 && (vrs.is_null() || values.is_null())) {
-        return i.status(Err(
-            "fmi3GetFloat64: nValues must equal nValueReferences (scalars only)".into(),
-        ));
-    }
-    if n_vrs == 0 {
-        return OK;
-    }
-    // SAFETY: the importer passes arrays of the lengths it gives.
-    let (vrs, values) = unsafe {
-        (
-            std::slice::from_raw_parts(vrs, n_vrs),
-            std::slice::from_raw_parts_mut(values, n_values),
-        )
-    };
-    for (vr, v) in vrs.iter().zip(values.iter_mut()) {
-        match i.model.get(*vr) {
-            Ok(x) => *v = x,
-            Err(e) => return i.status(Err(e)),
+    // SAFETY: an instance of ours; arrays of the lengths given (scalars: equal).
+    match unsafe { inst(instance) } {
+        Some(i) if n_vrs == n_values => {
+            let r = unsafe { crate::get_into(&i.model, vrs, values, n_vrs) };
+            i.status(r)
         }
+        Some(i) => i.status(Err(
+            "fmi3GetFloat64: nValues must equal nValueReferences (scalars only)".into(),
+        )),
+        None => ERROR,
     }
-    OK
 }
 
 #[unsafe(no_mangle)]
@@ -221,31 +206,17 @@ unsafe extern "C" fn fmi3SetFloat64(
     values: *const f64,
     n_values: usize,
 ) -> Status {
-    // SAFETY: an instance of ours.
-    let Some(i) = (unsafe { inst(instance) }) else {
-        return ERROR;
-    };
-    if n_vrs != n_values || (n_vrs > 0 && (vrs.is_null() || values.is_null())) {
-        return i.status(Err(
-            "fmi3SetFloat64: nValues must equal nValueReferences (scalars only)".into(),
-        ));
-    }
-    if n_vrs == 0 {
-        return OK;
-    }
-    // SAFETY: the importer passes arrays of the lengths it gives.
-    let (vrs, values) = unsafe {
-        (
-            std::slice::from_raw_parts(vrs, n_vrs),
-            std::slice::from_raw_parts(values, n_values),
-        )
-    };
-    for (vr, v) in vrs.iter().zip(values) {
-        if let Err(e) = i.model.set(*vr, *v) {
-            return i.status(Err(e));
+    // SAFETY: an instance of ours; arrays of the lengths given (scalars: equal).
+    match unsafe { inst(instance) } {
+        Some(i) if n_vrs == n_values => {
+            let r = unsafe { crate::set_from(&mut i.model, vrs, values, n_vrs) };
+            i.status(r)
         }
+        Some(i) => i.status(Err(
+            "fmi3SetFloat64: nValues must equal nValueReferences (scalars only)".into(),
+        )),
+        None => ERROR,
     }
-    OK
 }
 
 #[unsafe(no_mangle)]

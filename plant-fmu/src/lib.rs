@@ -203,6 +203,65 @@ impl Model {
     }
 }
 
+/// The importer's `n` values of `vrs` read from the model into `values` (FMI 2.0 GetReal, FMI
+/// 3.0 GetFloat64; scalars only, so as many values as references).
+///
+/// # Safety
+/// `vrs` and `values` are null or point to `n` elements each, as the standard requires.
+pub(crate) unsafe fn get_into(
+    model: &Model,
+    vrs: *const u32,
+    values: *mut f64,
+    n: usize,
+) -> Result<(), String> {
+    if n == 0 {
+        return Ok(());
+    }
+    if vrs.is_null() || values.is_null() {
+        return Err("null value references or values".into());
+    }
+    // SAFETY: per the function's contract.
+    let (vrs, values) = unsafe {
+        (
+            std::slice::from_raw_parts(vrs, n),
+            std::slice::from_raw_parts_mut(values, n),
+        )
+    };
+    for (vr, v) in vrs.iter().zip(values.iter_mut()) {
+        *v = model.get(*vr)?;
+    }
+    Ok(())
+}
+
+/// The importer's `n` values for `vrs` set into the model (FMI 2.0 SetReal, FMI 3.0 SetFloat64).
+///
+/// # Safety
+/// As [`get_into`].
+pub(crate) unsafe fn set_from(
+    model: &mut Model,
+    vrs: *const u32,
+    values: *const f64,
+    n: usize,
+) -> Result<(), String> {
+    if n == 0 {
+        return Ok(());
+    }
+    if vrs.is_null() || values.is_null() {
+        return Err("null value references or values".into());
+    }
+    // SAFETY: per the function's contract.
+    let (vrs, values) = unsafe {
+        (
+            std::slice::from_raw_parts(vrs, n),
+            std::slice::from_raw_parts(values, n),
+        )
+    };
+    for (vr, v) in vrs.iter().zip(values) {
+        model.set(*vr, *v)?;
+    }
+    Ok(())
+}
+
 /// Reads a `file:` URI (FMI 2.0's resource location) as a path, percent-decoded.
 pub(crate) fn uri_to_path(uri: &str) -> std::path::PathBuf {
     let rest = uri

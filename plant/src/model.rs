@@ -313,6 +313,9 @@ pub struct RoadLoad {
     pub rolling_coefficient: f64,
     /// m/s, regularisation of sign(v).
     pub standstill_speed_mps: f64,
+    /// Coulomb friction with stick instead of the regularisation
+    /// ([`crate::params::Standstill::Stick`]).
+    pub stick: bool,
 }
 
 impl RoadLoad {
@@ -326,6 +329,21 @@ impl RoadLoad {
         let f_roll = self.rolling_coefficient * self.mass_kg * GRAVITY_MPS2 * cos_g * s;
         let f_grade = self.mass_kg * GRAVITY_MPS2 * sin_g;
         -(f_drag + f_roll + f_grade) * r - brake_nm.max(0.0) * s
+    }
+
+    /// Drag and grade torque on the body node at speed `v`, Nm (no friction).
+    #[inline]
+    pub fn loads_nm(&self, v: f64, r: f64, grade_rad: f64) -> f64 {
+        let f_drag = self.drag_n_s2_per_m2 * v * v.abs();
+        let f_grade = self.mass_kg * GRAVITY_MPS2 * grade_rad.sin();
+        -(f_drag + f_grade) * r
+    }
+
+    /// What rolling resistance and brakes can hold, Nm at the wheels (>= 0).
+    #[inline]
+    pub fn friction_capacity_nm(&self, r: f64, brake_nm: f64, grade_rad: f64) -> f64 {
+        self.rolling_coefficient * self.mass_kg * GRAVITY_MPS2 * grade_rad.cos() * r
+            + brake_nm.max(0.0)
     }
 }
 
@@ -639,6 +657,7 @@ impl Builder<'_> {
                     * p.frontal_area_m2,
                 rolling_coefficient: p.rolling_resistance_coefficient,
                 standstill_speed_mps: p.standstill_speed_mps,
+                stick: p.standstill_model == crate::params::Standstill::Stick,
             },
             split: PerSource {
                 ice: split[0],

@@ -143,6 +143,9 @@ pub struct VehicleSpec {
     pub rolling_resistance_coefficient: f64,
     /// Speed below which rolling resistance and brakes fade in linearly (regularised sign), m/s.
     pub standstill_speed_mps: f64,
+    /// How the body is held at standstill (optional; default `regularized`).
+    #[serde(default)]
+    pub standstill_model: Standstill,
     /// Both front wheels with hubs, discs and the differential output, kg m^2.
     pub front_wheels_inertia_kgm2: InertiaSpec,
     /// Both rear wheels with hubs, discs and the differential output, kg m^2.
@@ -232,6 +235,22 @@ pub struct RearSpec {
     pub half_shaft: ShaftSpec,
     /// Torsional tyre model of both rear tyres, wheel-side values.
     pub tyre: ShaftSpec,
+}
+
+/// How the body is held at standstill (`vehicle.standstill_model` in the file).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Standstill {
+    /// Rolling resistance and brakes act as `capacity · sat(v / standstill_speed_mps)`: smooth,
+    /// but a braked car driven below its brake's capacity creeps (3000 Nm of brake against 500 Nm
+    /// of drive: 0.016 m/s). The bench's rule since the start, and the default.
+    #[default]
+    Regularized,
+    /// Coulomb friction with stick (Karnopp-type): moving, `capacity · sign(v)`; at rest, the
+    /// body stays still while the torque driving it is within the capacity (brake + rolling
+    /// resistance), and breaks away when it exceeds it; a body whose speed reaches zero within a
+    /// step sticks there when the capacity holds it.
+    Stick,
 }
 
 /// What the split's shares divide (`split.basis` in the file).
@@ -328,6 +347,7 @@ pub struct Params {
     pub air_density_kg_per_m3: f64,
     pub rolling_resistance_coefficient: f64,
     pub standstill_speed_mps: f64,
+    pub standstill_model: Standstill,
     pub front_wheels_inertia_kgm2: f64,
     pub rear_wheels_inertia_kgm2: f64,
     pub ice: Ice,
@@ -608,6 +628,7 @@ impl Params {
             air_density_kg_per_m3: air_density,
             rolling_resistance_coefficient: rolling,
             standstill_speed_mps: standstill,
+            standstill_model: v.standstill_model,
             front_wheels_inertia_kgm2: jwf,
             rear_wheels_inertia_kgm2: jwr,
             ice,

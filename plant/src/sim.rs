@@ -376,6 +376,9 @@ impl Plant {
             }
             self.x = x;
         }
+        if self.road.stick {
+            self.stick_after_step(&x0);
+        }
         self.k += 1;
         MachineTorques::from_array(self.applied)
     }
@@ -449,9 +452,12 @@ impl Plant {
             }
         }
         let v = x[n + self.body] * self.radius;
-        f[self.body] += self
-            .road
-            .body_torque_nm(v, self.radius, self.brake_nm, self.grade_rad);
+        f[self.body] += if self.road.stick {
+            self.stick_road_torque_nm(x)
+        } else {
+            self.road
+                .body_torque_nm(v, self.radius, self.brake_nm, self.grade_rad)
+        };
         if offsets {
             for &s in &self.backlash[..self.n_backlash] {
                 let sp = &self.springs[s];
@@ -462,6 +468,83 @@ impl Plant {
                     f[sp.b] += off;
                     f[sp.a] -= off * sp.inv_ratio;
                 }
+            }
+        }
+    }
+
+    /// The torque on the body from everything but rolling resistance and brakes: its springs
+    /// (the tyres), its own losses, drag and grade, Nm. What the friction must hold at rest.
+    fn body_drive_nm(&self, x: &[f64]) -> f64 {
+        let (n, b) = (self.n, self.body);
+        let mut t = -self.viscous[b] * x[n + b]
+            - self.coulomb[b] * sat_sign(x[n + b], self.coulomb_eps[b])
+            + self
+                .road
+                .loads_nm(x[n + b] * self.radius, self.radius, self.grade_rad);
+        for (s, node) in self.source_node.iter().enumerate() {
+            if *node == Some(b) {
+                t += self.applied[s];
+            }
+        }
+        for s in &self.springs[..self.n_springs] {
+            if s.a != b && s.b != b {
+                continue;
+            }
+            let tw = x[s.a] * s.inv_ratio - x[s.b];
+            let rate = x[n + s.a] * s.inv_ratio - x[n + s.b];
+            let ts = match (s.alpha > 0.0, lash_state(tw, rate, s)) {
+                (true, 0) => 0.0,
+                (true, _) => s.c * (tw - s.alpha * tw.signum()) + s.d * rate,
+                (false, _) => s.c * tw + s.d * rate,
+            };
+            if s.b == b {
+                t += ts;
+            }
+            if s.a == b {
+                t -= ts * s.inv_ratio;
+            }
+        }
+        t
+    }
+
+    /// Road torque on the body with stick ([`crate::params::Standstill::Stick`]): moving,
+    /// Coulomb friction against the motion; at rest, static friction up to its capacity.
+    fn stick_road_torque_nm(&self, x: &[f64]) -> f64 {
+        let v = x[self.n + self.body] * self.radius;
+        let cap = self
+            .road
+            .friction_capacity_nm(self.radius, self.brake_nm, self.grade_rad);
+        let loads = self.road.loads_nm(v, self.radius, self.grade_rad);
+        let friction = if v > 0.0 {
+            -cap
+        } else if v < 0.0 {
+            cap
+        } else {
+            -self.body_drive_nm(x).clamp(-cap, cap)
+        };
+        loads + friction
+    }
+
+    /// After a step with stick: a body at rest that the friction holds stays exactly where it
+    /// was; a body whose speed passed through zero in the step stops there if the friction
+    /// holds it (else it reverses, as the drive exceeds the capacity).
+    fn stick_after_step(&mut self, x0: &[f64; MAX_STATES]) {
+        let (n, b) = (self.n, self.body);
+        let (v0, v1) = (x0[n + b], self.x[n + b]);
+        let crossed = v0 != 0.0 && v1 != 0.0 && v0.signum() != v1.signum();
+        if v0 != 0.0 && !crossed {
+            return;
+        }
+        let mut at_rest = self.x;
+        at_rest[n + b] = 0.0;
+        let cap = self
+            .road
+            .friction_capacity_nm(self.radius, self.brake_nm, self.grade_rad);
+        let holds = |p: &Plant, x: &[f64]| p.body_drive_nm(x).abs() <= cap;
+        if (v0 == 0.0 && holds(self, x0)) || (crossed && holds(self, &at_rest)) {
+            self.x[n + b] = 0.0;
+            if v0 == 0.0 {
+                self.x[b] = x0[b];
             }
         }
     }

@@ -151,6 +151,7 @@ fn two_mass(c: f64, d: f64, ratio: f64, j1: f64, j2: f64) -> Topology {
             drag_n_s2_per_m2: 0.0,
             rolling_coefficient: 0.0,
             standstill_speed_mps: 1.0,
+            stick: false,
         },
         split: *base.split(),
     })

@@ -42,6 +42,14 @@ class Model:
         self.drag = road["drag_n_s2_per_m2"]
         self.roll = road["rolling_coefficient"]
         self.vs = road["standstill_speed_mps"]
+        # Coulomb friction with stick instead of the regularisation (the plant's "stick" model):
+        # while `stuck`, the body is held (its speed 0) by a friction up to the capacity.
+        self.stick = road.get("stick", False)
+        self.stuck = False
+        # Moving, the friction's direction is held over a segment (set when it starts), so the
+        # right-hand side stays smooth up to the stop event: an implicit solver cannot step over
+        # a sign that flips at v = 0.
+        self.dir = 0.0
         self.J = np.array([nd["inertia_kgm2"] for nd in self.nodes])
         self.lash = [s for s in self.springs if s["backlash_half_rad"] > 0.0]
 
@@ -60,10 +68,13 @@ class Model:
             if node is not None:
                 tau[node] += torques[s_idx]
         v = y[n + self.body] * self.r
-        sgn = sat(v, self.vs)
-        f_res = self.drag * v * abs(v) + self.roll * self.mass * G * math.cos(grade) * sgn \
-            + self.mass * G * math.sin(grade)
-        tau[self.body] += -f_res * self.r - max(brake, 0.0) * sgn
+        if not self.stick:
+            sgn = sat(v, self.vs)
+            f_res = self.drag * v * abs(v) + self.roll * self.mass * G * math.cos(grade) * sgn \
+                + self.mass * G * math.sin(grade)
+            tau[self.body] += -f_res * self.r - max(brake, 0.0) * sgn
+        else:
+            tau[self.body] += -(self.drag * v * abs(v) + self.mass * G * math.sin(grade)) * self.r
         for s in self.springs:
             x = self.twist(y, s)
             xd = y[n + s["a"]] / s["ratio"] - y[n + s["b"]]
@@ -83,7 +94,34 @@ class Model:
                 T = 0.0
             tau[s["b"]] += T
             tau[s["a"]] -= T / s["ratio"]
+        if self.stick:
+            cap = self.capacity(u)
+            drive = tau[self.body]
+            if self.stuck:
+                tau[self.body] = 0.0
+            elif self.dir != 0.0:
+                tau[self.body] -= cap * self.dir
+            else:
+                tau[self.body] -= min(cap, max(-cap, drive))
         return np.concatenate([y[n:], tau / self.J])
+
+    def capacity(self, u):
+        _, brake, grade = u
+        return self.roll * self.mass * G * math.cos(grade) * self.r + max(brake, 0.0)
+
+    def drive(self, y, u):
+        """The torque on the body but rolling resistance and brakes (what the friction holds)."""
+        was, self.stuck = self.stuck, False
+        stick, self.stick = self.stick, False
+        # The body's torque without friction: the regularised branch with no rolling or brake.
+        roll, self.roll = self.roll, 0.0
+        _, _, grade = u
+        t = self.rhs(0.0, y, (u[0], 0.0, grade))[self.n + self.body] * self.J[self.body]
+        self.roll, self.stick, self.stuck = roll, stick, was
+        return t
+
+    def holds(self, y, u):
+        return abs(self.drive(y, u)) <= self.capacity(u)
 
     def accel(self, y, u):
         return self.rhs(0.0, y, u)[self.n + self.body] * self.r
@@ -97,7 +135,33 @@ class Model:
                 evs.append(self._boundary(s, sign))
                 if s.get("contact", "no-tension") != "dead-zone":
                     evs.append(self._release(s, sign))
+        if self.stick:
+            # Last in the list: stuck, the drive reaching the capacity (break-away); moving, the
+            # speed reaching zero.
+            if self.stuck:
+                def ev(t, y, u):
+                    return abs(self.drive(y, u)) - self.capacity(u)
+            else:
+                def ev(t, y, u):
+                    return y[self.n + self.body]
+            ev.terminal = True
+            evs.append(ev)
         return evs
+
+    def settle(self, y, u, stick_event):
+        """After an event (or at a change of inputs): the stick state, the body pinned at rest."""
+        if not self.stick:
+            return
+        b = self.n + self.body
+        if self.stuck:
+            if not self.holds(y, u):
+                self.stuck = False
+        elif stick_event or y[b] == 0.0:
+            y[b] = 0.0
+            self.stuck = self.holds(y, u)
+        # Moving: against the motion, or at rest breaking away, against the drive.
+        self.dir = 0.0 if self.stuck else (
+            math.copysign(1.0, y[b]) if y[b] != 0.0 else math.copysign(1.0, self.drive(y, u)))
 
     def _boundary(self, s, sign):
         def ev(t, y, u):  # solve_ivp passes `args` to events too
@@ -153,6 +217,7 @@ def main():
         while j < K - 1 and np.array_equal(tq[j], tq[k]) and brake[j] == brake[k] and grade[j] == grade[k]:
             j += 1
         u = (tq[k], brake[k], grade[k])
+        m.settle(y, u, False)
         t_start, t_end = t[k], t[j]
         grid = t[k + 1 : j + 1]
         pos = 0
@@ -171,6 +236,7 @@ def main():
             y = sol.y[:, -1].copy()
             if sol.status == 1 and t_stop < t_end:
                 events += 1
+                m.settle(y, u, m.stick and len(sol.t_events[-1]) > 0)
                 # Event location leaves the state within rounding of the switch, possibly on the
                 # old side. Step just past it with one explicit Euler step of NUDGE_S (local error
                 # O(NUDGE_S^2)), so the next segment starts on the new side and its event

@@ -244,3 +244,85 @@ fn the_backlash_contact_rules_agree_at_tip_in_and_differ_at_tip_out() {
     let e = Params::from_toml_str(&bad).unwrap_err().to_string();
     assert!(e.contains("backlash_contact") || e.contains("loose"), "{e}");
 }
+
+/// The stick model (issue 13: a braked car held still) against the reference solving the same
+/// Coulomb-with-stick friction with break-away and stop events: the default tip-in from rest (held,
+/// then breaking away), and a run braked to a stop and held there against a creeping drive.
+#[test]
+fn the_stick_model_matches_the_scipy_reference_from_rest_and_braked_to_a_stop() {
+    let Some(py) = reference_python() else { return };
+    let script = workspace_root().join("tests/reference/reference.py");
+    let braked = Scenario::from_toml_str(
+        "duration_s = 6.0\n\
+         [[event]]\nt_s = 1.0\nsignal = \"pedal_pct\"\nvalue = 40.0\n\
+         [[event]]\nt_s = 2.5\nsignal = \"pedal_pct\"\nvalue = 0.0\n\
+         [[event]]\nt_s = 2.5\nsignal = \"brake_torque_nm\"\nvalue = 3000.0\n\
+         [[event]]\nt_s = 4.5\nsignal = \"pedal_pct\"\nvalue = 5.0\n",
+        None,
+    )
+    .unwrap();
+    for (name, scenario) in [
+        ("tip-in-tip-out", Scenario::default_scenario()),
+        ("braked", braked),
+    ] {
+        let params = Params {
+            standstill_model: plant::params::Standstill::Stick,
+            ..Params::default()
+        };
+        let mode = Mode::CsSeries;
+        let r = run(&RunSpec {
+            params: params.clone(),
+            mode,
+            scenario: scenario.clone(),
+            drive: Drive::Scenario(ControllerSpec::Uncontrolled {}),
+        })
+        .unwrap();
+        let dir = scratch_dir(&format!("reference-stick-{name}"));
+        let model = serde_json::json!({ "topology": Topology::new(&params, mode) });
+        std::fs::write(dir.join("model.json"), model.to_string()).unwrap();
+        std::fs::write(dir.join("trace.csv"), &r.csv).unwrap();
+        let out = dir.join("reference.csv");
+        let status = Command::new(&py)
+            .arg(&script)
+            .arg(dir.join("model.json"))
+            .arg(dir.join("trace.csv"))
+            .arg(&out)
+            .status()
+            .expect("run reference.py");
+        assert!(status.success(), "{name}: reference.py failed");
+        let reference = Table::read_path(&out).unwrap();
+        let t = r.trace.column("t_s").unwrap();
+        let a = r.trace.column("accel_mps2").unwrap();
+        let a_ref = reference.column("accel_mps2").unwrap();
+        let e = errors(t, a, a_ref, (1.0, 2.5), scenario.duration_s);
+        eprintln!(
+            "stick {name}: steady {:.4} m/s2; tip-in max error {:.2e} ({:.3} %); run max {:.2e}, rms {:.2e} ({:.4} %)",
+            e.steady,
+            e.tip_in_max,
+            100.0 * e.tip_in_max / e.steady,
+            e.run_max,
+            e.run_rms,
+            100.0 * e.run_rms / e.steady
+        );
+        assert!(e.tip_in_max < 0.01 * e.steady, "{name}: tip-in max error");
+        assert!(e.run_rms < 0.01 * e.steady, "{name}: run RMS error");
+        let v = r.trace.column("speed_mps").unwrap();
+        let v_ref = reference.column("speed_mps").unwrap();
+        let v_err = v
+            .iter()
+            .zip(v_ref)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0, f64::max);
+        assert!(v_err < 1e-3, "{name}: speed error {v_err}");
+        if name == "braked" {
+            // Stopped and held against the 5 % pedal's drive (175 Nm at the wheels), in both.
+            let last = v.len() - 1;
+            assert_eq!(v[last], 0.0, "the bench holds it");
+            assert!(
+                v_ref[last].abs() < 1e-9,
+                "the reference holds it: {}",
+                v_ref[last]
+            );
+        }
+    }
+}

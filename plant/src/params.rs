@@ -615,6 +615,15 @@ impl Params {
             ));
         }
 
+        if s.vehicle.standstill_model == Standstill::Stick
+            && s.backlash_contact == BacklashContact::DeadZone
+        {
+            // Each is checked against the scipy reference alone; together they disagreed with
+            // it at the tip-in in a first check: refused until that is settled.
+            ck.errors.push(
+                "vehicle.standstill_model = \"stick\" with backlash_contact = \"dead-zone\" is not validated yet: use one of them".into(),
+            );
+        }
         if !ck.errors.is_empty() {
             return Err(ParamsError::Invalid(ck.errors));
         }

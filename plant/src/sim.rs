@@ -541,7 +541,10 @@ impl Plant {
             .road
             .friction_capacity_nm(self.radius, self.brake_nm, self.grade_rad);
         let holds = |p: &Plant, x: &[f64]| p.body_drive_nm(x).abs() <= cap;
-        if (v0 == 0.0 && holds(self, x0)) || (crossed && holds(self, &at_rest)) {
+        // Held at both ends of the step (the drive at its start may not be the drive the
+        // machines have wound up by its end).
+        let held_from_rest = v0 == 0.0 && holds(self, x0) && holds(self, &at_rest);
+        if held_from_rest || (crossed && holds(self, &at_rest)) {
             self.x[n + b] = 0.0;
             if v0 == 0.0 {
                 self.x[b] = x0[b];

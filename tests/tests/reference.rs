@@ -55,10 +55,41 @@ fn errors(t: &[f64], a: &[f64], reference: &[f64], tip_in: (f64, f64), t_end: f6
     }
 }
 
+/// The run of the uncontrolled `scenario` on `params` in `mode`, and the scipy reference's
+/// solution of the same inputs (written under the scratch directory `name`).
+fn with_reference(
+    py: &str,
+    params: &Params,
+    mode: Mode,
+    scenario: &Scenario,
+    name: &str,
+) -> (bench_server::offline::Run, Table) {
+    let r = run(&RunSpec {
+        params: params.clone(),
+        mode,
+        scenario: scenario.clone(),
+        drive: Drive::Scenario(ControllerSpec::Uncontrolled {}),
+    })
+    .unwrap();
+    let dir = scratch_dir(name);
+    let model = serde_json::json!({ "topology": Topology::new(params, mode) });
+    std::fs::write(dir.join("model.json"), model.to_string()).unwrap();
+    std::fs::write(dir.join("trace.csv"), &r.csv).unwrap();
+    let out = dir.join("reference.csv");
+    let status = Command::new(py)
+        .arg(workspace_root().join("tests/reference/reference.py"))
+        .arg(dir.join("model.json"))
+        .arg(dir.join("trace.csv"))
+        .arg(&out)
+        .status()
+        .expect("run reference.py");
+    assert!(status.success(), "{name}: reference.py failed");
+    (r, Table::read_path(&out).unwrap())
+}
+
 #[test]
 fn integrator_matches_scipy_radau_reference_in_every_mode() {
     let Some(py) = reference_python() else { return };
-    let script = workspace_root().join("tests/reference/reference.py");
     // Both backlash contact rules (issue 13: the no-tension contact and the textbook dead zone),
     // each against the reference solving the same rule.
     for (mode, contact) in Mode::ALL.into_iter().flat_map(|m| {
@@ -74,27 +105,13 @@ fn integrator_matches_scipy_radau_reference_in_every_mode() {
         };
         let mode_name = format!("{mode} {contact:?}");
         let scenario = Scenario::default_scenario();
-        let r = run(&RunSpec {
-            params: params.clone(),
+        let (r, reference) = with_reference(
+            &py,
+            &params,
             mode,
-            scenario: scenario.clone(),
-            drive: Drive::Scenario(ControllerSpec::Uncontrolled {}),
-        })
-        .unwrap();
-        let dir = scratch_dir(&format!("reference-{mode}-{contact:?}"));
-        let model = serde_json::json!({ "topology": Topology::new(&params, mode) });
-        std::fs::write(dir.join("model.json"), model.to_string()).unwrap();
-        std::fs::write(dir.join("trace.csv"), &r.csv).unwrap();
-        let out = dir.join("reference.csv");
-        let status = Command::new(&py)
-            .arg(&script)
-            .arg(dir.join("model.json"))
-            .arg(dir.join("trace.csv"))
-            .arg(&out)
-            .status()
-            .expect("run reference.py");
-        assert!(status.success(), "{mode_name}: reference.py failed");
-        let reference = Table::read_path(&out).unwrap();
+            &scenario,
+            &format!("reference-{mode}-{contact:?}"),
+        );
         let t = r.trace.column("t_s").unwrap();
         let a = r.trace.column("accel_mps2").unwrap();
         let a_ref = reference.column("accel_mps2").unwrap();
@@ -251,7 +268,6 @@ fn the_backlash_contact_rules_agree_at_tip_in_and_differ_at_tip_out() {
 #[test]
 fn the_stick_model_matches_the_scipy_reference_from_rest_and_braked_to_a_stop() {
     let Some(py) = reference_python() else { return };
-    let script = workspace_root().join("tests/reference/reference.py");
     let braked = Scenario::from_toml_str(
         "duration_s = 6.0\n\
          [[event]]\nt_s = 1.0\nsignal = \"pedal_pct\"\nvalue = 40.0\n\
@@ -269,28 +285,13 @@ fn the_stick_model_matches_the_scipy_reference_from_rest_and_braked_to_a_stop() 
             standstill_model: plant::params::Standstill::Stick,
             ..Params::default()
         };
-        let mode = Mode::CsSeries;
-        let r = run(&RunSpec {
-            params: params.clone(),
-            mode,
-            scenario: scenario.clone(),
-            drive: Drive::Scenario(ControllerSpec::Uncontrolled {}),
-        })
-        .unwrap();
-        let dir = scratch_dir(&format!("reference-stick-{name}"));
-        let model = serde_json::json!({ "topology": Topology::new(&params, mode) });
-        std::fs::write(dir.join("model.json"), model.to_string()).unwrap();
-        std::fs::write(dir.join("trace.csv"), &r.csv).unwrap();
-        let out = dir.join("reference.csv");
-        let status = Command::new(&py)
-            .arg(&script)
-            .arg(dir.join("model.json"))
-            .arg(dir.join("trace.csv"))
-            .arg(&out)
-            .status()
-            .expect("run reference.py");
-        assert!(status.success(), "{name}: reference.py failed");
-        let reference = Table::read_path(&out).unwrap();
+        let (r, reference) = with_reference(
+            &py,
+            &params,
+            Mode::CsSeries,
+            &scenario,
+            &format!("reference-stick-{name}"),
+        );
         let t = r.trace.column("t_s").unwrap();
         let a = r.trace.column("accel_mps2").unwrap();
         let a_ref = reference.column("accel_mps2").unwrap();

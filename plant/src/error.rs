@@ -20,4 +20,7 @@ pub enum ModelError {
     /// The matrix exponential of the discretisation is not finite.
     #[error("discretisation failed: non-finite transition matrix (step {0} s)")]
     Discretisation(f64),
+    /// The structure cannot be integrated (say what).
+    #[error("topology: {0}")]
+    Topology(String),
 }

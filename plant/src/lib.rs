@@ -44,7 +44,9 @@ pub mod sim;
 pub use error::{ModelError, ParamsError};
 pub use linear::{LinearModel, OscillatingMode};
 pub use mode::{Mode, UnknownMode};
-pub use model::{Axle, Axles, MachineTorques, PerSource, Source, Topology, TopologyParts};
+pub use model::{
+    Axle, Axles, Clutch, MachineTorques, PerSource, Source, Switching, Topology, TopologyParts,
+};
 pub use nalgebra;
 pub use params::Params;
-pub use sim::{Plant, PlantInput, PlantModel, Sample};
+pub use sim::{Plant, PlantInput, PlantModel, Sample, ShiftError};

@@ -208,6 +208,49 @@ pub struct Spring {
     pub backlash_half_rad: f64,
     /// How the flanks transmit torque beyond the gap.
     pub contact: crate::params::BacklashContact,
+    /// The friction clutch in series with this spring, in a plant whose mode changes
+    /// ([`Topology::switchable`]); `None`: always connected.
+    pub clutch: Option<Clutch>,
+}
+
+/// The two friction clutches of the front powertrain (paper §3.2.2, Fig. 3).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+pub enum Clutch {
+    /// Between the ICE and the AMT input (open: the ICE is disconnected; charge depleting).
+    Cl1 = 0,
+    /// In front of the AMT (open: the front powertrain is disconnected from the wheels;
+    /// charge-sustaining series). It sits at the AMT input: its capacity is Nm there.
+    Cl2 = 1,
+}
+
+impl Clutch {
+    /// Both, in index order.
+    pub const ALL: [Clutch; 2] = [Clutch::Cl1, Clutch::Cl2];
+    /// Lower-case name (trace columns).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Clutch::Cl1 => "cl1",
+            Clutch::Cl2 => "cl2",
+        }
+    }
+}
+
+/// What a plant whose mode and gear change during a run has beyond a fixed-mode topology.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct Switching {
+    /// The spring each clutch is in series with (Cl1: the clutch shaft; Cl2: the front
+    /// half-shaft, whose ratio is the engaged gear's).
+    pub clutch_spring: [usize; 2],
+    /// Each clutch's largest capacity, Nm at its input shaft.
+    pub max_capacity_nm: [f64; 2],
+    /// Overall ratio AMT input to front wheels of each gear (AMT x final drive), 1st first.
+    pub gear_ratios: Vec<f64>,
+    /// The gear engaged at the start, 1-based.
+    pub initial_gear: usize,
+    /// Speed above which a cranked engine fires, rad/s.
+    pub ice_firing_speed_rad_s: f64,
+    /// Friction torque of the ICE while it does not run (motoring), Nm.
+    pub ice_drag_nm: f64,
 }
 
 /// Torque limits of one source.
@@ -413,6 +456,7 @@ pub struct Topology {
     pub(crate) tyre_radius_m: f64,
     pub(crate) road: RoadLoad,
     pub(crate) split: PerSource<f64>,
+    pub(crate) switching: Option<Switching>,
 }
 
 /// Why hand-made parts are not a topology.
@@ -484,6 +528,7 @@ impl Builder<'_> {
             damping_nm_s_per_rad: p.rear_half_shaft.damping_nm_s_per_rad,
             backlash_half_rad: p.rear_half_shaft.backlash_rad / 2.0,
             contact: p.backlash_contact,
+            clutch: None,
         });
         self.spring(Spring {
             name: "rear_tyre",
@@ -494,6 +539,7 @@ impl Builder<'_> {
             damping_nm_s_per_rad: p.rear_tyre.damping_nm_s_per_rad,
             backlash_half_rad: 0.0,
             contact: p.backlash_contact,
+            clutch: None,
         });
         (
             Axle {
@@ -543,6 +589,7 @@ impl Builder<'_> {
             damping_nm_s_per_rad: p.fem_shaft.damping_nm_s_per_rad * ib * ib,
             backlash_half_rad: 0.0,
             contact: p.backlash_contact,
+            clutch: None,
         });
         let half_shaft = self.spring(Spring {
             name: "front_half_shaft",
@@ -553,6 +600,7 @@ impl Builder<'_> {
             damping_nm_s_per_rad: p.front_half_shaft.damping_nm_s_per_rad,
             backlash_half_rad: p.front_half_shaft.backlash_rad / 2.0,
             contact: p.backlash_contact,
+            clutch: None,
         });
         self.spring(Spring {
             name: "front_tyre",
@@ -563,6 +611,7 @@ impl Builder<'_> {
             damping_nm_s_per_rad: p.front_tyre.damping_nm_s_per_rad,
             backlash_half_rad: 0.0,
             contact: p.backlash_contact,
+            clutch: None,
         });
         (
             Axle {
@@ -594,6 +643,7 @@ impl Builder<'_> {
             damping_nm_s_per_rad: p.clutch_shaft.damping_nm_s_per_rad,
             backlash_half_rad: 0.0,
             contact: p.backlash_contact,
+            clutch: None,
         });
         ice
     }
@@ -664,6 +714,7 @@ impl Builder<'_> {
                 fem: split[1],
                 rem: split[2],
             },
+            switching: None,
             nodes: self.nodes,
             springs: self.springs,
         }
@@ -769,7 +820,50 @@ impl Topology {
             tyre_radius_m: t.tyre_radius_m,
             road: t.road,
             split: t.split,
+            switching: None,
         })
+    }
+
+    /// The driveline of a run whose mode and gear change (issue 13): the 7 nodes of
+    /// charge-sustaining parallel, with Cl1 in series with the clutch shaft and Cl2 with the
+    /// front half-shaft (massless clutch discs: a slipping clutch passes its friction torque, a
+    /// locked one its spring's). `mode` is the one it starts in: cs-parallel with both locked,
+    /// charge depleting with Cl1 open and the ICE at rest, cs-series with Cl2 open. The torque
+    /// split is `mode`'s. In cs-series the front wheels are a node of their own on the front
+    /// tyre (the fixed cs-series model lumps them into the body), so a run with transitions and
+    /// the fixed-mode run of the same mode agree closely, not bit for bit.
+    pub fn switchable(p: &Params, mode: Mode) -> Topology {
+        let mut t = Topology::parallel(p);
+        let split = Topology::new(p, mode).split;
+        let cl1 = t
+            .springs
+            .iter()
+            .position(|s| s.name == "clutch_shaft")
+            .expect("parallel topology has a clutch shaft");
+        let cl2 = t.axles.front.expect("parallel has a front axle").half_shaft;
+        t.springs[cl1].clutch = Some(Clutch::Cl1);
+        t.springs[cl2].clutch = Some(Clutch::Cl2);
+        // Shares of the sources not connected in `mode` are 0 already.
+        t.split = split;
+        t.mode = mode;
+        t.switching = Some(Switching {
+            clutch_spring: [cl1, cl2],
+            max_capacity_nm: [p.cl1_max_capacity_nm, p.cl2_max_capacity_nm],
+            gear_ratios: p
+                .gear_ratios
+                .iter()
+                .map(|g| g * p.final_drive_ratio)
+                .collect(),
+            initial_gear: p.gear as usize,
+            ice_firing_speed_rad_s: p.ice_firing_speed_rad_s,
+            ice_drag_nm: p.ice.max_drag_torque_nm,
+        });
+        t
+    }
+
+    /// The clutches and gears of a [`Topology::switchable`] driveline (`None`: fixed mode).
+    pub fn switching(&self) -> Option<&Switching> {
+        self.switching.as_ref()
     }
 
     /// Operating mode.

@@ -123,6 +123,36 @@ pub struct ParamsSpec {
     pub rear: RearSpec,
     /// Torque split of the uncontrolled input path.
     pub split: SplitSpec,
+    /// The clutches Cl1 (ICE to the AMT input) and Cl2 (in front of the AMT), used by a plant
+    /// whose mode and gear change during a run (optional; the embedded values when absent).
+    #[serde(default)]
+    pub clutch: ClutchSpec,
+}
+
+/// The friction clutches of the front powertrain (paper §3.2.2: Cl1 disconnects the ICE, Cl2
+/// the whole front powertrain from the wheels).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ClutchSpec {
+    /// Largest torque Cl1 transmits fully applied, Nm.
+    pub cl1_max_capacity_nm: f64,
+    /// Largest torque Cl2 transmits fully applied, Nm at the AMT input.
+    pub cl2_max_capacity_nm: f64,
+    /// Speed above which a cranked engine fires and runs, rpm.
+    pub ice_firing_speed_rpm: f64,
+}
+
+impl Default for ClutchSpec {
+    fn default() -> Self {
+        // [A] a dry clutch is sized at about 1.5-2x its engine's peak torque (174 Nm); Cl2 carries
+        // ICE + FEM at the AMT input (174 + 1.4 x 250 = 524 Nm); a spark-ignition engine fires
+        // above its cranking speed of about 200-300 rpm (Eriksson & Nielsen 2014, ch. 7).
+        ClutchSpec {
+            cl1_max_capacity_nm: 350.0,
+            cl2_max_capacity_nm: 600.0,
+            ice_firing_speed_rpm: 400.0,
+        }
+    }
 }
 
 /// Vehicle body and road loads (paper eqs. 5-7).
@@ -357,7 +387,6 @@ pub struct Params {
     pub input_inertia_kgm2: f64,
     pub input_viscous_nm_s_per_rad: f64,
     pub input_coulomb_nm: f64,
-    pub gear_ratio_front: f64,
     pub gear: u32,
     pub final_drive_ratio: f64,
     pub front_viscous_nm_s_per_rad: f64,
@@ -375,6 +404,10 @@ pub struct Params {
     pub parallel_shares: [f64; 3],
     pub split_basis: SplitBasis,
     pub full_pedal_wheel_torque_nm: f64,
+    pub gear_ratios: Vec<f64>,
+    pub cl1_max_capacity_nm: f64,
+    pub cl2_max_capacity_nm: f64,
+    pub ice_firing_speed_rad_s: f64,
 }
 
 impl Default for Params {
@@ -566,7 +599,7 @@ impl Params {
         for (n, g) in f.gear_ratios.iter().enumerate() {
             ck.positive(&format!("front.gear_ratios[{n}]"), *g);
         }
-        let gear_ratio_front = if f.gear >= 1 && (f.gear as usize) <= f.gear_ratios.len() {
+        let _gear_ratio = if f.gear >= 1 && (f.gear as usize) <= f.gear_ratios.len() {
             f.gear_ratios[f.gear as usize - 1]
         } else {
             ck.errors.push(format!(
@@ -624,6 +657,17 @@ impl Params {
                 "vehicle.standstill_model = \"stick\" with backlash_contact = \"dead-zone\" is not validated yet: use one of them".into(),
             );
         }
+        let cl = &s.clutch;
+        let cl1_cap = ck.positive("clutch.cl1_max_capacity_nm", cl.cl1_max_capacity_nm);
+        let cl2_cap = ck.positive("clutch.cl2_max_capacity_nm", cl.cl2_max_capacity_nm);
+        let firing = ck.positive("clutch.ice_firing_speed_rpm", cl.ice_firing_speed_rpm);
+        if f.gear_ratios.len() > crate::sim::MAX_GEARS {
+            ck.errors.push(format!(
+                "front.gear_ratios: at most {} gears (got {})",
+                crate::sim::MAX_GEARS,
+                f.gear_ratios.len()
+            ));
+        }
         if !ck.errors.is_empty() {
             return Err(ParamsError::Invalid(ck.errors));
         }
@@ -647,7 +691,6 @@ impl Params {
             input_inertia_kgm2: input_j,
             input_viscous_nm_s_per_rad: input_visc,
             input_coulomb_nm: input_coulomb,
-            gear_ratio_front,
             gear: f.gear,
             final_drive_ratio,
             front_viscous_nm_s_per_rad: front_viscous,
@@ -665,12 +708,24 @@ impl Params {
             parallel_shares: shares,
             split_basis: sp.basis,
             full_pedal_wheel_torque_nm: full_pedal,
+            gear_ratios: f.gear_ratios.clone(),
+            cl1_max_capacity_nm: cl1_cap,
+            cl2_max_capacity_nm: cl2_cap,
+            ice_firing_speed_rad_s: firing * RPM_TO_RAD_S,
         })
     }
 
-    /// Overall ratio from the AMT input to the front wheels.
+    /// Overall ratio from the AMT input to the front wheels in the engaged gear (`gear`).
     pub fn front_overall_ratio(&self) -> f64 {
-        self.gear_ratio_front * self.final_drive_ratio
+        self.gear_ratio(self.gear as usize) * self.final_drive_ratio
+    }
+
+    /// Ratio of AMT gear `gear` (1-based; NaN for a gear that does not exist).
+    pub fn gear_ratio(&self, gear: usize) -> f64 {
+        match gear.checked_sub(1).and_then(|g| self.gear_ratios.get(g)) {
+            Some(r) => *r,
+            None => f64::NAN,
+        }
     }
 
     /// A copy with backlash, Coulomb friction and all road loads removed: the nonlinear model of

@@ -46,14 +46,38 @@
 use crate::error::ModelError;
 use crate::mode::Mode;
 use crate::model::{
-    Limit, MAX_BACKLASH, MAX_NODES, MAX_SPRINGS, MAX_STATES, MachineTorques, RoadLoad, Topology,
-    sat_sign,
+    Clutch, Limit, MAX_BACKLASH, MAX_NODES, MAX_SPRINGS, MAX_STATES, MachineTorques, RoadLoad,
+    Topology, sat_sign,
 };
 use crate::model::{PerSource, Source};
 use crate::params::Params;
 
-/// Sub-steps of a step in which a backlash contact changes.
+/// Sub-steps of a step in which a backlash contact or a clutch changes.
 pub const SUBSTEPS: usize = 50;
+
+/// Most AMT gears of a plant whose gear changes.
+pub const MAX_GEARS: usize = 8;
+
+/// No clutch on this spring.
+const NO_CLUTCH: u8 = u8::MAX;
+
+/// A friction clutch in series with a spring (massless disc): slipping, it passes
+/// `capacity · sign(slip)`; locked, its spring's torque, with the twist counted from where it
+/// locked.
+#[derive(Clone, Copy, Debug)]
+struct ClutchK {
+    spring: usize,
+    locked: bool,
+    // Direction of the slip (+1: input side faster), held while slipping (0: none yet).
+    dir: f64,
+    // Capacity over the current step, and as commanded for the next, Nm at the input shaft.
+    cap_nm: f64,
+    cap_cmd: f64,
+    max_nm: f64,
+    // Friction work turned into heat, J.
+    slip_energy_j: f64,
+    locks: u64,
+}
 
 /// What the plant is asked to do over one step (held constant over it: zero-order hold).
 #[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
@@ -139,6 +163,37 @@ pub struct Plant {
     k: u64,
     substepped: u64,
     rejected_inputs: u64,
+    // Twist origin of each spring (rad, b side): nonzero only for a locked clutch's spring.
+    offset: [f64; MAX_SPRINGS],
+    // Index into `clutches` of each spring's clutch, or NO_CLUTCH.
+    clutch_of: [u8; MAX_SPRINGS],
+    clutches: [ClutchK; 2],
+    n_clutches: usize,
+    // 1 / overall ratio of each gear, for Cl2's spring; the engaged gear (0-based).
+    gear_inv: [f64; MAX_GEARS],
+    n_gears: usize,
+    gear: usize,
+    gear_cmd: usize,
+    // The ICE fires when enabled and turning above the firing speed; not running, it drags.
+    ice_enabled: bool,
+    ice_running: bool,
+    ice_firing_rad_s: f64,
+    ice_drag_nm: f64,
+    refused_shifts: u64,
+}
+
+/// A gear request the plant cannot follow.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum ShiftError {
+    /// The plant has no AMT that shifts (a fixed-mode plant).
+    #[error("this plant does not shift (a fixed-mode plant)")]
+    NotSwitchable,
+    /// No such gear.
+    #[error("gear {0} does not exist (1..={1})")]
+    NoSuchGear(usize, usize),
+    /// The AMT cannot change gear under torque: Cl2 must be open or slipping.
+    #[error("gear {0} requested while Cl2 is locked")]
+    Cl2Locked(usize),
 }
 
 impl Plant {
@@ -195,17 +250,95 @@ impl Plant {
                 always_on |= 1 << s;
             }
         }
+        let mut clutch_of = [NO_CLUTCH; MAX_SPRINGS];
+        let idle = ClutchK {
+            spring: 0,
+            locked: true,
+            dir: 0.0,
+            cap_nm: 0.0,
+            cap_cmd: 0.0,
+            max_nm: 0.0,
+            slip_energy_j: 0.0,
+            locks: 0,
+        };
+        let mut clutches = [idle; 2];
+        let mut n_clutches = 0;
+        let mut gear_inv = [0.0; MAX_GEARS];
+        let (mut n_gears, mut gear) = (1, 0);
+        let (mut ice_firing_rad_s, mut ice_drag_nm, mut ice_running) = (0.0, 0.0, true);
+        if let Some(sw) = &topo.switching {
+            if sw.gear_ratios.is_empty() || sw.gear_ratios.len() > MAX_GEARS {
+                return Err(ModelError::Topology(format!(
+                    "{} gears (1..={MAX_GEARS})",
+                    sw.gear_ratios.len()
+                )));
+            }
+            for c in Clutch::ALL {
+                let spring = sw.clutch_spring[c as usize];
+                // Locked where the start mode has them locked; open ones start at rest.
+                let locked = match c {
+                    Clutch::Cl1 => topo.mode != Mode::ChargeDepleting,
+                    Clutch::Cl2 => topo.mode != Mode::CsSeries,
+                };
+                clutches[c as usize] = ClutchK {
+                    spring,
+                    locked,
+                    dir: 0.0,
+                    cap_nm: if locked {
+                        sw.max_capacity_nm[c as usize]
+                    } else {
+                        0.0
+                    },
+                    cap_cmd: if locked {
+                        sw.max_capacity_nm[c as usize]
+                    } else {
+                        0.0
+                    },
+                    max_nm: sw.max_capacity_nm[c as usize],
+                    ..idle
+                };
+                clutch_of[spring] = c as u8;
+                always_on &= !(1 << spring);
+            }
+            n_clutches = 2;
+            n_gears = sw.gear_ratios.len();
+            gear = sw.initial_gear.clamp(1, n_gears) - 1;
+            for (g, r) in sw.gear_ratios.iter().enumerate() {
+                gear_inv[g] = 1.0 / r;
+            }
+            springs[clutches[1].spring].inv_ratio = gear_inv[gear];
+            ice_firing_rad_s = sw.ice_firing_speed_rad_s;
+            ice_drag_nm = sw.ice_drag_nm;
+            ice_running = topo.mode != Mode::ChargeDepleting;
+        }
+        // One transition per gear, clutch and lash configuration: index
+        // lash bits | clutch bits << n_backlash | gear << (n_backlash + n_clutches).
         let mut full = Vec::new();
         let mut sub = Vec::new();
-        for cfg in 0..(1usize << n_backlash) {
-            let mut mask = always_on;
-            for (j, &s) in backlash[..n_backlash].iter().enumerate() {
-                if cfg & (1 << j) != 0 {
-                    mask |= 1 << s;
-                }
+        let per_gear = 1usize << (n_backlash + n_clutches);
+        for g in 0..n_gears {
+            let mut tg = topo.clone();
+            if let Some(sw) = &topo.switching {
+                tg.springs[sw.clutch_spring[1]].ratio = sw.gear_ratios[g];
             }
-            full.push(transition(&topo, mask, dt_s)?);
-            sub.push(transition(&topo, mask, dt_s / SUBSTEPS as f64)?);
+            for cfg in 0..per_gear {
+                let mut mask = always_on;
+                for (j, &s) in backlash[..n_backlash].iter().enumerate() {
+                    let connected = clutch_of[s] == NO_CLUTCH
+                        || cfg & (1 << (n_backlash + clutch_of[s] as usize)) != 0;
+                    if cfg & (1 << j) != 0 && connected {
+                        mask |= 1 << s;
+                    }
+                }
+                for (j, c) in clutches[..n_clutches].iter().enumerate() {
+                    let lash = backlash[..n_backlash].contains(&c.spring);
+                    if cfg & (1 << (n_backlash + j)) != 0 && !lash {
+                        mask |= 1 << c.spring;
+                    }
+                }
+                full.push(transition(&tg, mask, dt_s)?);
+                sub.push(transition(&tg, mask, dt_s / SUBSTEPS as f64)?);
+            }
         }
         Ok(Plant {
             n,
@@ -238,6 +371,19 @@ impl Plant {
             k: 0,
             substepped: 0,
             rejected_inputs: 0,
+            offset: [0.0; MAX_SPRINGS],
+            clutch_of,
+            clutches,
+            n_clutches,
+            gear_inv,
+            n_gears,
+            gear,
+            gear_cmd: gear,
+            ice_enabled: ice_running,
+            ice_running,
+            ice_firing_rad_s,
+            ice_drag_nm,
+            refused_shifts: 0,
             topo,
         })
     }
@@ -277,7 +423,8 @@ impl Plant {
         self.rejected_inputs
     }
 
-    /// Resets to rest at step 0, keeping the precomputed transitions.
+    /// Resets to rest at step 0, keeping the precomputed transitions (and the clutches, gear
+    /// and engine of the mode it was built in).
     pub fn reset(&mut self) {
         self.x = [0.0; MAX_STATES];
         self.applied = [0.0; 3];
@@ -286,16 +433,42 @@ impl Plant {
         self.k = 0;
         self.substepped = 0;
         self.rejected_inputs = 0;
+        self.offset = [0.0; MAX_SPRINGS];
+        self.refused_shifts = 0;
+        if let Some(sw) = self.topo.switching.clone() {
+            let mode = self.topo.mode;
+            for c in Clutch::ALL {
+                let cl = &mut self.clutches[c as usize];
+                cl.locked = match c {
+                    Clutch::Cl1 => mode != Mode::ChargeDepleting,
+                    Clutch::Cl2 => mode != Mode::CsSeries,
+                };
+                cl.dir = 0.0;
+                cl.cap_nm = if cl.locked { cl.max_nm } else { 0.0 };
+                cl.cap_cmd = cl.cap_nm;
+                cl.slip_energy_j = 0.0;
+                cl.locks = 0;
+            }
+            self.set_gear_now(sw.initial_gear.clamp(1, self.n_gears) - 1);
+            self.gear_cmd = self.gear;
+            self.ice_running = mode != Mode::ChargeDepleting;
+            self.ice_enabled = self.ice_running;
+        }
     }
 
-    /// Sets every node rolling with the vehicle at `speed_mps` with untwisted shafts (lashes centred).
+    /// Sets every node rolling with the vehicle at `speed_mps` with untwisted shafts (lashes
+    /// centred), through the springs whose clutches are locked (an open clutch's far side stays
+    /// at rest).
     pub fn set_initial_speed(&mut self, speed_mps: f64) {
         let n = self.n;
         let mut w = [f64::NAN; MAX_NODES];
         w[self.body] = speed_mps / self.radius;
         // Propagate through the springs: w_a = i w_b at zero twist rate.
         for _ in 0..n {
-            for s in &self.springs[..self.n_springs] {
+            for (i, s) in self.springs[..self.n_springs].iter().enumerate() {
+                if self.slipping_torque(i).is_some() {
+                    continue;
+                }
                 if w[s.b].is_finite() && !w[s.a].is_finite() {
                     w[s.a] = w[s.b] / s.inv_ratio;
                 } else if w[s.a].is_finite() && !w[s.b].is_finite() {
@@ -322,6 +495,244 @@ impl Plant {
         }
     }
 
+    // --- clutches, gears and the engine (a plant built from Topology::switchable) -----------
+
+    /// Whether this plant's mode and gear can change (built from [`Topology::switchable`]).
+    pub fn is_switchable(&self) -> bool {
+        self.n_clutches > 0
+    }
+
+    /// The mode its clutches make now: both locked cs-parallel, Cl1 open charge depleting, Cl2
+    /// open cs-series (a fixed-mode plant: its mode).
+    pub fn current_mode(&self) -> Mode {
+        if self.n_clutches == 0 {
+            return self.topo.mode;
+        }
+        match (self.clutches[0].locked, self.clutches[1].locked) {
+            (_, false) => Mode::CsSeries,
+            (false, true) => Mode::ChargeDepleting,
+            (true, true) => Mode::CsParallel,
+        }
+    }
+
+    /// Capacity of `clutch` from the next step on, Nm at its input shaft, clamped to
+    /// `[0, max]`; 0 opens it. No effect on a fixed-mode plant. A non-finite value counts as a
+    /// rejected input and opens it.
+    pub fn set_clutch_capacity(&mut self, clutch: Clutch, capacity_nm: f64) {
+        if self.n_clutches == 0 {
+            return;
+        }
+        let v = self.clean(capacity_nm);
+        let cl = &mut self.clutches[clutch as usize];
+        cl.cap_cmd = v.clamp(0.0, cl.max_nm);
+    }
+
+    /// Engages `gear` (1-based) from the next step on: only while Cl2 is not locked (an AMT
+    /// does not shift under load); a refused request is counted and says why.
+    pub fn select_gear(&mut self, gear: usize) -> Result<(), ShiftError> {
+        if self.n_clutches == 0 {
+            return Err(ShiftError::NotSwitchable);
+        }
+        if gear == 0 || gear > self.n_gears {
+            self.refused_shifts += 1;
+            return Err(ShiftError::NoSuchGear(gear, self.n_gears));
+        }
+        if self.clutches[1].locked && gear - 1 != self.gear {
+            self.refused_shifts += 1;
+            return Err(ShiftError::Cl2Locked(gear));
+        }
+        self.gear_cmd = gear - 1;
+        Ok(())
+    }
+
+    /// Enables the engine (it fires once turning above its firing speed) or stops it (it
+    /// drags). A fixed-mode plant's engine always runs.
+    pub fn set_engine_enabled(&mut self, on: bool) {
+        if self.n_clutches > 0 {
+            self.ice_enabled = on;
+        }
+    }
+
+    /// Engaged gear, 1-based (a fixed-mode plant: the parameters' gear).
+    pub fn gear(&self) -> usize {
+        match &self.topo.switching {
+            Some(_) => self.gear + 1,
+            None => 0,
+        }
+    }
+
+    /// Overall ratio AMT input to front wheels of the engaged gear.
+    pub fn front_ratio(&self) -> f64 {
+        match self.topo.axles.front {
+            Some(a) => 1.0 / self.springs[a.half_shaft].inv_ratio,
+            None => 0.0,
+        }
+    }
+
+    /// Whether the engine runs (fires); a fixed-mode plant's always does.
+    pub fn ice_running(&self) -> bool {
+        self.ice_running
+    }
+
+    /// Whether `clutch` is locked (a fixed-mode plant: as its mode has it).
+    pub fn clutch_locked(&self, clutch: Clutch) -> bool {
+        match self.n_clutches {
+            0 => match clutch {
+                Clutch::Cl1 => self.topo.mode == Mode::CsParallel,
+                Clutch::Cl2 => self.topo.mode != Mode::CsSeries,
+            },
+            _ => self.clutches[clutch as usize].locked,
+        }
+    }
+
+    /// Slip speed of `clutch`, rad/s at its input shaft (input side minus output side); 0 when
+    /// locked or on a fixed-mode plant.
+    pub fn clutch_slip_rad_s(&self, clutch: Clutch) -> f64 {
+        if self.n_clutches == 0 || self.clutches[clutch as usize].locked {
+            return 0.0;
+        }
+        let sp = &self.springs[self.clutches[clutch as usize].spring];
+        self.twist_rate(&self.x, self.clutches[clutch as usize].spring) / sp.inv_ratio
+    }
+
+    /// Torque `clutch` transmits now, Nm at its input shaft (from the input to the output side).
+    pub fn clutch_torque_nm(&self, clutch: Clutch) -> f64 {
+        if self.n_clutches == 0 {
+            return 0.0;
+        }
+        let i = self.clutches[clutch as usize].spring;
+        self.spring_torque(&self.x, i) * self.springs[i].inv_ratio
+    }
+
+    /// Capacity `clutch` had over the last step, Nm at its input shaft.
+    pub fn clutch_capacity_nm(&self, clutch: Clutch) -> f64 {
+        match self.n_clutches {
+            0 => 0.0,
+            _ => self.clutches[clutch as usize].cap_nm,
+        }
+    }
+
+    /// Friction work `clutch` has turned into heat since the start, J.
+    pub fn clutch_slip_energy_j(&self, clutch: Clutch) -> f64 {
+        match self.n_clutches {
+            0 => 0.0,
+            _ => self.clutches[clutch as usize].slip_energy_j,
+        }
+    }
+
+    /// How often `clutch` has locked up since the start.
+    pub fn clutch_locks(&self, clutch: Clutch) -> u64 {
+        match self.n_clutches {
+            0 => 0,
+            _ => self.clutches[clutch as usize].locks,
+        }
+    }
+
+    /// Gear requests refused (Cl2 locked, no such gear).
+    pub fn refused_shifts(&self) -> u64 {
+        self.refused_shifts
+    }
+
+    fn set_gear_now(&mut self, g: usize) {
+        self.gear = g;
+        if let Some(sw) = &self.topo.switching {
+            self.springs[sw.clutch_spring[1]].inv_ratio = self.gear_inv[g];
+        }
+    }
+
+    /// The held inputs of the clutches, gear and engine for the step from `x`: capacities,
+    /// a locked clutch whose torque its new capacity cannot hold breaks loose, a slipping one at
+    /// zero slip locks.
+    fn switching_inputs(&mut self, x: &[f64; MAX_STATES]) {
+        if self.gear_cmd != self.gear && !self.clutches[1].locked {
+            self.set_gear_now(self.gear_cmd);
+        }
+        if !self.ice_enabled {
+            self.ice_running = false;
+        }
+        for j in 0..self.n_clutches {
+            let cap = self.clutches[j].cap_cmd;
+            self.clutches[j].cap_nm = cap;
+            let i = self.clutches[j].spring;
+            if self.clutches[j].locked {
+                let t = self.spring_torque(x, i);
+                if cap == 0.0 || t.abs() > cap / self.springs[i].inv_ratio {
+                    let cl = &mut self.clutches[j];
+                    cl.locked = false;
+                    cl.dir = if t != 0.0 { t.signum() } else { 0.0 };
+                }
+            } else {
+                let slip = self.twist_rate(x, i);
+                if slip != 0.0 {
+                    self.clutches[j].dir = slip.signum();
+                } else if cap > 0.0 {
+                    self.lock(x, j);
+                }
+            }
+        }
+    }
+
+    /// Locks clutch `j` at state `x`: its spring's twist counts from here, preloaded with the
+    /// friction torque it passed (the disc is massless), so the torque is continuous.
+    fn lock(&mut self, x: &[f64; MAX_STATES], j: usize) {
+        let i = self.clutches[j].spring;
+        let t = self.clutches[j].cap_nm * self.clutches[j].dir / self.springs[i].inv_ratio;
+        let sp = self.springs[i];
+        let rate = self.twist_rate(x, i);
+        let raw = x[sp.a] * sp.inv_ratio - x[sp.b];
+        self.offset[i] = raw - (t - sp.d * rate) / sp.c - sp.alpha * self.clutches[j].dir;
+        self.clutches[j].locked = true;
+        self.clutches[j].locks += 1;
+    }
+
+    /// Whether a clutch changes state within a step from `x0` to `x1`: a slipping one's slip
+    /// passes zero, a locked one's torque exceeds its capacity.
+    fn clutch_event(&self, x1: &[f64]) -> bool {
+        self.clutches[..self.n_clutches].iter().any(|c| {
+            if c.locked {
+                self.spring_torque(x1, c.spring).abs() > c.cap_nm / self.springs[c.spring].inv_ratio
+            } else {
+                c.cap_nm > 0.0 && self.twist_rate(x1, c.spring) * c.dir <= 0.0
+            }
+        })
+    }
+
+    /// After a (sub)step of `h` from `x0` to `x`: slip work, then lock-up and break-loose.
+    fn clutch_after(&mut self, x0: &[f64; MAX_STATES], x: &[f64; MAX_STATES], h: f64) {
+        for j in 0..self.n_clutches {
+            let i = self.clutches[j].spring;
+            if self.clutches[j].locked {
+                let t = self.spring_torque(x, i);
+                if t.abs() > self.clutches[j].cap_nm / self.springs[i].inv_ratio {
+                    self.clutches[j].locked = false;
+                    self.clutches[j].dir = t.signum();
+                }
+                continue;
+            }
+            let (s0, s1) = (self.twist_rate(x0, i), self.twist_rate(x, i));
+            let c = self.clutches[j];
+            // Friction torque (b side) times the slip rate (b side), trapezoidal over the step.
+            let t = c.cap_nm * c.dir / self.springs[i].inv_ratio;
+            self.clutches[j].slip_energy_j += t * 0.5 * (s0 + s1) * h;
+            if c.cap_nm > 0.0 && c.dir != 0.0 && s1 * c.dir <= 0.0 {
+                self.lock(x, j);
+            } else if s1 != 0.0 && (c.cap_nm == 0.0 || c.dir == 0.0) {
+                self.clutches[j].dir = s1.signum();
+            }
+        }
+    }
+
+    /// The ICE's torque over the step when it does not run: its motoring friction, against
+    /// its motion.
+    fn engine_inputs(&mut self, x: &[f64; MAX_STATES]) {
+        if self.n_clutches == 0 || self.ice_running {
+            return;
+        }
+        if let Some(node) = self.source_node[0] {
+            self.applied[0] = -self.ice_drag_nm * sat_sign(x[self.n + node], 1.0);
+        }
+    }
+
     /// The torques the plant would apply for `input` now (each request within its machine's
     /// limit at the machine's current speed), without stepping: the last trace row's.
     pub fn limited_torques(&self, input: &PlantInput) -> MachineTorques {
@@ -330,10 +741,14 @@ impl Plant {
         let speeds = topo
             .source_nodes()
             .map(|_, node| node.map_or(0.0, |i| self.x[n + i]));
-        topo.limited(input.torque_request, &speeds)
+        let mut t = topo.limited(input.torque_request, &speeds);
+        if let (false, Some(node)) = (self.ice_running, self.source_node[0]) {
+            t.ice_nm = -self.ice_drag_nm * sat_sign(self.x[n + node], 1.0);
+        }
+        t
     }
 
-    /// Each machine's admissible torque interval `(min, max)` now, Nm at its shaft (at its
+    /// Each machine's admissible torque interval now, Nm at its shaft (at its
     /// current speed; `(0, 0)` for a source not connected in the mode).
     pub fn torque_bounds(&self) -> PerSource<(f64, f64)> {
         PerSource::from_fn(|s| match self.source_node[s as usize] {
@@ -358,26 +773,52 @@ impl Plant {
         self.grade_rad = self.clean(input.grade_rad);
 
         let x0 = self.x;
+        if self.n_clutches > 0 {
+            self.switching_inputs(&x0);
+            self.engine_inputs(&x0);
+        }
         let mut f = [0.0; MAX_NODES];
         self.held_torques(&x0, true, &mut f);
         let cfg0 = self.contact(&x0);
         let mut x1 = [0.0; MAX_STATES];
-        apply(&self.full[config_index(&cfg0)], self.n, &x0, &f, &mut x1);
-        if contact_eq(&cfg0, &self.contact(&x1)) && !self.may_cross(&x0, &x1) {
+        apply(
+            &self.full[self.config_index(&cfg0)],
+            self.n,
+            &x0,
+            &f,
+            &mut x1,
+        );
+        if contact_eq(&cfg0, &self.contact(&x1))
+            && !self.may_cross(&x0, &x1)
+            && !self.clutch_event(&x1)
+        {
+            if self.n_clutches > 0 {
+                self.clutch_after(&x0, &x1, self.dt);
+            }
             self.x = x1;
         } else {
             self.substepped += 1;
+            let h = self.dt / SUBSTEPS as f64;
             let mut x = x0;
             for _ in 0..SUBSTEPS {
                 self.held_torques(&x, true, &mut f);
                 let cfg = self.contact(&x);
-                apply(&self.sub[config_index(&cfg)], self.n, &x, &f, &mut x1);
+                apply(&self.sub[self.config_index(&cfg)], self.n, &x, &f, &mut x1);
+                if self.n_clutches > 0 {
+                    self.clutch_after(&x, &x1, h);
+                }
                 x = x1;
             }
             self.x = x;
         }
         if self.road.stick {
             self.stick_after_step(&x0);
+        }
+        if let (true, Some(node)) = (
+            self.n_clutches > 0 && self.ice_enabled && !self.ice_running,
+            self.source_node[0],
+        ) {
+            self.ice_running = self.x[self.n + node] >= self.ice_firing_rad_s;
         }
         self.k += 1;
         MachineTorques::from_array(self.applied)
@@ -396,7 +837,11 @@ impl Plant {
         }
         let mut twist = [0.0; MAX_SPRINGS];
         for (s, sp) in self.springs[..self.n_springs].iter().enumerate() {
-            twist[s] = self.x[sp.a] * sp.inv_ratio - self.x[sp.b];
+            twist[s] = match self.slipping_torque(s) {
+                // A slipping clutch's spring carries its friction torque (massless disc).
+                Some(t) => t / sp.c + sp.alpha * t.signum(),
+                None => self.deflection(&self.x, s),
+            };
         }
         Sample {
             k: self.k,
@@ -409,6 +854,56 @@ impl Plant {
         }
     }
 
+    /// Deflection of spring `i` at state `x`, rad (b side): its twist from its origin.
+    #[inline]
+    fn deflection(&self, x: &[f64], i: usize) -> f64 {
+        let sp = &self.springs[i];
+        x[sp.a] * sp.inv_ratio - x[sp.b] - self.offset[i]
+    }
+
+    /// Twist rate of spring `i`, rad/s (b side); for a clutch's spring, its slip speed.
+    #[inline]
+    fn twist_rate(&self, x: &[f64], i: usize) -> f64 {
+        let sp = &self.springs[i];
+        x[self.n + sp.a] * sp.inv_ratio - x[self.n + sp.b]
+    }
+
+    /// The friction torque (b side) spring `i`'s clutch passes while it slips; `None` while the
+    /// spring acts (no clutch, or locked).
+    #[inline]
+    fn slipping_torque(&self, i: usize) -> Option<f64> {
+        let c = self.clutch_of[i];
+        if c == NO_CLUTCH {
+            return None;
+        }
+        let cl = &self.clutches[c as usize];
+        if cl.locked {
+            None
+        } else {
+            Some(cl.cap_nm * cl.dir / self.springs[i].inv_ratio)
+        }
+    }
+
+    /// Torque spring `i` carries at state `x` (b side): spring and damper beyond the lash, or a
+    /// slipping clutch's friction.
+    #[inline]
+    fn spring_torque(&self, x: &[f64], i: usize) -> f64 {
+        if let Some(t) = self.slipping_torque(i) {
+            return t;
+        }
+        let s = &self.springs[i];
+        let tw = self.deflection(x, i);
+        let rate = self.twist_rate(x, i);
+        if s.alpha > 0.0 {
+            match lash_state(tw, rate, s) {
+                0 => 0.0,
+                _ => s.c * (tw - s.alpha * tw.signum()) + s.d * rate,
+            }
+        } else {
+            s.c * tw + s.d * rate
+        }
+    }
+
     /// The continuous nonlinear model `x' = f(x, u)` (eqs. 1-7 with backlash, friction and road
     /// loads) at state `x` with the currently held input. `x` and `xdot` hold `2 n` values.
     pub fn derivatives(&self, x: &[f64], xdot: &mut [f64]) {
@@ -418,17 +913,8 @@ impl Plant {
         for i in 0..n {
             tau[i] -= self.viscous[i] * x[n + i];
         }
-        for s in &self.springs[..self.n_springs] {
-            let tw = x[s.a] * s.inv_ratio - x[s.b];
-            let rate = x[n + s.a] * s.inv_ratio - x[n + s.b];
-            let t = if s.alpha > 0.0 {
-                match lash_state(tw, rate, s) {
-                    0 => 0.0,
-                    _ => s.c * (tw - s.alpha * tw.signum()) + s.d * rate,
-                }
-            } else {
-                s.c * tw + s.d * rate
-            };
+        for (i, s) in self.springs[..self.n_springs].iter().enumerate() {
+            let t = self.spring_torque(x, i);
             tau[s.b] += t;
             tau[s.a] -= t * s.inv_ratio;
         }
@@ -439,8 +925,9 @@ impl Plant {
     }
 
     /// Generalised torques other than the linear spring, damper and viscous terms: machines,
-    /// Coulomb friction, road loads and brakes, and (with `offsets`) the backlash offsets
-    /// `-c alpha sign(x)` of the lashes in contact.
+    /// Coulomb friction, road loads and brakes, and (with `offsets`, the terms the transition
+    /// matrices do not have) the backlash offsets `-c alpha sign(x)` of the lashes in contact,
+    /// the twist origins of locked clutches' springs and slipping clutches' friction.
     fn held_torques(&self, x: &[f64], offsets: bool, f: &mut [f64; MAX_NODES]) {
         let n = self.n;
         for i in 0..n {
@@ -460,14 +947,36 @@ impl Plant {
         };
         if offsets {
             for &s in &self.backlash[..self.n_backlash] {
+                if self.slipping_torque(s).is_some() {
+                    continue;
+                }
                 let sp = &self.springs[s];
-                let tw = x[sp.a] * sp.inv_ratio - x[sp.b];
-                let rate = x[n + sp.a] * sp.inv_ratio - x[n + sp.b];
+                let tw = self.deflection(x, s);
+                let rate = self.twist_rate(x, s);
                 if lash_state(tw, rate, sp) != 0 {
                     let off = -sp.c * sp.alpha * tw.signum();
                     f[sp.b] += off;
                     f[sp.a] -= off * sp.inv_ratio;
                 }
+            }
+            for c in &self.clutches[..self.n_clutches] {
+                let sp = &self.springs[c.spring];
+                let t = match self.slipping_torque(c.spring) {
+                    Some(t) => t,
+                    // Locked: the twist origin, while the spring acts (its lash closed).
+                    None if sp.alpha > 0.0
+                        && lash_state(
+                            self.deflection(x, c.spring),
+                            self.twist_rate(x, c.spring),
+                            sp,
+                        ) == 0 =>
+                    {
+                        0.0
+                    }
+                    None => -sp.c * self.offset[c.spring],
+                };
+                f[sp.b] += t;
+                f[sp.a] -= t * sp.inv_ratio;
             }
         }
     }
@@ -486,17 +995,11 @@ impl Plant {
                 t += self.applied[s];
             }
         }
-        for s in &self.springs[..self.n_springs] {
+        for (i, s) in self.springs[..self.n_springs].iter().enumerate() {
             if s.a != b && s.b != b {
                 continue;
             }
-            let tw = x[s.a] * s.inv_ratio - x[s.b];
-            let rate = x[n + s.a] * s.inv_ratio - x[n + s.b];
-            let ts = match (s.alpha > 0.0, lash_state(tw, rate, s)) {
-                (true, 0) => 0.0,
-                (true, _) => s.c * (tw - s.alpha * tw.signum()) + s.d * rate,
-                (false, _) => s.c * tw + s.d * rate,
-            };
+            let ts = self.spring_torque(x, i);
             if s.b == b {
                 t += ts;
             }
@@ -552,32 +1055,47 @@ impl Plant {
         }
     }
 
-    /// Contact state of each lash: -1 (coast side), 0 (in the gap), +1 (drive side).
+    /// Contact state of each lash: -1 (coast side), 0 (in the gap or behind a slipping
+    /// clutch), +1 (drive side).
     fn contact(&self, x: &[f64]) -> [i8; MAX_BACKLASH] {
         let mut c = [0i8; MAX_BACKLASH];
         for (j, &s) in self.backlash[..self.n_backlash].iter().enumerate() {
-            let sp = &self.springs[s];
-            let n = self.n;
+            if self.slipping_torque(s).is_some() {
+                continue;
+            }
             c[j] = lash_state(
-                x[sp.a] * sp.inv_ratio - x[sp.b],
-                x[n + sp.a] * sp.inv_ratio - x[n + sp.b],
-                sp,
+                self.deflection(x, s),
+                self.twist_rate(x, s),
+                &self.springs[s],
             );
         }
         c
     }
 
+    /// The transition of these lash states with the clutches and gear as they are.
+    #[inline]
+    fn config_index(&self, c: &[i8; MAX_BACKLASH]) -> usize {
+        let mut idx = config_index(c);
+        for (j, cl) in self.clutches[..self.n_clutches].iter().enumerate() {
+            if cl.locked {
+                idx |= 1 << (self.n_backlash + j);
+            }
+        }
+        idx | self.gear << (self.n_backlash + self.n_clutches)
+    }
+
     /// Whether a lash may have changed state inside the step although its end states agree: the
     /// linear twist predictors from both ends of the step cross a boundary.
     fn may_cross(&self, x0: &[f64], x1: &[f64]) -> bool {
-        let n = self.n;
         self.backlash[..self.n_backlash].iter().any(|&s| {
-            let sp = &self.springs[s];
-            let tw = |x: &[f64]| x[sp.a] * sp.inv_ratio - x[sp.b];
-            let rate = |x: &[f64]| x[n + sp.a] * sp.inv_ratio - x[n + sp.b];
-            let (t0, t1) = (tw(x0), tw(x1));
-            gap_side(t0 + rate(x0) * self.dt, sp.alpha) != gap_side(t0, sp.alpha)
-                || gap_side(t1 - rate(x1) * self.dt, sp.alpha) != gap_side(t1, sp.alpha)
+            if self.slipping_torque(s).is_some() {
+                return false;
+            }
+            let alpha = self.springs[s].alpha;
+            let (t0, t1) = (self.deflection(x0, s), self.deflection(x1, s));
+            let (r0, r1) = (self.twist_rate(x0, s), self.twist_rate(x1, s));
+            gap_side(t0 + r0 * self.dt, alpha) != gap_side(t0, alpha)
+                || gap_side(t1 - r1 * self.dt, alpha) != gap_side(t1, alpha)
         })
     }
 }

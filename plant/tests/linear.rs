@@ -123,6 +123,7 @@ fn two_mass(c: f64, d: f64, ratio: f64, j1: f64, j2: f64) -> Topology {
             damping_nm_s_per_rad: d,
             backlash_half_rad: 0.0,
             contact: plant::params::BacklashContact::NoTension,
+            clutch: None,
         }],
         body: 1,
         axles: Axles {

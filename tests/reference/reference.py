@@ -76,22 +76,7 @@ class Model:
         else:
             tau[self.body] += -(self.drag * v * abs(v) + self.mass * G * math.sin(grade)) * self.r
         for s in self.springs:
-            x = self.twist(y, s)
-            xd = y[n + s["a"]] / s["ratio"] - y[n + s["b"]]
-            al = s["backlash_half_rad"]
-            c, dmp = s["stiffness_nm_per_rad"], s["damping_nm_s_per_rad"]
-            if al == 0.0:
-                T = c * x + dmp * xd
-            elif s.get("contact", "no-tension") == "dead-zone":
-                # The textbook dead zone: beyond the gap, spring and damper whatever the sign.
-                T = c * (x - math.copysign(al, x)) + dmp * xd if abs(x) >= al else 0.0
-            elif x >= al:
-                # A contact pushes, it never pulls: open while the damper would pull.
-                T = max(0.0, c * (x - al) + dmp * xd)
-            elif x <= -al:
-                T = min(0.0, c * (x + al) + dmp * xd)
-            else:
-                T = 0.0
+            T = self.spring_torque(y, s)
             tau[s["b"]] += T
             tau[s["a"]] -= T / s["ratio"]
         if self.stick:
@@ -104,6 +89,29 @@ class Model:
             else:
                 tau[self.body] -= min(cap, max(-cap, drive))
         return np.concatenate([y[n:], tau / self.J])
+
+    def spring_torque(self, y, s):
+        """Torque of spring `s` (b side): spring and damper, with the lash rule of its contact."""
+        n = self.n
+        x = self.twist(y, s)
+        xd = y[n + s["a"]] / s["ratio"] - y[n + s["b"]]
+        al = s["backlash_half_rad"]
+        c, dmp = s["stiffness_nm_per_rad"], s["damping_nm_s_per_rad"]
+        if al == 0.0:
+            return c * x + dmp * xd
+        if s.get("contact", "no-tension") == "dead-zone":
+            # The textbook dead zone: beyond the gap, spring and damper whatever the sign.
+            return c * (x - math.copysign(al, x)) + dmp * xd if abs(x) >= al else 0.0
+        if x >= al:
+            # A contact pushes, it never pulls: open while the damper would pull.
+            return max(0.0, c * (x - al) + dmp * xd)
+        if x <= -al:
+            return min(0.0, c * (x + al) + dmp * xd)
+        return 0.0
+
+    def active_lash(self):
+        """The lashes whose boundaries switch the right-hand side now."""
+        return self.lash
 
     def capacity(self, u):
         _, brake, grade = u
@@ -130,7 +138,7 @@ class Model:
         # Every place the right-hand side switches: a twist reaching a gap boundary, or the
         # contact torque of a flank passing through zero.
         evs = []
-        for s in self.lash:
+        for s in self.active_lash():
             for sign in (1.0, -1.0):
                 evs.append(self._boundary(s, sign))
                 if s.get("contact", "no-tension") != "dead-zone":

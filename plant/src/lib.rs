@@ -40,6 +40,7 @@ pub mod mode;
 pub mod model;
 pub mod params;
 pub mod sim;
+pub mod tcu;
 
 pub use error::{ModelError, ParamsError};
 pub use linear::{LinearModel, OscillatingMode};
@@ -50,3 +51,4 @@ pub use model::{
 pub use nalgebra;
 pub use params::Params;
 pub use sim::{Plant, PlantInput, PlantModel, Sample, ShiftError};
+pub use tcu::{Phase, Request, Tcu, TcuConfig};

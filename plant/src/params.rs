@@ -127,6 +127,10 @@ pub struct ParamsSpec {
     /// whose mode and gear change during a run (optional; the embedded values when absent).
     #[serde(default)]
     pub clutch: ClutchSpec,
+    /// Calibration of the transmission and hybrid control unit (optional; [`crate::TcuConfig`]'s
+    /// defaults when absent).
+    #[serde(default)]
+    pub tcu: crate::tcu::TcuConfig,
 }
 
 /// The friction clutches of the front powertrain (paper §3.2.2: Cl1 disconnects the ICE, Cl2
@@ -408,6 +412,7 @@ pub struct Params {
     pub cl1_max_capacity_nm: f64,
     pub cl2_max_capacity_nm: f64,
     pub ice_firing_speed_rad_s: f64,
+    pub tcu: crate::tcu::TcuConfig,
 }
 
 impl Default for Params {
@@ -661,6 +666,15 @@ impl Params {
         let cl1_cap = ck.positive("clutch.cl1_max_capacity_nm", cl.cl1_max_capacity_nm);
         let cl2_cap = ck.positive("clutch.cl2_max_capacity_nm", cl.cl2_max_capacity_nm);
         let firing = ck.positive("clutch.ice_firing_speed_rpm", cl.ice_firing_speed_rpm);
+        let t = &s.tcu;
+        ck.positive("tcu.torque_ramp_s", t.torque_ramp_s);
+        ck.non_negative("tcu.sync_gain_nm_s_per_rad", t.sync_gain_nm_s_per_rad);
+        ck.positive("tcu.sync_tolerance_rad_s", t.sync_tolerance_rad_s);
+        ck.positive("tcu.close_rate_nm_per_s", t.close_rate_nm_per_s);
+        ck.non_negative("tcu.crank_capacity_nm", t.crank_capacity_nm);
+        ck.positive("tcu.idle_speed_rpm", t.idle_speed_rpm);
+        ck.non_negative("tcu.engine_gain_nm_s_per_rad", t.engine_gain_nm_s_per_rad);
+        ck.non_negative("tcu.engine_sync_lead_rad_s", t.engine_sync_lead_rad_s);
         if f.gear_ratios.len() > crate::sim::MAX_GEARS {
             ck.errors.push(format!(
                 "front.gear_ratios: at most {} gears (got {})",
@@ -712,6 +726,7 @@ impl Params {
             cl1_max_capacity_nm: cl1_cap,
             cl2_max_capacity_nm: cl2_cap,
             ice_firing_speed_rad_s: firing * RPM_TO_RAD_S,
+            tcu: s.tcu,
         })
     }
 

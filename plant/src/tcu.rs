@@ -1,0 +1,547 @@
+//! The vehicle's transmission and hybrid control unit: how a switchable driveline
+//! ([`crate::Topology::switchable`]) changes mode and gear when asked.
+//!
+//! The paper keeps the car in one mode and gear (§3.2.1); it names mode switches, gear shifts
+//! and engine starts as the next step (§8). This module sequences them on the plant's actuators
+//! — the clutches' capacities, the AMT's gear, the engine's enable — and coordinates the machine
+//! torques while it does, as a production TCU/HCU does (Kulkarni, Shim & Zhang, "Shift dynamics
+//! and control of dual-clutch transmissions", Mech. Mach. Theory 42, 2007; Koprubasi, "Modeling
+//! and control of a hybrid-electric vehicle for drivability and fuel economy improvements", PhD
+//! thesis, OSU 2008, ch. 5: engine start and mode switch through a slipping clutch):
+//!
+//! - **AMT shift** (Cl2 locked): the front machines' torque ramps out, Cl2 opens, the new gear is
+//!   selected, the FEM brings the AMT input to the new gear's speed, Cl2 closes with a rising
+//!   capacity until it locks, the front torque ramps back in. Unfilled, the wheels lose the
+//!   front's share meanwhile (the torque interruption); with [`TcuConfig::rem_fill`] the REM
+//!   fills it within its limits.
+//! - **Engine start** (charge depleting): the engine is enabled and Cl1 slips at the cranking
+//!   capacity, the FEM's drive turning it over (the driver feels the cranking torque); once it
+//!   fires Cl1 opens and the engine idles under its governor.
+//! - **Mode switch**: the clutch moves of the two modes in a safe order (a clutch that closes
+//!   is synchronised first: Cl2 by the FEM, Cl1 by the engine's own speed control), the drive
+//!   split blended from the old mode's to the new one's over [`TcuConfig::torque_ramp_s`].
+//!
+//! Requests arriving while a transition runs wait (up to [`MAX_PENDING`]; more are refused and
+//! counted). [`Tcu::step`] allocates nothing.
+
+use crate::mode::Mode;
+use crate::model::{Clutch, MachineTorques, Source};
+use crate::params::{Params, RPM_TO_RAD_S};
+use crate::sim::Plant;
+
+/// Requests a [`Tcu`] holds while a transition runs.
+pub const MAX_PENDING: usize = 8;
+
+/// What the driver (a scenario) asks the driveline to do.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+pub enum Request {
+    /// Change to this mode.
+    Mode(Mode),
+    /// Engage this gear (1-based).
+    Gear(usize),
+    /// Start the engine (it idles, declutched in charge depleting).
+    EngineStart,
+}
+
+/// The phase a transition is in (the trace's `tcu_phase` column, as its number).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
+pub enum Phase {
+    /// No transition.
+    #[default]
+    Idle = 0,
+    /// Torque of the machines behind a clutch about to open ramps out (or the split blends).
+    TorqueOut = 1,
+    /// A clutch opens.
+    Open = 2,
+    /// A clutch's two sides are brought to the same speed.
+    Sync = 3,
+    /// A clutch closes (its capacity rises until it locks).
+    Close = 4,
+    /// Torque ramps back in (or the split blends to the new mode's).
+    TorqueIn = 5,
+    /// The engine is cranked through a slipping Cl1.
+    Crank = 6,
+}
+
+/// Calibration of the sequences; each default is an assumption [A] of a production-like TCU.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TcuConfig {
+    /// Ramp time of a torque going out or in, or of the split blending, s ([A] 0.1 s).
+    pub torque_ramp_s: f64,
+    /// FEM speed control of the AMT input while synchronising Cl2, Nm (FEM) per rad/s (input).
+    pub sync_gain_nm_s_per_rad: f64,
+    /// Slip at which a synchronised clutch starts to close, rad/s ([A] 10 rpm).
+    pub sync_tolerance_rad_s: f64,
+    /// Rise of a closing clutch's capacity, Nm/s ([A] full capacity in about 0.2 s).
+    pub close_rate_nm_per_s: f64,
+    /// Cl1 capacity while cranking the engine, Nm ([A] about 1.5x its motoring friction).
+    pub crank_capacity_nm: f64,
+    /// Engine idle speed, rpm ([A]).
+    pub idle_speed_rpm: f64,
+    /// Engine speed governor (idle and Cl1 synchronisation), Nm per rad/s.
+    pub engine_gain_nm_s_per_rad: f64,
+    /// Engine speed above the AMT input it aims at before Cl1 closes, rad/s (it then closes
+    /// while the engine pulls, so Cl1 locks as the slip passes zero).
+    pub engine_sync_lead_rad_s: f64,
+    /// Integral gain of both speed controls (FEM for Cl2, engine for Cl1), Nm per rad.
+    pub sync_integral_nm_per_rad: f64,
+    /// The REM fills the front's missing share of the wheel torque during a shift.
+    pub rem_fill: bool,
+}
+
+impl Default for TcuConfig {
+    fn default() -> Self {
+        TcuConfig {
+            torque_ramp_s: 0.1,
+            sync_gain_nm_s_per_rad: 3.0,
+            sync_tolerance_rad_s: 1.0,
+            close_rate_nm_per_s: 3000.0,
+            crank_capacity_nm: 45.0,
+            idle_speed_rpm: 900.0,
+            engine_gain_nm_s_per_rad: 1.0,
+            engine_sync_lead_rad_s: 0.5,
+            sync_integral_nm_per_rad: 10.0,
+            rem_fill: false,
+        }
+    }
+}
+
+/// One move of a sequence.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Op {
+    /// The split blends to this mode's.
+    Blend(Mode),
+    /// The front machines' drive ramps out.
+    FrontOut,
+    /// ... and back in.
+    FrontIn,
+    Open(Clutch),
+    Select(usize),
+    /// Speed control until the clutch's slip is within the tolerance.
+    Sync(Clutch),
+    /// Capacity rising (speed control still on) until locked; then full.
+    Close(Clutch),
+    /// Engine enabled, Cl1 at the cranking capacity until it fires; then Cl1 open.
+    Crank,
+    EngineOff,
+}
+
+const MAX_OPS: usize = 12;
+
+/// The transmission and hybrid control unit of one run.
+#[derive(Debug, Clone)]
+pub struct Tcu {
+    cfg: TcuConfig,
+    dt: f64,
+    // Each mode's shares of a wheel-torque request (ICE, FEM, REM), Mode::ALL order.
+    shares: [[f64; 3]; 3],
+    rear_ratio: f64,
+    belt_ratio: f64,
+    idle_rad_s: f64,
+    // The split in force (blending from `from` to `to` by `blend`).
+    from: Mode,
+    to: Mode,
+    blend: f64,
+    // Front drive scale during a shift (1: full).
+    front: f64,
+    ops: [Option<Op>; MAX_OPS],
+    n_ops: usize,
+    at: usize,
+    // Time in the current op, s; capacity of a closing clutch.
+    op_t: f64,
+    cap: f64,
+    // Integral of the speed error of the synchronisation running, rad.
+    integ: f64,
+    pending: [Option<Request>; MAX_PENDING],
+    n_pending: usize,
+    refused: u64,
+    done: u64,
+    engine_idle: bool,
+}
+
+impl Tcu {
+    /// The unit of a plant built from `params` starting in `mode`, stepped every `dt_s`.
+    pub fn new(params: &Params, mode: Mode, cfg: TcuConfig, dt_s: f64) -> Tcu {
+        let shares = Mode::ALL.map(|m| {
+            let s = *crate::model::Topology::new(params, m).split();
+            [s.ice, s.fem, s.rem]
+        });
+        Tcu {
+            cfg,
+            dt: dt_s,
+            shares,
+            rear_ratio: params.rear_gear_ratio,
+            belt_ratio: params.belt_ratio,
+            idle_rad_s: cfg.idle_speed_rpm * RPM_TO_RAD_S,
+            from: mode,
+            to: mode,
+            blend: 1.0,
+            front: 1.0,
+            ops: [None; MAX_OPS],
+            n_ops: 0,
+            at: 0,
+            op_t: 0.0,
+            cap: 0.0,
+            integ: 0.0,
+            pending: [None; MAX_PENDING],
+            n_pending: 0,
+            refused: 0,
+            done: 0,
+            engine_idle: mode == Mode::CsSeries,
+        }
+    }
+
+    /// Queues a request; `false` (and counted) when [`MAX_PENDING`] already wait.
+    pub fn request(&mut self, r: Request) -> bool {
+        if self.n_pending == MAX_PENDING {
+            self.refused += 1;
+            return false;
+        }
+        self.pending[self.n_pending] = Some(r);
+        self.n_pending += 1;
+        true
+    }
+
+    /// The phase of the transition running now.
+    pub fn phase(&self) -> Phase {
+        match self.current() {
+            None => Phase::Idle,
+            Some(Op::Blend(_)) if self.blend_out() => Phase::TorqueOut,
+            Some(Op::Blend(_)) => Phase::TorqueIn,
+            Some(Op::FrontOut) => Phase::TorqueOut,
+            Some(Op::FrontIn) => Phase::TorqueIn,
+            Some(Op::Open(_)) | Some(Op::Select(_)) | Some(Op::EngineOff) => Phase::Open,
+            Some(Op::Sync(_)) => Phase::Sync,
+            Some(Op::Close(_)) => Phase::Close,
+            Some(Op::Crank) => Phase::Crank,
+        }
+    }
+
+    /// Requests refused (too many waiting).
+    pub fn refused(&self) -> u64 {
+        self.refused
+    }
+
+    /// Transitions completed.
+    pub fn completed(&self) -> u64 {
+        self.done
+    }
+
+    fn blend_out(&self) -> bool {
+        // A blend before a clutch opens takes torque out; after one closes, it brings it in.
+        matches!(self.ops.get(self.at + 1), Some(Some(Op::Open(_))))
+    }
+
+    fn current(&self) -> Option<Op> {
+        if self.at < self.n_ops {
+            self.ops[self.at]
+        } else {
+            None
+        }
+    }
+
+    fn plan(&mut self, ops: &[Op]) {
+        self.n_ops = ops.len().min(MAX_OPS);
+        for (i, op) in ops.iter().take(MAX_OPS).enumerate() {
+            self.ops[i] = Some(*op);
+        }
+        self.at = 0;
+        self.op_t = 0.0;
+        self.cap = 0.0;
+        self.integ = 0.0;
+    }
+
+    /// Starts the next waiting request, if any, given the plant's clutches.
+    fn start_next(&mut self, plant: &Plant) {
+        while self.n_pending > 0 && self.at >= self.n_ops {
+            let r = self.pending[0].take().expect("pending");
+            self.pending.copy_within(1.., 0);
+            self.n_pending -= 1;
+            self.pending[self.n_pending] = None;
+            let cl1 = plant.clutch_locked(Clutch::Cl1);
+            let cl2 = plant.clutch_locked(Clutch::Cl2);
+            match r {
+                Request::Gear(g) if g == plant.gear() => {}
+                Request::Gear(g) if !cl2 => self.plan(&[Op::Select(g)]),
+                Request::Gear(g) => self.plan(&[
+                    Op::FrontOut,
+                    Op::Open(Clutch::Cl2),
+                    Op::Select(g),
+                    Op::Sync(Clutch::Cl2),
+                    Op::Close(Clutch::Cl2),
+                    Op::FrontIn,
+                ]),
+                Request::EngineStart if plant.ice_running() => {}
+                Request::EngineStart => self.plan(&[Op::Crank]),
+                Request::Mode(m) if m == plant.current_mode() => {}
+                Request::Mode(Mode::CsParallel) => {
+                    let mut ops = [Op::Crank; 6];
+                    let mut n = 0;
+                    if !cl2 {
+                        ops[n] = Op::Sync(Clutch::Cl2);
+                        ops[n + 1] = Op::Close(Clutch::Cl2);
+                        n += 2;
+                    }
+                    if !cl1 {
+                        if !plant.ice_running() {
+                            ops[n] = Op::Crank;
+                            n += 1;
+                        }
+                        ops[n] = Op::Sync(Clutch::Cl1);
+                        ops[n + 1] = Op::Close(Clutch::Cl1);
+                        n += 2;
+                    }
+                    ops[n] = Op::Blend(Mode::CsParallel);
+                    self.plan(&ops[..n + 1]);
+                }
+                Request::Mode(Mode::ChargeDepleting) => {
+                    let mut ops = [Op::EngineOff; 6];
+                    let mut n = 0;
+                    if !cl2 {
+                        ops[n] = Op::Sync(Clutch::Cl2);
+                        ops[n + 1] = Op::Close(Clutch::Cl2);
+                        n += 2;
+                    }
+                    ops[n] = Op::Blend(Mode::ChargeDepleting);
+                    ops[n + 1] = Op::Open(Clutch::Cl1);
+                    ops[n + 2] = Op::EngineOff;
+                    self.plan(&ops[..n + 3]);
+                }
+                Request::Mode(Mode::CsSeries) => {
+                    let mut ops = [Op::Crank; 6];
+                    ops[0] = Op::Blend(Mode::CsSeries);
+                    ops[1] = Op::Open(Clutch::Cl2);
+                    let mut n = 2;
+                    if !cl1 {
+                        if !plant.ice_running() {
+                            ops[n] = Op::Crank;
+                            n += 1;
+                        }
+                        ops[n] = Op::Sync(Clutch::Cl1);
+                        ops[n + 1] = Op::Close(Clutch::Cl1);
+                        n += 2;
+                    }
+                    self.plan(&ops[..n]);
+                }
+            }
+        }
+    }
+
+    fn advance(&mut self) {
+        let from_sync = matches!(self.current(), Some(Op::Sync(_)));
+        self.at += 1;
+        self.op_t = 0.0;
+        self.cap = 0.0;
+        // The speed control goes on while the clutch closes.
+        if !from_sync {
+            self.integ = 0.0;
+        }
+        if self.at >= self.n_ops {
+            self.done += 1;
+        }
+    }
+
+    /// One step: sets the plant's clutch capacities, gear and engine for the coming step and
+    /// returns the machine torque requests for the driver's wheel-torque request `wheel_nm`.
+    pub fn step(&mut self, plant: &mut Plant, wheel_nm: f64) -> MachineTorques {
+        self.start_next(plant);
+        let y = plant.measure();
+        let front_ratio = plant.front_ratio();
+        let input_w = y.machine_speed_rad_s[1] / self.belt_ratio;
+        let ice_w = y.machine_speed_rad_s[0];
+        let target_input_w = front_ratio * y.wheel_speed_rad_s[0];
+        let cfg = self.cfg;
+        let ramp = (self.dt / cfg.torque_ramp_s.max(self.dt)).min(1.0);
+        // Ops that finish at once move on within this step.
+        let mut override_fem = None;
+        let mut override_ice = None;
+        for _ in 0..MAX_OPS {
+            let Some(op) = self.current() else { break };
+            let mut next = false;
+            match op {
+                Op::Blend(m) => {
+                    if self.op_t == 0.0 {
+                        self.from = self.mode_now();
+                        self.to = m;
+                        self.blend = 0.0;
+                    }
+                    self.blend = (self.blend + ramp).min(1.0);
+                    next = self.blend >= 1.0;
+                    if next {
+                        self.from = m;
+                        if m == Mode::CsParallel || m == Mode::CsSeries {
+                            self.engine_idle = m == Mode::CsSeries;
+                        }
+                    }
+                }
+                Op::FrontOut => {
+                    self.front = (self.front - ramp).max(0.0);
+                    next = self.front <= 0.0;
+                }
+                Op::FrontIn => {
+                    self.front = (self.front + ramp).min(1.0);
+                    next = self.front >= 1.0;
+                }
+                Op::Open(c) => {
+                    plant.set_clutch_capacity(c, 0.0);
+                    // Open once the plant has stepped with it.
+                    next = !plant.clutch_locked(c) && self.op_t > 0.0;
+                }
+                Op::Select(g) => {
+                    next = plant.select_gear(g).is_ok();
+                    if !next {
+                        // Not possible (no such gear): give up on this request.
+                        self.at = self.n_ops;
+                        self.done += 1;
+                        break;
+                    }
+                }
+                Op::Sync(c) | Op::Close(c) => {
+                    // PI speed control of the clutch's input side onto its output side: the FEM
+                    // moves the AMT input (Cl2), the engine itself (Cl1, aiming a little ahead).
+                    let (slip, err) = match c {
+                        Clutch::Cl2 => (input_w - target_input_w, target_input_w - input_w),
+                        Clutch::Cl1 => (
+                            ice_w - input_w,
+                            input_w + cfg.engine_sync_lead_rad_s - ice_w,
+                        ),
+                    };
+                    self.integ += err * self.dt;
+                    let (kp, ki) = (cfg.sync_gain_nm_s_per_rad, cfg.sync_integral_nm_per_rad);
+                    match c {
+                        Clutch::Cl2 => override_fem = Some(kp * err + ki * self.integ),
+                        Clutch::Cl1 => {
+                            let kp = cfg.engine_gain_nm_s_per_rad;
+                            override_ice = Some(kp * err + ki * self.integ);
+                        }
+                    }
+                    let lead = match c {
+                        Clutch::Cl2 => 0.0,
+                        Clutch::Cl1 => cfg.engine_sync_lead_rad_s,
+                    };
+                    let slip = slip - lead;
+                    if let Op::Sync(_) = op {
+                        plant.set_clutch_capacity(c, 0.0);
+                        next = slip.abs() <= cfg.sync_tolerance_rad_s;
+                    } else if plant.clutch_locked(c) && self.op_t > 0.0 {
+                        plant.set_clutch_capacity(c, f64::MAX);
+                        next = true;
+                    } else {
+                        self.cap += cfg.close_rate_nm_per_s * self.dt;
+                        plant.set_clutch_capacity(c, self.cap);
+                    }
+                }
+                Op::Crank => {
+                    plant.set_engine_enabled(true);
+                    if plant.ice_running() {
+                        plant.set_clutch_capacity(Clutch::Cl1, 0.0);
+                        self.engine_idle = true;
+                        next = true;
+                    } else {
+                        plant.set_clutch_capacity(Clutch::Cl1, cfg.crank_capacity_nm);
+                    }
+                }
+                Op::EngineOff => {
+                    plant.set_engine_enabled(false);
+                    self.engine_idle = false;
+                    next = true;
+                }
+            }
+            self.op_t += self.dt;
+            if next {
+                self.advance();
+                if matches!(self.current(), Some(Op::Open(_)) | Some(Op::Select(_))) {
+                    // The next move acts on the plant now; ramps and controls take their time.
+                    continue;
+                }
+            }
+            break;
+        }
+        self.torques(
+            plant,
+            wheel_nm,
+            front_ratio,
+            override_fem,
+            override_ice,
+            ice_w,
+        )
+    }
+
+    /// The mode whose split is in force (the last one blended to).
+    fn mode_now(&self) -> Mode {
+        if self.blend >= 1.0 {
+            self.to
+        } else {
+            self.from
+        }
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn torques(
+        &self,
+        plant: &Plant,
+        wheel_nm: f64,
+        front_ratio: f64,
+        fem: Option<f64>,
+        ice: Option<f64>,
+        ice_w: f64,
+    ) -> MachineTorques {
+        let idx = |m: Mode| Mode::ALL.iter().position(|x| *x == m).expect("a mode");
+        let (a, b) = (self.shares[idx(self.from)], self.shares[idx(self.to)]);
+        let lam = if self.from == self.to {
+            1.0
+        } else {
+            self.blend
+        };
+        let share = |s: Source| (1.0 - lam) * a[s as usize] + lam * b[s as usize];
+        let ratio = |s: Source| match s {
+            Source::Ice => front_ratio,
+            Source::Fem => front_ratio * self.belt_ratio,
+            Source::Rem => self.rear_ratio,
+        };
+        // The front's drive reaches the wheels only through a locked Cl2 (and the ICE's only
+        // through a locked Cl1); what does not is missing at the wheels.
+        let cl1 = plant.clutch_locked(Clutch::Cl1);
+        let cl2 = plant.clutch_locked(Clutch::Cl2);
+        let front_scale = if cl2 { self.front } else { 0.0 };
+        let mut t = MachineTorques::default();
+        // Wheel torque the front is asked for, and what it delivers: through a locked Cl2 its
+        // machines' torque, through a slipping one the friction (the capacity the TCU set,
+        // in the slip's direction).
+        let mut demand = 0.0;
+        let mut delivered = 0.0;
+        for s in [Source::Ice, Source::Fem] {
+            let w = share(s) * wheel_nm;
+            let scale = if s == Source::Ice && !cl1 {
+                0.0
+            } else {
+                front_scale
+            };
+            let v = scale * w / ratio(s);
+            match s {
+                Source::Ice => t.ice_nm = v,
+                _ => t.fem_nm = v,
+            }
+            demand += w;
+            delivered += scale * w;
+        }
+        if !cl2 {
+            delivered = plant.clutch_torque_nm(Clutch::Cl2) * front_ratio;
+        }
+        t.rem_nm = share(Source::Rem) * wheel_nm / ratio(Source::Rem);
+        if self.cfg.rem_fill && self.at < self.n_ops {
+            t.rem_nm += (demand - delivered) / ratio(Source::Rem);
+        }
+        if let Some(f) = fem {
+            t.fem_nm = f;
+        }
+        if let Some(i) = ice {
+            t.ice_nm = i;
+        } else if plant.ice_running() && (self.engine_idle || !cl1) {
+            // Idling (declutched, or driving the generator in series): the governor.
+            t.ice_nm = self.cfg.engine_gain_nm_s_per_rad * (self.idle_rad_s - ice_w);
+        }
+        t
+    }
+}

@@ -592,7 +592,22 @@ pub fn plan(a: &PlanArgs) -> Result<(RunPlan, hil_runtime::scenario::Scenario)> 
             ControllerChoice::External => (CommandSource::External, Vec::new()),
         },
     };
-    let topology = plant::Topology::new(&params, mode);
+    let topology = if scenario.has_transitions() {
+        if a.ecu.is_some()
+            || !matches!(
+                a.controller,
+                ControllerChoice::Native(controller::ControllerSpec::Uncontrolled {})
+            )
+        {
+            bail!("{}", crate::offline::TRANSITIONS_UNCONTROLLED);
+        }
+        if a.plant.is_some() {
+            bail!("{}", hil_runtime::stepper::StepperError::NotSwitchable);
+        }
+        plant::Topology::switchable(&params, mode)
+    } else {
+        plant::Topology::new(&params, mode)
+    };
     if let Some(f) = &a.plant {
         // Loaded and initialised once here, so that a bad FMU or mapping fails before any
         // process starts.

@@ -41,3 +41,4 @@ pub mod metrics;
 pub mod offline;
 pub mod plot;
 pub mod report;
+pub mod transitions;

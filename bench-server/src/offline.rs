@@ -54,6 +54,8 @@ pub struct Run {
     pub tip_in: Option<TipMetrics>,
     /// Tip-out metrics, if the scenario has a tip-out.
     pub tip_out: Option<TipMetrics>,
+    /// Each gear shift, mode switch and engine start, rated ([`crate::transitions`]).
+    pub transitions: Vec<crate::transitions::TransitionMetrics>,
     /// Why the controller stopped answering (a controller FMU's failed call): the steps from
     /// then on were unanswered (held, then the safe state) and the run failed.
     pub controller_failure: Option<String>,
@@ -99,7 +101,13 @@ pub enum RunError {
     /// The plant model failed during the run (a plant FMU's call): the run is void.
     #[error("{0}")]
     Plant(String),
+    /// Transitions with a controller that does not know them.
+    #[error("{TRANSITIONS_UNCONTROLLED}")]
+    TransitionsUncontrolled,
 }
+
+/// Why a scenario with mode, gear or engine requests runs uncontrolled only.
+pub const TRANSITIONS_UNCONTROLLED: &str = "the scenario requests mode, gear or engine changes: they run uncontrolled only (--controller off), the vehicle's control unit coordinating the machines; a drivability controller that switches with them is not built yet (issue 13)";
 
 /// Runs a scenario offline.
 pub fn run(spec: &RunSpec) -> Result<Run, RunError> {
@@ -119,7 +127,15 @@ pub fn plant_model(
     scenario: &Scenario,
     fmu: Option<&hil_fmu::FmuSpec>,
 ) -> Result<Box<dyn plant::PlantModel>, RunError> {
+    let params = &scenario
+        .vehicle(params)
+        .map_err(hil_runtime::stepper::StepperError::from)?;
     Ok(match fmu {
+        // Mode, gear or engine requests: the plant with clutches and gears.
+        None if scenario.has_transitions() => Box::new(
+            plant::Plant::from_topology(plant::Topology::switchable(params, mode), DT_S)
+                .map_err(hil_runtime::stepper::StepperError::from)?,
+        ),
         None => Box::new(
             plant::Plant::new(params, mode, DT_S)
                 .map_err(hil_runtime::stepper::StepperError::from)?,
@@ -162,6 +178,11 @@ fn run_inner(
     plant: Option<&hil_fmu::FmuSpec>,
 ) -> Result<Run, RunError> {
     let model = || plant_model(&spec.params, spec.mode, &spec.scenario, plant);
+    if spec.scenario.has_transitions()
+        && !matches!(spec.drive, Drive::Scenario(ControllerSpec::Uncontrolled {}))
+    {
+        return Err(RunError::TransitionsUncontrolled);
+    }
     match &spec.drive {
         Drive::Scenario(c) => {
             let mut ctl = c.build(design_params, spec.mode, DT_S)?;
@@ -280,6 +301,7 @@ pub fn finish(trace: Table, scenario: &Scenario, steps: u64, substepped_steps: u
     Run {
         tip_in,
         tip_out,
+        transitions: crate::transitions::transitions(&trace),
         csv,
         trace_sha256,
         steps,
@@ -390,6 +412,8 @@ pub fn simulate_measured(
         uses_wheel_torque: false,
         drive_events: Vec::new(),
         faults: Vec::new(),
+        transitions: Vec::new(),
+        initial_gear: None,
     };
     let run = run(&RunSpec {
         params,

@@ -508,3 +508,64 @@ pub fn trace_figure(
     ];
     render(path, title, "time (s)", &panels, 1200)
 }
+
+/// One transition's figure (`transition-N.png`): acceleration, machine torques, clutch torques,
+/// slip speeds, and gear, mode and the control unit's phase, over the transition and its
+/// settling, for each trace given (e.g. uncontrolled and controlled: solid, then dashed).
+pub fn transition_figure(
+    path: &Path,
+    title: &str,
+    traces: &[(&str, &Table)],
+    window: (f64, f64),
+) -> std::io::Result<()> {
+    font_ready()?;
+    let mut panels: Vec<Panel> = [
+        "acceleration, m/s2",
+        "machine torques (applied), Nm",
+        "clutch torques, Nm at the clutch",
+        "clutch slip speeds, rad/s",
+        "gear, mode (0 cs-series, 1 cd, 2 cs-parallel), TCU phase",
+    ]
+    .iter()
+    .map(|t| Panel {
+        title: t.to_string(),
+        ..Panel::default()
+    })
+    .collect();
+    for (k, (label, trace)) in traces.iter().enumerate() {
+        let t = trace.column("t_s").map_err(err)?;
+        let lo = t.partition_point(|x| *x < window.0);
+        let hi = t.partition_point(|x| *x <= window.1);
+        let dashed = k > 0;
+        let pre = |name: &str| {
+            if traces.len() > 1 {
+                format!("{label}: {name}")
+            } else {
+                name.to_string()
+            }
+        };
+        let mut add = |panel: usize, name: &str, color: Rgb| {
+            if let Ok(y) = trace.column(name) {
+                panels[panel].series.push(Series {
+                    label: pre(name),
+                    x: t[lo..hi].to_vec(),
+                    y: y[lo..hi].to_vec(),
+                    color,
+                    dashed,
+                });
+            }
+        };
+        add(0, "accel_mps2", PALETTE[0]);
+        add(1, "torque_ice_nm", PALETTE[1]);
+        add(1, "torque_fem_nm", PALETTE[2]);
+        add(1, "torque_rem_nm", PALETTE[3]);
+        add(2, "torque_cl1_nm", PALETTE[1]);
+        add(2, "torque_cl2_nm", PALETTE[2]);
+        add(3, "slip_cl1_rad_s", PALETTE[1]);
+        add(3, "slip_cl2_rad_s", PALETTE[2]);
+        add(4, "gear", PALETTE[0]);
+        add(4, "mode", PALETTE[4]);
+        add(4, "tcu_phase", PALETTE[5]);
+    }
+    render(path, title, "t, s", &panels, 1400)
+}

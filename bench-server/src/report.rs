@@ -420,6 +420,8 @@ pub struct RunReport {
     pub tip_in: Option<TipMetrics>,
     /// Tip-out metrics.
     pub tip_out: Option<TipMetrics>,
+    /// Each gear shift, mode switch and engine start of the trace, rated (empty without).
+    pub transitions: Vec<crate::transitions::TransitionMetrics>,
     /// SHA-256 of the trace file.
     pub trace_sha256: Option<String>,
     /// The trace file.
@@ -467,17 +469,20 @@ pub struct RunReport {
 }
 
 /// The tip metrics of the trace the recorder wrote, read back from disk.
-fn trace_metrics(
-    o: &Outcome,
-    scenario: &hil_runtime::scenario::Scenario,
-) -> (Option<TipMetrics>, Option<TipMetrics>) {
+type TraceMetrics = (
+    Option<TipMetrics>,
+    Option<TipMetrics>,
+    Vec<crate::transitions::TransitionMetrics>,
+);
+
+fn trace_metrics(o: &Outcome, scenario: &hil_runtime::scenario::Scenario) -> TraceMetrics {
     let Some(rec) = &o.recorder else {
-        return (None, None);
+        return (None, None, Vec::new());
     };
     let Ok(t) = hil_runtime::trace::Table::read_path(&rec.trace_csv) else {
-        return (None, None);
+        return (None, None, Vec::new());
     };
-    match (t.column("t_s"), t.column("accel_mps2")) {
+    let (tip_in, tip_out) = match (t.column("t_s"), t.column("accel_mps2")) {
         (Ok(ts), Ok(a)) if ts.len() >= 3 => crate::offline::tip_pair_checked(
             scenario,
             ts,
@@ -486,7 +491,8 @@ fn trace_metrics(
             t.column("faults").ok(),
         ),
         _ => (None, None),
-    }
+    };
+    (tip_in, tip_out, crate::transitions::transitions(&t))
 }
 
 impl RunReport {
@@ -552,10 +558,10 @@ impl RunReport {
             degraded_reasons.extend(b.degraded_reasons.iter().map(|d| format!("io-bridge: {d}")));
         }
 
-        let (tip_in, tip_out) = if metrics {
+        let (tip_in, tip_out, transitions) = if metrics {
             trace_metrics(o, scenario)
         } else {
-            (None, None)
+            (None, None, Vec::new())
         };
         RunReport {
             command: "run".into(),
@@ -577,6 +583,7 @@ impl RunReport {
             steps: p.map_or(0, |p| p.steps),
             tip_in,
             tip_out,
+            transitions,
             trace_sha256: rec.map(|r| r.trace_sha256.clone()),
             trace_csv: rec.map(|r| r.trace_csv.clone()),
             trace_complete: rec.is_some_and(|r| r.complete) && trace_rows_lost == 0,

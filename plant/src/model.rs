@@ -251,6 +251,11 @@ pub struct Switching {
     pub ice_firing_speed_rad_s: f64,
     /// Friction torque of the ICE while it does not run (motoring), Nm.
     pub ice_drag_nm: f64,
+    /// Each mode's shares of a wheel-torque request (ICE, FEM, REM), in [`Mode::ALL`] order, as
+    /// its fixed-mode topology splits it.
+    pub mode_shares: [[f64; 3]; 3],
+    /// How the vehicle's control unit sequences the transitions.
+    pub tcu: crate::tcu::TcuConfig,
 }
 
 /// Torque limits of one source.
@@ -857,6 +862,11 @@ impl Topology {
             initial_gear: p.gear as usize,
             ice_firing_speed_rad_s: p.ice_firing_speed_rad_s,
             ice_drag_nm: p.ice.max_drag_torque_nm,
+            mode_shares: Mode::ALL.map(|m| {
+                let s = Topology::new(p, m).split;
+                [s.ice, s.fem, s.rem]
+            }),
+            tcu: p.tcu,
         });
         t
     }

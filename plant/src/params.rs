@@ -675,6 +675,8 @@ impl Params {
         ck.positive("tcu.idle_speed_rpm", t.idle_speed_rpm);
         ck.non_negative("tcu.engine_gain_nm_s_per_rad", t.engine_gain_nm_s_per_rad);
         ck.non_negative("tcu.engine_sync_lead_rad_s", t.engine_sync_lead_rad_s);
+        ck.non_negative("tcu.amt_sync_lead_rad_s", t.amt_sync_lead_rad_s);
+        ck.non_negative("tcu.sync_integral_nm_per_rad", t.sync_integral_nm_per_rad);
         if f.gear_ratios.len() > crate::sim::MAX_GEARS {
             ck.errors.push(format!(
                 "front.gear_ratios: at most {} gears (got {})",

@@ -1231,6 +1231,11 @@ pub trait PlantModel: Send {
     fn failure(&self) -> Option<&str> {
         None
     }
+    /// The bench's plant with clutches and gears ([`Topology::switchable`]), for the
+    /// vehicle's control unit ([`crate::Tcu`]) to act on; `None` for any other model.
+    fn switchable_mut(&mut self) -> Option<&mut Plant> {
+        None
+    }
 }
 
 impl PlantModel for Plant {
@@ -1254,5 +1259,8 @@ impl PlantModel for Plant {
     }
     fn substepped_steps(&self) -> u64 {
         Plant::substepped_steps(self)
+    }
+    fn switchable_mut(&mut self) -> Option<&mut Plant> {
+        self.is_switchable().then_some(self)
     }
 }

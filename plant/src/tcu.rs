@@ -26,11 +26,14 @@
 
 use crate::mode::Mode;
 use crate::model::{Clutch, MachineTorques, Source};
-use crate::params::{Params, RPM_TO_RAD_S};
+use crate::params::RPM_TO_RAD_S;
 use crate::sim::Plant;
 
 /// Requests a [`Tcu`] holds while a transition runs.
 pub const MAX_PENDING: usize = 8;
+
+/// How long a clutch's slip must stay within the tolerance before it closes, s.
+pub const SYNC_HOLD_S: f64 = 0.02;
 
 /// What the driver (a scenario) asks the driveline to do.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
@@ -84,6 +87,10 @@ pub struct TcuConfig {
     /// Engine speed above the AMT input it aims at before Cl1 closes, rad/s (it then closes
     /// while the engine pulls, so Cl1 locks as the slip passes zero).
     pub engine_sync_lead_rad_s: f64,
+    /// AMT input speed above (driving; below when coasting) the new gear's it aims at before
+    /// Cl2 closes, rad/s: Cl2 then locks with its lash on the flank the drive needs, so the
+    /// torque that comes back does not cross the lash (a clunk).
+    pub amt_sync_lead_rad_s: f64,
     /// Integral gain of both speed controls (FEM for Cl2, engine for Cl1), Nm per rad.
     pub sync_integral_nm_per_rad: f64,
     /// The REM fills the front's missing share of the wheel torque during a shift.
@@ -101,6 +108,7 @@ impl Default for TcuConfig {
             idle_speed_rpm: 900.0,
             engine_gain_nm_s_per_rad: 1.0,
             engine_sync_lead_rad_s: 0.5,
+            amt_sync_lead_rad_s: 1.0,
             sync_integral_nm_per_rad: 10.0,
             rem_fill: false,
         }
@@ -151,29 +159,32 @@ pub struct Tcu {
     // Time in the current op, s; capacity of a closing clutch.
     op_t: f64,
     cap: f64,
-    // Integral of the speed error of the synchronisation running, rad.
+    // Integral of the speed error of the synchronisation running, rad; how long its slip has
+    // been within the tolerance, s.
     integ: f64,
+    held: f64,
     pending: [Option<Request>; MAX_PENDING],
     n_pending: usize,
     refused: u64,
     done: u64,
-    engine_idle: bool,
 }
 
 impl Tcu {
-    /// The unit of a plant built from `params` starting in `mode`, stepped every `dt_s`.
-    pub fn new(params: &Params, mode: Mode, cfg: TcuConfig, dt_s: f64) -> Tcu {
-        let shares = Mode::ALL.map(|m| {
-            let s = *crate::model::Topology::new(params, m).split();
-            [s.ice, s.fem, s.rem]
-        });
-        Tcu {
-            cfg,
-            dt: dt_s,
-            shares,
-            rear_ratio: params.rear_gear_ratio,
-            belt_ratio: params.belt_ratio,
+    /// The unit of `plant` (built from [`crate::Topology::switchable`]; `None` for a
+    /// fixed-mode plant), calibrated by its topology's [`crate::Switching::tcu`].
+    pub fn for_plant(plant: &Plant) -> Option<Tcu> {
+        let topo = plant.topology();
+        let sw = topo.switching()?;
+        let r = topo.wheel_ratios();
+        let cfg = sw.tcu;
+        let mode = topo.mode();
+        Some(Tcu {
+            shares: sw.mode_shares,
+            rear_ratio: r.rem,
+            belt_ratio: r.fem / r.ice,
             idle_rad_s: cfg.idle_speed_rpm * RPM_TO_RAD_S,
+            cfg,
+            dt: plant.dt_s(),
             from: mode,
             to: mode,
             blend: 1.0,
@@ -184,12 +195,12 @@ impl Tcu {
             op_t: 0.0,
             cap: 0.0,
             integ: 0.0,
+            held: 0.0,
             pending: [None; MAX_PENDING],
             n_pending: 0,
             refused: 0,
             done: 0,
-            engine_idle: mode == Mode::CsSeries,
-        }
+        })
     }
 
     /// Queues a request; `false` (and counted) when [`MAX_PENDING`] already wait.
@@ -250,6 +261,7 @@ impl Tcu {
         self.op_t = 0.0;
         self.cap = 0.0;
         self.integ = 0.0;
+        self.held = 0.0;
     }
 
     /// Starts the next waiting request, if any, given the plant's clutches.
@@ -333,6 +345,7 @@ impl Tcu {
         self.at += 1;
         self.op_t = 0.0;
         self.cap = 0.0;
+        self.held = 0.0;
         // The speed control goes on while the clutch closes.
         if !from_sync {
             self.integ = 0.0;
@@ -370,9 +383,6 @@ impl Tcu {
                     next = self.blend >= 1.0;
                     if next {
                         self.from = m;
-                        if m == Mode::CsParallel || m == Mode::CsSeries {
-                            self.engine_idle = m == Mode::CsSeries;
-                        }
                     }
                 }
                 Op::FrontOut => {
@@ -400,14 +410,23 @@ impl Tcu {
                 Op::Sync(c) | Op::Close(c) => {
                     // PI speed control of the clutch's input side onto its output side: the FEM
                     // moves the AMT input (Cl2), the engine itself (Cl1, aiming a little ahead).
+                    let amt_lead =
+                        cfg.amt_sync_lead_rad_s * if wheel_nm < 0.0 { -1.0 } else { 1.0 };
                     let (slip, err) = match c {
-                        Clutch::Cl2 => (input_w - target_input_w, target_input_w - input_w),
+                        Clutch::Cl2 => (
+                            input_w - target_input_w,
+                            target_input_w + amt_lead - input_w,
+                        ),
                         Clutch::Cl1 => (
                             ice_w - input_w,
                             input_w + cfg.engine_sync_lead_rad_s - ice_w,
                         ),
                     };
-                    self.integ += err * self.dt;
+                    // Integrate near the target only (no wind-up while the speed is far off and
+                    // the machine at its limit).
+                    if err.abs() <= 10.0 * cfg.sync_tolerance_rad_s {
+                        self.integ += err * self.dt;
+                    }
                     let (kp, ki) = (cfg.sync_gain_nm_s_per_rad, cfg.sync_integral_nm_per_rad);
                     match c {
                         Clutch::Cl2 => override_fem = Some(kp * err + ki * self.integ),
@@ -417,13 +436,20 @@ impl Tcu {
                         }
                     }
                     let lead = match c {
-                        Clutch::Cl2 => 0.0,
+                        Clutch::Cl2 => amt_lead,
                         Clutch::Cl1 => cfg.engine_sync_lead_rad_s,
                     };
                     let slip = slip - lead;
                     if let Op::Sync(_) = op {
                         plant.set_clutch_capacity(c, 0.0);
-                        next = slip.abs() <= cfg.sync_tolerance_rad_s;
+                        // Synchronised once the slip has stayed within the tolerance for
+                        // SYNC_HOLD_S (not on a speed racing through it).
+                        if slip.abs() <= cfg.sync_tolerance_rad_s {
+                            self.held += self.dt;
+                        } else {
+                            self.held = 0.0;
+                        }
+                        next = self.held >= SYNC_HOLD_S - 1e-12;
                     } else if plant.clutch_locked(c) && self.op_t > 0.0 {
                         plant.set_clutch_capacity(c, f64::MAX);
                         next = true;
@@ -436,7 +462,6 @@ impl Tcu {
                     plant.set_engine_enabled(true);
                     if plant.ice_running() {
                         plant.set_clutch_capacity(Clutch::Cl1, 0.0);
-                        self.engine_idle = true;
                         next = true;
                     } else {
                         plant.set_clutch_capacity(Clutch::Cl1, cfg.crank_capacity_nm);
@@ -444,7 +469,6 @@ impl Tcu {
                 }
                 Op::EngineOff => {
                     plant.set_engine_enabled(false);
-                    self.engine_idle = false;
                     next = true;
                 }
             }
@@ -536,11 +560,19 @@ impl Tcu {
         if let Some(f) = fem {
             t.fem_nm = f;
         }
+        // The engine's governor holds its idle speed while it drives nothing: declutched
+        // (Cl1 open), or turning the generator in series (Cl2 open) unless the FEM is bringing
+        // it to the AMT's speed for Cl2 to close.
+        let syncing_cl2 = matches!(
+            self.current(),
+            Some(Op::Sync(Clutch::Cl2)) | Some(Op::Close(Clutch::Cl2))
+        );
         if let Some(i) = ice {
             t.ice_nm = i;
-        } else if plant.ice_running() && (self.engine_idle || !cl1) {
-            // Idling (declutched, or driving the generator in series): the governor.
+        } else if plant.ice_running() && (!cl1 || (!cl2 && !syncing_cl2)) {
             t.ice_nm = self.cfg.engine_gain_nm_s_per_rad * (self.idle_rad_s - ice_w);
+        } else if syncing_cl2 {
+            t.ice_nm = 0.0;
         }
         t
     }

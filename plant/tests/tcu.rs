@@ -14,12 +14,13 @@ struct Drive {
 fn drive(mode: Mode, gear: u32, speed_mps: f64, cfg: TcuConfig) -> Drive {
     let p = Params {
         gear,
+        tcu: cfg,
         ..Params::default()
     };
     let mut plant = Plant::from_topology(Topology::switchable(&p, mode), 0.001).unwrap();
     plant.set_initial_speed(speed_mps);
     Drive {
-        tcu: Tcu::new(&p, mode, cfg, 0.001),
+        tcu: Tcu::for_plant(&plant).unwrap(),
         plant,
         accel: Vec::new(),
         speed: Vec::new(),

@@ -13,6 +13,11 @@
 //! value = 40.0
 //! ramp_s = 0.0
 //!
+//! [[event]]            # a request to the driveline (the plant then has clutches and gears):
+//! t_s = 3.0            # mode_request (mode = "cs-series" | "cd" | "cs-parallel"),
+//! signal = "gear_request"  # gear_request (value = the gear), engine_start
+//! value = 3
+//!
 //! # or: input_csv = "inputs.csv"  (columns t_s and any of the four signals; linear
 //! # interpolation, relative paths are relative to the scenario file)
 //!
@@ -85,19 +90,64 @@ impl Signal {
     }
 }
 
+/// What an event acts on: one of the four [`Signal`]s, or a request to the driveline.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EventSignal {
+    /// [`Signal::PedalPct`].
+    PedalPct,
+    /// [`Signal::WheelTorqueNm`].
+    WheelTorqueNm,
+    /// [`Signal::BrakeTorqueNm`].
+    BrakeTorqueNm,
+    /// [`Signal::GradePct`].
+    GradePct,
+    /// Change the operating mode to `mode`.
+    ModeRequest,
+    /// Engage gear `value` (1-based).
+    GearRequest,
+    /// Start the engine.
+    EngineStart,
+}
+
+impl EventSignal {
+    /// The input signal it ramps, if it is one.
+    pub fn signal(self) -> Option<Signal> {
+        match self {
+            EventSignal::PedalPct => Some(Signal::PedalPct),
+            EventSignal::WheelTorqueNm => Some(Signal::WheelTorqueNm),
+            EventSignal::BrakeTorqueNm => Some(Signal::BrakeTorqueNm),
+            EventSignal::GradePct => Some(Signal::GradePct),
+            _ => None,
+        }
+    }
+}
+
 /// One event of a scenario file.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct EventSpec {
     /// Start time, s.
     pub t_s: f64,
-    /// Which signal.
-    pub signal: Signal,
-    /// Target value, in the signal's unit.
-    pub value: f64,
-    /// Ramp duration, s (0: step).
+    /// Which signal, or which request.
+    pub signal: EventSignal,
+    /// Target value, in the signal's unit (a gear request: the gear; a mode request and an
+    /// engine start have none).
+    pub value: Option<f64>,
+    /// A mode request's mode.
+    pub mode: Option<plant::Mode>,
+    /// Ramp duration, s (0: step; signals only).
     #[serde(default)]
     pub ramp_s: f64,
+}
+
+/// A request to the driveline at a time (from a scenario's events or its shift map).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TransitionEvent {
+    /// s.
+    pub t_s: f64,
+    /// What is asked.
+    pub request: plant::Request,
 }
 
 /// A scenario file.
@@ -112,6 +162,8 @@ pub struct ScenarioSpec {
     /// Vehicle speed at t = 0, m/s.
     #[serde(default)]
     pub initial_speed_mps: f64,
+    /// AMT gear at t = 0 (optional; the parameter file's `front.gear` when absent).
+    pub initial_gear: Option<u32>,
     /// Events.
     #[serde(default)]
     pub event: Vec<EventSpec>,
@@ -171,6 +223,8 @@ pub struct Scenario {
     pub duration_s: f64,
     /// m/s.
     pub initial_speed_mps: f64,
+    /// The AMT gear at t = 0, if the scenario gives one (else the parameters').
+    pub initial_gear: Option<u32>,
     /// One signal per [`Signal::ALL`] entry.
     pub signals: [Pwl; 4],
     /// Whether any wheel-torque event or column exists (then the pedal map is bypassed).
@@ -180,6 +234,9 @@ pub struct Scenario {
     pub drive_events: Vec<(f64, i8)>,
     /// Injected faults, in file order.
     pub faults: Vec<crate::faults::Fault>,
+    /// Requests to the driveline (mode, gear, engine start), in time order; a scenario with
+    /// any runs on the switchable plant ([`plant::Topology::switchable`]).
+    pub transitions: Vec<TransitionEvent>,
 }
 
 /// A scenario that cannot be used; the message names the key, event or row.
@@ -220,9 +277,19 @@ impl Scenario {
                 spec.initial_speed_mps
             ));
         }
+        if let Some(g) = spec
+            .initial_gear
+            .filter(|g| !(1..=plant::sim::MAX_GEARS as u32).contains(g))
+        {
+            return bad(format!(
+                "initial_gear must be within 1..={} (got {g})",
+                plant::sim::MAX_GEARS
+            ));
+        }
         let mut signals: [Pwl; 4] = Default::default();
         let mut uses_wheel_torque = false;
         let mut events: Vec<(usize, &EventSpec)> = spec.event.iter().enumerate().collect();
+        let mut transitions = Vec::new();
         for (i, e) in &events {
             let k = format!("event[{i}]");
             if !(e.t_s.is_finite() && e.t_s >= 0.0) {
@@ -231,12 +298,69 @@ impl Scenario {
             if !(e.ramp_s.is_finite() && e.ramp_s >= 0.0) {
                 return bad(format!("{k}.ramp_s must be >= 0 (got {})", e.ramp_s));
             }
-            check_value(e.signal, e.value).map_err(|m| ScenarioError(format!("{k}.value: {m}")))?;
+            let Some(sig) = e.signal.signal() else {
+                if e.ramp_s != 0.0 {
+                    return bad(format!("{k}.ramp_s: a request does not ramp"));
+                }
+                let request = match (e.signal, e.value, e.mode) {
+                    (EventSignal::ModeRequest, None, Some(m)) => plant::Request::Mode(m),
+                    (EventSignal::ModeRequest, _, _) => {
+                        return bad(format!(
+                            "{k}: a mode_request takes mode = \"cs-series\" | \"cd\" | \"cs-parallel\" and no value"
+                        ));
+                    }
+                    (EventSignal::GearRequest, Some(g), None)
+                        if g.fract() == 0.0
+                            && (1.0..=plant::sim::MAX_GEARS as f64).contains(&g) =>
+                    {
+                        plant::Request::Gear(g as usize)
+                    }
+                    (EventSignal::GearRequest, _, _) => {
+                        return bad(format!(
+                            "{k}: a gear_request takes value = a gear (1..={}) and no mode",
+                            plant::sim::MAX_GEARS
+                        ));
+                    }
+                    (_, None, None) => plant::Request::EngineStart,
+                    _ => return bad(format!("{k}: an engine_start takes no value and no mode")),
+                };
+                if e.t_s >= spec.duration_s {
+                    return bad(format!(
+                        "{k}.t_s = {} is not before the end of the scenario ({} s)",
+                        e.t_s, spec.duration_s
+                    ));
+                }
+                transitions.push(TransitionEvent {
+                    t_s: e.t_s,
+                    request,
+                });
+                continue;
+            };
+            if e.mode.is_some() {
+                return bad(format!("{k}.mode: only a mode_request has a mode"));
+            }
+            let Some(value) = e.value else {
+                return bad(format!(
+                    "{k}.value: missing (the {} to reach)",
+                    sig.as_str()
+                ));
+            };
+            check_value(sig, value).map_err(|m| ScenarioError(format!("{k}.value: {m}")))?;
+        }
+        transitions.sort_by(|a, b| a.t_s.total_cmp(&b.t_s));
+        if spec.initial_gear.is_some() && transitions.is_empty() {
+            // A fixed-gear run's controller is designed on the parameter file's gear.
+            return bad(
+                "initial_gear is for runs with mode_request, gear_request or engine_start events; a fixed-gear run takes front.gear from the parameter file".into(),
+            );
         }
         events.sort_by(|a, b| a.1.t_s.total_cmp(&b.1.t_s));
         for sig in Signal::ALL {
             let mut pts: Vec<(f64, f64)> = vec![(0.0, 0.0)];
-            for (i, e) in events.iter().filter(|(_, e)| e.signal == sig) {
+            for (i, e) in events
+                .iter()
+                .filter(|(_, e)| e.signal.signal() == Some(sig))
+            {
                 let last = *pts.last().expect("non-empty");
                 if e.t_s < last.0 {
                     return bad(format!(
@@ -248,16 +372,20 @@ impl Scenario {
                 }
                 let prev = last.1;
                 pts.push((e.t_s, prev));
-                pts.push((e.t_s + e.ramp_s, e.value));
+                pts.push((e.t_s + e.ramp_s, e.value.unwrap_or(0.0)));
             }
             signals[sig as usize] = Pwl { points: pts };
         }
-        if spec.event.iter().any(|e| e.signal == Signal::WheelTorqueNm) {
+        if spec
+            .event
+            .iter()
+            .any(|e| e.signal == EventSignal::WheelTorqueNm)
+        {
             uses_wheel_torque = true;
         }
         if let Some(csv) = &spec.input_csv {
-            if !spec.event.is_empty() {
-                return bad("give either [[event]] entries or input_csv, not both".into());
+            if spec.event.iter().any(|e| e.signal.signal().is_some()) {
+                return bad("give either [[event]] signal entries or input_csv, not both".into());
             }
             let path = match base_dir {
                 Some(d) => d.join(csv),
@@ -321,11 +449,35 @@ impl Scenario {
             name: spec.name.clone(),
             duration_s: spec.duration_s,
             initial_speed_mps: spec.initial_speed_mps,
+            initial_gear: spec.initial_gear,
             signals,
             uses_wheel_torque,
             drive_events,
             faults,
+            transitions,
         })
+    }
+
+    /// Whether the scenario asks the driveline to change mode, gear or start the engine (then
+    /// it runs on the switchable plant).
+    pub fn has_transitions(&self) -> bool {
+        !self.transitions.is_empty()
+    }
+
+    /// The vehicle `params` with the scenario's initial gear engaged; an error names a gear
+    /// the AMT does not have.
+    pub fn vehicle(&self, params: &plant::Params) -> Result<plant::Params, ScenarioError> {
+        let mut p = params.clone();
+        if let Some(g) = self.initial_gear {
+            if g as usize > p.gear_ratios.len() {
+                return Err(ScenarioError(format!(
+                    "initial_gear = {g}: the AMT has {} gears",
+                    p.gear_ratios.len()
+                )));
+            }
+            p.gear = g;
+        }
+        Ok(p)
     }
 
     /// Value of `sig` at `t`.
@@ -411,6 +563,31 @@ mod tests {
     }
 
     #[test]
+    fn requests_become_transitions_in_time_order() {
+        let s = Scenario::from_toml_str(
+            "duration_s = 5\n\
+             [[event]]\nt_s = 3\nsignal = \"mode_request\"\nmode = \"cs-parallel\"\n\
+             [[event]]\nt_s = 1\nsignal = \"gear_request\"\nvalue = 3\n\
+             [[event]]\nt_s = 2\nsignal = \"engine_start\"\n\
+             [[event]]\nt_s = 0.5\nsignal = \"pedal_pct\"\nvalue = 20\n",
+            None,
+        )
+        .unwrap();
+        assert!(s.has_transitions());
+        let r: Vec<_> = s.transitions.iter().map(|t| (t.t_s, t.request)).collect();
+        assert_eq!(
+            r,
+            vec![
+                (1.0, plant::Request::Gear(3)),
+                (2.0, plant::Request::EngineStart),
+                (3.0, plant::Request::Mode(plant::Mode::CsParallel)),
+            ]
+        );
+        assert_eq!(s.at(Signal::PedalPct, 1.0), 20.0);
+        assert!(!Scenario::default_scenario().has_transitions());
+    }
+
+    #[test]
     fn ramp_interpolates() {
         let s = Scenario::from_toml_str(
             "duration_s = 3\n[[event]]\nt_s = 1\nsignal = \"wheel_torque_nm\"\nvalue = 100\nramp_s = 0.5\n",
@@ -439,6 +616,40 @@ mod tests {
         )
         .unwrap_err();
         assert!(e.0.contains("throttle"), "{e}");
+        for (ev, key) in [
+            ("signal = \"mode_request\"", "mode_request takes mode"),
+            ("signal = \"mode_request\"\nmode = \"sport\"", "sport"),
+            (
+                "signal = \"gear_request\"\nvalue = 2.5",
+                "gear_request takes value",
+            ),
+            (
+                "signal = \"gear_request\"\nvalue = 9",
+                "gear_request takes value",
+            ),
+            (
+                "signal = \"engine_start\"\nvalue = 1",
+                "engine_start takes no value",
+            ),
+            ("signal = \"pedal_pct\"", "event[0].value: missing"),
+            (
+                "signal = \"pedal_pct\"\nvalue = 1\nmode = \"cd\"",
+                "only a mode_request",
+            ),
+            ("signal = \"engine_start\"\nramp_s = 1", "does not ramp"),
+            ("signal = \"pedal_pct\"\nvalue = 1\n[x]", "x"),
+        ] {
+            let e = Scenario::from_toml_str(
+                &format!("duration_s = 3\n[[event]]\nt_s = 1\n{ev}\n"),
+                None,
+            )
+            .unwrap_err();
+            assert!(e.0.contains(key), "{ev}: {e}");
+        }
+        let e = Scenario::from_toml_str("duration_s = 3\ninitial_gear = 3\n", None).unwrap_err();
+        assert!(e.0.contains("initial_gear is for runs with"), "{e}");
+        let e = Scenario::from_toml_str("duration_s = 3\ninitial_gear = 0\n", None).unwrap_err();
+        assert!(e.0.contains("initial_gear must be within"), "{e}");
         let e = Scenario::from_toml_str("duration_s = -1\n", None).unwrap_err();
         assert!(e.0.contains("duration_s"), "{e}");
         let e = Scenario::from_toml_str("duration_s = 1e9\n", None).unwrap_err();

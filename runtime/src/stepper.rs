@@ -106,6 +106,22 @@ impl Command {
     }
 }
 
+/// The columns of a run on the switchable plant (a scenario with transitions): the mode (its
+/// index in [`Mode::ALL`]: 0 cs-series, 1 cd, 2 cs-parallel), the gear, the control unit's
+/// [`plant::Phase`] (its number), each clutch's slip speed (rad/s at its input shaft), lock state
+/// (1 locked) and transmitted torque (Nm at its input shaft), all at the row's time.
+pub const SWITCHING_COLUMNS: [&str; 9] = [
+    "mode",
+    "gear",
+    "tcu_phase",
+    "slip_cl1_rad_s",
+    "slip_cl2_rad_s",
+    "locked_cl1",
+    "locked_cl2",
+    "torque_cl1_nm",
+    "torque_cl2_nm",
+];
+
 /// Trace column names for a plant topology and a controller's signals: inputs, requests, applied
 /// torques, outputs, twists, then the controller's internal signals.
 pub fn trace_columns(topology: &plant::Topology, signals: &[String]) -> Vec<String> {
@@ -143,6 +159,9 @@ pub fn trace_columns_with(
         for sp in topology.springs() {
             c.push(format!("twist_{}_rad", sp.name));
         }
+    }
+    if topology.switching().is_some() {
+        c.extend(SWITCHING_COLUMNS.iter().map(|s| s.to_string()));
     }
     // What the plant did with the step's command (0 fresh, 1 held, 2 safe state, 3 ramping back)
     // and the injected faults active (bits of crate::faults::FaultKind::bit).
@@ -190,6 +209,15 @@ pub enum StepperError {
         /// How many it has.
         n: usize,
     },
+    /// The scenario does not fit the vehicle (its initial gear).
+    #[error(transparent)]
+    Scenario(#[from] crate::scenario::ScenarioError),
+    /// The scenario asks for mode, gear or engine changes of a plant that has no clutches (a
+    /// plant FMU).
+    #[error(
+        "the scenario requests mode, gear or engine changes: only the bench's own plant has clutches and gears (not a plant FMU)"
+    )]
+    NotSwitchable,
     /// The trace would have more columns than a trace sample carries.
     #[error("the trace would have {n} columns; a trace sample carries at most {max}")]
     TooManyColumns {
@@ -214,6 +242,9 @@ pub struct Stepper {
     end: LoopEnd,
     faults: Faults,
     gate: Gate,
+    // The vehicle's control unit, on the switchable plant; the next scenario request.
+    tcu: Option<plant::Tcu>,
+    next_request: usize,
 }
 
 impl Stepper {
@@ -235,7 +266,13 @@ impl Stepper {
         scenario: &Scenario,
         signals: &[String],
     ) -> Result<Stepper, StepperError> {
-        Self::with_model(Box::new(Plant::new(params, mode, DT_S)?), scenario, signals)
+        let params = &scenario.vehicle(params)?;
+        let plant = if scenario.has_transitions() {
+            Plant::from_topology(plant::Topology::switchable(params, mode), DT_S)?
+        } else {
+            Plant::new(params, mode, DT_S)?
+        };
+        Self::with_model(Box::new(plant), scenario, signals)
     }
 
     /// As [`Stepper::with_signals`], on any plant model (a plant FMU, ...).
@@ -246,6 +283,12 @@ impl Stepper {
     ) -> Result<Stepper, StepperError> {
         if signals.len() > MAX_SIGNALS {
             return Err(StepperError::TooManySignals { n: signals.len() });
+        }
+        let tcu = plant
+            .switchable_mut()
+            .and_then(|p| plant::Tcu::for_plant(p));
+        if scenario.has_transitions() && tcu.is_none() {
+            return Err(StepperError::NotSwitchable);
         }
         plant.set_initial_speed(scenario.initial_speed_mps);
         let columns = trace_columns_with(plant.topology(), plant.reports_twists(), signals);
@@ -270,6 +313,8 @@ impl Stepper {
             view: None,
             grade_pct: 0.0,
             end: LoopEnd::default(),
+            tcu,
+            next_request: 0,
         })
     }
 
@@ -380,6 +425,25 @@ impl Stepper {
         let cmd = *gated;
         let cmd = &cmd;
         let mut torque_request = cmd.torque;
+        let mut switching = [0.0; SWITCHING_COLUMNS.len()];
+        if let (Some(tcu), Some(p)) = (self.tcu.as_mut(), self.plant.switchable_mut()) {
+            // The driver's requests due by now, then the control unit's torques for the
+            // wheel torque asked for (the uncontrolled path's request; none in the safe state).
+            let t = self.k as f64 * DT_S;
+            let due = &self.scenario.transitions;
+            while self.next_request < due.len() && due[self.next_request].t_s <= t + 1e-9 {
+                tcu.request(due[self.next_request].request);
+                self.next_request += 1;
+            }
+            let wheel = match cmd.wheel_torque_req_nm {
+                w if w.is_finite() => w,
+                _ => 0.0,
+            };
+            torque_request = tcu.step(p, wheel);
+            switching = switching_row(p, tcu.phase());
+        }
+        // What the plant is asked for: the command's torques, or the control unit's.
+        let requested = torque_request;
         let derate = self.faults.derate(self.k);
         if derate
             != (plant::PerSource {
@@ -425,7 +489,7 @@ impl Stepper {
         put(if wheel_req.is_nan() { 0.0 } else { wheel_req });
         put(v.brake_torque_nm);
         put(self.grade_pct);
-        for x in cmd.torque.to_array() {
+        for x in requested.to_array() {
             put(x);
         }
         for x in applied.to_array() {
@@ -439,6 +503,11 @@ impl Stepper {
         for x in &y.twist_rad[..n_springs] {
             put(*x);
         }
+        if self.tcu.is_some() {
+            for x in switching {
+                put(x);
+            }
+        }
         put(state as u32 as f64);
         put(v.faults as f64);
         for x in &cmd.signals[..self.n_signals] {
@@ -448,6 +517,26 @@ impl Stepper {
         self.end.rows += 1;
         &self.row
     }
+}
+
+/// The [`SWITCHING_COLUMNS`] of the plant's state now.
+fn switching_row(p: &Plant, phase: plant::Phase) -> [f64; SWITCHING_COLUMNS.len()] {
+    use plant::Clutch::{Cl1, Cl2};
+    let mode = Mode::ALL
+        .iter()
+        .position(|m| *m == p.current_mode())
+        .expect("a mode");
+    [
+        mode as f64,
+        p.gear() as f64,
+        phase as u32 as f64,
+        p.clutch_slip_rad_s(Cl1),
+        p.clutch_slip_rad_s(Cl2),
+        f64::from(u8::from(p.clutch_locked(Cl1))),
+        f64::from(u8::from(p.clutch_locked(Cl2))),
+        p.clutch_torque_nm(Cl1),
+        p.clutch_torque_nm(Cl2),
+    ]
 }
 
 #[cfg(test)]

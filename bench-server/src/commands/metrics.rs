@@ -18,6 +18,9 @@ struct MetricsReport<'a> {
     tip_in: Option<&'a bench_server::metrics::TipMetrics>,
     #[serde(skip_serializing_if = "Option::is_none")]
     tip_out: Option<&'a bench_server::metrics::TipMetrics>,
+    /// The trace's gear shifts, mode switches and engine starts (its `mode`/`gear` columns).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    transitions: Vec<bench_server::transitions::TransitionMetrics>,
     trace: String,
 }
 
@@ -64,16 +67,19 @@ pub fn run(
     ) {
         m.invalidate(why);
     }
+    let transitions = bench_server::transitions::transitions(&table);
     if json {
         let report = MetricsReport {
             tip_in: (key == "tip_in").then_some(&m),
             tip_out: (key == "tip_out").then_some(&m),
+            transitions,
             trace: path.display().to_string(),
         };
         print!("{}", super::pretty(&report)?);
     } else {
         let name = if key == "tip_in" { "tip-in" } else { "tip-out" };
         print_tip_table(&[(name, &Some(m))]);
+        super::render::print_transition_table(&transitions);
     }
     Ok(())
 }

@@ -44,3 +44,37 @@ pub fn print_tip_table(rows: &[(&str, &Option<TipMetrics>)]) {
         }
     }
 }
+
+/// The transitions of a run, one line each (nothing without any).
+pub fn print_transition_table(rows: &[bench_server::transitions::TransitionMetrics]) {
+    if rows.is_empty() {
+        return;
+    }
+    println!(
+        "{:<22} {:>7} {:>8} {:>9} {:>9} {:>10} {:>11} {:>8} {:>7}",
+        "transition",
+        "t s",
+        "dur s",
+        "dip m/s2",
+        "p-p m/s2",
+        "p-p m/s3",
+        "clunk m/s3",
+        "slip J",
+        "kick"
+    );
+    let opt = |v: Option<f64>, p: usize| v.map_or("-".to_string(), |x| format!("{x:.p$}"));
+    for m in rows {
+        println!(
+            "{:<22} {:>7.3} {:>8.3} {:>9.3} {:>9.3} {:>10.1} {:>11} {:>8.1} {:>7}",
+            m.kind.label(),
+            m.t_start_s,
+            m.duration_s,
+            m.torque_interruption_mps2,
+            m.peak_to_peak_mps2,
+            m.jerk_peak_to_peak_mps3,
+            opt(m.lockup_jerk_mps3, 1),
+            m.slip_energy_j,
+            opt(m.kick_mps2, 3)
+        );
+    }
+}

@@ -297,6 +297,7 @@ fn render(r: &RunReport) {
         }
     }
     print_tip_table(&[("tip-in", &r.tip_in), ("tip-out", &r.tip_out)]);
+    super::render::print_transition_table(&r.transitions);
     println!(
         "trace   {} (sha256 {}){}",
         r.trace_csv

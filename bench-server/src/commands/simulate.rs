@@ -24,6 +24,7 @@ struct SimulateReport {
     substepped_steps: u64,
     tip_in: Option<TipMetrics>,
     tip_out: Option<TipMetrics>,
+    transitions: Vec<bench_server::transitions::TransitionMetrics>,
     trace_sha256: String,
     trace_csv: String,
     /// Why the controller stopped answering (a controller FMU's failed call): the run failed.
@@ -67,6 +68,7 @@ pub fn run(on: &ControllerArg, files: &RunFiles, out: &Path, json: bool) -> Resu
         substepped_steps: run.substepped_steps,
         tip_in: run.tip_in.clone(),
         tip_out: run.tip_out.clone(),
+        transitions: run.transitions.clone(),
         trace_sha256: run.trace_sha256.clone(),
         trace_csv: trace_path.display().to_string(),
         controller_failure: run.controller_failure.clone(),
@@ -79,6 +81,12 @@ pub fn run(on: &ControllerArg, files: &RunFiles, out: &Path, json: bool) -> Resu
         &inp.scenario,
         run.tip_in.as_ref(),
         run.tip_out.as_ref(),
+    )?;
+    let figures = transition_figures(
+        out,
+        &format!("simulate: {}, controller {kind}", inp.mode),
+        &[("", &run.trace)],
+        &run.transitions,
     )?;
     let report_path = write_out(out, "report.json", pretty(&report)?.as_bytes())?;
     // Written whole, and failed: the controller stopped answering (the trace shows the held
@@ -104,14 +112,55 @@ pub fn run(on: &ControllerArg, files: &RunFiles, out: &Path, json: bool) -> Resu
         DT_S * 1e3
     );
     print_tip_table(&[("tip-in", &run.tip_in), ("tip-out", &run.tip_out)]);
+    super::render::print_transition_table(&run.transitions);
     println!(
         "trace   {} (sha256 {})",
         trace_path.display(),
         run.trace_sha256
     );
     println!("figure  {}", png.display());
+    for f in &figures {
+        println!("figure  {}", f.display());
+    }
     println!("report  {}", report_path.display());
     failed(&report)
+}
+
+/// One figure per transition (`transition-N.png`, N from 1), of each trace over the first's
+/// transition window; returns the files written. Files of an earlier run's transitions that
+/// this run does not have are removed, so a directory never mixes two runs' figures.
+pub fn transition_figures(
+    out: &Path,
+    title: &str,
+    traces: &[(&str, &hil_runtime::trace::Table)],
+    transitions: &[bench_server::transitions::TransitionMetrics],
+) -> Result<Vec<std::path::PathBuf>> {
+    if let Ok(dir) = std::fs::read_dir(out) {
+        for e in dir.flatten() {
+            let name = e.file_name().to_string_lossy().to_string();
+            if name.starts_with("transition-") && name.ends_with(".png") {
+                std::fs::remove_file(e.path())
+                    .with_context(|| format!("removing {}", e.path().display()))?;
+            }
+        }
+    }
+    let mut files = Vec::new();
+    for (i, m) in transitions.iter().enumerate() {
+        let png = out.join(format!("transition-{}.png", i + 1));
+        let window = (
+            m.t_start_s - 0.3,
+            m.t_end_s + bench_server::transitions::SETTLE_S,
+        );
+        bench_server::plot::transition_figure(
+            &png,
+            &format!("{title}: {} at {:.3} s", m.kind.label(), m.t_start_s),
+            traces,
+            window,
+        )
+        .with_context(|| format!("writing {}", png.display()))?;
+        files.push(png);
+    }
+    Ok(files)
 }
 
 /// The trace figure of a run (`trace.png`): its tip windows marked with their metrics.

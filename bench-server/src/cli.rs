@@ -333,6 +333,10 @@ pub enum Cmd {
         /// Also run the robustness grid: stiffness, damping, inertia, mass each at -x, 0, +x.
         #[arg(long)]
         robustness: bool,
+        /// Instead of the modes: each transition type (shift, mode switches, engine start), by
+        /// the vehicle's control unit alone and coordinated (the REM filling), side by side.
+        #[arg(long, conflicts_with = "robustness")]
+        transitions: bool,
         /// Spread of the robustness grid (fraction).
         #[arg(long, default_value_t = 0.2)]
         spread: f64,

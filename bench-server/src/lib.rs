@@ -35,6 +35,7 @@ pub mod budget;
 pub mod can_process;
 pub mod can_tools;
 pub mod compare;
+pub mod compare_transitions;
 pub mod doctor;
 pub mod hil;
 pub mod metrics;

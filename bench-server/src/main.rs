@@ -62,11 +62,19 @@ fn main() -> ExitCode {
         ),
         Cmd::Doctor { json } => commands::doctor::run(json.json),
         Cmd::Compare {
+            transitions: true,
+            files,
+            out,
+            json,
+            ..
+        } => commands::compare::transitions(&files, &out, json.json),
+        Cmd::Compare {
             robustness,
             spread,
             files,
             out,
             json,
+            ..
         } => commands::compare::run(robustness, spread, &files, &out, json.json),
         Cmd::Bench {
             which,

@@ -671,12 +671,21 @@ impl Params {
         ck.non_negative("tcu.sync_gain_nm_s_per_rad", t.sync_gain_nm_s_per_rad);
         ck.positive("tcu.sync_tolerance_rad_s", t.sync_tolerance_rad_s);
         ck.positive("tcu.close_rate_nm_per_s", t.close_rate_nm_per_s);
+        ck.positive("tcu.lockup_rate_nm_per_s", t.lockup_rate_nm_per_s);
+        ck.positive("tcu.coordinated_blend_s", t.coordinated_blend_s);
         ck.non_negative("tcu.crank_capacity_nm", t.crank_capacity_nm);
         ck.positive("tcu.idle_speed_rpm", t.idle_speed_rpm);
         ck.non_negative("tcu.engine_gain_nm_s_per_rad", t.engine_gain_nm_s_per_rad);
         ck.non_negative("tcu.engine_sync_lead_rad_s", t.engine_sync_lead_rad_s);
         ck.non_negative("tcu.amt_sync_lead_rad_s", t.amt_sync_lead_rad_s);
         ck.non_negative("tcu.sync_integral_nm_per_rad", t.sync_integral_nm_per_rad);
+        if t.sync_tolerance_rad_s > t.amt_sync_lead_rad_s.min(t.engine_sync_lead_rad_s) {
+            // A clutch must close with the slip of its lead's sign (its lash on the drive flank).
+            ck.errors.push(format!(
+                "tcu.sync_tolerance_rad_s ({}) must not exceed tcu.amt_sync_lead_rad_s ({}) or tcu.engine_sync_lead_rad_s ({})",
+                t.sync_tolerance_rad_s, t.amt_sync_lead_rad_s, t.engine_sync_lead_rad_s
+            ));
+        }
         if f.gear_ratios.len() > crate::sim::MAX_GEARS {
             ck.errors.push(format!(
                 "front.gear_ratios: at most {} gears (got {})",

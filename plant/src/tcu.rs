@@ -74,10 +74,18 @@ pub struct TcuConfig {
     pub torque_ramp_s: f64,
     /// FEM speed control of the AMT input while synchronising Cl2, Nm (FEM) per rad/s (input).
     pub sync_gain_nm_s_per_rad: f64,
-    /// Slip at which a synchronised clutch starts to close, rad/s ([A] 10 rpm).
+    /// Slip (from its lead) at which a synchronised clutch starts to close, rad/s ([A] 5 rpm;
+    /// below the leads, so the slip has the lead's sign as the clutch closes).
     pub sync_tolerance_rad_s: f64,
     /// Rise of a closing clutch's capacity, Nm/s ([A] full capacity in about 0.2 s).
     pub close_rate_nm_per_s: f64,
+    /// Time of a split blend in coordinated transitions, s ([A]: the rear gives up torque no
+    /// faster than the front's half-shafts wind up, about a period of the front mode, 0.2-0.25 s).
+    pub coordinated_blend_s: f64,
+    /// Rise of a closing clutch's capacity in coordinated transitions, Nm/s: the friction
+    /// torque's rate, through the gear to the wheels, is the lock-up's jerk (200 Nm/s at the
+    /// AMT input in 3rd: about 1.7 m/s3 on the default vehicle).
+    pub lockup_rate_nm_per_s: f64,
     /// Cl1 capacity while cranking the engine, Nm ([A] about 1.5x its motoring friction).
     pub crank_capacity_nm: f64,
     /// Engine idle speed, rpm ([A]).
@@ -93,7 +101,10 @@ pub struct TcuConfig {
     pub amt_sync_lead_rad_s: f64,
     /// Integral gain of both speed controls (FEM for Cl2, engine for Cl1), Nm per rad.
     pub sync_integral_nm_per_rad: f64,
-    /// The REM fills the front's missing share of the wheel torque during a shift.
+    /// Coordinated transitions: the REM fills what the front does not deliver (its share
+    /// while Cl2 is open, the friction while it slips), the FEM makes up the engine's cranking
+    /// through Cl1, and at a lock-up the machines take over the torque the clutch passed,
+    /// handing it back to the split over [`TcuConfig::torque_ramp_s`].
     pub rem_fill: bool,
 }
 
@@ -102,8 +113,10 @@ impl Default for TcuConfig {
         TcuConfig {
             torque_ramp_s: 0.1,
             sync_gain_nm_s_per_rad: 3.0,
-            sync_tolerance_rad_s: 1.0,
+            sync_tolerance_rad_s: 0.5,
             close_rate_nm_per_s: 3000.0,
+            lockup_rate_nm_per_s: 200.0,
+            coordinated_blend_s: 0.4,
             crank_capacity_nm: 45.0,
             idle_speed_rpm: 900.0,
             engine_gain_nm_s_per_rad: 1.0,
@@ -163,6 +176,10 @@ pub struct Tcu {
     // been within the tolerance, s.
     integ: f64,
     held: f64,
+    // Torque a clutch passed when it locked (Nm at its input shaft), handed back to the split
+    // (coordinated), and how far that has gone (0 to 1).
+    hand: [f64; 2],
+    hand_left: [f64; 2],
     pending: [Option<Request>; MAX_PENDING],
     n_pending: usize,
     refused: u64,
@@ -196,6 +213,8 @@ impl Tcu {
             cap: 0.0,
             integ: 0.0,
             held: 0.0,
+            hand: [0.0; 2],
+            hand_left: [0.0; 2],
             pending: [None; MAX_PENDING],
             n_pending: 0,
             refused: 0,
@@ -379,7 +398,12 @@ impl Tcu {
                         self.to = m;
                         self.blend = 0.0;
                     }
-                    self.blend = (self.blend + ramp).min(1.0);
+                    let step = if cfg.rem_fill {
+                        (self.dt / cfg.coordinated_blend_s.max(self.dt)).min(1.0)
+                    } else {
+                        ramp
+                    };
+                    self.blend = (self.blend + step).min(1.0);
                     next = self.blend >= 1.0;
                     if next {
                         self.from = m;
@@ -424,7 +448,7 @@ impl Tcu {
                     };
                     // Integrate near the target only (no wind-up while the speed is far off and
                     // the machine at its limit).
-                    if err.abs() <= 10.0 * cfg.sync_tolerance_rad_s {
+                    if err.abs() <= 10.0 * cfg.sync_tolerance_rad_s && matches!(op, Op::Sync(_)) {
                         self.integ += err * self.dt;
                     }
                     let (kp, ki) = (cfg.sync_gain_nm_s_per_rad, cfg.sync_integral_nm_per_rad);
@@ -452,9 +476,17 @@ impl Tcu {
                         next = self.held >= SYNC_HOLD_S - 1e-12;
                     } else if plant.clutch_locked(c) && self.op_t > 0.0 {
                         plant.set_clutch_capacity(c, f64::MAX);
+                        // What the clutch passed as it locked, for the machines to take over.
+                        self.hand[c as usize] = plant.clutch_torque_nm(c);
+                        self.hand_left[c as usize] = 1.0;
                         next = true;
                     } else {
-                        self.cap += cfg.close_rate_nm_per_s * self.dt;
+                        let rate = if cfg.rem_fill {
+                            cfg.lockup_rate_nm_per_s
+                        } else {
+                            cfg.close_rate_nm_per_s
+                        };
+                        self.cap += rate * self.dt;
                         plant.set_clutch_capacity(c, self.cap);
                     }
                 }
@@ -482,14 +514,34 @@ impl Tcu {
             }
             break;
         }
-        self.torques(
+        let mut t = self.torques(
             plant,
             wheel_nm,
             front_ratio,
             override_fem,
             override_ice,
             ice_w,
-        )
+        );
+        // A lock-up's handed-over torque fades out over the blend's time.
+        let fade = if cfg.rem_fill {
+            (self.dt / cfg.coordinated_blend_s.max(self.dt)).min(1.0)
+        } else {
+            ramp
+        };
+        for left in &mut self.hand_left {
+            *left = (*left - fade).max(0.0);
+        }
+        // Within what each machine can do now (the speed controls and the fill ask without
+        // looking); nothing of an engine that does not run.
+        let b = plant.torque_bounds();
+        t.ice_nm = if plant.ice_running() {
+            t.ice_nm.clamp(b.ice.0, b.ice.1)
+        } else {
+            0.0
+        };
+        t.fem_nm = t.fem_nm.clamp(b.fem.0, b.fem.1);
+        t.rem_nm = t.rem_nm.clamp(b.rem.0, b.rem.1);
+        t
     }
 
     /// The mode whose split is in force (the last one blended to).
@@ -513,10 +565,13 @@ impl Tcu {
     ) -> MachineTorques {
         let idx = |m: Mode| Mode::ALL.iter().position(|x| *x == m).expect("a mode");
         let (a, b) = (self.shares[idx(self.from)], self.shares[idx(self.to)]);
+        // Linear ramps (a smoothstep over the same time was tried: its steeper middle made the
+        // coordinated shift's peak-to-peak 0.29 instead of 0.23 m/s2).
+        let smooth = |x: f64| x;
         let lam = if self.from == self.to {
             1.0
         } else {
-            self.blend
+            smooth(self.blend)
         };
         let share = |s: Source| (1.0 - lam) * a[s as usize] + lam * b[s as usize];
         let ratio = |s: Source| match s {
@@ -528,7 +583,7 @@ impl Tcu {
         // through a locked Cl1); what does not is missing at the wheels.
         let cl1 = plant.clutch_locked(Clutch::Cl1);
         let cl2 = plant.clutch_locked(Clutch::Cl2);
-        let front_scale = if cl2 { self.front } else { 0.0 };
+        let front_scale = if cl2 { smooth(self.front) } else { 0.0 };
         let mut t = MachineTorques::default();
         // Wheel torque the front is asked for, and what it delivers: through a locked Cl2 its
         // machines' torque, through a slipping one the friction (the capacity the TCU set,
@@ -551,6 +606,9 @@ impl Tcu {
             delivered += scale * w;
         }
         if !cl2 {
+            // (Read from Cl2's torque when locked too, the fill fed the front's half-shaft
+            // oscillation into the REM: every case got worse, the shift's ratio fell from 5.0
+            // to 2.3. So a locked front is taken to deliver what it is asked.)
             delivered = plant.clutch_torque_nm(Clutch::Cl2) * front_ratio;
         }
         t.rem_nm = share(Source::Rem) * wheel_nm / ratio(Source::Rem);
@@ -559,6 +617,32 @@ impl Tcu {
         }
         if let Some(f) = fem {
             t.fem_nm = f;
+        }
+        if self.cfg.rem_fill {
+            let (cl1_t, belt) = (plant.clutch_torque_nm(Clutch::Cl1), self.belt_ratio);
+            if !cl1 {
+                // The engine being cranked (or pulling) through a slipping Cl1 loads (or drives)
+                // the AMT input: the FEM makes up for it.
+                t.fem_nm -= cl1_t / belt;
+            }
+            // After a lock-up: the machine behind the clutch keeps passing what the clutch did,
+            // fading to the split's torque; the FEM (Cl1) or the REM (Cl2) balances it.
+            let h1 = self.hand[0] * self.hand_left[0];
+            if h1 != 0.0 && ice.is_none() {
+                t.ice_nm += h1;
+                t.fem_nm -= h1 / belt;
+            }
+            let h2 = self.hand[1] * self.hand_left[1];
+            if h2 != 0.0 {
+                // (In the step it locks the FEM is still on its speed control, which passes
+                // about that torque. Handing over the speed control's whole last torque, the
+                // generator set's inertia with it, was tried: series -> parallel got worse,
+                // 0.32 m/s2 peak-to-peak and 9.0 m/s3 at the lock-up.)
+                if fem.is_none() {
+                    t.fem_nm += h2 / belt;
+                }
+                t.rem_nm -= h2 * front_ratio / ratio(Source::Rem);
+            }
         }
         // The engine's governor holds its idle speed while it drives nothing: declutched
         // (Cl1 open), or turning the generator in series (Cl2 open) unless the FEM is bringing

@@ -162,3 +162,43 @@ fn the_split_basis_divides_the_wheel_torque_or_the_papers_machine_request() {
     let e = message(with("basis = \"wheel\"", "basis = \"axle\""));
     assert!(e.contains("axle") || e.contains("basis"), "{e}");
 }
+
+#[test]
+fn clutch_and_control_unit_keys_are_optional_checked_and_named() {
+    // A file without [clutch] and [tcu] (written before they existed) is the same vehicle.
+    let base = Params::default();
+    let mut skip = false;
+    let without = DEFAULT_PARAMS_TOML
+        .lines()
+        .filter(|l| {
+            if l.starts_with('[') {
+                skip = l.starts_with("[clutch]");
+            }
+            !skip
+        })
+        .collect::<Vec<_>>()
+        .join("\n");
+    assert!(!without.contains("cl1_max_capacity_nm"));
+    let old = Params::from_toml_str(&without).unwrap();
+    assert_eq!(format!("{old:?}"), format!("{base:?}"));
+    let m = message(with(
+        "cl2_max_capacity_nm = 600.0",
+        "cl2_max_capacity_nm = 0.0",
+    ));
+    assert!(m.contains("clutch.cl2_max_capacity_nm"), "{m}");
+    let tcu =
+        |extra: &str| Params::from_toml_str(&format!("{DEFAULT_PARAMS_TOML}\n[tcu]\n{extra}\n"));
+    let p = tcu("rem_fill = true\ntorque_ramp_s = 0.2").unwrap();
+    assert!(p.tcu.rem_fill);
+    assert_eq!(p.tcu.torque_ramp_s, 0.2);
+    assert_eq!(p.tcu.close_rate_nm_per_s, base.tcu.close_rate_nm_per_s);
+    let m = message(tcu("torque_ramp_s = 0"));
+    assert!(m.contains("tcu.torque_ramp_s"), "{m}");
+    let m = message(tcu("sync_tolerance_rad_s = 5.0"));
+    assert!(
+        m.contains("tcu.sync_tolerance_rad_s") && m.contains("lead"),
+        "{m}"
+    );
+    let m = message(tcu("shift_speed = 3"));
+    assert!(m.contains("shift_speed"), "{m}");
+}

@@ -109,8 +109,9 @@ impl Command {
 /// The columns of a run on the switchable plant (a scenario with transitions): the mode (its
 /// index in [`Mode::ALL`]: 0 cs-series, 1 cd, 2 cs-parallel), the gear, the control unit's
 /// [`plant::Phase`] (its number), each clutch's slip speed (rad/s at its input shaft), lock state
-/// (1 locked) and transmitted torque (Nm at its input shaft), all at the row's time.
-pub const SWITCHING_COLUMNS: [&str; 9] = [
+/// (1 locked) and transmitted torque (Nm at its input shaft), whether the engine runs (1; not
+/// running it drags, whatever was asked), all at the row's time.
+pub const SWITCHING_COLUMNS: [&str; 10] = [
     "mode",
     "gear",
     "tcu_phase",
@@ -120,6 +121,7 @@ pub const SWITCHING_COLUMNS: [&str; 9] = [
     "locked_cl2",
     "torque_cl1_nm",
     "torque_cl2_nm",
+    "ice_running",
 ];
 
 /// Trace column names for a plant topology and a controller's signals: inputs, requests, applied
@@ -536,6 +538,7 @@ fn switching_row(p: &Plant, phase: plant::Phase) -> [f64; SWITCHING_COLUMNS.len(
         f64::from(u8::from(p.clutch_locked(Cl2))),
         p.clutch_torque_nm(Cl1),
         p.clutch_torque_nm(Cl2),
+        f64::from(u8::from(p.ice_running())),
     ]
 }
 

@@ -187,3 +187,105 @@ fn verdict(all_pass: bool, path: &Path) -> Result<()> {
     }
     Ok(())
 }
+
+/// `compare.json` of `compare --transitions`.
+#[derive(Serialize)]
+struct TransitionsReport<'a> {
+    command: &'static str,
+    transitions: &'a [bench_server::compare_transitions::CaseComparison],
+    all_targets_met: bool,
+}
+
+/// `compare --transitions`: each embedded transition case uncontrolled and coordinated, side by
+/// side, its figure, the targets; exits non-zero when one fails.
+pub fn transitions(files: &RunFiles, out: &Path, json: bool) -> Result<()> {
+    use bench_server::compare_transitions::{CASES, run_case};
+    if files.scenario.is_some() || files.mode.mode.is_some() {
+        bail!(
+            "compare --transitions runs its own cases (examples/scenarios/, each in its mode): no --scenario or --mode"
+        );
+    }
+    let params = hil_runtime::files::params(files.params.params.as_deref())?;
+    std::fs::create_dir_all(out)
+        .with_context(|| format!("creating output directory {}", out.display()))?;
+    let mut rows = Vec::new();
+    for (name, _, _) in CASES {
+        let pair = run_case(&params, name).with_context(|| format!("case {name}"))?;
+        for (which, r) in [("off", &pair.uncontrolled), ("on", &pair.coordinated)] {
+            let p = out.join(format!("trace-{name}-{which}.csv"));
+            std::fs::write(&p, &r.csv).with_context(|| format!("writing {}", p.display()))?;
+        }
+        if let Some(t) = &pair.comparison.uncontrolled.transition {
+            let png = out.join(format!("transition-{name}.png"));
+            bench_server::plot::transition_figure(
+                &png,
+                &format!(
+                    "{}: uncontrolled (solid) vs coordinated (dashed)",
+                    t.kind.label()
+                ),
+                &[
+                    ("uncontrolled", &pair.uncontrolled.trace),
+                    ("coordinated", &pair.coordinated.trace),
+                ],
+                (
+                    t.t_start_s - 0.3,
+                    t.t_end_s + bench_server::transitions::SETTLE_S,
+                ),
+            )
+            .with_context(|| format!("writing {}", png.display()))?;
+        }
+        rows.push(pair.comparison);
+    }
+    let all_pass = rows.iter().all(|c| c.targets.iter().all(|t| t.pass));
+    let report = TransitionsReport {
+        command: "compare --transitions",
+        transitions: &rows,
+        all_targets_met: all_pass,
+    };
+    let path = super::write_out(out, "compare.json", super::pretty(&report)?.as_bytes())?;
+    if json {
+        print!("{}", super::pretty(&report)?);
+        return verdict(all_pass, &path);
+    }
+    println!(
+        "{:<20} {:<13} {:>7} {:>9} {:>9} {:>10} {:>11} {:>8}",
+        "case", "", "dur s", "dip m/s2", "p-p m/s2", "p-p m/s3", "clunk m/s3", "slip J"
+    );
+    for c in &rows {
+        for (name, r) in [
+            ("uncontrolled", &c.uncontrolled),
+            ("coordinated", &c.coordinated),
+        ] {
+            match &r.transition {
+                Some(m) => println!(
+                    "{:<20} {:<13} {:>7.3} {:>9.3} {:>9.3} {:>10.1} {:>11} {:>8.1}",
+                    c.case,
+                    name,
+                    m.duration_s,
+                    m.torque_interruption_mps2,
+                    m.peak_to_peak_mps2,
+                    m.jerk_peak_to_peak_mps3,
+                    fmt_opt(m.lockup_jerk_mps3, 1),
+                    m.slip_energy_j
+                ),
+                None => println!("{:<20} {:<13} (no transition)", c.case, name),
+            }
+        }
+        for t in &c.targets {
+            println!(
+                "{:<20} {:<60} {:>9.3} (limit {})  {}",
+                "",
+                t.what,
+                t.value,
+                t.limit,
+                if t.pass { "PASS" } else { "FAIL" }
+            );
+        }
+    }
+    println!(
+        "report {}, figures {}/transition-CASE.png",
+        path.display(),
+        out.display()
+    );
+    verdict(all_pass, &path)
+}

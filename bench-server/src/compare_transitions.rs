@@ -1,0 +1,212 @@
+//! `compare --transitions`: each transition type run twice on the same vehicle, by the vehicle's
+//! control unit alone ("uncontrolled": the front's torque simply goes out and comes back) and
+//! coordinated (the REM fills what the front does not deliver, from the clutch's torque while it
+//! slips: [`plant::TcuConfig::rem_fill`]), side by side, with the targets.
+//!
+//! The cases are the scenarios of `examples/scenarios/` (embedded), each in its start mode.
+//! Targets, on the coordinated run: a shift's peak-to-peak acceleration at least 3x smaller
+//! than the uncontrolled one's; a series → parallel switch at constant pedal with peak-to-peak
+//! acceleration ≤ 0.3 m/s² and no lock-up jerk above 2 m/s³; every run within the machines'
+//! torque limits (no request clamped by more than [`CLAMP_TOLERANCE_NM`]).
+
+use plant::{Mode, Params};
+
+use crate::offline::{self, Drive, RunSpec};
+use crate::transitions::TransitionMetrics;
+
+/// A request clamped by the plant's limits by less than this is within them, Nm.
+pub const CLAMP_TOLERANCE_NM: f64 = 1e-6;
+
+/// The embedded cases: name, start mode, scenario TOML.
+pub const CASES: [(&str, Mode, &str); 5] = [
+    (
+        "shift-2-3",
+        Mode::ChargeDepleting,
+        include_str!("../../examples/scenarios/shift-2-3.toml"),
+    ),
+    (
+        "series-to-parallel",
+        Mode::CsSeries,
+        include_str!("../../examples/scenarios/series-to-parallel.toml"),
+    ),
+    (
+        "engine-start",
+        Mode::ChargeDepleting,
+        include_str!("../../examples/scenarios/engine-start.toml"),
+    ),
+    (
+        "parallel-to-cd",
+        Mode::CsParallel,
+        include_str!("../../examples/scenarios/parallel-to-cd.toml"),
+    ),
+    (
+        "parallel-to-series",
+        Mode::CsParallel,
+        include_str!("../../examples/scenarios/parallel-to-series.toml"),
+    ),
+];
+
+/// One target of a case.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct TransitionTarget {
+    /// What is asked.
+    pub what: String,
+    /// The limit.
+    pub limit: f64,
+    /// The value reached.
+    pub value: f64,
+    /// Whether it is met.
+    pub pass: bool,
+}
+
+/// One run of a case.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct CaseRun {
+    /// Its transition (the case's first).
+    pub transition: Option<TransitionMetrics>,
+    /// Largest amount by which the plant clamped a torque request, Nm.
+    pub clamped_nm: f64,
+    /// SHA-256 of its trace.
+    pub trace_sha256: String,
+}
+
+/// A case, uncontrolled and coordinated.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct CaseComparison {
+    /// Its name.
+    pub case: String,
+    /// The mode it starts in.
+    pub mode: Mode,
+    /// The control unit alone.
+    pub uncontrolled: CaseRun,
+    /// With the REM's fill.
+    pub coordinated: CaseRun,
+    /// The targets that apply to it.
+    pub targets: Vec<TransitionTarget>,
+}
+
+/// Both runs of a case, with their traces (for figures).
+pub struct CasePair {
+    /// The comparison.
+    pub comparison: CaseComparison,
+    /// The uncontrolled run.
+    pub uncontrolled: offline::Run,
+    /// The coordinated run.
+    pub coordinated: offline::Run,
+}
+
+fn clamped(run: &offline::Run) -> f64 {
+    let mut worst: f64 = 0.0;
+    // An engine that does not run drags whatever it is asked (the trace says when; the
+    // column is the state at the row, and the engine stops or fires within a step).
+    let running = run.trace.column("ice_running").ok();
+    for m in ["ice", "fem", "rem"] {
+        let (Ok(req), Ok(got)) = (
+            run.trace.column(&format!("torque_req_{m}_nm")),
+            run.trace.column(&format!("torque_{m}_nm")),
+        ) else {
+            continue;
+        };
+        // The last row's torques are not applied (no step follows).
+        for k in 0..req.len().saturating_sub(1) {
+            if m == "ice" && running.is_some_and(|on| on[k] == 0.0 || on[k + 1] == 0.0) {
+                continue;
+            }
+            worst = worst.max((req[k] - got[k]).abs());
+        }
+    }
+    worst
+}
+
+/// Runs case `name` (one of [`CASES`]) on `params`, uncontrolled and coordinated.
+pub fn run_case(params: &Params, name: &str) -> anyhow::Result<CasePair> {
+    let (_, mode, toml) = CASES
+        .iter()
+        .find(|c| c.0 == name)
+        .ok_or_else(|| anyhow::anyhow!("no transition case {name:?}"))?;
+    let scenario = hil_runtime::scenario::Scenario::from_toml_str(toml, None)
+        .map_err(|e| anyhow::anyhow!("case {name}: {e}"))?;
+    let run = |fill: bool| -> anyhow::Result<offline::Run> {
+        let mut p = params.clone();
+        p.tcu.rem_fill = fill;
+        Ok(offline::run(&RunSpec {
+            params: p,
+            mode: *mode,
+            scenario: scenario.clone(),
+            drive: Drive::Scenario(controller::ControllerSpec::Uncontrolled {}),
+        })?)
+    };
+    let (off, on) = (run(false)?, run(true)?);
+    let case_run = |r: &offline::Run| CaseRun {
+        transition: r.transitions.first().cloned(),
+        clamped_nm: clamped(r),
+        trace_sha256: r.trace_sha256.clone(),
+    };
+    let (u, c) = (case_run(&off), case_run(&on));
+    let mut targets = Vec::new();
+    let pp = |r: &CaseRun| {
+        r.transition
+            .as_ref()
+            .map_or(f64::NAN, |t| t.peak_to_peak_mps2)
+    };
+    let kind = c.transition.as_ref().map(|t| t.kind);
+    match kind {
+        Some(crate::transitions::TransitionKind::Shift { .. }) => {
+            let ratio = pp(&u) / pp(&c);
+            targets.push(TransitionTarget {
+                what: "peak-to-peak acceleration, uncontrolled / coordinated (x)".into(),
+                limit: 3.0,
+                value: ratio,
+                pass: ratio >= 3.0,
+            });
+        }
+        Some(crate::transitions::TransitionKind::ModeSwitch {
+            from: Mode::CsSeries,
+            to: Mode::CsParallel,
+        }) => {
+            targets.push(TransitionTarget {
+                what: "peak-to-peak acceleration, m/s2 (at most)".into(),
+                limit: 0.3,
+                value: pp(&c),
+                pass: pp(&c) <= 0.3,
+            });
+            let j = c
+                .transition
+                .as_ref()
+                .and_then(|t| t.lockup_jerk_mps3)
+                .unwrap_or(f64::NAN);
+            targets.push(TransitionTarget {
+                what: "lock-up jerk, m/s3 (at most)".into(),
+                limit: 2.0,
+                value: j,
+                pass: j <= 2.0,
+            });
+        }
+        _ => {}
+    }
+    if c.transition.is_none() {
+        targets.push(TransitionTarget {
+            what: "a transition in the coordinated run".into(),
+            limit: 1.0,
+            value: 0.0,
+            pass: false,
+        });
+    }
+    targets.push(TransitionTarget {
+        what: "torque requests clamped by the machines' limits, Nm (at most)".into(),
+        limit: CLAMP_TOLERANCE_NM,
+        value: c.clamped_nm,
+        pass: c.clamped_nm <= CLAMP_TOLERANCE_NM,
+    });
+    Ok(CasePair {
+        comparison: CaseComparison {
+            case: name.to_string(),
+            mode: *mode,
+            uncontrolled: u,
+            coordinated: c,
+            targets,
+        },
+        uncontrolled: off,
+        coordinated: on,
+    })
+}

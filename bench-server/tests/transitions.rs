@@ -1,0 +1,305 @@
+//! Runs with transitions end to end: a scenario's gear and mode requests drive the switchable
+//! plant through the vehicle's control unit in `simulate` and in a lockstep `run` (the same trace,
+//! bit for bit), the trace gains the mode, gear and clutch columns, the report and `metrics` rate
+//! each transition, a figure per transition is drawn; what cannot run with transitions is refused
+//! by name.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use serde_json::Value;
+
+mod common;
+use common::{assert_verdict_matches_counters, exe, json_of, scratch, serial};
+
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .unwrap()
+        .to_path_buf()
+}
+
+fn example(name: &str) -> PathBuf {
+    root().join("examples/scenarios").join(name)
+}
+
+fn simulate(dir: &Path, mode: &str, scenario: &Path) -> Value {
+    json_of(
+        Command::new(exe("bench-server"))
+            .args(["simulate", "--controller", "off", "--json", "--mode", mode])
+            .arg("--scenario")
+            .arg(scenario)
+            .arg("--out")
+            .arg(dir),
+    )
+}
+
+fn table(p: &Path) -> hil_runtime::trace::Table {
+    hil_runtime::trace::Table::read_path(p).unwrap()
+}
+
+#[test]
+fn a_shift_runs_in_simulate_and_lockstep_alike_and_is_rated() {
+    let _g = serial();
+    let d = scratch("transitions-shift");
+    let sim = simulate(&d.join("sim"), "cd", &example("shift-2-3.toml"));
+    let tr = &sim["transitions"];
+    assert_eq!(tr.as_array().unwrap().len(), 1, "{tr}");
+    let t = &tr[0];
+    assert_eq!(t["kind"]["type"], "shift");
+    assert_eq!(t["kind"]["from_gear"], 2);
+    assert_eq!(t["kind"]["to_gear"], 3);
+    assert_eq!(t["t_start_s"], 2.0);
+    let dur = t["duration_s"].as_f64().unwrap();
+    assert!(dur > 0.1 && dur < 1.0, "{t}");
+    // Unfilled: the front's share is missing meanwhile.
+    let dip = t["torque_interruption_pct"].as_f64().unwrap();
+    assert!(dip > 30.0 && dip < 90.0, "{t}");
+    assert_eq!(t["lockups"], 1);
+    assert!(d.join("sim/transition-1.png").is_file());
+
+    let trace = table(&d.join("sim/trace.csv"));
+    let gear = trace.column("gear").unwrap();
+    let time = trace.column("t_s").unwrap();
+    let first3 = gear.iter().position(|g| *g == 3.0).unwrap();
+    assert!(gear[..first3].iter().all(|g| *g == 2.0));
+    assert!(gear[first3..].iter().all(|g| *g == 3.0), "no shift back");
+    assert!(time[first3] > 2.0 && time[first3] < 2.0 + dur);
+    let locked = trace.column("locked_cl2").unwrap();
+    assert_eq!(locked[0], 1.0);
+    assert!(locked.contains(&0.0), "Cl2 opened");
+    assert_eq!(*locked.last().unwrap(), 1.0);
+    // The trace of a lockstep run over the processes is the same, bit for bit.
+    let out = Command::new(exe("bench-server"))
+        .args([
+            "run",
+            "--timing",
+            "lockstep",
+            "--controller",
+            "off",
+            "--json",
+            "--mode",
+            "cd",
+        ])
+        .arg("--scenario")
+        .arg(example("shift-2-3.toml"))
+        .arg("--out")
+        .arg(d.join("run"))
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let run: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_verdict_matches_counters(&run);
+    assert_eq!(run["trace_sha256"], sim["trace_sha256"]);
+    assert_eq!(run["transitions"], sim["transitions"]);
+
+    // `metrics` finds the transition in the trace file by its columns.
+    let m = json_of(
+        Command::new(exe("bench-server"))
+            .args(["metrics", "--json", "--t0", "0", "--trace"])
+            .arg(d.join("sim/trace.csv")),
+    );
+    assert_eq!(m["transitions"], sim["transitions"]);
+    // ... and, its TCU phase column removed (a measured trace), by the gear column alone.
+    let mut text = String::new();
+    let keep: Vec<usize> = trace
+        .names
+        .iter()
+        .enumerate()
+        .filter(|(_, n)| n.as_str() != "tcu_phase")
+        .map(|(i, _)| i)
+        .collect();
+    text.push_str(
+        &keep
+            .iter()
+            .map(|&i| trace.names[i].clone())
+            .collect::<Vec<_>>()
+            .join(","),
+    );
+    text.push('\n');
+    for r in 0..time.len() {
+        let row: Vec<String> = keep
+            .iter()
+            .map(|&i| format!("{:?}", trace.cols[i][r]))
+            .collect();
+        text.push_str(&row.join(","));
+        text.push('\n');
+    }
+    std::fs::write(d.join("measured.csv"), text).unwrap();
+    let m = json_of(
+        Command::new(exe("bench-server"))
+            .args(["metrics", "--json", "--t0", "0", "--trace"])
+            .arg(d.join("measured.csv")),
+    );
+    let found = m["transitions"].as_array().unwrap();
+    assert_eq!(found.len(), 1, "{m}");
+    assert_eq!(found[0]["kind"], sim["transitions"][0]["kind"]);
+
+    // The same directory run again without transitions: no figure of the earlier run is left.
+    json_of(
+        Command::new(exe("bench-server"))
+            .args([
+                "simulate",
+                "--controller",
+                "off",
+                "--json",
+                "--mode",
+                "cd",
+                "--out",
+            ])
+            .arg(d.join("sim")),
+    );
+    assert!(!d.join("sim/transition-1.png").exists());
+}
+
+#[test]
+fn mode_switches_and_an_engine_start_end_in_the_mode_asked_for() {
+    let d = scratch("transitions-modes");
+    for (file, mode, from, to) in [
+        (
+            "series-to-parallel.toml",
+            "cs-series",
+            "cs-series",
+            "cs-parallel",
+        ),
+        ("engine-start.toml", "cd", "cd", "cs-parallel"),
+    ] {
+        let r = simulate(&d.join(file), mode, &example(file));
+        let t = &r["transitions"][0];
+        assert_eq!(t["kind"]["type"], "mode_switch", "{file}: {t}");
+        assert_eq!(t["kind"]["from"], from, "{file}");
+        assert_eq!(t["kind"]["to"], to, "{file}");
+        let trace = table(&d.join(file).join("trace.csv"));
+        let m = trace.column("mode").unwrap();
+        assert_eq!(*m.last().unwrap(), 2.0, "{file}: ends in cs-parallel");
+        assert!(trace.column("locked_cl1").unwrap().last() == Some(&1.0));
+        assert!(trace.column("locked_cl2").unwrap().last() == Some(&1.0));
+    }
+    // The engine start's heat: Cl1 slipping while it cranks and while it closes.
+    let r = simulate(&d.join("again"), "cd", &example("engine-start.toml"));
+    let e = r["transitions"][0]["slip_energy_j"].as_f64().unwrap();
+    assert!(e > 500.0, "slip energy {e} J");
+}
+
+#[test]
+fn what_cannot_run_with_transitions_is_refused_by_name() {
+    let d = scratch("transitions-refused");
+    let shift = example("shift-2-3.toml");
+    // The paper's controller does not switch with the driveline (yet): refused, not ignored.
+    for args in [
+        vec!["simulate", "--mode", "cd"],
+        vec!["run", "--timing", "lockstep", "--mode", "cd"],
+    ] {
+        let out = Command::new(exe("bench-server"))
+            .args(&args)
+            .arg("--scenario")
+            .arg(&shift)
+            .arg("--out")
+            .arg(d.join(args[0]))
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{args:?}");
+        assert!(err.contains("run uncontrolled only"), "{args:?}: {err}");
+    }
+    // A bad request names its event.
+    let bad = d.join("bad.toml");
+    std::fs::write(
+        &bad,
+        "duration_s = 2\n[[event]]\nt_s = 1\nsignal = \"gear_request\"\nvalue = 9\n",
+    )
+    .unwrap();
+    let out = Command::new(exe("bench-server"))
+        .args(["simulate", "--controller", "off", "--scenario"])
+        .arg(&bad)
+        .arg("--out")
+        .arg(d.join("bad"))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        err.contains("event[0]") && err.contains("gear_request"),
+        "{err}"
+    );
+    // A gear the AMT does not have, as the start gear.
+    std::fs::write(
+        &bad,
+        "duration_s = 2\ninitial_gear = 7\n[[event]]\nt_s = 1\nsignal = \"engine_start\"\n",
+    )
+    .unwrap();
+    let out = Command::new(exe("bench-server"))
+        .args(["simulate", "--controller", "off", "--scenario"])
+        .arg(&bad)
+        .arg("--out")
+        .arg(d.join("bad"))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        err.contains("initial_gear = 7") && err.contains("6 gears"),
+        "{err}"
+    );
+}
+
+#[test]
+fn compare_transitions_puts_each_case_side_by_side_and_its_exit_is_its_targets() {
+    let d = scratch("transitions-compare");
+    let out = Command::new(exe("bench-server"))
+        .args(["compare", "--transitions", "--json", "--out"])
+        .arg(&d)
+        .output()
+        .unwrap();
+    let r: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let all = r["all_targets_met"].as_bool().unwrap();
+    assert_eq!(out.status.success(), all, "exit status is the verdict");
+    let cases = r["transitions"].as_array().unwrap();
+    assert_eq!(cases.len(), 5);
+    for c in cases {
+        let name = c["case"].as_str().unwrap();
+        assert!(d.join(format!("transition-{name}.png")).is_file(), "{name}");
+        for which in ["uncontrolled", "coordinated"] {
+            assert!(c[which]["transition"].is_object(), "{name} {which}: {c}");
+        }
+        // The two runs differ only where the coordination acts.
+        let targets = c["targets"].as_array().unwrap();
+        let clamp = targets
+            .iter()
+            .find(|t| t["what"].as_str().unwrap().contains("clamped"));
+        assert_eq!(
+            clamp.unwrap()["pass"],
+            true,
+            "{name}: within the machines' limits"
+        );
+        // Every target's verdict is its value against its limit.
+        for t in targets {
+            let (v, l) = (t["value"].as_f64().unwrap(), t["limit"].as_f64().unwrap());
+            let at_least = t["what"].as_str().unwrap().contains("(x)");
+            assert_eq!(
+                t["pass"],
+                if at_least { v >= l } else { v <= l },
+                "{name}: {t}"
+            );
+        }
+    }
+    let case = |n: &str| cases.iter().find(|c| c["case"] == n).unwrap();
+    // The REM's fill: the shift's peak-to-peak acceleration at least 3x smaller.
+    let shift = case("shift-2-3");
+    let pp = |w: &str| {
+        shift[w]["transition"]["peak_to_peak_mps2"]
+            .as_f64()
+            .unwrap()
+    };
+    assert!(pp("uncontrolled") > 3.0 * pp("coordinated"), "{shift}");
+    // Series -> parallel at constant pedal within 0.3 m/s2 peak to peak.
+    let s2p = case("series-to-parallel");
+    let p = s2p["coordinated"]["transition"]["peak_to_peak_mps2"]
+        .as_f64()
+        .unwrap();
+    assert!(p <= 0.3, "{s2p}");
+}

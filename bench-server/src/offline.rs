@@ -414,6 +414,7 @@ pub fn simulate_measured(
         faults: Vec::new(),
         transitions: Vec::new(),
         initial_gear: None,
+        shift_map: None,
     };
     let run = run(&RunSpec {
         params,

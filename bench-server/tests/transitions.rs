@@ -303,3 +303,39 @@ fn compare_transitions_puts_each_case_side_by_side_and_its_exit_is_its_targets()
         .unwrap();
     assert!(p <= 0.3, "{s2p}");
 }
+
+#[test]
+fn a_shift_map_shifts_up_through_the_gears_where_its_lines_say() {
+    let d = scratch("transitions-shift-map");
+    let r = simulate(&d, "cd", &example("shift-map.toml"));
+    let shifts: Vec<(u64, u64)> = r["transitions"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|t| {
+            assert_eq!(t["kind"]["type"], "shift", "{t}");
+            (
+                t["kind"]["from_gear"].as_u64().unwrap(),
+                t["kind"]["to_gear"].as_u64().unwrap(),
+            )
+        })
+        .collect();
+    assert_eq!(shifts, vec![(1, 2), (2, 3), (3, 4), (4, 5), (5, 6)]);
+    // Each up-shift starts in the step the speed crosses the map's line at 60 % pedal.
+    let trace = table(&d.join("trace.csv"));
+    let (t, v) = (
+        trace.column("t_s").unwrap(),
+        trace.column("speed_mps").unwrap(),
+    );
+    // upshift_speed_mps at 60 % pedal: the 50 % value + 0.2 (100 % - 50 %).
+    let line = [5.4, 9.6, 13.8, 18.0, 22.2];
+    for (i, tr) in r["transitions"].as_array().unwrap().iter().enumerate() {
+        let t0 = tr["t_start_s"].as_f64().unwrap();
+        let k = t.iter().position(|x| (*x - t0).abs() < 1e-9).unwrap();
+        assert!(
+            v[k] > line[i] && v[k - 1] <= line[i] + 1e-3,
+            "shift {i} at {} m/s",
+            v[k]
+        );
+    }
+}

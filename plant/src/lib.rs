@@ -11,6 +11,10 @@
 //! - a [`LinearModel`] (eqs. 8-11) with eigen-analysis and the frequency response of
 //!   `Gn(s) = C (sI - A)^-1 B + D` (eq. 18) for control design;
 //! - [`Params`]: a TOML parameter format with an embedded default vehicle.
+//! - beyond the paper (its §8), a driveline whose mode and gear change during a run
+//!   ([`Topology::switchable`]: clutches Cl1 and Cl2 with stick and slip, the AMT's gears, an
+//!   engine that is cranked and fires) and the vehicle's control unit that sequences shifts,
+//!   engine starts and mode switches on it ([`Tcu`]).
 //!
 //! It is a pure library: no I/O beyond parsing a string, no clocks, no threads. Time is the step
 //! index `k`, with `t = k dt`.

@@ -561,6 +561,14 @@ impl Plant {
         }
     }
 
+    /// The AMT's gears (a fixed-mode plant: 0).
+    pub fn gears(&self) -> usize {
+        match &self.topo.switching {
+            Some(_) => self.n_gears,
+            None => 0,
+        }
+    }
+
     /// Overall ratio AMT input to front wheels of the engaged gear.
     pub fn front_ratio(&self) -> f64 {
         match self.topo.axles.front {

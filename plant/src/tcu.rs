@@ -4,16 +4,18 @@
 //! The paper keeps the car in one mode and gear (§3.2.1); it names mode switches, gear shifts
 //! and engine starts as the next step (§8). This module sequences them on the plant's actuators
 //! — the clutches' capacities, the AMT's gear, the engine's enable — and coordinates the machine
-//! torques while it does, as a production TCU/HCU does (Kulkarni, Shim & Zhang, "Shift dynamics
-//! and control of dual-clutch transmissions", Mech. Mach. Theory 42, 2007; Koprubasi, "Modeling
-//! and control of a hybrid-electric vehicle for drivability and fuel economy improvements", PhD
-//! thesis, OSU 2008, ch. 5: engine start and mode switch through a slipping clutch):
+//! torques while it does. The paper's own references frame the problem: a clutch's engagement
+//! and lock-up decide a shift's quality (Szadkowski 1991, "Shiftability and shift quality issues
+//! in clutch-transmission systems", SAE 912697), and an HEV's engine clutch needs its torque
+//! controlled for a smooth mode switch (Hwang et al. 2011, "Torque control of engine clutch to
+//! improve the driving quality of hybrid electric vehicles", Int. J. Automot. Technol. 12(5)).
+//! The sequences here are a plain, documented baseline of that kind:
 //!
 //! - **AMT shift** (Cl2 locked): the front machines' torque ramps out, Cl2 opens, the new gear is
 //!   selected, the FEM brings the AMT input to the new gear's speed, Cl2 closes with a rising
 //!   capacity until it locks, the front torque ramps back in. Unfilled, the wheels lose the
-//!   front's share meanwhile (the torque interruption); with [`TcuConfig::rem_fill`] the REM
-//!   fills it within its limits.
+//!   front's share meanwhile (the torque interruption); coordinated ([`TcuConfig::rem_fill`])
+//!   the REM fills it within its limits.
 //! - **Engine start** (charge depleting): the engine is enabled and Cl1 slips at the cranking
 //!   capacity, the FEM's drive turning it over (the driver feels the cranking torque); once it
 //!   fires Cl1 opens and the engine idles under its governor.
@@ -66,29 +68,29 @@ pub enum Phase {
     Crank = 6,
 }
 
-/// Calibration of the sequences; each default is an assumption [A] of a production-like TCU.
+/// Calibration of the sequences; each default is an assumption of a production-like TCU.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct TcuConfig {
-    /// Ramp time of a torque going out or in, or of the split blending, s ([A] 0.1 s).
+    /// Ramp time of a torque going out or in, or of the split blending, s ((assumption) 0.1 s).
     pub torque_ramp_s: f64,
     /// FEM speed control of the AMT input while synchronising Cl2, Nm (FEM) per rad/s (input).
     pub sync_gain_nm_s_per_rad: f64,
-    /// Slip (from its lead) at which a synchronised clutch starts to close, rad/s ([A] 5 rpm;
+    /// Slip (from its lead) at which a synchronised clutch starts to close, rad/s ((assumption) 5 rpm;
     /// below the leads, so the slip has the lead's sign as the clutch closes).
     pub sync_tolerance_rad_s: f64,
-    /// Rise of a closing clutch's capacity, Nm/s ([A] full capacity in about 0.2 s).
+    /// Rise of a closing clutch's capacity, Nm/s ((assumption) full capacity in about 0.2 s).
     pub close_rate_nm_per_s: f64,
-    /// Time of a split blend in coordinated transitions, s ([A]: the rear gives up torque no
+    /// Time of a split blend in coordinated transitions, s ((assumption): the rear gives up torque no
     /// faster than the front's half-shafts wind up, about a period of the front mode, 0.2-0.25 s).
     pub coordinated_blend_s: f64,
     /// Rise of a closing clutch's capacity in coordinated transitions, Nm/s: the friction
     /// torque's rate, through the gear to the wheels, is the lock-up's jerk (200 Nm/s at the
     /// AMT input in 3rd: about 1.7 m/s3 on the default vehicle).
     pub lockup_rate_nm_per_s: f64,
-    /// Cl1 capacity while cranking the engine, Nm ([A] about 1.5x its motoring friction).
+    /// Cl1 capacity while cranking the engine, Nm ((assumption) about 1.5x its motoring friction).
     pub crank_capacity_nm: f64,
-    /// Engine idle speed, rpm ([A]).
+    /// Engine idle speed, rpm ((assumption)).
     pub idle_speed_rpm: f64,
     /// Engine speed governor (idle and Cl1 synchronisation), Nm per rad/s.
     pub engine_gain_nm_s_per_rad: f64,
@@ -246,6 +248,11 @@ impl Tcu {
             Some(Op::Close(_)) => Phase::Close,
             Some(Op::Crank) => Phase::Crank,
         }
+    }
+
+    /// Requests waiting.
+    pub fn pending(&self) -> usize {
+        self.n_pending
     }
 
     /// Requests refused (too many waiting).

@@ -201,4 +201,22 @@ fn clutch_and_control_unit_keys_are_optional_checked_and_named() {
     );
     let m = message(tcu("shift_speed = 3"));
     assert!(m.contains("shift_speed"), "{m}");
+    // The defaults file's commented [tcu] block, uncommented, is the embedded calibration.
+    let mut on = false;
+    let text: Vec<String> = DEFAULT_PARAMS_TOML
+        .lines()
+        .map(|l| {
+            if l.starts_with("# [tcu]") {
+                on = true;
+                return "[tcu]".to_string();
+            }
+            match (on, l.strip_prefix("# ")) {
+                (true, Some(rest)) => rest.to_string(),
+                _ => l.to_string(),
+            }
+        })
+        .collect();
+    let p = Params::from_toml_str(&text.join("\n")).unwrap();
+    assert!(text.iter().any(|l| l.starts_with("coordinated_blend_s")));
+    assert_eq!(p.tcu, base.tcu);
 }

@@ -172,6 +172,102 @@ pub struct ScenarioSpec {
     /// Injected faults ([`crate::faults`]).
     #[serde(default)]
     pub fault: Vec<crate::faults::FaultSpec>,
+    /// Gear by speed and pedal: the AMT shifts by itself (optional).
+    pub shift_map: Option<ShiftMap>,
+}
+
+/// A shift map: gear by vehicle speed and pedal. Row `g - 1` of `upshift_speed_mps` is the speed
+/// above which gear `g` shifts up, at each `pedal_pct` (linear in between); row `g - 1` of
+/// `downshift_speed_mps` the speed below which gear `g + 1` shifts down. An up-shift line must
+/// lie above the down-shift line of the same pair of gears (the hysteresis that keeps the AMT
+/// from hunting).
+///
+/// ```toml
+/// [shift_map]
+/// pedal_pct = [0.0, 50.0, 100.0]
+/// upshift_speed_mps = [[4.0, 6.0, 9.0], [8.0, 11.0, 15.0]]    # 1 -> 2, 2 -> 3
+/// downshift_speed_mps = [[2.5, 3.5, 6.0], [5.5, 7.0, 11.0]]   # 2 -> 1, 3 -> 2
+/// ```
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ShiftMap {
+    /// Pedal breakpoints, %, strictly increasing.
+    pub pedal_pct: Vec<f64>,
+    /// Up-shift speeds, m/s: one row per gear from 1st, one value per pedal breakpoint.
+    pub upshift_speed_mps: Vec<Vec<f64>>,
+    /// Down-shift speeds, m/s: one row per gear from 2nd (to the gear below).
+    pub downshift_speed_mps: Vec<Vec<f64>>,
+}
+
+impl ShiftMap {
+    fn check(&self) -> Result<(), String> {
+        let p = &self.pedal_pct;
+        if p.is_empty()
+            || p.windows(2)
+                .any(|w| w[1].partial_cmp(&w[0]) != Some(std::cmp::Ordering::Greater))
+            || p.iter().any(|x| !x.is_finite())
+        {
+            return Err("shift_map.pedal_pct must be finite and strictly increasing".into());
+        }
+        if self.upshift_speed_mps.len() != self.downshift_speed_mps.len()
+            || self.upshift_speed_mps.is_empty()
+            || self.upshift_speed_mps.len() >= plant::sim::MAX_GEARS
+        {
+            return Err(format!(
+                "shift_map: upshift_speed_mps and downshift_speed_mps need the same number of rows, 1..{} (got {} and {})",
+                plant::sim::MAX_GEARS,
+                self.upshift_speed_mps.len(),
+                self.downshift_speed_mps.len()
+            ));
+        }
+        for (g, (up, down)) in self
+            .upshift_speed_mps
+            .iter()
+            .zip(&self.downshift_speed_mps)
+            .enumerate()
+        {
+            for (key, row) in [("upshift_speed_mps", up), ("downshift_speed_mps", down)] {
+                if row.len() != p.len() || row.iter().any(|v| !(v.is_finite() && *v >= 0.0)) {
+                    return Err(format!(
+                        "shift_map.{key}[{g}] must have {} speeds >= 0 (one per pedal_pct)",
+                        p.len()
+                    ));
+                }
+            }
+            if let Some(i) = (0..p.len()).find(|&i| up[i] <= down[i]) {
+                return Err(format!(
+                    "shift_map: at pedal {} % the up-shift {} -> {} ({} m/s) is not above the down-shift {} -> {} ({} m/s)",
+                    p[i],
+                    g + 1,
+                    g + 2,
+                    up[i],
+                    g + 2,
+                    g + 1,
+                    down[i]
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// The gear to be in at `speed_mps` and `pedal_pct` from `gear` (1-based): one up or down,
+    /// or `gear`.
+    pub fn gear_for(&self, gear: usize, speed_mps: f64, pedal_pct: f64) -> usize {
+        let at = |row: &[f64]| plant::model::interp_clamped(&self.pedal_pct, row, pedal_pct);
+        if let Some(up) = self.upshift_speed_mps.get(gear.wrapping_sub(1))
+            && speed_mps > at(up)
+        {
+            return gear + 1;
+        }
+        if let Some(down) = gear
+            .checked_sub(2)
+            .and_then(|i| self.downshift_speed_mps.get(i))
+            && speed_mps < at(down)
+        {
+            return gear - 1;
+        }
+        gear
+    }
 }
 
 fn default_name() -> String {
@@ -235,8 +331,10 @@ pub struct Scenario {
     /// Injected faults, in file order.
     pub faults: Vec<crate::faults::Fault>,
     /// Requests to the driveline (mode, gear, engine start), in time order; a scenario with
-    /// any runs on the switchable plant ([`plant::Topology::switchable`]).
+    /// any (or a shift map) runs on the switchable plant ([`plant::Topology::switchable`]).
     pub transitions: Vec<TransitionEvent>,
+    /// Gear by speed and pedal, if the scenario has one.
+    pub shift_map: Option<ShiftMap>,
 }
 
 /// A scenario that cannot be used; the message names the key, event or row.
@@ -348,10 +446,13 @@ impl Scenario {
             check_value(sig, value).map_err(|m| ScenarioError(format!("{k}.value: {m}")))?;
         }
         transitions.sort_by(|a, b| a.t_s.total_cmp(&b.t_s));
-        if spec.initial_gear.is_some() && transitions.is_empty() {
+        if let Some(m) = &spec.shift_map {
+            m.check().map_err(ScenarioError)?;
+        }
+        if spec.initial_gear.is_some() && transitions.is_empty() && spec.shift_map.is_none() {
             // A fixed-gear run's controller is designed on the parameter file's gear.
             return bad(
-                "initial_gear is for runs with mode_request, gear_request or engine_start events; a fixed-gear run takes front.gear from the parameter file".into(),
+                "initial_gear is for runs with mode_request, gear_request or engine_start events or a shift_map; a fixed-gear run takes front.gear from the parameter file".into(),
             );
         }
         events.sort_by(|a, b| a.1.t_s.total_cmp(&b.1.t_s));
@@ -455,13 +556,14 @@ impl Scenario {
             drive_events,
             faults,
             transitions,
+            shift_map: spec.shift_map.clone(),
         })
     }
 
     /// Whether the scenario asks the driveline to change mode, gear or start the engine (then
     /// it runs on the switchable plant).
     pub fn has_transitions(&self) -> bool {
-        !self.transitions.is_empty()
+        !self.transitions.is_empty() || self.shift_map.is_some()
     }
 
     /// The vehicle `params` with the scenario's initial gear engaged; an error names a gear
@@ -585,6 +687,59 @@ mod tests {
         );
         assert_eq!(s.at(Signal::PedalPct, 1.0), 20.0);
         assert!(!Scenario::default_scenario().has_transitions());
+    }
+
+    #[test]
+    fn a_shift_map_is_checked_and_picks_one_gear_up_or_down() {
+        let base = "duration_s = 3\n[shift_map]\npedal_pct = [0.0, 100.0]\n";
+        let s = Scenario::from_toml_str(
+            &format!("{base}upshift_speed_mps = [[4.0, 8.0], [9.0, 14.0]]\ndownshift_speed_mps = [[2.0, 5.0], [6.0, 10.0]]\n"),
+            None,
+        )
+        .unwrap();
+        assert!(
+            s.has_transitions(),
+            "a shift map runs on the switchable plant"
+        );
+        let m = s.shift_map.as_ref().unwrap();
+        assert_eq!(m.gear_for(1, 3.0, 0.0), 1);
+        assert_eq!(m.gear_for(1, 4.5, 0.0), 2);
+        assert_eq!(m.gear_for(1, 4.5, 50.0), 1, "6 m/s at half pedal");
+        assert_eq!(m.gear_for(2, 5.0, 0.0), 2, "hysteresis: between the lines");
+        assert_eq!(m.gear_for(2, 1.5, 0.0), 1);
+        assert_eq!(
+            m.gear_for(3, 20.0, 0.0),
+            3,
+            "no row above the last gear of the map"
+        );
+        assert_eq!(m.gear_for(3, 5.0, 0.0), 2);
+        for (rows, key) in [
+            (
+                "upshift_speed_mps = [[4.0, 8.0]]\ndownshift_speed_mps = [[5.0, 5.0]]",
+                "not above",
+            ),
+            (
+                "upshift_speed_mps = [[4.0]]\ndownshift_speed_mps = [[2.0]]",
+                "upshift_speed_mps[0]",
+            ),
+            (
+                "upshift_speed_mps = [[4.0, 8.0]]\ndownshift_speed_mps = []",
+                "same number of rows",
+            ),
+            (
+                "upshift_speed_mps = [[4.0, 8.0]]\ndownshift_speed_mps = [[2.0, 5.0]]\nhysteresis = 1",
+                "hysteresis",
+            ),
+        ] {
+            let e = Scenario::from_toml_str(&format!("{base}{rows}\n"), None).unwrap_err();
+            assert!(e.0.contains(key), "{rows}: {e}");
+        }
+        let e = Scenario::from_toml_str(
+            "duration_s = 3\n[shift_map]\npedal_pct = [50.0, 10.0]\nupshift_speed_mps = [[4.0, 8.0]]\ndownshift_speed_mps = [[2.0, 5.0]]\n",
+            None,
+        )
+        .unwrap_err();
+        assert!(e.0.contains("strictly increasing"), "{e}");
     }
 
     #[test]

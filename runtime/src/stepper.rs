@@ -437,6 +437,17 @@ impl Stepper {
                 tcu.request(due[self.next_request].request);
                 self.next_request += 1;
             }
+            // The shift map, while nothing else is under way: one gear up or down.
+            if let Some(map) = &self.scenario.shift_map
+                && tcu.phase() == plant::Phase::Idle
+                && tcu.pending() == 0
+            {
+                let g = p.gear();
+                let want = map.gear_for(g, v.sample.speed_mps, v.pedal_pct);
+                if want != g && (1..=p.gears()).contains(&want) {
+                    tcu.request(plant::Request::Gear(want));
+                }
+            }
             let wheel = match cmd.wheel_torque_req_nm {
                 w if w.is_finite() => w,
                 _ => 0.0,

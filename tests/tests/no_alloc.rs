@@ -105,3 +105,39 @@ fn step_and_measure_do_not_allocate() {
     let _p = Plant::new(&params, Mode::CsSeries, 0.001).unwrap();
     assert!(allocations() > before);
 }
+
+/// The switchable plant and the vehicle's control unit, through a shift, an engine start with
+/// its lock-up and a mode switch, allocate nothing either.
+#[test]
+fn transitions_do_not_allocate() {
+    use plant::{Request, Tcu, Topology};
+    let params = Params {
+        gear: 2,
+        ..Params::default()
+    };
+    let mut plant =
+        Plant::from_topology(Topology::switchable(&params, Mode::ChargeDepleting), 0.001).unwrap();
+    plant.set_initial_speed(8.0);
+    let mut tcu = Tcu::for_plant(&plant).unwrap();
+    let before = allocations();
+    let mut acc = 0.0;
+    for k in 0..6000 {
+        match k {
+            500 => assert!(tcu.request(Request::Gear(3))),
+            2000 => assert!(tcu.request(Request::Mode(Mode::CsParallel))),
+            4500 => assert!(tcu.request(Request::Mode(Mode::CsSeries))),
+            _ => {}
+        }
+        let t = tcu.step(&mut plant, 900.0);
+        plant.step(&PlantInput {
+            torque_request: t,
+            ..Default::default()
+        });
+        acc += plant.measure().accel_mps2;
+    }
+    assert_eq!(allocations() - before, 0, "a transition allocated");
+    assert_eq!(tcu.completed(), 3);
+    assert_eq!(plant.current_mode(), Mode::CsSeries);
+    assert_eq!(plant.gear(), 3);
+    assert!(acc.is_finite());
+}

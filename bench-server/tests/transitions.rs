@@ -206,45 +206,33 @@ fn what_cannot_run_with_transitions_is_refused_by_name() {
         assert!(!out.status.success(), "{args:?}");
         assert!(err.contains("run uncontrolled only"), "{args:?}: {err}");
     }
-    // A bad request names its event.
-    let bad = d.join("bad.toml");
-    std::fs::write(
-        &bad,
-        "duration_s = 2\n[[event]]\nt_s = 1\nsignal = \"gear_request\"\nvalue = 9\n",
-    )
-    .unwrap();
-    let out = Command::new(exe("bench-server"))
-        .args(["simulate", "--controller", "off", "--scenario"])
-        .arg(&bad)
-        .arg("--out")
-        .arg(d.join("bad"))
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success());
-    assert!(
-        err.contains("event[0]") && err.contains("gear_request"),
-        "{err}"
-    );
-    // A gear the AMT does not have, as the start gear.
-    std::fs::write(
-        &bad,
-        "duration_s = 2\ninitial_gear = 7\n[[event]]\nt_s = 1\nsignal = \"engine_start\"\n",
-    )
-    .unwrap();
-    let out = Command::new(exe("bench-server"))
-        .args(["simulate", "--controller", "off", "--scenario"])
-        .arg(&bad)
-        .arg("--out")
-        .arg(d.join("bad"))
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success());
-    assert!(
-        err.contains("initial_gear = 7") && err.contains("6 gears"),
-        "{err}"
-    );
+    // A bad request names its event; a start gear the AMT does not have, the gears it has.
+    for (i, (text, needles)) in [
+        (
+            "duration_s = 2\n[[event]]\nt_s = 1\nsignal = \"gear_request\"\nvalue = 9\n",
+            ["event[0]", "gear_request"],
+        ),
+        (
+            "duration_s = 2\ninitial_gear = 7\n[[event]]\nt_s = 1\nsignal = \"engine_start\"\n",
+            ["initial_gear = 7", "6 gears"],
+        ),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let bad = d.join(format!("bad{i}.toml"));
+        std::fs::write(&bad, text).unwrap();
+        let out = Command::new(exe("bench-server"))
+            .args(["simulate", "--controller", "off", "--scenario"])
+            .arg(&bad)
+            .arg("--out")
+            .arg(d.join("bad"))
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{text}");
+        assert!(needles.iter().all(|n| err.contains(n)), "{err}");
+    }
 }
 
 #[test]

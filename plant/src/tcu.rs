@@ -152,6 +152,38 @@ enum Op {
 
 const MAX_OPS: usize = 12;
 
+/// A sequence being put together (no allocation).
+#[derive(Default)]
+struct Plan {
+    ops: [Option<Op>; MAX_OPS],
+    n: usize,
+}
+
+impl Plan {
+    fn push(&mut self, op: Op) {
+        self.ops[self.n] = Some(op);
+        self.n += 1;
+    }
+
+    /// Synchronise, then close.
+    fn close(&mut self, c: Clutch) {
+        self.push(Op::Sync(c));
+        self.push(Op::Close(c));
+    }
+
+    /// Start the engine if it does not run, then clutch it in.
+    fn engage_engine(&mut self, running: bool) {
+        if !running {
+            self.push(Op::Crank);
+        }
+        self.close(Clutch::Cl1);
+    }
+
+    fn to_array(&self) -> [Op; MAX_OPS] {
+        self.ops.map(|o| o.unwrap_or(Op::EngineOff))
+    }
+}
+
 /// The transmission and hybrid control unit of one run.
 #[derive(Debug, Clone)]
 pub struct Tcu {
@@ -313,54 +345,39 @@ impl Tcu {
                 Request::EngineStart if plant.ice_running() => {}
                 Request::EngineStart => self.plan(&[Op::Crank]),
                 Request::Mode(m) if m == plant.current_mode() => {}
-                Request::Mode(Mode::CsParallel) => {
-                    let mut ops = [Op::Crank; 6];
-                    let mut n = 0;
-                    if !cl2 {
-                        ops[n] = Op::Sync(Clutch::Cl2);
-                        ops[n + 1] = Op::Close(Clutch::Cl2);
-                        n += 2;
-                    }
-                    if !cl1 {
-                        if !plant.ice_running() {
-                            ops[n] = Op::Crank;
-                            n += 1;
+                Request::Mode(to) => {
+                    // A clutch that closes is synchronised first; the split blends to the new
+                    // mode's once the torque path exists, and away before a clutch opens.
+                    let mut ops = Plan::default();
+                    let running = plant.ice_running();
+                    match to {
+                        Mode::CsParallel => {
+                            if !cl2 {
+                                ops.close(Clutch::Cl2);
+                            }
+                            if !cl1 {
+                                ops.engage_engine(running);
+                            }
+                            ops.push(Op::Blend(to));
                         }
-                        ops[n] = Op::Sync(Clutch::Cl1);
-                        ops[n + 1] = Op::Close(Clutch::Cl1);
-                        n += 2;
-                    }
-                    ops[n] = Op::Blend(Mode::CsParallel);
-                    self.plan(&ops[..n + 1]);
-                }
-                Request::Mode(Mode::ChargeDepleting) => {
-                    let mut ops = [Op::EngineOff; 6];
-                    let mut n = 0;
-                    if !cl2 {
-                        ops[n] = Op::Sync(Clutch::Cl2);
-                        ops[n + 1] = Op::Close(Clutch::Cl2);
-                        n += 2;
-                    }
-                    ops[n] = Op::Blend(Mode::ChargeDepleting);
-                    ops[n + 1] = Op::Open(Clutch::Cl1);
-                    ops[n + 2] = Op::EngineOff;
-                    self.plan(&ops[..n + 3]);
-                }
-                Request::Mode(Mode::CsSeries) => {
-                    let mut ops = [Op::Crank; 6];
-                    ops[0] = Op::Blend(Mode::CsSeries);
-                    ops[1] = Op::Open(Clutch::Cl2);
-                    let mut n = 2;
-                    if !cl1 {
-                        if !plant.ice_running() {
-                            ops[n] = Op::Crank;
-                            n += 1;
+                        Mode::ChargeDepleting => {
+                            if !cl2 {
+                                ops.close(Clutch::Cl2);
+                            }
+                            ops.push(Op::Blend(to));
+                            ops.push(Op::Open(Clutch::Cl1));
+                            ops.push(Op::EngineOff);
                         }
-                        ops[n] = Op::Sync(Clutch::Cl1);
-                        ops[n + 1] = Op::Close(Clutch::Cl1);
-                        n += 2;
+                        Mode::CsSeries => {
+                            ops.push(Op::Blend(to));
+                            ops.push(Op::Open(Clutch::Cl2));
+                            if !cl1 {
+                                ops.engage_engine(running);
+                            }
+                        }
                     }
-                    self.plan(&ops[..n]);
+                    let n = ops.n;
+                    self.plan(&ops.to_array()[..n]);
                 }
             }
         }

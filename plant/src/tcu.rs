@@ -34,6 +34,10 @@ use crate::sim::Plant;
 /// Requests a [`Tcu`] holds while a transition runs.
 pub const MAX_PENDING: usize = 8;
 
+/// Lag of the REM's share behind the front's in a coordinated blend, s (about a quarter period
+/// of the front's 4-5 Hz mode).
+pub const FRONT_LAG_S: f64 = 0.035;
+
 /// How long a clutch's slip must stay within the tolerance before it closes, s.
 pub const SYNC_HOLD_S: f64 = 0.02;
 
@@ -85,8 +89,8 @@ pub struct TcuConfig {
     /// faster than the front's half-shafts wind up, about a period of the front mode, 0.2-0.25 s).
     pub coordinated_blend_s: f64,
     /// Rise of a closing clutch's capacity in coordinated transitions, Nm/s: the friction
-    /// torque's rate, through the gear to the wheels, is the lock-up's jerk (200 Nm/s at the
-    /// AMT input in 3rd: about 1.7 m/s3 on the default vehicle).
+    /// torque's rate, through the gear to the wheels, is the lock-up's jerk (100 Nm/s at the
+    /// AMT input in 3rd: about 0.85 m/s3 on the default vehicle).
     pub lockup_rate_nm_per_s: f64,
     /// Cl1 capacity while cranking the engine, Nm ((assumption) about 1.5x its motoring friction).
     pub crank_capacity_nm: f64,
@@ -117,7 +121,7 @@ impl Default for TcuConfig {
             sync_gain_nm_s_per_rad: 3.0,
             sync_tolerance_rad_s: 0.5,
             close_rate_nm_per_s: 3000.0,
-            lockup_rate_nm_per_s: 200.0,
+            lockup_rate_nm_per_s: 100.0,
             coordinated_blend_s: 0.4,
             crank_capacity_nm: 45.0,
             idle_speed_rpm: 900.0,
@@ -198,6 +202,8 @@ pub struct Tcu {
     from: Mode,
     to: Mode,
     blend: f64,
+    // The blend as the REM follows it, coordinated (lagging the front's wind-up).
+    blend_rem: f64,
     // Front drive scale during a shift (1: full).
     front: f64,
     ops: [Option<Op>; MAX_OPS],
@@ -214,6 +220,9 @@ pub struct Tcu {
     // (coordinated), and how far that has gone (0 to 1).
     hand: [f64; 2],
     hand_left: [f64; 2],
+    // The FEM's torque as Cl2 locked (its speed control's last), faded out with `hand_left`.
+    hand_fem: f64,
+    last_fem: f64,
     pending: [Option<Request>; MAX_PENDING],
     n_pending: usize,
     refused: u64,
@@ -239,6 +248,7 @@ impl Tcu {
             from: mode,
             to: mode,
             blend: 1.0,
+            blend_rem: 1.0,
             front: 1.0,
             ops: [None; MAX_OPS],
             n_ops: 0,
@@ -249,6 +259,8 @@ impl Tcu {
             held: 0.0,
             hand: [0.0; 2],
             hand_left: [0.0; 2],
+            hand_fem: 0.0,
+            last_fem: 0.0,
             pending: [None; MAX_PENDING],
             n_pending: 0,
             refused: 0,
@@ -421,6 +433,7 @@ impl Tcu {
                         self.from = self.mode_now();
                         self.to = m;
                         self.blend = 0.0;
+                        self.blend_rem = 0.0;
                     }
                     let step = if cfg.rem_fill {
                         (self.dt / cfg.coordinated_blend_s.max(self.dt)).min(1.0)
@@ -428,7 +441,18 @@ impl Tcu {
                         ramp
                     };
                     self.blend = (self.blend + step).min(1.0);
-                    next = self.blend >= 1.0;
+                    let k = (self.dt / FRONT_LAG_S).min(1.0);
+                    self.blend_rem += k * (self.blend - self.blend_rem);
+                    if self.blend >= 1.0 && 1.0 - self.blend_rem < 1e-3 {
+                        self.blend_rem = 1.0;
+                    }
+                    // Coordinated, a REM giving up its share lags (see `torques`): done when it
+                    // has caught up.
+                    let idx = |m: Mode| Mode::ALL.iter().position(|x| *x == m).expect("a mode");
+                    let rem_gives_up =
+                        self.shares[idx(self.to)][2] < self.shares[idx(self.from)][2];
+                    next = self.blend >= 1.0
+                        && (!(cfg.rem_fill && rem_gives_up) || self.blend_rem >= 1.0);
                     if next {
                         self.from = m;
                     }
@@ -503,6 +527,9 @@ impl Tcu {
                         // What the clutch passed as it locked, for the machines to take over.
                         self.hand[c as usize] = plant.clutch_torque_nm(c);
                         self.hand_left[c as usize] = 1.0;
+                        if c == Clutch::Cl2 {
+                            self.hand_fem = self.last_fem;
+                        }
                         next = true;
                     } else {
                         let rate = if cfg.rem_fill {
@@ -537,6 +564,9 @@ impl Tcu {
                 }
             }
             break;
+        }
+        if let Some(f) = override_fem {
+            self.last_fem = f;
         }
         let mut t = self.torques(
             plant,
@@ -597,7 +627,21 @@ impl Tcu {
         } else {
             smooth(self.blend)
         };
-        let share = |s: Source| (1.0 - lam) * a[s as usize] + lam * b[s as usize];
+        // Coordinated, a REM giving up its share to the front follows the blend through a lag of
+        // the front's: its torque leaves the wheels through the stiffer rear (10.8 Hz) while the
+        // front's winds up its half-shafts (4-5 Hz); without the lag the wheels lose torque
+        // meanwhile. (Lagging a REM that takes over too made parallel -> series worse: 0.59
+        // instead of 0.10 m/s2 peak to peak.)
+        let rem_gives_up = b[Source::Rem as usize] < a[Source::Rem as usize];
+        let lam_rem = if self.cfg.rem_fill && self.from != self.to && rem_gives_up {
+            self.blend_rem
+        } else {
+            lam
+        };
+        let share = |s: Source| {
+            let l = if s == Source::Rem { lam_rem } else { lam };
+            (1.0 - l) * a[s as usize] + l * b[s as usize]
+        };
         let ratio = |s: Source| match s {
             Source::Ice => front_ratio,
             Source::Fem => front_ratio * self.belt_ratio,
@@ -663,7 +707,7 @@ impl Tcu {
                 // generator set's inertia with it, was tried: series -> parallel got worse,
                 // 0.32 m/s2 peak-to-peak and 9.0 m/s3 at the lock-up.)
                 if fem.is_none() {
-                    t.fem_nm += h2 / belt;
+                    t.fem_nm += self.hand_fem * self.hand_left[1];
                 }
                 t.rem_nm -= h2 * front_ratio / ratio(Source::Rem);
             }

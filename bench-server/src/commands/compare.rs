@@ -229,7 +229,14 @@ pub fn transitions(files: &RunFiles, out: &Path, json: bool) -> Result<()> {
                 ],
                 (
                     t.t_start_s - 0.3,
-                    t.t_end_s + bench_server::transitions::SETTLE_S,
+                    // Both runs' transitions, whole (coordinated ones may take longer).
+                    t.t_end_s.max(
+                        pair.comparison
+                            .coordinated
+                            .transition
+                            .as_ref()
+                            .map_or(t.t_end_s, |c| c.t_end_s),
+                    ) + bench_server::transitions::SETTLE_S,
                 ),
             )
             .with_context(|| format!("writing {}", png.display()))?;

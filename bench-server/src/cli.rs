@@ -334,8 +334,9 @@ pub enum Cmd {
         #[arg(long)]
         robustness: bool,
         /// Instead of the modes: each transition type (shift, mode switches, engine start), by
-        /// the vehicle's control unit alone and coordinated (the REM filling), side by side.
-        #[arg(long, conflicts_with = "robustness")]
+        /// the vehicle's control unit alone and coordinated (the REM filling), side by side
+        /// (with --robustness: each case on the grid too).
+        #[arg(long)]
         transitions: bool,
         /// Spread of the robustness grid (fraction).
         #[arg(long, default_value_t = 0.2)]

@@ -210,3 +210,88 @@ pub fn run_case(params: &Params, name: &str) -> anyhow::Result<CasePair> {
         coordinated: on,
     })
 }
+
+/// One target over the robustness grid: its worst value and where.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct WorstTarget {
+    /// What is asked.
+    pub what: String,
+    /// The limit.
+    pub limit: f64,
+    /// The worst value over the grid.
+    pub worst: f64,
+    /// Its factors (stiffness, damping, inertia, mass).
+    pub worst_factors: [f64; 4],
+    /// Grid cells that failed it.
+    pub failed_cells: usize,
+}
+
+/// A case over the grid of `compare --robustness` (stiffness, damping, inertia, mass at
+/// 1 - spread, 1, 1 + spread: 81 vehicles), each vehicle both ways.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct CaseRobustness {
+    /// The case.
+    pub case: String,
+    /// Vehicles run.
+    pub cells: usize,
+    /// Cells whose coordinated run had no transition (it did not happen or did not finish).
+    pub cells_without_transition: usize,
+    /// Each target of the case, at its worst.
+    pub targets: Vec<WorstTarget>,
+    /// Every cell met every target.
+    pub pass: bool,
+}
+
+/// Runs case `name` on the ±`spread` grid around `params`.
+pub fn robustness(params: &Params, name: &str, spread: f64) -> anyhow::Result<CaseRobustness> {
+    let levels = [1.0 - spread, 1.0, 1.0 + spread];
+    let mut targets: Vec<WorstTarget> = Vec::new();
+    let (mut cells, mut missing) = (0, 0);
+    for &ks in &levels {
+        for &kd in &levels {
+            for &kj in &levels {
+                for &km in &levels {
+                    let p = crate::compare::perturb(params, ks, kd, kj, km);
+                    let c = run_case(&p, name)?.comparison;
+                    cells += 1;
+                    if c.coordinated.transition.is_none() {
+                        missing += 1;
+                    }
+                    for t in &c.targets {
+                        let at_least = t.what.contains("(x)");
+                        let worse = |a: f64, b: f64| if at_least { a < b } else { a > b };
+                        let w = match targets.iter_mut().find(|w| w.what == t.what) {
+                            Some(w) => w,
+                            None => {
+                                targets.push(WorstTarget {
+                                    what: t.what.clone(),
+                                    limit: t.limit,
+                                    worst: t.value,
+                                    worst_factors: [ks, kd, kj, km],
+                                    failed_cells: 0,
+                                });
+                                targets.last_mut().expect("pushed")
+                            }
+                        };
+                        // NaN (a metric that could not be taken) is the worst of all.
+                        if t.value.is_nan() || worse(t.value, w.worst) {
+                            w.worst = t.value;
+                            w.worst_factors = [ks, kd, kj, km];
+                        }
+                        if !t.pass {
+                            w.failed_cells += 1;
+                        }
+                    }
+                }
+            }
+        }
+    }
+    let pass = missing == 0 && targets.iter().all(|t| t.failed_cells == 0);
+    Ok(CaseRobustness {
+        case: name.to_string(),
+        cells,
+        cells_without_transition: missing,
+        targets,
+        pass,
+    })
+}

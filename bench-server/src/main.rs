@@ -63,11 +63,12 @@ fn main() -> ExitCode {
         Cmd::Doctor { json } => commands::doctor::run(json.json),
         Cmd::Compare {
             transitions: true,
+            robustness,
+            spread,
             files,
             out,
             json,
-            ..
-        } => commands::compare::transitions(&files, &out, json.json),
+        } => commands::compare::transitions(robustness.then_some(spread), &files, &out, json.json),
         Cmd::Compare {
             robustness,
             spread,

@@ -239,7 +239,13 @@ fn what_cannot_run_with_transitions_is_refused_by_name() {
 fn compare_transitions_puts_each_case_side_by_side_and_its_exit_is_its_targets() {
     let d = scratch("transitions-compare");
     let out = Command::new(exe("bench-server"))
-        .args(["compare", "--transitions", "--json", "--out"])
+        .args([
+            "compare",
+            "--transitions",
+            "--robustness",
+            "--json",
+            "--out",
+        ])
         .arg(&d)
         .output()
         .unwrap();
@@ -275,6 +281,29 @@ fn compare_transitions_puts_each_case_side_by_side_and_its_exit_is_its_targets()
             );
         }
     }
+    // The grid: 81 vehicles per case; a case passes when every cell met every target.
+    let grid = r["robustness"].as_array().unwrap();
+    assert_eq!(grid.len(), 5);
+    let mut grid_pass = true;
+    for g in grid {
+        assert_eq!(g["cells"], 81, "{g}");
+        let cells_ok = g["targets"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .all(|t| t["failed_cells"] == 0);
+        let pass = cells_ok && g["cells_without_transition"] == 0;
+        assert_eq!(g["pass"], pass, "{g}");
+        grid_pass &= pass;
+    }
+    let nominal_pass = cases.iter().all(|c| {
+        c["targets"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .all(|t| t["pass"] == true)
+    });
+    assert_eq!(all, nominal_pass && grid_pass);
     let case = |n: &str| cases.iter().find(|c| c["case"] == n).unwrap();
     // The REM's fill: the shift's peak-to-peak acceleration at least 3x smaller.
     let shift = case("shift-2-3");

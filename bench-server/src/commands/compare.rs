@@ -193,13 +193,24 @@ fn verdict(all_pass: bool, path: &Path) -> Result<()> {
 struct TransitionsReport<'a> {
     command: &'static str,
     transitions: &'a [bench_server::compare_transitions::CaseComparison],
+    robustness: Option<&'a Vec<bench_server::compare_transitions::CaseRobustness>>,
     all_targets_met: bool,
 }
 
 /// `compare --transitions`: each embedded transition case uncontrolled and coordinated, side by
 /// side, its figure, the targets; exits non-zero when one fails.
-pub fn transitions(files: &RunFiles, out: &Path, json: bool) -> Result<()> {
-    use bench_server::compare_transitions::{CASES, run_case};
+pub fn transitions(
+    robust_spread: Option<f64>,
+    files: &RunFiles,
+    out: &Path,
+    json: bool,
+) -> Result<()> {
+    use bench_server::compare_transitions::{CASES, robustness, run_case};
+    if let Some(s) = robust_spread
+        && !(s.is_finite() && s > 0.0 && s < 0.9)
+    {
+        bail!("--spread must be within (0, 0.9) (got {s})");
+    }
     if files.scenario.is_some() || files.mode.mode.is_some() {
         bail!(
             "compare --transitions runs its own cases (examples/scenarios/, each in its mode): no --scenario or --mode"
@@ -243,10 +254,25 @@ pub fn transitions(files: &RunFiles, out: &Path, json: bool) -> Result<()> {
         }
         rows.push(pair.comparison);
     }
-    let all_pass = rows.iter().all(|c| c.targets.iter().all(|t| t.pass));
+    let mut grid = Vec::new();
+    if let Some(spread) = robust_spread {
+        let bar = super::run::progress_bar(json, CASES.len() as u64, "cases on the grid");
+        for (name, _, _) in CASES {
+            grid.push(robustness(&params, name, spread).with_context(|| format!("case {name}"))?);
+            if let Some(b) = &bar {
+                b.inc(1);
+            }
+        }
+        if let Some(b) = &bar {
+            b.finish_and_clear();
+        }
+    }
+    let all_pass =
+        rows.iter().all(|c| c.targets.iter().all(|t| t.pass)) && grid.iter().all(|g| g.pass);
     let report = TransitionsReport {
         command: "compare --transitions",
         transitions: &rows,
+        robustness: robust_spread.map(|_| &grid),
         all_targets_met: all_pass,
     };
     let path = super::write_out(out, "compare.json", super::pretty(&report)?.as_bytes())?;
@@ -286,6 +312,21 @@ pub fn transitions(files: &RunFiles, out: &Path, json: bool) -> Result<()> {
                 t.value,
                 t.limit,
                 if t.pass { "PASS" } else { "FAIL" }
+            );
+        }
+    }
+    for g in &grid {
+        println!(
+            "robustness {:<20} {} vehicles, {} without the transition  {}",
+            g.case,
+            g.cells,
+            g.cells_without_transition,
+            if g.pass { "PASS" } else { "FAIL" }
+        );
+        for t in &g.targets {
+            println!(
+                "{:<31} {:<60} worst {:>9.3} (limit {}) at {:?}, failed in {} of {}",
+                "", t.what, t.worst, t.limit, t.worst_factors, t.failed_cells, g.cells
             );
         }
     }

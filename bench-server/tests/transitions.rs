@@ -156,6 +156,47 @@ fn a_shift_runs_in_simulate_and_lockstep_alike_and_is_rated() {
     assert!(!d.join("sim/transition-1.png").exists());
 }
 
+/// In real time the shift happens as in simulate (the trace may differ where a command came
+/// late), nothing is lost and the verdict is its counters'.
+#[test]
+fn a_shift_in_real_time_loses_nothing_and_is_rated() {
+    let _g = serial();
+    let d = scratch("transitions-realtime");
+    let r = common::realtime_report(
+        Command::new(exe("bench-server"))
+            .args([
+                "run",
+                "--timing",
+                "realtime",
+                "--controller",
+                "off",
+                "--json",
+                "--mode",
+                "cd",
+            ])
+            .arg("--scenario")
+            .arg(example("shift-2-3.toml"))
+            .arg("--out")
+            .arg(&d),
+    );
+    assert_eq!(r["trace_complete"], true, "{r}");
+    let t = &r["transitions"];
+    assert_eq!(t.as_array().unwrap().len(), 1, "{t}");
+    assert_eq!(t[0]["kind"]["to_gear"], 3);
+    let trace = table(Path::new(r["trace_csv"].as_str().unwrap()));
+    assert_eq!(trace.column("gear").unwrap().last(), Some(&3.0));
+    // Every row the run counted is in the file (a realtime run records one per step).
+    // (An overrun skipped under the `skip` policy is a step fewer, counted as such.)
+    let rows = r["timing"]["rows"].as_u64().unwrap();
+    assert_eq!(
+        rows,
+        r["timing"]["steps"].as_u64().unwrap(),
+        "{}",
+        r["timing"]
+    );
+    assert_eq!(trace.column("t_s").unwrap().len() as u64, rows);
+}
+
 #[test]
 fn mode_switches_and_an_engine_start_end_in_the_mode_asked_for() {
     let d = scratch("transitions-modes");

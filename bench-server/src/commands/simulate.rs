@@ -76,7 +76,7 @@ pub fn run(on: &ControllerArg, files: &RunFiles, out: &Path, json: bool) -> Resu
     let png = out.join("trace.png");
     trace_figure(
         &png,
-        &format!("simulate: {} , controller {kind}: trace", inp.mode),
+        &format!("simulate: {}, controller {kind}: trace", inp.mode),
         &run.trace,
         &inp.scenario,
         run.tip_in.as_ref(),

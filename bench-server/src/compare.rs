@@ -385,6 +385,32 @@ fn settled(r: &Run, window: (f64, f64)) -> bool {
     a.iter().all(|v| v.is_finite() && v.abs() < 50.0) && late < 0.1 && late <= earlier + 0.01
 }
 
+/// One case of the robustness grid, uncontrolled and controlled: the plant perturbed by `factors`
+/// (stiffness, damping, inertia, mass, as [`perturb`]), its actuators' time constants times
+/// `actuator_time_factor`, its acceleration delayed `sensor_delay_samples`; the controller
+/// designed on the nominal `params` (it does not know the perturbation).
+pub fn case_runs(
+    params: &Params,
+    mode: Mode,
+    scenario: &Scenario,
+    cfg: &ControllerConfig,
+    factors: [f64; 4],
+    actuator_time_factor: f64,
+    sensor_delay_samples: u32,
+) -> Result<(Run, Run), RunError> {
+    let [ks, kd, kj, km] = factors;
+    let mut p = scale_actuators(&perturb(params, ks, kd, kj, km), actuator_time_factor);
+    p.sensors.accel_delay_samples = sensor_delay_samples;
+    let off = run(&RunSpec {
+        params: p.clone(),
+        mode,
+        scenario: scenario.clone(),
+        drive: Drive::Scenario(ControllerSpec::Uncontrolled {}),
+    })?;
+    let on = crate::offline::run_with_design(&p, params, mode, scenario, cfg)?;
+    Ok((off, on))
+}
+
 /// Runs the +-`spread` grid (3 levels per factor) on one mode; with real actuators also their
 /// time constants ×0.5/1/2, with sensors the acceleration delay 0-2 samples (729 cases).
 pub fn robustness(
@@ -432,17 +458,8 @@ pub fn robustness_with(
         for &kd in &levels {
             for &kj in &levels {
                 for &(km, ka, dl) in &inner {
-                    let mut p = scale_actuators(&perturb(params, ks, kd, kj, km), ka);
-                    p.sensors.accel_delay_samples = dl;
-                    let off = run(&RunSpec {
-                        params: p.clone(),
-                        mode,
-                        scenario: scenario.clone(),
-                        drive: Drive::Scenario(ControllerSpec::Uncontrolled {}),
-                    })?;
-                    // The controller is designed on the nominal vehicle: build it from `params`
-                    // by running the controlled case with a plant of `p`.
-                    let on = crate::offline::run_with_design(&p, params, mode, scenario, cfg)?;
+                    let (off, on) =
+                        case_runs(params, mode, scenario, cfg, [ks, kd, kj, km], ka, dl)?;
                     let kick = on.tip_in.as_ref().and_then(|m| m.kick_mps2).unwrap_or(0.0);
                     let jerk_on = on.tip_in.as_ref().and_then(|m| m.jerk_mps2).unwrap_or(0.0);
                     let jerk_off = off.tip_in.as_ref().and_then(|m| m.jerk_mps2).unwrap_or(0.0);

@@ -360,6 +360,56 @@ fn compare_prints_both_sides_and_writes_json() {
     assert_eq!(on_sim["tip_in"], m["on_tip_in"]);
 }
 
+/// `compare --robustness`: the grid's verdict in compare.json, and its worst-kick vehicle's traces
+/// and figure written beside it, the controlled trace's kick the one the verdict names.
+#[test]
+fn compare_robustness_writes_the_worst_case_it_judged() {
+    let d = scratch("compare-robust");
+    let v: Value = serde_json::from_str(&run_ok(
+        bin()
+            .args([
+                "compare",
+                "--json",
+                "--robustness",
+                "--mode",
+                "cs-series",
+                "--out",
+            ])
+            .arg(&d),
+    ))
+    .unwrap();
+    let r = &v["robustness"][0];
+    assert_eq!(r["cases"], 81, "{r}");
+    assert_eq!(r["pass"], true, "{r}");
+    let worst = &r["worst_kick_case"];
+    let kick = worst["kick_mps2"].as_f64().unwrap();
+    assert!(kick > 0.0, "{worst}");
+    for f in [
+        "trace-cs-series-off-worst.csv",
+        "trace-cs-series-on-worst.csv",
+        "compare-cs-series-worst.png",
+    ] {
+        assert!(d.join(f).exists(), "{f} not written");
+    }
+    let m: Value = serde_json::from_str(&run_ok(
+        bin()
+            .args(["metrics", "--json", "--t0", "1", "--t-end", "6", "--trace"])
+            .arg(d.join("trace-cs-series-on-worst.csv")),
+    ))
+    .unwrap();
+    let again = m["tip_in"]["kick_mps2"].as_f64().unwrap();
+    assert!(
+        (again - kick).abs() <= 1e-12 * kick,
+        "worst case's trace kick {again}, verdict's {kick}"
+    );
+    // The worst vehicle is a perturbed one: its uncontrolled trace differs from the nominal's.
+    let nominal = std::fs::read(d.join("trace-cs-series-off.csv")).unwrap();
+    assert_ne!(
+        std::fs::read(d.join("trace-cs-series-off-worst.csv")).unwrap(),
+        nominal
+    );
+}
+
 /// `compare --actuators`: the paper's controller with ideal actuators (as `compare`) and with
 /// typical real ones side by side; the real machines never change their torque faster than
 /// their rate limit, the torque rate the controller asks is reported against it, and a

@@ -3,6 +3,9 @@
 //!   equations from the model structure (`tests/reference/reference.py`);
 //! - classical RK4 at a 2 us step on the plant's continuous right-hand side, in Rust.
 //!
+//! - an independent closed loop in scipy (`tests/reference/closed_loop.py`): the PI controller on
+//!   the same equations with the machines' actuators as continuous ODE states (issue 14 item 5).
+//!
 //! Targets (issue 2): on a tip-in the maximum acceleration error stays below 1 % of the step's
 //! steady acceleration, and over a whole tip-in/tip-out run the RMS error stays below 1 % of it,
 //! in every mode.
@@ -91,7 +94,7 @@ fn with_reference(
 fn integrator_matches_scipy_radau_reference_in_every_mode() {
     let Some(py) = reference_python() else { return };
     // Both backlash contact rules (issue 13: the no-tension contact and the textbook dead zone)
-    // and both standstill rules (stick, the default, and the regularised one before it), each
+    // and both standstill rules (the regularised one, the default, and stick), each
     // against the reference solving the same rules.
     use plant::params::{BacklashContact, Standstill};
     for (mode, contact, standstill) in Mode::ALL.into_iter().flat_map(|m| {
@@ -330,5 +333,123 @@ fn the_stick_model_matches_the_scipy_reference_from_rest_and_braked_to_a_stop() 
                 v_ref[last]
             );
         }
+    }
+}
+
+/// Peak |x| of a column.
+fn peak(v: &[f64]) -> f64 {
+    v.iter().fold(0.0, |m, x| m.max(x.abs()))
+}
+
+/// The bench's closed loop (PI controller, typical electric actuators: 1.5 ms lag, 50 kNm/s)
+/// against `closed_loop.py`, where the controller is rewritten and each actuator is a continuous
+/// state in the Radau ODE (`dz/dt = clamp((r - z)/tau, -R, R)`, events where the limit holds),
+/// while the plant samples it per step (exact lag at the step, the step's mean torque held).
+/// Returns (max, RMS) of the acceleration error and the max request error, each over its peak.
+fn closed_loop_errors(
+    py: &str,
+    mode: Mode,
+    model_edit: &dyn Fn(&mut serde_json::Value),
+    name: &str,
+) -> (f64, f64, f64) {
+    let params = Params::default().with_typical_actuators();
+    let scenario = Scenario::from_toml_str(
+        "duration_s = 1.5\n[[event]]\nt_s = 0.1\nsignal = \"pedal_pct\"\nvalue = 40.0\n",
+        None,
+    )
+    .unwrap();
+    let r = run(&RunSpec {
+        params: params.clone(),
+        mode,
+        scenario,
+        drive: Drive::Scenario(ControllerSpec::Pi(controller::pi::PiConfig {
+            kp_nm_per_mps2: 300.0,
+            ki_nm_per_mps2_s: 3000.0,
+        })),
+    })
+    .unwrap();
+    let dir = scratch_dir(name);
+    let mut model = serde_json::json!({ "topology": Topology::new(&params, mode) });
+    model_edit(&mut model);
+    std::fs::write(dir.join("model.json"), model.to_string()).unwrap();
+    std::fs::write(dir.join("trace.csv"), &r.csv).unwrap();
+    let out = dir.join("closed_loop.csv");
+    let status = Command::new(py)
+        .arg(workspace_root().join("tests/reference/closed_loop.py"))
+        .args([dir.join("model.json"), dir.join("trace.csv")])
+        .args(["300", "3000"])
+        .arg(&out)
+        .status()
+        .expect("run closed_loop.py");
+    assert!(status.success(), "{name}: closed_loop.py failed");
+    let reference = Table::read_path(&out).unwrap();
+    let a = r.trace.column("accel_mps2").unwrap();
+    let a_ref = reference.column("accel_mps2").unwrap();
+    assert_eq!(a.len(), a_ref.len(), "{name}: samples");
+    let e: Vec<f64> = a.iter().zip(a_ref).map(|(x, y)| (x - y).abs()).collect();
+    let rms = (e.iter().map(|x| x * x).sum::<f64>() / e.len() as f64).sqrt();
+    let mut req_err: f64 = 0.0;
+    for m in ["fem", "rem"] {
+        let col = format!("torque_req_{m}_nm");
+        if let Ok(q_ref) = reference.column(&col) {
+            let q = r.trace.column(&col).unwrap();
+            let d = q
+                .iter()
+                .zip(q_ref)
+                .fold(0.0f64, |d, (x, y)| d.max((x - y).abs()));
+            req_err = req_err.max(d / peak(q));
+        }
+    }
+    (peak(&e) / peak(a), rms / peak(a), req_err)
+}
+
+#[test]
+fn the_closed_loop_with_real_actuators_matches_an_independent_scipy_simulation() {
+    let Some(py) = reference_python() else { return };
+    // Measured: cs-series max 0.149 % / RMS 0.022 % of the peak acceleration (4.29 m/s2, the PI
+    // overshoots through the lash), request 0.11 %; cd 0.053 % / 0.009 %. What is left is the
+    // plant's per-step sampling of the actuator (its mean torque held over the step, a ramp over
+    // the whole step when the rate limit lets go inside it).
+    const MAX: f64 = 0.003;
+    const RMS: f64 = 0.0005;
+    const REQ: f64 = 0.005;
+    for mode in [Mode::CsSeries, Mode::ChargeDepleting] {
+        let (max, rms, req) =
+            closed_loop_errors(&py, mode, &|_| {}, &format!("closed-loop-{mode}"));
+        eprintln!(
+            "{mode}: acceleration max error {:.3} %, RMS {:.4} % of the peak; requests {:.3} %",
+            100.0 * max,
+            100.0 * rms,
+            100.0 * req
+        );
+        assert!(
+            max < MAX && rms < RMS && req < REQ,
+            "{mode}: {max} {rms} {req}"
+        );
+    }
+    // The check discriminates: the reference with the REM's time constant 10 % longer (1.65 ms)
+    // or its rate limit 10 % lower misses the same bounds (measured 0.81 % / 1.44 % max).
+    for (what, key, factor) in [
+        ("time constant", "time_constant_s", 1.1),
+        ("rate limit", "rate_limit_nm_per_s", 0.9),
+    ] {
+        let (max, rms, _) = closed_loop_errors(
+            &py,
+            Mode::CsSeries,
+            &|m| {
+                let v = &mut m["topology"]["actuators"]["rem"]["Machine"][key];
+                *v = serde_json::json!(v.as_f64().unwrap() * factor);
+            },
+            &format!("closed-loop-{key}"),
+        );
+        eprintln!(
+            "REM {what} x {factor} in the reference: max {:.3} %, RMS {:.4} %",
+            100.0 * max,
+            100.0 * rms
+        );
+        assert!(
+            max > MAX || rms > RMS,
+            "the reference with the {what} off by 10 % still matched: {max} {rms}"
+        );
     }
 }

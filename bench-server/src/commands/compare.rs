@@ -95,15 +95,15 @@ pub fn run(
             }
         }
         if robust {
-            robust_results.push(
-                compare::robustness_with(&params, m, &scenario, &cfg, spread, &mut |_, _| {
-                    if let Some(b) = &bar {
-                        b.inc(1);
-                        b.set_message(format!("robustness {m}"));
-                    }
-                })
-                .with_context(|| format!("robustness, mode {m}"))?,
-            );
+            let r = compare::robustness_with(&params, m, &scenario, &cfg, spread, &mut |_, _| {
+                if let Some(b) = &bar {
+                    b.inc(1);
+                    b.set_message(format!("robustness {m}"));
+                }
+            })
+            .with_context(|| format!("robustness, mode {m}"))?;
+            write_worst(&params, m, &scenario, &cfg, &r.worst_kick_case, out)?;
+            robust_results.push(r);
         }
     }
     if let Some(b) = &bar {
@@ -180,6 +180,36 @@ fn compare_one(
     compare::write_figure(&fig, m, scenario, &off, &on)
         .with_context(|| format!("writing {}", fig.display()))?;
     Ok(c)
+}
+
+/// The grid's worst-kick vehicle run again, its traces (`trace-MODE-{off,on}-worst.csv`) and
+/// figure (`compare-MODE-worst.png`) written: the case a user looks at when the grid fails.
+fn write_worst(
+    params: &plant::Params,
+    m: Mode,
+    scenario: &hil_runtime::scenario::Scenario,
+    cfg: &controller::ControllerConfig,
+    case: &bench_server::compare::RobustCase,
+    out: &Path,
+) -> Result<()> {
+    use bench_server::compare;
+    let (off, on) = compare::case_runs(
+        params,
+        m,
+        scenario,
+        cfg,
+        case.factors,
+        case.actuator_time_factor,
+        case.sensor_delay_samples,
+    )
+    .with_context(|| format!("robustness, mode {m}: the worst case again"))?;
+    for (name, r) in [("off", &off), ("on", &on)] {
+        let p = out.join(format!("trace-{m}-{name}-worst.csv"));
+        std::fs::write(&p, &r.csv).with_context(|| format!("writing {}", p.display()))?;
+    }
+    let fig = out.join(format!("compare-{m}-worst.png"));
+    compare::write_figure(&fig, m, scenario, &off, &on)
+        .with_context(|| format!("writing {}", fig.display()))
 }
 
 fn print_table(results: &[bench_server::compare::ModeComparison]) {

@@ -1,0 +1,188 @@
+#!/usr/bin/env python3
+"""Independent closed-loop simulation: the bench's PI controller on the driveline with real
+electric-machine actuators, in scipy, none of it from the Rust code.
+
+The driveline is `reference.py`'s (the paper's nonlinear equations rebuilt from `model --json`,
+Radau at rtol 1e-10 with event location at every backlash switch). Each electric machine's torque
+is a *continuous* actuator state z inside the same ODE,
+
+    dz/dt = clamp((r - z) / tau, -R, R)
+
+(first-order current loop of time constant tau, inverter rate limit R: issue 14's model), with
+events where the rate limit starts and stops holding; the plant samples it per step instead (the
+exact lag sampled at the step and the mean torque over the step held), so the two agree only as
+far as that sampling does. Every 1 ms step the controller (`controller/src/pi.rs`'s law, rewritten
+here) reads the acceleration and the machine speeds at the sample, asks r for the step, and the
+ODE runs to the next sample. The controller's feedforward and PI:
+
+    u = m r a_d + kp e + I,   e = a_d - a,   I += ki e dt while the limits deliver u (clamping)
+
+split by the mode's shares within the speed-dependent limits (the residual to the machines with
+headroom, as the bench's allocation). a_d, the pedal map's static output, is read from the
+bench's trace (`accel_desired_mps2`): a table of pedal and speed, not part of the loop's dynamics.
+
+usage: closed_loop.py MODEL.json TRACE.csv KP KI OUT.csv
+OUT.csv: t_s, accel_mps2, speed_mps, then per connected machine torque_req_M_nm, torque_M_nm
+(the actuator's torque at the sample).
+"""
+
+import json
+import math
+import os
+import sys
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from reference import NUDGE_S, Model  # noqa: E402
+
+MACHINES = ("ice", "fem", "rem")
+
+
+def bounds(limit, w):
+    """Admissible torque (lo, hi) at speed w, rad/s (the plant's `Limit::bounds`)."""
+    w = abs(w)
+    if "Electric" in limit:
+        e = limit["Electric"]
+        t = min(e["peak_torque_nm"], e["peak_power_w"] / w) if w > 0.0 else e["peak_torque_nm"]
+        fade = 0.98 * e["max_speed_rad_s"]
+        if w >= e["max_speed_rad_s"]:
+            t = 0.0
+        elif w > fade:
+            t *= (e["max_speed_rad_s"] - w) / (e["max_speed_rad_s"] - fade)
+        return -t, t
+    g = limit["Engine"]
+    return -g["max_drag_torque_nm"], float(np.interp(w, g["map_speed_rad_s"], g["map_max_torque_nm"]))
+
+
+def main():
+    model_json, trace_csv, kp, ki, out_csv = sys.argv[1:6]
+    kp, ki = float(kp), float(ki)
+    with open(model_json) as f:
+        topo = json.load(f)["topology"]
+    m = Model(topo)
+    n = m.n
+    conn = [i for i, node in enumerate(m.src) if node is not None]
+    act = []
+    for i in conn:
+        spec = topo["actuators"][MACHINES[i]]
+        if "Machine" not in spec or spec["Machine"]["time_constant_s"] <= 0.0:
+            raise SystemExit(f"{MACHINES[i]}: this reference models electric machines with a lag only")
+        act.append((spec["Machine"]["time_constant_s"], spec["Machine"]["rate_limit_nm_per_s"] or math.inf))
+    ratio = [topo["wheel_ratio"][MACHINES[i]] for i in conn]
+    split = [topo["split"][MACHINES[i]] for i in conn]
+    limits = [topo["limits"][MACHINES[i]] for i in conn]
+    mr = m.mass * m.r
+
+    d = np.genfromtxt(trace_csv, delimiter=",", names=True)
+    t = d["t_s"]
+    a_d = d["accel_desired_mps2"]
+    brake = d["brake_torque_nm"]
+    grade = np.arctan(d["grade_pct"] / 100.0)
+    if d["speed_mps"][0] != 0.0:
+        raise SystemExit("this reference starts from rest")
+    dt = t[1] - t[0]
+    K = len(t)
+    na = len(conn)
+    x = np.zeros(2 * n + na)  # driveline positions, speeds, then the actuators' torques
+
+    def full_torques(z):
+        tq = np.zeros(3)
+        for j, i in enumerate(conn):
+            tq[i] = z[j]
+        return tq
+
+    def rate(z, r):
+        return np.array([min(R, max(-R, (r[j] - z[j]) / tau)) for j, (tau, R) in enumerate(act)])
+
+    def rhs(_t, xx, r, u):
+        dy = m.rhs(_t, xx[: 2 * n], (full_torques(xx[2 * n :]), u[1], u[2]))
+        return np.concatenate([dy, rate(xx[2 * n :], r)])
+
+    def events(r, u):
+        evs = []
+        for ev in m.events():
+            def g(_t, xx, r_, u_, ev=ev):
+                return ev(_t, xx[: 2 * n], (full_torques(xx[2 * n :]), u_[1], u_[2]))
+            g.terminal = True
+            evs.append(g)
+        for j, (tau, R) in enumerate(act):
+            if math.isfinite(R):
+                for sign in (1.0, -1.0):
+                    def g(_t, xx, r_, u_, j=j, tau=tau, R=R, sign=sign):
+                        return (r_[j] - xx[2 * n + j]) - sign * R * tau
+                    g.terminal = True
+                    evs.append(g)
+        return evs
+
+    acc = np.zeros(K)
+    spd = np.zeros(K)
+    req = np.zeros((K, na))
+    tor = np.zeros((K, na))
+    integral = 0.0
+    u_prev = (np.zeros(3), 0.0, 0.0)
+    events_seen = 0
+    for k in range(K):
+        y = x[: 2 * n]
+        a = m.accel(y, u_prev)
+        acc[k] = a
+        spd[k] = y[n + m.body] * m.r
+        tor[k] = x[2 * n :]
+        # The PI (controller/src/pi.rs): feedforward, P, clamped integral, split within limits.
+        e = a_d[k] - a
+        u_p = kp * e
+        cand = integral + ki * e * dt
+        u_ff = mr * a_d[k]
+        total = u_ff + u_p + cand
+        lo, hi, tw = [], [], []
+        for j, i in enumerate(conn):
+            l, h = bounds(limits[j], y[n + m.src[i]])
+            lo.append(l * ratio[j])
+            hi.append(h * ratio[j])
+            tw.append(min(hi[j], max(lo[j], split[j] * total)))
+        residual = total - sum(tw)
+        if residual != 0.0:
+            head = [(hi[j] if residual > 0.0 else lo[j]) - tw[j] for j in range(na)]
+            if sum(head) != 0.0:
+                f = min(1.0, max(0.0, residual / sum(head)))
+                tw = [min(hi[j], max(lo[j], tw[j] + f * head[j])) for j in range(na)]
+        if abs(sum(tw) - total) < 1e-9:
+            integral = cand
+        r = np.array([tw[j] / ratio[j] for j in range(na)])
+        req[k] = r
+        if k == K - 1:
+            break
+        u = (None, brake[k], grade[k])
+        tc, t_end = t[k], t[k + 1]
+        while True:
+            sol = solve_ivp(rhs, (tc, t_end), x, method="Radau", rtol=1e-10, atol=1e-12,
+                            args=(r, u), events=events(r, u))
+            if not sol.success:
+                raise SystemExit(f"solve_ivp failed at t = {tc}: {sol.message}")
+            x = sol.y[:, -1].copy()
+            tc = sol.t[-1]
+            if sol.status == 1 and tc < t_end:
+                events_seen += 1
+                # Past the switch with one explicit Euler step (reference.py's nudge).
+                t_next = min(tc + NUDGE_S, t_end)
+                x = x + (t_next - tc) * rhs(tc, x, r, u)
+                tc = t_next
+                if tc < t_end:
+                    continue
+            break
+        u_prev = (full_torques(x[2 * n :]), brake[k], grade[k])
+    with open(out_csv, "w") as f:
+        names = [MACHINES[i] for i in conn]
+        f.write("t_s,accel_mps2,speed_mps," + ",".join(
+            f"torque_req_{s}_nm,torque_{s}_nm" for s in names) + "\n")
+        for k in range(K):
+            cols = [float(t[k]), float(acc[k]), float(spd[k])]
+            for j in range(na):
+                cols += [float(req[k, j]), float(tor[k, j])]
+            f.write(",".join(repr(c) for c in cols) + "\n")
+    print(f"closed loop: {K} samples, {events_seen} events", file=sys.stderr)
+
+
+if __name__ == "__main__":
+    main()

@@ -593,7 +593,9 @@ pub fn plan(a: &PlanArgs) -> Result<(RunPlan, hil_runtime::scenario::Scenario)> 
         },
     };
     let topology = if scenario.has_transitions() {
-        if a.ecu.is_some() || !matches!(a.controller, ControllerChoice::Native(_)) {
+        // A controller FMU was checked above (`fmu_signals_of` opens it: one that commands
+        // machine torques is refused there).
+        if a.ecu.is_some() || matches!(a.controller, ControllerChoice::External) {
             bail!("{}", crate::offline::TRANSITIONS_UNCONTROLLED);
         }
         if a.plant.is_some() {

@@ -101,13 +101,13 @@ pub enum RunError {
     /// The plant model failed during the run (a plant FMU's call): the run is void.
     #[error("{0}")]
     Plant(String),
-    /// Transitions with a controller that does not know them.
-    #[error("{TRANSITIONS_UNCONTROLLED}")]
-    TransitionsUncontrolled,
 }
 
 /// Why a scenario with mode, gear or engine requests cannot run with this controller.
-pub const TRANSITIONS_UNCONTROLLED: &str = "the scenario requests mode, gear or engine changes: they run with the bench's own controllers only (the paper's, designed per mode and gear, or --controller off), the vehicle's control unit coordinating the machines; a controller FMU or an ECU is designed for one mode and is not told the driveline's mode and gear";
+pub const TRANSITIONS_UNCONTROLLED: &str = "the scenario requests mode, gear or engine changes: the vehicle's control unit splits the torque between the machines, so they run with a controller that asks for a wheel torque (the paper's, designed per mode and gear; the PI; a controller FMU with a wheel_torque_req_nm output; or --controller off); an ECU over CAN or an external controller commands the machines of one mode and is not told the driveline's mode and gear";
+
+/// Why a controller FMU that commands machine torques cannot drive a run with transitions.
+pub const TRANSITIONS_MACHINE_FMU: &str = "commands machine torques (torque_req_*), but the scenario requests mode, gear or engine changes, where the vehicle's control unit splits the torque: a controller FMU for such a run outputs wheel_torque_req_nm (and may read driveline_mode, driveline_gear)";
 
 /// Runs a scenario offline.
 pub fn run(spec: &RunSpec) -> Result<Run, RunError> {
@@ -178,9 +178,6 @@ fn run_inner(
     plant: Option<&hil_fmu::FmuSpec>,
 ) -> Result<Run, RunError> {
     let model = || plant_model(&spec.params, spec.mode, &spec.scenario, plant);
-    if spec.scenario.has_transitions() && matches!(spec.drive, Drive::Fmu(_)) {
-        return Err(RunError::TransitionsUncontrolled);
-    }
     match &spec.drive {
         Drive::Scenario(c) => {
             let mut ctl = native_controller(c, design_params, spec.mode, &spec.scenario)?;
@@ -208,14 +205,21 @@ pub fn open_fmu_controller(
     scenario: &Scenario,
 ) -> Result<hil_fmu::FmuController, hil_fmu::FmuError> {
     let mapping = hil_fmu::FmuMapping::read(f.mapping.as_deref())?;
-    hil_fmu::FmuController::open(
+    let c = hil_fmu::FmuController::open(
         &f.path,
         &mapping,
         params,
         mode,
         DT_S,
         Some(scenario.duration_s),
-    )
+    )?;
+    if scenario.has_transitions() && !c.commands_wheel_torque() {
+        return Err(hil_fmu::FmuError::Variable {
+            fmu: c.fmu().label().to_string(),
+            msg: TRANSITIONS_MACHINE_FMU.to_string(),
+        });
+    }
+    Ok(c)
 }
 
 /// The run through `ctl`: once it reports a failure its steps go unanswered (the gate holds,

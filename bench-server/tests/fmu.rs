@@ -111,6 +111,73 @@ fn a_pythonfmu_controller_closes_the_loop_and_fmpy_replaying_it_gives_the_same_c
     assert_eq!(r["outputs"][0], "wheel_torque_req_nm");
 }
 
+/// A controller FMU that asks for a wheel torque drives a run with a gear shift (the vehicle's
+/// control unit splits its request), in one process or three alike, and reads the driveline's
+/// mode and gear as the plant reports them each step; one that commands a machine's torque is
+/// refused on such a run, named.
+#[test]
+fn a_wheel_torque_controller_fmu_drives_a_shift_and_reads_the_driveline() {
+    let Some(py) = python_with("fmpy, pythonfmu, pythonfmu3") else {
+        return;
+    };
+    let _serial = serial();
+    let d = scratch("fmu-shift");
+    let fmu = pi_controller_fmu(&py, &d);
+    let spec = format!("fmu:{}", fmu.display());
+    let shift = root().join("examples/scenarios/shift-2-3.toml");
+    let sim = json_of(
+        bench(&py)
+            .args(["simulate", "--json", "--mode", "cd", "--controller", &spec])
+            .arg("--scenario")
+            .arg(&shift)
+            .arg("--out")
+            .arg(d.join("sim")),
+    );
+    let run = json_of(
+        bench(&py)
+            .args(["run", "--timing", "lockstep", "--json", "--mode", "cd"])
+            .args(["--controller", &spec, "--scenario"])
+            .arg(&shift)
+            .arg("--out")
+            .arg(d.join("run")),
+    );
+    assert_verdict_matches_counters(&run);
+    assert_eq!(sim["trace_sha256"], run["trace_sha256"]);
+    assert_eq!(sim["transitions"][0]["kind"]["type"], "shift", "{sim}");
+    let trace = d.join("sim/trace.csv");
+    let (mode, gear, seen) = (
+        column(&trace, "mode"),
+        column(&trace, "gear"),
+        column(&trace, "driveline_seen"),
+    );
+    assert_eq!(*gear.last().unwrap(), 3.0);
+    // What the FMU was told at step k is the state the plant reported with sample k: the
+    // trace's row k (cd in gear 2, the front open through the shift: cs-series, then gear 3).
+    for k in 0..seen.len() {
+        assert_eq!(seen[k], 10.0 * mode[k] + gear[k], "row {k}");
+    }
+    for want in [12.0, 3.0, 13.0] {
+        assert!(seen.contains(&want), "{want} never seen");
+    }
+    // The FMI 3.0 PI commands the REM's torque: refused on the shift, the reason named.
+    let fmi3 = pi_controller_fmi3_fmu(&py, &d);
+    let o = bench(&py)
+        .args(["simulate", "--mode", "cd", "--controller"])
+        .arg(format!("fmu:{}", fmi3.display()))
+        .arg("--scenario")
+        .arg(&shift)
+        .arg("--out")
+        .arg(d.join("fmi3"))
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let e = stderr(&o);
+    assert!(
+        e.contains("commands machine torques") && e.contains("wheel_torque_req_nm"),
+        "{e}"
+    );
+}
+
 #[test]
 fn a_controller_fmu_that_fails_or_writes_nan_is_held_then_safe_and_fails_the_run_by_name() {
     let Some(py) = python_with("fmpy, pythonfmu") else {

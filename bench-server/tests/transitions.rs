@@ -226,36 +226,65 @@ fn mode_switches_and_an_engine_start_end_in_the_mode_asked_for() {
     assert!(e > 500.0, "slip energy {e} J");
 }
 
+/// The PI controller across a shift: its law is the same in every state, the control unit splits
+/// its wheel torque; `simulate` and a lockstep `run` give the same trace, the shift happens and
+/// is rated, and the PI's integrator shows the torque interruption it cannot see coming.
 #[test]
-fn what_cannot_run_with_transitions_is_refused_by_name() {
-    let d = scratch("transitions-refused");
+fn the_pi_controller_drives_a_shift_in_simulate_and_lockstep_alike() {
+    let _g = serial();
+    let d = scratch("transitions-pi");
     let shift = example("shift-2-3.toml");
-    // A controller with one design for one mode (the PI) does not switch with the driveline:
-    // refused, not ignored.
     let pi = d.join("pi.toml");
     std::fs::write(
         &pi,
         "kind = \"pi\"\nkp_nm_per_mps2 = 300.0\nki_nm_per_mps2_s = 2000.0\n",
     )
     .unwrap();
+    let mut reports = Vec::new();
     for args in [
         vec!["simulate", "--mode", "cd"],
         vec!["run", "--timing", "lockstep", "--mode", "cd"],
     ] {
-        let out = Command::new(exe("bench-server"))
-            .args(&args)
-            .arg("--controller-config")
-            .arg(&pi)
-            .arg("--scenario")
-            .arg(&shift)
-            .arg("--out")
-            .arg(d.join(args[0]))
-            .output()
-            .unwrap();
-        let err = String::from_utf8_lossy(&out.stderr);
-        assert!(!out.status.success(), "{args:?}");
-        assert!(err.contains("one design for one mode"), "{args:?}: {err}");
+        let v = json_of(
+            Command::new(exe("bench-server"))
+                .args(&args)
+                .args(["--json", "--controller-config"])
+                .arg(&pi)
+                .arg("--scenario")
+                .arg(&shift)
+                .arg("--out")
+                .arg(d.join(args[0])),
+        );
+        reports.push(v);
     }
+    let (sim, run) = (&reports[0], &reports[1]);
+    assert_eq!(sim["controller"], "pi", "{sim}");
+    assert_verdict_matches_counters(run);
+    assert_eq!(run["trace_sha256"], sim["trace_sha256"]);
+    assert_eq!(run["transitions"], sim["transitions"]);
+    let t = &sim["transitions"][0];
+    assert_eq!(t["kind"]["type"], "shift", "{t}");
+    assert_eq!(t["kind"]["to_gear"], 3, "{t}");
+    let trace = table(&d.join("simulate/trace.csv"));
+    assert_eq!(trace.column("gear").unwrap().last(), Some(&3.0));
+    // While Cl2 is open the front delivers nothing and the PI's integral grows against the dip.
+    let (locked, u_i) = (
+        trace.column("locked_cl2").unwrap(),
+        trace.column("u_i_nm").unwrap(),
+    );
+    let open = locked.iter().position(|l| *l == 0.0).unwrap();
+    let closed = open + locked[open..].iter().position(|l| *l == 1.0).unwrap();
+    assert!(
+        u_i[closed] > u_i[open] + 10.0,
+        "integral {} -> {}",
+        u_i[open],
+        u_i[closed]
+    );
+}
+
+#[test]
+fn what_cannot_run_with_transitions_is_refused_by_name() {
+    let d = scratch("transitions-refused");
     // A bad request names its event; a start gear the AMT does not have, the gears it has.
     for (i, (text, needles)) in [
         (

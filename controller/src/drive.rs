@@ -227,10 +227,8 @@ impl ControllerSpec {
         Ok(match self {
             ControllerSpec::Paper(cfg) => Box::new(crate::Scheduled::new(params, mode, cfg, dt_s)?),
             ControllerSpec::Uncontrolled {} => Box::new(Uncontrolled::new(params, mode)),
-            ControllerSpec::Pi(_) => {
-                return Err(DesignError::Config(
-                    "kind = \"pi\" has one design for one mode: it cannot drive a run with mode, gear or engine requests (use the paper's controller or --controller off)".into(),
-                ));
+            ControllerSpec::Pi(cfg) => {
+                Box::new(crate::pi::PiController::switching(params, mode, cfg, dt_s)?)
             }
         })
     }

@@ -82,25 +82,7 @@ impl Scheduled {
         cfg: &ControllerConfig,
         dt_s: f64,
     ) -> Result<Scheduled, DesignError> {
-        let gears = params.gear_ratios.len();
-        let start = Controller::new(params, mode, cfg, dt_s)?;
-        let mut shared = cfg.clone();
-        shared.pedal_map = Some(start.pedal_map().spec.clone());
-        let mut designs = Vec::new();
-        for m in Mode::ALL {
-            let gears_of_mode: Vec<usize> = match m {
-                Mode::CsSeries => vec![params.gear as usize],
-                _ => (1..=gears).collect(),
-            };
-            for g in gears_of_mode {
-                let mut p = params.clone();
-                p.gear = g as u32;
-                let c = Controller::new(&p, m, &shared, dt_s).map_err(|e| {
-                    DesignError::Config(format!("the design for {m} in gear {g}: {e}"))
-                })?;
-                designs.push((Driveline { mode: m, gear: g }, c));
-            }
-        }
+        let designs = designs_per_driveline(params, mode, cfg, dt_s)?;
         let mut s = Scheduled {
             designs,
             active: 0,
@@ -126,10 +108,7 @@ impl Scheduled {
     /// The design for the driveline `d` (cs-series: the one; a gear without a design: the
     /// commanding one's, so an unknown state never switches).
     fn index(&self, d: Driveline) -> usize {
-        self.designs
-            .iter()
-            .position(|(x, _)| x.mode == d.mode && (d.mode == Mode::CsSeries || x.gear == d.gear))
-            .unwrap_or(self.active)
+        driveline_index(&self.designs, d).unwrap_or(self.active)
     }
 
     /// The designs, in the order they are stepped.
@@ -146,6 +125,43 @@ impl Scheduled {
     pub fn switches(&self) -> u64 {
         self.switches
     }
+}
+
+/// One design of `cfg` per state of the switchable vehicle `params` (cs-series once, charge
+/// depleting and cs-parallel per AMT gear of `front.gear_ratios`), all with the pedal map of the
+/// design for `mode` in the file's gear (the pedal means the same acceleration in every state).
+pub(crate) fn designs_per_driveline(
+    params: &Params,
+    mode: Mode,
+    cfg: &ControllerConfig,
+    dt_s: f64,
+) -> Result<Vec<(Driveline, Controller)>, DesignError> {
+    let gears = params.gear_ratios.len();
+    let start = Controller::new(params, mode, cfg, dt_s)?;
+    let mut shared = cfg.clone();
+    shared.pedal_map = Some(start.pedal_map().spec.clone());
+    let mut designs = Vec::new();
+    for m in Mode::ALL {
+        let gears_of_mode: Vec<usize> = match m {
+            Mode::CsSeries => vec![params.gear as usize],
+            _ => (1..=gears).collect(),
+        };
+        for g in gears_of_mode {
+            let mut p = params.clone();
+            p.gear = g as u32;
+            let c = Controller::new(&p, m, &shared, dt_s)
+                .map_err(|e| DesignError::Config(format!("the design for {m} in gear {g}: {e}")))?;
+            designs.push((Driveline { mode: m, gear: g }, c));
+        }
+    }
+    Ok(designs)
+}
+
+/// Where the design for `d` is in `designs` (cs-series: the one, whatever the gear).
+pub(crate) fn driveline_index(designs: &[(Driveline, Controller)], d: Driveline) -> Option<usize> {
+    designs
+        .iter()
+        .position(|(x, _)| x.mode == d.mode && (d.mode == Mode::CsSeries || x.gear == d.gear))
 }
 
 fn finite(w: [f64; 3]) -> [f64; 3] {

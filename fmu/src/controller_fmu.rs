@@ -15,8 +15,12 @@ use plant::{MachineTorques, Mode, Params, Topology};
 use crate::model::{Causality, Fmu};
 use crate::{FmuError, FmuMapping, bind, initialize};
 
-/// The bench variables a controller FMU may read, in this order.
-pub const CONTROLLER_INPUTS: [&str; 7] = [
+/// The bench variables a controller FMU may read, in this order. `driveline_mode` is the
+/// driveline's state as the trace's `mode` column (0 cs-series, 1 charge depleting, 2
+/// cs-parallel) and `driveline_gear` the AMT's engaged gear, both as the plant reports them each
+/// step on a run with mode, gear or engine requests; on a fixed-mode run, the run's mode and the
+/// parameter file's gear.
+pub const CONTROLLER_INPUTS: [&str; 9] = [
     "accel_mps2",
     "speed_mps",
     "pedal_pct",
@@ -24,7 +28,14 @@ pub const CONTROLLER_INPUTS: [&str; 7] = [
     "speed_ice_rad_s",
     "speed_fem_rad_s",
     "speed_rem_rad_s",
+    "driveline_mode",
+    "driveline_gear",
 ];
+
+/// A mode as the FMU's `driveline_mode` input and the trace's `mode` column.
+fn mode_number(m: Mode) -> f64 {
+    Mode::ALL.iter().position(|x| *x == m).unwrap_or(0) as f64
+}
 
 /// What a controller FMU writes: the machine torque requests (those it declares; the others are
 /// 0) or, instead, a wheel-torque request that the bench splits as for the uncontrolled vehicle.
@@ -73,6 +84,8 @@ pub struct FmuController {
     n_torque_outputs: usize,
     signal_names: Vec<String>,
     topology: Topology,
+    // `driveline_mode`, `driveline_gear` of a fixed-mode run.
+    fixed_driveline: [f64; 2],
     last: DriveCommand,
     failure: Option<String>,
 }
@@ -172,6 +185,7 @@ impl FmuController {
             n_torque_outputs,
             signal_names,
             topology: Topology::new(params, mode),
+            fixed_driveline: [mode_number(mode), f64::from(params.gear)],
             last: DriveCommand {
                 torque: MachineTorques::default(),
                 wheel_torque_req_nm: f64::NAN,
@@ -184,6 +198,13 @@ impl FmuController {
     /// The FMU.
     pub fn fmu(&self) -> &Fmu {
         &self.fmu
+    }
+
+    /// Whether it commands a wheel-torque request (`wheel_torque_req_nm`), which the bench
+    /// splits, rather than the machines' torques: only such a controller can drive a run with
+    /// mode, gear or engine requests, where the vehicle's control unit does the split.
+    pub fn commands_wheel_torque(&self) -> bool {
+        matches!(self.drive, Drive::Wheel(_))
     }
 
     fn fail(&mut self, k: u64, what: std::fmt::Arguments<'_>) -> DriveCommand {
@@ -206,6 +227,9 @@ impl DriveController for FmuController {
         if self.failure.is_some() {
             return self.last;
         }
+        let [mode, gear] = input.driveline.map_or(self.fixed_driveline, |d| {
+            [mode_number(d.mode), d.gear as f64]
+        });
         let all = [
             input.accel_mps2,
             input.speed_mps,
@@ -214,6 +238,8 @@ impl DriveController for FmuController {
             input.machine_speed_rad_s[0],
             input.machine_speed_rad_s[1],
             input.machine_speed_rad_s[2],
+            mode,
+            gear,
         ];
         for (v, &i) in self.in_val.iter_mut().zip(&self.in_which) {
             *v = all[i];

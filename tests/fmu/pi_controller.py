@@ -5,7 +5,9 @@ co-simulation FMU with the bench's variable names, so it needs no mapping file.
 
 The pedal maps linearly to a desired acceleration (pedal_pct / 100 * accel_max_mps2); the PI
 acts on the acceleration error and commands a wheel-torque request, which the bench splits over
-the machines as for the uncontrolled vehicle. `fail_at_s` (a parameter, default off) makes
+the machines as for the uncontrolled vehicle (on a run with mode or gear requests, the vehicle's
+control unit splits it). It reads the driveline's state (`driveline_mode`, `driveline_gear`) and
+echoes it as `driveline_seen` = 10 mode + gear, so a test sees what the bench told it. `fail_at_s` (a parameter, default off) makes
 doStep fail from that time on, `nan_at_s` makes its torque output NaN from then, `slow_at_s` makes each doStep take
 3 ms (an overrun of the 1 ms period) from then: the bench's
 handling of a misbehaving FMU is tested with a real third-party FMU.
@@ -28,15 +30,18 @@ class PiController(Fmi2Slave):
         self.wheel_torque_req_nm = 0.0
         self.accel_desired_mps2 = 0.0
         self.u_i_nm = 0.0
+        self.driveline_mode = 0.0
+        self.driveline_gear = 0.0
+        self.driveline_seen = 0.0
         self.kp_nm_per_mps2 = 600.0
         self.ki_nm_per_m = 6000.0
         self.accel_max_mps2 = 3.0
         self.fail_at_s = -1.0
         self.nan_at_s = -1.0
         self.slow_at_s = -1.0
-        for name in ("accel_mps2", "pedal_pct", "speed_mps"):
+        for name in ("accel_mps2", "pedal_pct", "speed_mps", "driveline_mode", "driveline_gear"):
             self.register_variable(Real(name, causality=Fmi2Causality.input))
-        for name in ("wheel_torque_req_nm", "accel_desired_mps2", "u_i_nm"):
+        for name in ("wheel_torque_req_nm", "accel_desired_mps2", "u_i_nm", "driveline_seen"):
             self.register_variable(Real(name, causality=Fmi2Causality.output))
         for name in ("kp_nm_per_mps2", "ki_nm_per_m", "accel_max_mps2", "fail_at_s", "nan_at_s", "slow_at_s"):
             self.register_variable(
@@ -48,6 +53,7 @@ class PiController(Fmi2Slave):
             return False
         if 0.0 <= self.slow_at_s <= current_time:
             time.sleep(0.003)  # overruns the 1 ms period
+        self.driveline_seen = 10.0 * self.driveline_mode + self.driveline_gear
         self.accel_desired_mps2 = self.pedal_pct / 100.0 * self.accel_max_mps2
         e = self.accel_desired_mps2 - self.accel_mps2
         self.u_i_nm += self.ki_nm_per_m * e * step_size

@@ -346,6 +346,11 @@ pub enum Cmd {
         /// Spread of the robustness grid (fraction).
         #[arg(long, default_value_t = 0.2)]
         spread: f64,
+        /// With sensor noise (`[sensors] accel_noise_rms_mps2` in the parameter file): compare
+        /// each mode with this many noise seeds from the file's `seed` on; every target must hold
+        /// on every seed, and the worst seed's runs are the ones reported and drawn.
+        #[arg(long, default_value_t = 1, conflicts_with = "transitions")]
+        seeds: u64,
         #[command(flatten)]
         files: RunFiles,
         /// Output directory for compare.json and the traces.

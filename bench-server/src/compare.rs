@@ -265,6 +265,93 @@ pub fn compare_mode(
     })
 }
 
+/// One seed of a mode's comparison under sensor noise (`compare --seeds`).
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct SeedResult {
+    /// The sensors' noise seed.
+    pub seed: u64,
+    /// Uncontrolled / controlled tip-in kick.
+    pub kick_ratio: Option<f64>,
+    /// Uncontrolled / controlled tip-in jerk.
+    pub jerk_ratio: Option<f64>,
+    /// Controlled minus uncontrolled response time, s.
+    pub response_delta_s: Option<f64>,
+    /// Controlled minus uncontrolled initial bump, degrees.
+    pub bump_delta_deg: Option<f64>,
+    /// The targets this seed failed (their names).
+    pub failed: Vec<String>,
+}
+
+/// A mode compared over several noise seeds: every seed's result and the worst one's full
+/// comparison, which is what the verdict takes (a target is met only if it is met on every seed).
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct SeedSweep {
+    /// Mode.
+    pub mode: Mode,
+    /// The seed whose comparison is reported: the most targets failed, then the smallest kick
+    /// ratio.
+    pub worst_seed: u64,
+    /// Seeds that met every target.
+    pub passed: usize,
+    /// Every seed, in order.
+    pub seeds: Vec<SeedResult>,
+}
+
+/// [`compare_mode`] with the sensors' seed `first`, `first + 1`, ... (`n` seeds): with noise
+/// one seed is one sample of the closed loop, and a target holds only if it holds on every one.
+/// Returns the worst seed's comparison, with the sweep.
+pub fn compare_seeds(
+    params: &Params,
+    mode: Mode,
+    scenario: &Scenario,
+    cfg: &ControllerConfig,
+    first: u64,
+    n: u64,
+) -> Result<(ModeComparison, SeedSweep), RunError> {
+    let mut all = Vec::new();
+    for seed in first..first + n.max(1) {
+        let mut p = params.clone();
+        p.sensors.seed = seed;
+        all.push((seed, compare_mode(&p, mode, scenario, cfg)?));
+    }
+    let failed = |c: &ModeComparison| c.targets.iter().filter(|t| !t.pass).count();
+    let worst = all
+        .iter()
+        .enumerate()
+        .max_by(|(_, (_, a)), (_, (_, b))| {
+            failed(a).cmp(&failed(b)).then_with(|| {
+                // Smaller kick ratio is worse: reversed.
+                let k = |c: &ModeComparison| c.kick_ratio.unwrap_or(f64::INFINITY);
+                k(b).total_cmp(&k(a))
+            })
+        })
+        .map(|(i, _)| i)
+        .expect("at least one seed");
+    let seeds = all
+        .iter()
+        .map(|(seed, c)| SeedResult {
+            seed: *seed,
+            kick_ratio: c.kick_ratio,
+            jerk_ratio: c.jerk_ratio,
+            response_delta_s: c.response_delta_s,
+            bump_delta_deg: c.bump_delta_deg,
+            failed: c
+                .targets
+                .iter()
+                .filter(|t| !t.pass)
+                .map(|t| t.name.clone())
+                .collect(),
+        })
+        .collect::<Vec<_>>();
+    let sweep = SeedSweep {
+        mode,
+        worst_seed: all[worst].0,
+        passed: seeds.iter().filter(|s| s.failed.is_empty()).count(),
+        seeds,
+    };
+    Ok((all.swap_remove(worst).1, sweep))
+}
+
 /// Scales the plant: every shaft and tyre stiffness by `ks`, every damping by `kd`, every rotating
 /// inertia by `kj`, the vehicle mass by `km`.
 pub fn perturb(p: &Params, ks: f64, kd: f64, kj: f64, km: f64) -> Params {

@@ -74,11 +74,22 @@ fn main() -> ExitCode {
             robustness,
             spread,
             actuators,
+            seeds,
             files,
             out,
             json,
             ..
-        } => commands::compare::run(robustness, spread, actuators, &files, &out, json.json),
+        } => commands::compare::run(
+            commands::compare::Options {
+                robustness,
+                spread,
+                actuators,
+                seeds,
+            },
+            &files,
+            &out,
+            json.json,
+        ),
         Cmd::Bench {
             which,
             round_trips,

@@ -410,6 +410,79 @@ fn compare_robustness_writes_the_worst_case_it_judged() {
     );
 }
 
+/// `compare --seeds N` under sensor noise: every seed's result per mode, the worst one reported
+/// (the same as a single run with that seed), the verdict met only if every seed met every
+/// target; without noise the flag is refused, saying why.
+#[test]
+fn compare_over_noise_seeds_reports_the_worst_and_judges_them_all() {
+    let d = scratch("compare-seeds");
+    let params = d.join("noisy.toml");
+    let text = run_ok(bin().args(["defaults", "params"]));
+    let noisy = |seed: u64| {
+        format!(
+            "{text}\n[sensors]\naccel_noise_rms_mps2 = 0.003\naccel_delay_samples = 1\nseed = {seed}\n"
+        )
+    };
+    std::fs::write(&params, noisy(1)).unwrap();
+    let out = bin()
+        .args(["compare", "--json", "--seeds", "3", "--params"])
+        .arg(&params)
+        .arg("--out")
+        .arg(d.join("sweep"))
+        .output()
+        .unwrap();
+    let v: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let sweeps = v["seeds"].as_array().unwrap();
+    assert_eq!(sweeps.len(), 3, "one per mode");
+    let mut every_seed_passed = true;
+    for (sweep, mode) in sweeps.iter().zip(v["modes"].as_array().unwrap()) {
+        assert_eq!(sweep["mode"], mode["mode"]);
+        let seeds = sweep["seeds"].as_array().unwrap();
+        let numbers: Vec<u64> = seeds.iter().map(|s| s["seed"].as_u64().unwrap()).collect();
+        assert_eq!(numbers, [1, 2, 3]);
+        let worst = sweep["worst_seed"].as_u64().unwrap();
+        let w = &seeds[(worst - 1) as usize];
+        assert_eq!(
+            w["kick_ratio"], mode["kick_ratio"],
+            "the reported comparison is the worst seed's"
+        );
+        let failed = |s: &Value| s["failed"].as_array().unwrap().len();
+        assert!(seeds.iter().all(|s| failed(s) <= failed(w)), "{sweep}");
+        let passed = seeds.iter().filter(|s| failed(s) == 0).count();
+        assert_eq!(sweep["passed"], passed);
+        every_seed_passed &= passed == seeds.len();
+        // The worst seed alone gives the same comparison.
+        if mode["mode"] == "cd" {
+            let alone = d.join("alone.toml");
+            std::fs::write(&alone, noisy(worst)).unwrap();
+            let a: Value = serde_json::from_slice(
+                &bin()
+                    .args(["compare", "--json", "--mode", "cd", "--params"])
+                    .arg(&alone)
+                    .arg("--out")
+                    .arg(d.join("alone"))
+                    .output()
+                    .unwrap()
+                    .stdout,
+            )
+            .unwrap();
+            assert_eq!(a["modes"][0]["kick_ratio"], mode["kick_ratio"]);
+        }
+    }
+    // Seeds differ: noise is a sample, not a constant.
+    let cd = &sweeps[1]["seeds"];
+    assert_ne!(cd[0]["kick_ratio"], cd[1]["kick_ratio"]);
+    assert_eq!(v["all_targets_met"], every_seed_passed);
+    assert_eq!(out.status.success(), every_seed_passed);
+    // Without noise every seed is the same run: refused.
+    let e = run_err(
+        bin()
+            .args(["compare", "--seeds", "2", "--out"])
+            .arg(d.join("quiet")),
+    );
+    assert!(e.contains("no acceleration noise"), "{e}");
+}
+
 /// `compare --actuators`: the paper's controller with ideal actuators (as `compare`) and with
 /// typical real ones side by side; the real machines never change their torque faster than
 /// their rate limit, the torque rate the controller asks is reported against it, and a

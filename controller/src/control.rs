@@ -64,8 +64,8 @@ derivative_filter_hz = 40.0
 
 [damping]
 enabled = true
-front_nm_s_per_rad = 1600.0  # wheel torque per rad/s of front machine-to-wheel speed difference
-rear_nm_s_per_rad = 300.0    # same, rear axle
+front_nm_s_per_rad = 1700.0  # wheel torque per rad/s of front machine-to-wheel speed difference
+rear_nm_s_per_rad = 350.0    # same, rear axle (both calibrated on the +-20 % grid with the stick standstill: README)
 filter_hz = 200.0            # low-pass on the speed difference (speed sensor noise)
 
 [design]

@@ -13,7 +13,7 @@
 //! let mut m = Model::new(plant::Mode::CsSeries, plant::params::DEFAULT_PARAMS_TOML)?;
 //! m.exit_initialization()?;
 //! m.set(plant_fmu::vars::INPUTS[2].1, 100.0)?; // REM, Nm
-//! m.do_step(0.0, 0.01)?;
+//! m.do_step(0.0, 0.05)?; // through the lash, past the rolling resistance's hold
 //! assert!(m.get(plant_fmu::vars::OUTPUTS[0].1)? > 0.0); // accelerating
 //! # Ok::<(), String>(())
 //! ```

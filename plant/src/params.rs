@@ -180,7 +180,7 @@ pub struct VehicleSpec {
     pub rolling_resistance_coefficient: f64,
     /// Speed below which rolling resistance and brakes fade in linearly (regularised sign), m/s.
     pub standstill_speed_mps: f64,
-    /// How the body is held at standstill (optional; default `regularized`).
+    /// How the body is held at standstill (optional; default `stick`).
     #[serde(default)]
     pub standstill_model: Standstill,
     /// Both front wheels with hubs, discs and the differential output, kg m^2.
@@ -295,18 +295,17 @@ pub struct RearSpec {
 pub enum Standstill {
     /// Rolling resistance and brakes act as `capacity · sat(v / standstill_speed_mps)`: smooth,
     /// but a braked car driven below its brake's capacity creeps (3000 Nm of brake against 500 Nm
-    /// of drive: 0.016 m/s). The default (see [`Standstill::Stick`] for why).
-    #[default]
+    /// of drive: 0.016 m/s). The default before issue 13.
     Regularized,
     /// Coulomb friction with stick (Karnopp-type): moving, `capacity · sign(v)`; at rest, the
     /// body stays still while the torque driving it is within the capacity (brake + rolling
     /// resistance), and breaks away when it exceeds it; a body whose speed reaches zero within a
     /// step sticks there when the capacity holds it. Checked against the event-located scipy
-    /// reference with either backlash contact. Not the default yet: with it the paper
-    /// controller's ±20 % robustness grid fails its kick target in cd (worst 0.373 of the
-    /// nominal uncontrolled kick, limit 0.25) and cs-parallel (0.298): near standstill the
-    /// launch is sensitive to the friction's rule, and the controller was designed and checked
-    /// with the regularised one.
+    /// reference with either backlash contact. The default: a braked car stands still. (The
+    /// launch from rest is sensitive to it: with the regularised rule's active-damping gains the
+    /// paper controller's ±20 % grid missed its kick target in cd, 0.373 of the nominal
+    /// uncontrolled kick against 0.25; the gains were calibrated again with this rule.)
+    #[default]
     Stick,
 }
 

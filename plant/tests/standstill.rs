@@ -84,29 +84,29 @@ fn a_car_braked_to_a_stop_stays_stopped_and_one_on_a_steep_grade_rolls_back() {
 }
 
 #[test]
-fn the_file_key_selects_it_with_either_contact_and_its_absence_is_the_vehicle_as_before() {
-    // The embedded vehicle keeps the regularised rule (why: `Standstill::Stick`); a file without
-    // the key is the vehicle as before the key existed.
-    let regularized = Params::default();
-    assert_eq!(regularized.standstill_model, Standstill::Regularized);
+fn the_file_key_selects_it_with_either_contact_and_its_absence_is_the_default() {
+    // The embedded vehicle holds a braked car still (issue 13); the regularised rule stays
+    // available by the key, and a file without the key is the embedded default.
+    let stick = Params::default();
+    assert_eq!(stick.standstill_model, Standstill::Stick);
     let text = DEFAULT_PARAMS_TOML.replacen(
-        "standstill_model = \"regularized\"",
         "standstill_model = \"stick\"",
+        "standstill_model = \"regularized\"",
         1,
     );
     assert_ne!(text, DEFAULT_PARAMS_TOML);
     assert_eq!(
         Params::from_toml_str(&text).unwrap().standstill_model,
-        Standstill::Stick
+        Standstill::Regularized
     );
     // Stick with the dead-zone contact: checked against the reference together
     // (hil-tests reference), accepted.
-    let both = text.replacen(
+    let both = DEFAULT_PARAMS_TOML.replacen(
         "backlash_contact = \"no-tension\"",
         "backlash_contact = \"dead-zone\"",
         1,
     );
-    assert_ne!(both, text);
+    assert_ne!(both, DEFAULT_PARAMS_TOML);
     let p = Params::from_toml_str(&both).unwrap();
     assert_eq!(p.standstill_model, Standstill::Stick);
     assert_eq!(p.backlash_contact, plant::params::BacklashContact::DeadZone);
@@ -117,6 +117,6 @@ fn the_file_key_selects_it_with_either_contact_and_its_absence_is_the_vehicle_as
         .collect();
     assert_eq!(
         format!("{:?}", Params::from_toml_str(&without).unwrap()),
-        format!("{regularized:?}")
+        format!("{stick:?}")
     );
 }

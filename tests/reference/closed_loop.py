@@ -21,9 +21,14 @@ split by the mode's shares within the speed-dependent limits (the residual to th
 headroom, as the bench's allocation). a_d, the pedal map's static output, is read from the
 bench's trace (`accel_desired_mps2`): a table of pedal and speed, not part of the loop's dynamics.
 
-usage: closed_loop.py MODEL.json TRACE.csv KP KI OUT.csv
-OUT.csv: t_s, accel_mps2, speed_mps, then per connected machine torque_req_M_nm, torque_M_nm
-(the actuator's torque at the sample).
+With OFFSET TAU DELAY the controller sees the acceleration through issue 14's sensor chain
+(noise aside): an offset, a first-order anti-alias filter of time constant TAU s (the RC's
+response to the sampled signal held, y_k = x_k + (y_{k-1} - x_k) e^{-dt/TAU}, settled at the
+first sample) and a delay of DELAY samples (the first sample until then).
+
+usage: closed_loop.py MODEL.json TRACE.csv KP KI OUT.csv [OFFSET TAU DELAY]
+OUT.csv: t_s, accel_mps2, accel_meas_mps2, speed_mps, then per connected machine
+torque_req_M_nm, torque_M_nm (the actuator's torque at the sample).
 """
 
 import json
@@ -59,6 +64,8 @@ def bounds(limit, w):
 def main():
     model_json, trace_csv, kp, ki, out_csv = sys.argv[1:6]
     kp, ki = float(kp), float(ki)
+    offset, tau_s, delay = (float(sys.argv[6]), float(sys.argv[7]), int(sys.argv[8])) \
+        if len(sys.argv) > 8 else (0.0, 0.0, 0)
     with open(model_json) as f:
         topo = json.load(f)["topology"]
     m = Model(topo)
@@ -101,12 +108,8 @@ def main():
         return np.concatenate([dy, rate(xx[2 * n :], r)])
 
     def events(r, u):
+        # The actuators' first: the driveline's stick event must stay the last (reference.py).
         evs = []
-        for ev in m.events():
-            def g(_t, xx, r_, u_, ev=ev):
-                return ev(_t, xx[: 2 * n], (full_torques(xx[2 * n :]), u_[1], u_[2]))
-            g.terminal = True
-            evs.append(g)
         for j, (tau, R) in enumerate(act):
             if math.isfinite(R):
                 for sign in (1.0, -1.0):
@@ -114,9 +117,21 @@ def main():
                         return (r_[j] - xx[2 * n + j]) - sign * R * tau
                     g.terminal = True
                     evs.append(g)
+        for ev in m.events():
+            def g(_t, xx, r_, u_, ev=ev):
+                return ev(_t, xx[: 2 * n], (full_torques(xx[2 * n :]), u_[1], u_[2]))
+            g.terminal = True
+            evs.append(g)
         return evs
 
+    def settle(xx, u, stick_event):
+        # The stick state (reference.py's rule), on the driveline's part of the state in place.
+        m.settle(xx[: 2 * n], (full_torques(xx[2 * n :]), u[1], u[2]), stick_event)
+
     acc = np.zeros(K)
+    meas = np.zeros(K)
+    filt = np.zeros(K)
+    decay = math.exp(-dt / tau_s) if tau_s > 0.0 else 0.0
     spd = np.zeros(K)
     req = np.zeros((K, na))
     tor = np.zeros((K, na))
@@ -125,8 +140,11 @@ def main():
     events_seen = 0
     for k in range(K):
         y = x[: 2 * n]
-        a = m.accel(y, u_prev)
-        acc[k] = a
+        acc[k] = m.accel(y, u_prev)
+        x_k = acc[k] + offset
+        filt[k] = x_k if k == 0 else x_k + (filt[k - 1] - x_k) * decay
+        a = filt[max(k - delay, 0)]
+        meas[k] = a
         spd[k] = y[n + m.body] * m.r
         tor[k] = x[2 * n :]
         # The PI (controller/src/pi.rs): feedforward, P, clamped integral, split within limits.
@@ -155,6 +173,7 @@ def main():
             break
         u = (None, brake[k], grade[k])
         tc, t_end = t[k], t[k + 1]
+        settle(x, u, False)
         while True:
             sol = solve_ivp(rhs, (tc, t_end), x, method="Radau", rtol=1e-10, atol=1e-12,
                             args=(r, u), events=events(r, u))
@@ -164,9 +183,11 @@ def main():
             tc = sol.t[-1]
             if sol.status == 1 and tc < t_end:
                 events_seen += 1
+                settle(x, u, m.stick and len(sol.t_events[-1]) > 0)
                 # Past the switch with one explicit Euler step (reference.py's nudge).
                 t_next = min(tc + NUDGE_S, t_end)
                 x = x + (t_next - tc) * rhs(tc, x, r, u)
+                settle(x, u, False)
                 tc = t_next
                 if tc < t_end:
                     continue
@@ -174,10 +195,10 @@ def main():
         u_prev = (full_torques(x[2 * n :]), brake[k], grade[k])
     with open(out_csv, "w") as f:
         names = [MACHINES[i] for i in conn]
-        f.write("t_s,accel_mps2,speed_mps," + ",".join(
+        f.write("t_s,accel_mps2,accel_meas_mps2,speed_mps," + ",".join(
             f"torque_req_{s}_nm,torque_{s}_nm" for s in names) + "\n")
         for k in range(K):
-            cols = [float(t[k]), float(acc[k]), float(spd[k])]
+            cols = [float(t[k]), float(acc[k]), float(meas[k]), float(spd[k])]
             for j in range(na):
                 cols += [float(req[k, j]), float(tor[k, j])]
             f.write(",".join(repr(c) for c in cols) + "\n")

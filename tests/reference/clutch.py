@@ -155,6 +155,9 @@ def main():
                   0.0 if m.locked[1] else m.slip(yy, 1) * m.springs[m.cl_spring[1]]["ratio"],
                   float(m.locked[0]), float(m.locked[1])]
 
+    # The body's friction state at the start (stick model: moving, against the motion), as the
+    # plant has it for its first sample.
+    m.settle(y, (np.zeros(3), 0.0, 0.0), False)
     sample(0, y, (np.zeros(3), 0.0, 0.0))
     events = 0
     for k in range(K - 1):

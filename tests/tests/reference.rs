@@ -341,18 +341,25 @@ fn peak(v: &[f64]) -> f64 {
     v.iter().fold(0.0, |m, x| m.max(x.abs()))
 }
 
-/// The bench's closed loop (PI controller, typical electric actuators: 1.5 ms lag, 50 kNm/s)
+/// The bench's closed loop (PI controller, typical electric actuators: 1.5 ms lag, 50 kNm/s;
+/// optionally the acceleration through the sensor chain without noise: offset, filter, delay)
 /// against `closed_loop.py`, where the controller is rewritten and each actuator is a continuous
 /// state in the Radau ODE (`dz/dt = clamp((r - z)/tau, -R, R)`, events where the limit holds),
 /// while the plant samples it per step (exact lag at the step, the step's mean torque held).
-/// Returns (max, RMS) of the acceleration error and the max request error, each over its peak.
+/// Returns (max, RMS) of the acceleration error, the max request error and the max error of the
+/// measured acceleration, each over its peak.
 fn closed_loop_errors(
     py: &str,
     mode: Mode,
+    sensors: Option<(f64, f64, u32)>,
     model_edit: &dyn Fn(&mut serde_json::Value),
     name: &str,
-) -> (f64, f64, f64) {
-    let params = Params::default().with_typical_actuators();
+) -> [f64; 4] {
+    let mut params = Params::default().with_typical_actuators();
+    let (offset, tau, delay) = sensors.unwrap_or((0.0, 0.0, 0));
+    params.sensors.accel_offset_mps2 = offset;
+    params.sensors.accel_filter_time_constant_s = tau;
+    params.sensors.accel_delay_samples = delay;
     let scenario = Scenario::from_toml_str(
         "duration_s = 1.5\n[[event]]\nt_s = 0.1\nsignal = \"pedal_pct\"\nvalue = 40.0\n",
         None,
@@ -379,13 +386,19 @@ fn closed_loop_errors(
         .args([dir.join("model.json"), dir.join("trace.csv")])
         .args(["300", "3000"])
         .arg(&out)
+        .args([offset.to_string(), tau.to_string(), delay.to_string()])
         .status()
         .expect("run closed_loop.py");
     assert!(status.success(), "{name}: closed_loop.py failed");
     let reference = Table::read_path(&out).unwrap();
+    let max_err = |x: &[f64], y: &[f64]| {
+        assert_eq!(x.len(), y.len(), "{name}: samples");
+        x.iter()
+            .zip(y)
+            .fold(0.0f64, |d, (a, b)| d.max((a - b).abs()))
+    };
     let a = r.trace.column("accel_mps2").unwrap();
     let a_ref = reference.column("accel_mps2").unwrap();
-    assert_eq!(a.len(), a_ref.len(), "{name}: samples");
     let e: Vec<f64> = a.iter().zip(a_ref).map(|(x, y)| (x - y).abs()).collect();
     let rms = (e.iter().map(|x| x * x).sum::<f64>() / e.len() as f64).sqrt();
     let mut req_err: f64 = 0.0;
@@ -393,49 +406,69 @@ fn closed_loop_errors(
         let col = format!("torque_req_{m}_nm");
         if let Ok(q_ref) = reference.column(&col) {
             let q = r.trace.column(&col).unwrap();
-            let d = q
-                .iter()
-                .zip(q_ref)
-                .fold(0.0f64, |d, (x, y)| d.max((x - y).abs()));
-            req_err = req_err.max(d / peak(q));
+            req_err = req_err.max(max_err(q, q_ref) / peak(q));
         }
     }
-    (peak(&e) / peak(a), rms / peak(a), req_err)
+    // What the controller got: the trace's measured column where the chain is on.
+    let meas = r.trace.column("accel_meas_mps2").unwrap_or(a);
+    let meas_err = max_err(meas, reference.column("accel_meas_mps2").unwrap()) / peak(meas);
+    [
+        max_err(a, a_ref) / peak(a),
+        rms / peak(a),
+        req_err,
+        meas_err,
+    ]
 }
 
 #[test]
 fn the_closed_loop_with_real_actuators_matches_an_independent_scipy_simulation() {
     let Some(py) = reference_python() else { return };
-    // Measured: cs-series max 0.149 % / RMS 0.022 % of the peak acceleration (4.29 m/s2, the PI
-    // overshoots through the lash), request 0.11 %; cd 0.053 % / 0.009 %. What is left is the
-    // plant's per-step sampling of the actuator (its mean torque held over the step, a ramp over
-    // the whole step when the rate limit lets go inside it).
+    // Measured (stick standstill): see the eprintln lines; before it (regularised) cs-series max
+    // 0.149 % / RMS 0.022 % of the peak acceleration (4.29 m/s2, the PI overshoots through the
+    // lash), cd 0.053 % / 0.009 %. What is left is the plant's per-step sampling of the actuator
+    // (its mean torque held over the step, a ramp over the whole step when the rate limit lets
+    // go inside it).
     const MAX: f64 = 0.003;
     const RMS: f64 = 0.0005;
     const REQ: f64 = 0.005;
-    for mode in [Mode::CsSeries, Mode::ChargeDepleting] {
-        let (max, rms, req) =
-            closed_loop_errors(&py, mode, &|_| {}, &format!("closed-loop-{mode}"));
+    // The sensor chain as the design point has it, noise aside: 0.02 m/s2 offset, a
+    // 1 ms anti-alias filter, one sample of delay.
+    let chain = Some((0.02, 0.001, 1));
+    for (mode, sensors) in [
+        (Mode::CsSeries, None),
+        (Mode::ChargeDepleting, None),
+        (Mode::CsSeries, chain),
+    ] {
+        let [max, rms, req, meas] = closed_loop_errors(
+            &py,
+            mode,
+            sensors,
+            &|_| {},
+            &format!("closed-loop-{mode}-{}", sensors.is_some()),
+        );
         eprintln!(
-            "{mode}: acceleration max error {:.3} %, RMS {:.4} % of the peak; requests {:.3} %",
+            "{mode}, sensors {sensors:?}: acceleration max error {:.3} %, RMS {:.4} % of the peak; requests {:.3} %; measured {:.3} %",
             100.0 * max,
             100.0 * rms,
-            100.0 * req
+            100.0 * req,
+            100.0 * meas
         );
         assert!(
-            max < MAX && rms < RMS && req < REQ,
-            "{mode}: {max} {rms} {req}"
+            max < MAX && rms < RMS && req < REQ && meas < MAX,
+            "{mode}: {max} {rms} {req} {meas}"
         );
     }
     // The check discriminates: the reference with the REM's time constant 10 % longer (1.65 ms)
-    // or its rate limit 10 % lower misses the same bounds (measured 0.81 % / 1.44 % max).
+    // or its rate limit 10 % lower misses the same bounds (measured 0.81 % / 1.44 % max with the
+    // regularised standstill).
     for (what, key, factor) in [
         ("time constant", "time_constant_s", 1.1),
         ("rate limit", "rate_limit_nm_per_s", 0.9),
     ] {
-        let (max, rms, _) = closed_loop_errors(
+        let [max, rms, _, _] = closed_loop_errors(
             &py,
             Mode::CsSeries,
+            None,
             &|m| {
                 let v = &mut m["topology"]["actuators"]["rem"]["Machine"][key];
                 *v = serde_json::json!(v.as_f64().unwrap() * factor);

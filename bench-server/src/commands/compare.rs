@@ -21,6 +21,9 @@ struct CompareReport<'a> {
     actuators: &'static str,
     modes: &'a [bench_server::compare::ModeComparison],
     robustness: Option<&'a Vec<bench_server::compare::Robustness>>,
+    /// With `--seeds N` (N > 1): every seed's result per mode (ideal actuators; with
+    /// `--actuators` the real ones' follow), the worst seed's comparison being `modes`'.
+    seeds: Option<&'a Vec<bench_server::compare::SeedSweep>>,
     /// With `--actuators`: the same comparison with real actuators.
     real_actuators: Option<RealActuators<'a>>,
     all_targets_met: bool,
@@ -37,19 +40,38 @@ struct RealActuators<'a> {
     modes: &'a [bench_server::compare::ModeComparison],
 }
 
-pub fn run(
-    robust: bool,
-    spread: f64,
-    actuators: bool,
-    files: &RunFiles,
-    out: &Path,
-    json: bool,
-) -> Result<()> {
+/// What `compare` (over the modes) is asked for.
+pub struct Options {
+    /// Also the robustness grid.
+    pub robustness: bool,
+    /// Its spread.
+    pub spread: f64,
+    /// Ideal and real actuators side by side.
+    pub actuators: bool,
+    /// Noise seeds per mode.
+    pub seeds: u64,
+}
+
+pub fn run(opt: Options, files: &RunFiles, out: &Path, json: bool) -> Result<()> {
     use bench_server::compare;
+    let Options {
+        robustness: robust,
+        spread,
+        actuators,
+        seeds,
+    } = opt;
     if !(spread.is_finite() && spread > 0.0 && spread < 0.9) {
         bail!("--spread must be within (0, 0.9) (got {spread})");
     }
     let given = hil_runtime::files::params(files.params.params.as_deref())?;
+    if seeds == 0 {
+        bail!("--seeds must be at least 1");
+    }
+    if seeds > 1 && given.sensors.accel_noise_rms_mps2 == 0.0 {
+        bail!(
+            "--seeds {seeds}: the parameter file has no acceleration noise ([sensors] accel_noise_rms_mps2), so every seed gives the same runs"
+        );
+    }
     // With --actuators: ideal first, then real (the file's, or the typical ones if it has
     // none), side by side.
     let (params, real) = if actuators {
@@ -79,20 +101,38 @@ pub fn run(
         .with_context(|| format!("creating output directory {}", out.display()))?;
     let cases = if robust { 81 } else { 0 };
     let sets = 1 + real.is_some() as usize;
-    let bar = super::run::progress_bar(json, (modes.len() * (sets + cases)) as u64, "runs");
+    let bar = super::run::progress_bar(
+        json,
+        (modes.len() * (sets * seeds as usize + cases)) as u64,
+        "runs",
+    );
     let mut results = Vec::new();
     let mut robust_results = Vec::new();
     let mut real_results = Vec::new();
+    let mut sweeps = Vec::new();
     for &m in &modes {
-        results.push(compare_one(&params, m, &scenario, &cfg, out, "")?);
-        if let Some(b) = &bar {
-            b.inc(1);
-        }
-        if let Some((rp, _)) = &real {
-            real_results.push(compare_one(rp, m, &scenario, &cfg, out, "-real")?);
+        let mut one = |p: &plant::Params, suffix: &str| -> Result<_> {
+            let c = if seeds > 1 {
+                let (_, sweep) =
+                    compare::compare_seeds(p, m, &scenario, &cfg, p.sensors.seed, seeds)
+                        .with_context(|| format!("mode {m}, {seeds} seeds"))?;
+                // The worst seed's runs written and drawn.
+                let mut worst = p.clone();
+                worst.sensors.seed = sweep.worst_seed;
+                let c = compare_one(&worst, m, &scenario, &cfg, out, suffix)?;
+                sweeps.push(sweep);
+                c
+            } else {
+                compare_one(p, m, &scenario, &cfg, out, suffix)?
+            };
             if let Some(b) = &bar {
-                b.inc(1);
+                b.inc(seeds);
             }
+            Ok(c)
+        };
+        results.push(one(&params, "")?);
+        if let Some((rp, _)) = &real {
+            real_results.push(one(rp, "-real")?);
         }
         if robust {
             let r = compare::robustness_with(&params, m, &scenario, &cfg, spread, &mut |_, _| {
@@ -119,6 +159,7 @@ pub fn run(
         actuators: if real.is_some() { "ideal" } else { "as given" },
         modes: &results,
         robustness: robust.then_some(&robust_results),
+        seeds: (seeds > 1).then_some(&sweeps),
         real_actuators: real.as_ref().map(|(p, source)| RealActuators {
             source,
             ice: p.ice.actuator(),
@@ -150,6 +191,7 @@ pub fn run(
     } else {
         print_table(&results);
     }
+    print_seeds(&sweeps);
     print_robustness(&robust_results);
     println!(
         "report {}, figures {}/compare-MODE{}.png",
@@ -210,6 +252,30 @@ fn write_worst(
     let fig = out.join(format!("compare-{m}-worst.png"));
     compare::write_figure(&fig, m, scenario, &off, &on)
         .with_context(|| format!("writing {}", fig.display()))
+}
+
+/// Per mode (and actuator set) the spread over the seeds.
+fn print_seeds(sweeps: &[bench_server::compare::SeedSweep]) {
+    for s in sweeps {
+        let mut k: Vec<f64> = s.seeds.iter().filter_map(|r| r.kick_ratio).collect();
+        k.sort_by(f64::total_cmp);
+        let spread = match (k.first(), k.last()) {
+            (Some(lo), Some(hi)) => format!(
+                "kick ratio min {lo:.1}x median {:.1}x max {hi:.1}x",
+                k[k.len() / 2]
+            ),
+            _ => "no kick ratio".to_string(),
+        };
+        println!(
+            "seeds {:<12} {} seeds from {}: {spread}; every target met on {} of {}; reported: seed {} (the worst)",
+            s.mode.as_str(),
+            s.seeds.len(),
+            s.seeds[0].seed,
+            s.passed,
+            s.seeds.len(),
+            s.worst_seed
+        );
+    }
 }
 
 fn print_table(results: &[bench_server::compare::ModeComparison]) {

@@ -11,7 +11,11 @@ is a *continuous* actuator state z inside the same ODE,
 (first-order current loop of time constant tau, inverter rate limit R: issue 14's model), with
 events where the rate limit starts and stops holding; the plant samples it per step instead (the
 exact lag sampled at the step and the mean torque over the step held), so the two agree only as
-far as that sampling does. Every 1 ms step the controller (`controller/src/pi.rs`'s law, rewritten
+far as that sampling does. An engine (issue 14's ICE model) is its request delayed by whole steps, then a manifold lag z on
+the air path, `dz/dt = (asked - z) / tau_m`, and a spark path that cuts at once what the air path
+gives too much, down to `z - limit`: torque `max(asked, z - limit)` while `asked < z` (continuous
+in z, so no events: the step control takes its corners; an event at `asked = z` would fire at every
+step of an engine at rest, where both are 0). Every 1 ms step the controller (`controller/src/pi.rs`'s law, rewritten
 here) reads the acceleration and the machine speeds at the sample, asks r for the step, and the
 ODE runs to the next sample. The controller's feedforward and PI:
 
@@ -71,12 +75,20 @@ def main():
     m = Model(topo)
     n = m.n
     conn = [i for i, node in enumerate(m.src) if node is not None]
+    # Per connected source: ("machine", tau, R) or ("engine", delay in steps, tau, spark limit).
     act = []
+    dt0 = 0.001
     for i in conn:
         spec = topo["actuators"][MACHINES[i]]
-        if "Machine" not in spec or spec["Machine"]["time_constant_s"] <= 0.0:
-            raise SystemExit(f"{MACHINES[i]}: this reference models electric machines with a lag only")
-        act.append((spec["Machine"]["time_constant_s"], spec["Machine"]["rate_limit_nm_per_s"] or math.inf))
+        if "Machine" in spec and spec["Machine"]["time_constant_s"] > 0.0:
+            e = spec["Machine"]
+            act.append(("machine", e["time_constant_s"], e["rate_limit_nm_per_s"] or math.inf))
+        elif "Engine" in spec and spec["Engine"]["manifold_time_constant_s"] > 0.0:
+            e = spec["Engine"]
+            act.append(("engine", int(round(e["delay_s"] / dt0)), e["manifold_time_constant_s"],
+                        e["spark_reduction_limit_nm"]))
+        else:
+            raise SystemExit(f"{MACHINES[i]}: this reference models real actuators only (a lag)")
     ratio = [topo["wheel_ratio"][MACHINES[i]] for i in conn]
     split = [topo["split"][MACHINES[i]] for i in conn]
     limits = [topo["limits"][MACHINES[i]] for i in conn]
@@ -94,39 +106,53 @@ def main():
     na = len(conn)
     x = np.zeros(2 * n + na)  # driveline positions, speeds, then the actuators' torques
 
-    def full_torques(z):
+    # `r`, per actuator, is what drives it over the step: a machine's request, an engine's
+    # request of `delay` steps ago (0 before). An engine's torque is its air path's state z, or,
+    # asked for less, the spark path's: max(asked, z - limit).
+    def torque(j, zj, rj):
+        if act[j][0] == "engine" and rj < zj:
+            return max(rj, zj - act[j][3])
+        return zj
+
+    def full_torques(z, r):
         tq = np.zeros(3)
         for j, i in enumerate(conn):
-            tq[i] = z[j]
+            tq[i] = torque(j, z[j], r[j])
         return tq
 
     def rate(z, r):
-        return np.array([min(R, max(-R, (r[j] - z[j]) / tau)) for j, (tau, R) in enumerate(act)])
+        out = np.zeros(len(act))
+        for j, a in enumerate(act):
+            if a[0] == "machine":
+                out[j] = min(a[2], max(-a[2], (r[j] - z[j]) / a[1]))
+            else:
+                out[j] = (r[j] - z[j]) / a[2]
+        return out
 
     def rhs(_t, xx, r, u):
-        dy = m.rhs(_t, xx[: 2 * n], (full_torques(xx[2 * n :]), u[1], u[2]))
+        dy = m.rhs(_t, xx[: 2 * n], (full_torques(xx[2 * n :], r), u[1], u[2]))
         return np.concatenate([dy, rate(xx[2 * n :], r)])
 
     def events(r, u):
         # The actuators' first: the driveline's stick event must stay the last (reference.py).
         evs = []
-        for j, (tau, R) in enumerate(act):
-            if math.isfinite(R):
+        for j, a in enumerate(act):
+            if a[0] == "machine" and math.isfinite(a[2]):
                 for sign in (1.0, -1.0):
-                    def g(_t, xx, r_, u_, j=j, tau=tau, R=R, sign=sign):
+                    def g(_t, xx, r_, u_, j=j, tau=a[1], R=a[2], sign=sign):
                         return (r_[j] - xx[2 * n + j]) - sign * R * tau
                     g.terminal = True
                     evs.append(g)
         for ev in m.events():
             def g(_t, xx, r_, u_, ev=ev):
-                return ev(_t, xx[: 2 * n], (full_torques(xx[2 * n :]), u_[1], u_[2]))
+                return ev(_t, xx[: 2 * n], (full_torques(xx[2 * n :], r_), u_[1], u_[2]))
             g.terminal = True
             evs.append(g)
         return evs
 
-    def settle(xx, u, stick_event):
+    def settle(xx, r, u, stick_event):
         # The stick state (reference.py's rule), on the driveline's part of the state in place.
-        m.settle(xx[: 2 * n], (full_torques(xx[2 * n :]), u[1], u[2]), stick_event)
+        m.settle(xx[: 2 * n], (full_torques(xx[2 * n :], r), u[1], u[2]), stick_event)
 
     acc = np.zeros(K)
     meas = np.zeros(K)
@@ -167,13 +193,16 @@ def main():
                 tw = [min(hi[j], max(lo[j], tw[j] + f * head[j])) for j in range(na)]
         if abs(sum(tw) - total) < 1e-9:
             integral = cand
-        r = np.array([tw[j] / ratio[j] for j in range(na)])
-        req[k] = r
+        req[k] = [tw[j] / ratio[j] for j in range(na)]
         if k == K - 1:
             break
+        # What drives each actuator over the step: a machine's request, an engine's of `delay`
+        # steps ago (its induction-to-torque delay; nothing before).
+        r = np.array([req[k, j] if a[0] == "machine" else (req[k - a[1], j] if k >= a[1] else 0.0)
+                      for j, a in enumerate(act)])
         u = (None, brake[k], grade[k])
         tc, t_end = t[k], t[k + 1]
-        settle(x, u, False)
+        settle(x, r, u, False)
         while True:
             sol = solve_ivp(rhs, (tc, t_end), x, method="Radau", rtol=1e-10, atol=1e-12,
                             args=(r, u), events=events(r, u))
@@ -183,16 +212,16 @@ def main():
             tc = sol.t[-1]
             if sol.status == 1 and tc < t_end:
                 events_seen += 1
-                settle(x, u, m.stick and len(sol.t_events[-1]) > 0)
+                settle(x, r, u, m.stick and len(sol.t_events[-1]) > 0)
                 # Past the switch with one explicit Euler step (reference.py's nudge).
                 t_next = min(tc + NUDGE_S, t_end)
                 x = x + (t_next - tc) * rhs(tc, x, r, u)
-                settle(x, u, False)
+                settle(x, r, u, False)
                 tc = t_next
                 if tc < t_end:
                     continue
             break
-        u_prev = (full_torques(x[2 * n :]), brake[k], grade[k])
+        u_prev = (full_torques(x[2 * n :], r), brake[k], grade[k])
     with open(out_csv, "w") as f:
         names = [MACHINES[i] for i in conn]
         f.write("t_s,accel_mps2,accel_meas_mps2,speed_mps," + ",".join(

@@ -434,9 +434,11 @@ fn the_closed_loop_with_real_actuators_matches_an_independent_scipy_simulation()
     // The sensor chain as the design point has it, noise aside: 0.02 m/s2 offset, a
     // 1 ms anti-alias filter, one sample of delay.
     let chain = Some((0.02, 0.001, 1));
+    // cs-parallel adds the engine: 15 ms delay, 50 ms manifold lag, 50 Nm spark path.
     for (mode, sensors) in [
         (Mode::CsSeries, None),
         (Mode::ChargeDepleting, None),
+        (Mode::CsParallel, None),
         (Mode::CsSeries, chain),
     ] {
         let [max, rms, req, meas] = closed_loop_errors(
@@ -461,22 +463,45 @@ fn the_closed_loop_with_real_actuators_matches_an_independent_scipy_simulation()
     // The check discriminates: the reference with the REM's time constant 10 % longer (1.65 ms)
     // or its rate limit 10 % lower misses the same bounds (measured 0.81 % / 1.44 % max with the
     // regularised standstill).
-    for (what, key, factor) in [
-        ("time constant", "time_constant_s", 1.1),
-        ("rate limit", "rate_limit_nm_per_s", 0.9),
+    // So does the engine's delay one step longer.
+    for (what, mode, source, kind, key, factor) in [
+        (
+            "REM time constant",
+            Mode::CsSeries,
+            "rem",
+            "Machine",
+            "time_constant_s",
+            1.1,
+        ),
+        (
+            "REM rate limit",
+            Mode::CsSeries,
+            "rem",
+            "Machine",
+            "rate_limit_nm_per_s",
+            0.9,
+        ),
+        (
+            "ICE delay",
+            Mode::CsParallel,
+            "ice",
+            "Engine",
+            "delay_s",
+            16.0 / 15.0,
+        ),
     ] {
         let [max, rms, _, _] = closed_loop_errors(
             &py,
-            Mode::CsSeries,
+            mode,
             None,
             &|m| {
-                let v = &mut m["topology"]["actuators"]["rem"]["Machine"][key];
+                let v = &mut m["topology"]["actuators"][source][kind][key];
                 *v = serde_json::json!(v.as_f64().unwrap() * factor);
             },
             &format!("closed-loop-{key}"),
         );
         eprintln!(
-            "REM {what} x {factor} in the reference: max {:.3} %, RMS {:.4} %",
+            "{what} x {factor} in the reference: max {:.3} %, RMS {:.4} %",
             100.0 * max,
             100.0 * rms
         );

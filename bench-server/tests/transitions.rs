@@ -285,6 +285,41 @@ fn the_pi_controller_drives_a_shift_in_simulate_and_lockstep_alike() {
 #[test]
 fn what_cannot_run_with_transitions_is_refused_by_name() {
     let d = scratch("transitions-refused");
+    let shift = example("shift-2-3.toml");
+    // An external controller commands the machines of one mode and is not told the driveline's
+    // state: refused before anything waits for it. A plant FMU has no clutches the control unit
+    // could operate: refused offline and as a run.
+    let fmu = d.join("plant.fmu");
+    let o = Command::new(exe("bench-server"))
+        .args(["export-fmu", "--out"])
+        .arg(&fmu)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let plant = format!("fmu:{}", fmu.display());
+    for (args, needle) in [
+        (
+            vec!["run", "--timing", "lockstep", "--controller", "external"],
+            "an ECU over CAN or an external controller",
+        ),
+        (vec!["simulate", "--plant", &plant], "not a plant FMU"),
+        (
+            vec!["run", "--timing", "lockstep", "--plant", &plant],
+            "not a plant FMU",
+        ),
+    ] {
+        let out = Command::new(exe("bench-server"))
+            .args(&args)
+            .args(["--mode", "cd", "--scenario"])
+            .arg(&shift)
+            .arg("--out")
+            .arg(d.join("refused"))
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{args:?}");
+        assert!(err.contains(needle), "{args:?}: {err}");
+    }
     // A bad request names its event; a start gear the AMT does not have, the gears it has.
     for (i, (text, needles)) in [
         (

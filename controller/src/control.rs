@@ -18,6 +18,10 @@
 //! - The DOB is fed the torque actually applied (after the limits) of the previous step, the one
 //!   the measured acceleration responds to: it is its own anti-windup, and no state of the
 //!   controller integrates (the PD has no integral), so saturation cannot wind anything up.
+//!   With real actuators in the plant's parameters it is fed what the controller's copies of
+//!   them apply (`dob.actuator_model`); with a filtered or late accelerometer, that torque and
+//!   the PD's model response pass through the same filter and delay as the measurement
+//!   (`dob.sensor_model`), so both sides belong to the same instant.
 //! - The PD acts on `Q[a_ref] - a`, the error to the response the regulated plant `Gn` should
 //!   give, not on `a_ref - a`, which would fight the lag of `Q` that the feedforward already accounts for.
 //! - Shaping cost: a critically damped reference at `f_s` reaches 25 % of a step after
@@ -30,7 +34,9 @@
 
 use serde::Deserialize;
 
+use plant::actuator::Actuator;
 use plant::model::{Limit, interp_clamped};
+use plant::sensor::MAX_DELAY_SAMPLES;
 use plant::{LinearModel, MachineTorques, Mode, Params, PerSource, Source, Topology};
 
 use crate::Fallback;
@@ -55,6 +61,8 @@ order = 2
 enabled = true
 desired_damping = 0.7  # Gn_des: Gn with its oscillating poles damped to at least this ratio
 q_cutoff_hz = 150.0    # the DOB's own Bessel Q (same order as the feedforward's)
+actuator_model = true  # with real actuators: the DOB takes as applied what their models make of the requests
+sensor_model = true    # with a filtered or late accelerometer: the DOB and the PD see torque and model through it
 
 [pd]
 enabled = true
@@ -109,6 +117,20 @@ pub struct DobSpec {
     /// Cutoff of the DOB's Q, Hz: below the feedforward's, so that the unmodelled lash impacts
     /// (in the gap the torque reaches nothing) do not make the observer chatter.
     pub q_cutoff_hz: f64,
+    /// With real actuators in the parameters, the DOB takes as applied what the actuators'
+    /// models make of the outer loop's requests rather than the requests (issue 14); absent:
+    /// true. No effect with ideal actuators or when `design.actuators` puts the lag in `Gn`.
+    #[serde(default = "yes")]
+    pub actuator_model: bool,
+    /// With an accelerometer filter or delay in the parameters (`[sensors]`), the DOB's torque
+    /// path and the PD's model response pass through the same filter and delay, so that they
+    /// line up with the measurement; absent: true. No effect with an ideal sensor.
+    #[serde(default = "yes")]
+    pub sensor_model: bool,
+}
+
+fn yes() -> bool {
+    true
 }
 
 /// PD section.
@@ -347,6 +369,70 @@ pub struct Controller {
     // torques last sent.
     max_step_nm: PerSource<f64>,
     last_sent: PerSource<f64>,
+    // The actuators and the measurement chain as the design knows them (issue 14), so that the
+    // DOB and the PD compare the measured acceleration with what the torque that acted, seen
+    // through the same sensor, should give. `None`/off for ideal ones (the paper's design).
+    outer_act: Option<PerSource<Actuator>>,
+    meas: MeasModel,
+}
+
+/// The measurement chain's filter and delay (`[sensors]` in the plant's parameters) applied to
+/// the DOB's torque path and the PD's model response: what the accelerometer would report of
+/// them. Off (identity) for an ideal sensor.
+#[derive(Debug, Clone)]
+struct MeasModel {
+    on: bool,
+    decay: f64,
+    delay: usize,
+    // [torque path, model response]: filter state, delay line.
+    filtered: [f64; 2],
+    line: [[f64; MAX_DELAY_SAMPLES]; 2],
+    head: usize,
+}
+
+impl MeasModel {
+    fn new(spec: &plant::sensor::SensorSpec, dt_s: f64) -> MeasModel {
+        let tau = spec.accel_filter_time_constant_s;
+        let delay = (spec.accel_delay_samples as usize).min(MAX_DELAY_SAMPLES);
+        MeasModel {
+            on: tau > 0.0 || delay > 0,
+            decay: if tau > 0.0 { (-dt_s / tau).exp() } else { 0.0 },
+            delay,
+            filtered: [0.0; 2],
+            line: [[0.0; MAX_DELAY_SAMPLES]; 2],
+            head: 0,
+        }
+    }
+
+    fn settle(&mut self, torque: f64, model: f64) {
+        self.filtered = [torque, model];
+        self.line = [[torque; MAX_DELAY_SAMPLES], [model; MAX_DELAY_SAMPLES]];
+        self.head = 0;
+    }
+
+    /// The torque path's and the model's values as the sensor reports them this step (the
+    /// same filter, `x + (y - x) decay`, then the delay in samples).
+    fn process(&mut self, torque: f64, model: f64) -> (f64, f64) {
+        if !self.on {
+            return (torque, model);
+        }
+        let mut out = [0.0; 2];
+        for (i, x) in [torque, model].into_iter().enumerate() {
+            let f = x + (self.filtered[i] - x) * self.decay;
+            self.filtered[i] = f;
+            out[i] = if self.delay == 0 {
+                f
+            } else {
+                let o = self.line[i][self.head];
+                self.line[i][self.head] = f;
+                o
+            };
+        }
+        if self.delay > 0 {
+            self.head = (self.head + 1) % self.delay;
+        }
+        (out[0], out[1])
+    }
 }
 
 /// The torque lag shared by every machine `mode` drives (`None`: ideal machines), or why the
@@ -435,9 +521,11 @@ impl Controller {
         // (the actuators' lags are not in it yet: issue 14).
         let lin = LinearModel::new_ideal(&design_params, mode);
         let mut gn = gn_design(&lin, 2.0 * std::f64::consts::PI * cfg.design.fast_limit_hz)?;
+        let mut lag_in_gn = false;
         if cfg.design.actuators
             && let Some(tau) = shared_lag(params, mode)?
         {
+            lag_in_gn = true;
             // Gn of the driveline behind the machines' common lag: one more pole, DC kept.
             gn.reduced
                 .poles
@@ -513,6 +601,26 @@ impl Controller {
             None => PedalMap::derived(params, &topo, gn_dc),
         };
         let connected = PerSource::from_fn(|s| topo.connected(s));
+        // The actuators' own models, fed the outer loop's share of each request: what the DOB
+        // takes as applied. Only where one is real (ideal ones: the request is the torque), and
+        // not when `Gn` carries the lag already (the DOB would count it twice).
+        let outer_act = if cfg.dob.actuator_model
+            && !lag_in_gn
+            && Source::ALL
+                .into_iter()
+                .any(|s| connected[s] && !topo.actuators()[s].is_ideal())
+        {
+            let mut m = PerSource::from_fn(|_| {
+                Actuator::new(plant::actuator::ActuatorSpec::Ideal, dt_s).expect("ideal")
+            });
+            for s in Source::ALL {
+                m[s] = Actuator::new(topo.actuators()[s], dt_s)
+                    .map_err(|e| DesignError::Config(e.to_string()))?;
+            }
+            Some(m)
+        } else {
+            None
+        };
         Ok(Controller {
             mode,
             dt: dt_s,
@@ -545,6 +653,12 @@ impl Controller {
                 if r > 0.0 { r * dt_s } else { f64::INFINITY }
             }),
             last_sent: PerSource::default(),
+            outer_act,
+            meas: if cfg.dob.sensor_model {
+                MeasModel::new(&params.sensors, dt_s)
+            } else {
+                MeasModel::new(&plant::sensor::SensorSpec::default(), dt_s)
+            },
             gn,
         })
     }
@@ -683,6 +797,17 @@ impl Controller {
         self.dob_f.settle(a_mps2);
         self.deriv.settle(0.0);
         self.u_applied_prev = u_wheel_nm;
+        if let Some(m) = &mut self.outer_act {
+            for s in Source::ALL {
+                let share = if self.connected[s] {
+                    self.split[s] * u_wheel_nm / self.wheel_ratio[s]
+                } else {
+                    0.0
+                };
+                m[s].settle(share);
+            }
+        }
+        self.meas.settle(u_wheel_nm, a_mps2);
     }
 
     /// Settles every state at the operating point: acceleration `a_mps2` with `u_wheel_nm`
@@ -698,6 +823,12 @@ impl Controller {
         }
         self.u_applied_prev = 0.0;
         self.last_sent = PerSource::default();
+        if let Some(m) = &mut self.outer_act {
+            for src in Source::ALL {
+                m[src].reset();
+            }
+        }
+        self.meas.settle(0.0, 0.0);
     }
 
     /// Splits a wheel-torque request by the mode's shares and clamps each machine to its limit at
@@ -797,13 +928,16 @@ impl Controller {
             a_ref / self.gn_dc
         };
         let a_model = self.ref_q.process(a_ref);
+        // The torque that acted and the model's response as the sensor reports them (its
+        // filter and delay): the measurement `a` belongs to those, not to this step's.
+        let (u_seen, a_model_seen) = self.meas.process(self.u_applied_prev, a_model);
         let u_dob = if self.cfg.dob.enabled && meas_ok {
-            self.dob_q.process(self.u_applied_prev) - self.dob_f.process(a)
+            self.dob_q.process(u_seen) - self.dob_f.process(a)
         } else {
             0.0
         };
         let u_pd = if self.cfg.pd.enabled && meas_ok {
-            let e = a_model - a;
+            let e = a_model_seen - a;
             self.cfg.pd.kp_nm_per_mps2 * e + self.cfg.pd.kd_nm_s_per_mps2 * self.deriv.process(e)
         } else {
             0.0
@@ -820,6 +954,7 @@ impl Controller {
         // Inner active damping per axle, added after the split and clamped again: the front acts
         // through the FEM, the rear through the REM.
         let mut u_damp = 0.0;
+        let mut damp_of = PerSource::<f64>::default();
         if self.cfg.damping.enabled {
             let w_wheel = speed / self.radius;
             let mut t = torque.per_source();
@@ -848,6 +983,7 @@ impl Controller {
                 let before = t[src];
                 t[src] = (t[src] + want / self.wheel_ratio[src]).clamp(lo, hi);
                 u_damp += (t[src] - before) * self.wheel_ratio[src];
+                damp_of[src] = t[src] - before;
             }
             torque = MachineTorques::from_per_source(t);
         }
@@ -866,8 +1002,17 @@ impl Controller {
         self.last_sent = t;
         let applied = outer_applied + u_damp;
         // The DOB sees the outer loop's applied torque: the damped axles are part of the plant
-        // it regulates to Gn_des.
-        self.u_applied_prev = outer_applied;
+        // it regulates to Gn_des. With real actuators, what their models make of the outer
+        // loop's share of each request over the coming step (the damping's share is the
+        // plant's, as above).
+        self.u_applied_prev = match &mut self.outer_act {
+            None => outer_applied,
+            Some(m) => Source::ALL
+                .into_iter()
+                .filter(|&s| self.connected[s])
+                .map(|s| m[s].step(t[s] - damp_of[s]) * self.wheel_ratio[s])
+                .sum(),
+        };
         ControllerOutput {
             k: inp.k,
             torque,
@@ -880,5 +1025,48 @@ impl Controller {
             u_total_nm: u,
             u_applied_nm: applied,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use plant::sensor::{SensorSpec, Sensors};
+
+    /// The controller's copy of the measurement chain (filter, delay) reports a signal exactly
+    /// as the plant's sensor reports the acceleration: so the DOB's torque path and the PD's
+    /// model response line up with the measurement sample for sample.
+    #[test]
+    fn the_measurement_model_reports_a_signal_as_the_sensor_does() {
+        for (tau, delay) in [(0.001, 1), (0.0005, 0), (0.0, 2), (0.002, 3)] {
+            let spec = SensorSpec {
+                accel_filter_time_constant_s: tau,
+                accel_delay_samples: delay,
+                ..SensorSpec::default()
+            };
+            let mut sensor = Sensors::new(spec, 0.001).unwrap();
+            let mut model = MeasModel::new(&spec, 0.001);
+            assert!(model.on);
+            let plant = plant::Plant::new(&Params::default(), Mode::CsSeries, 0.001).unwrap();
+            let mut truth = plant.measure();
+            for k in 0..200 {
+                // Starts at rest (both settled at 0), then a step and a sine.
+                let x = if k < 5 {
+                    0.0
+                } else {
+                    1.0 + (k as f64 * 0.21).sin()
+                };
+                truth.accel_mps2 = x;
+                let reported = sensor.measure(&truth).accel_mps2;
+                let (torque_path, model_path) = model.process(x, -x);
+                assert_eq!(
+                    torque_path.to_bits(),
+                    reported.to_bits(),
+                    "tau {tau} d {delay} k {k}"
+                );
+                assert_eq!(model_path, -reported, "tau {tau} d {delay} k {k}");
+            }
+        }
+        assert!(!MeasModel::new(&SensorSpec::default(), 0.001).on);
     }
 }

@@ -226,6 +226,14 @@ impl Actuator {
         self.head = 0;
     }
 
+    /// Settled at `torque_nm`: the lag there, the delay full of it (as after a long time at it).
+    pub fn settle(&mut self, torque_nm: f64) {
+        self.y = torque_nm;
+        self.applied = torque_nm;
+        self.delay = [torque_nm; MAX_DELAY_STEPS];
+        self.head = 0;
+    }
+
     /// One step with `request_nm` held over it: returns the torque applied over the step (the
     /// continuous response's mean) and advances the state to the step's end.
     pub fn step(&mut self, request_nm: f64) -> f64 {

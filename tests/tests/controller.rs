@@ -449,6 +449,53 @@ fn a_design_with_the_machines_lag_meets_the_targets_the_ideal_design_misses() {
     assert!(e.to_string().contains("delay"), "{e}");
 }
 
+/// Issue 14 item 3: the paper's design with the actuators and the sensor as the plant has them
+/// inside its observer (`dob.actuator_model`: the DOB takes as applied what the actuators'
+/// models make of the requests; `dob.sensor_model`: it compares the measurement with the
+/// torque and the model response seen through the sensor's filter and delay). With the typical
+/// actuators (1.5 ms and 50 kNm/s machines, the engine's 15 ms delay and 50 ms manifold)
+/// cs-series and cs-parallel meet every target and cd's kick ratio is 7.3x, 1.8x without the
+/// actuator model; with a 1 ms filtered accelerometer one sample late cs-series and cs-parallel
+/// meet every target (cs-parallel 14.2x), without the sensor model cs-parallel misses (4.4x).
+#[test]
+fn the_observer_with_the_actuators_and_the_sensor_inside_meets_the_targets_they_broke() {
+    let sc = Scenario::default_scenario();
+    let cfg = ControllerConfig::default();
+    let real = Params::default().with_typical_actuators();
+    let mut late = Params::default();
+    late.sensors.accel_filter_time_constant_s = 0.001;
+    late.sensors.accel_delay_samples = 1;
+    for (what, p) in [("typical actuators", &real), ("late sensor", &late)] {
+        for mode in [Mode::CsSeries, Mode::CsParallel] {
+            let m = compare_mode(p, mode, &sc, &cfg).unwrap();
+            let failed: Vec<_> = m.targets.iter().filter(|t| !t.pass).collect();
+            assert!(failed.is_empty(), "{what}, {mode}: {failed:?}");
+        }
+    }
+    let kick = |p: &Params, mode, cfg: &ControllerConfig| {
+        compare_mode(p, mode, &sc, cfg).unwrap().kick_ratio.unwrap()
+    };
+    let cd = kick(&real, Mode::ChargeDepleting, &cfg);
+    let cd_without = kick(
+        &real,
+        Mode::ChargeDepleting,
+        &cfg_with(|c| c.dob.actuator_model = false),
+    );
+    assert!(
+        cd > 5.0 && cd_without < 5.0,
+        "cd {cd}, without the model {cd_without}"
+    );
+    let par_without = kick(
+        &late,
+        Mode::CsParallel,
+        &cfg_with(|c| c.dob.sensor_model = false),
+    );
+    assert!(
+        par_without < 5.0,
+        "cs-parallel without the sensor model {par_without}"
+    );
+}
+
 /// The controller keeps each machine's torque within its actuator's rate limit (issue 14: a
 /// design that asks for more has failed): with a 50 kNm/s limit the REM is never asked faster,
 /// the series targets still hold, and without a limit nothing changes (the default traces).

@@ -547,8 +547,11 @@ pub fn robustness_with(
                 for &(km, ka, dl) in &inner {
                     let (off, on) =
                         case_runs(params, mode, scenario, cfg, [ks, kd, kj, km], ka, dl)?;
-                    let kick = on.tip_in.as_ref().and_then(|m| m.kick_mps2).unwrap_or(0.0);
-                    let jerk_on = on.tip_in.as_ref().and_then(|m| m.jerk_mps2).unwrap_or(0.0);
+                    // As the nominal comparison measures it: below the default prominence
+                    // at the fine one (an upper bound), so no case reads 0 or an infinite ratio.
+                    let (kick, jerk_on) = controlled_kick_jerk(&on, scenario);
+                    let kick = kick.unwrap_or(0.0);
+                    let jerk_on = jerk_on.unwrap_or(0.0);
                     let jerk_off = off.tip_in.as_ref().and_then(|m| m.jerk_mps2).unwrap_or(0.0);
                     cases.push(RobustCase {
                         factors: [ks, kd, kj, km],

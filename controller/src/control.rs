@@ -59,7 +59,7 @@ order = 2
 
 [dob]
 enabled = true
-desired_damping = 0.7  # Gn_des: Gn with its oscillating poles damped to at least this ratio
+desired_damping = 0.0  # Gn_des: Gn with its oscillating poles damped to at least this ratio (0: Gn, damped by the inner loop)
 q_cutoff_hz = 150.0    # the DOB's own Bessel Q (same order as the feedforward's)
 actuator_model = true  # with real actuators: the DOB takes as applied what their models make of the requests
 sensor_model = true    # with a filtered or late accelerometer: the DOB and the PD see torque and model through it
@@ -72,14 +72,15 @@ derivative_filter_hz = 40.0
 
 [damping]
 enabled = true
-front_nm_s_per_rad = 1700.0  # wheel torque per rad/s of front machine-to-wheel speed difference
-rear_nm_s_per_rad = 350.0    # same, rear axle (both calibrated on the +-20 % grid with the stick standstill: README)
-filter_hz = 200.0            # low-pass on the speed difference (speed sensor noise)
+front_nm_s_per_rad = 1200.0  # wheel torque per rad/s of front machine-to-wheel speed difference
+rear_nm_s_per_rad = 250.0    # same, rear axle (both calibrated with the cascade design on the grid extended by the actuators: README)
+filter_hz = 450.0            # low-pass on the speed difference (speed sensor noise; its lag is the inner loop's)
 
 [design]
 prewarp_hz = 0.0       # 0: the dominant driveline mode of Gn
 fast_limit_hz = 500.0  # poles and zeros of Gn above this are removed before inversion
 actuators = false      # true: Gn includes the machines' torque lag (feedforward.q_order >= 3 then)
+damping_in_gn = true   # Gn is the driveline with the active-damping loop closed (a cascade); false: the paper's bare driveline
 "#;
 
 /// Feedforward section.
@@ -175,6 +176,11 @@ pub struct DesignSpec {
     /// machine the mode drives and no engine delay (a delay cannot be inverted).
     #[serde(default)]
     pub actuators: bool,
+    /// Design on the driveline with the active-damping loop closed (a cascade: the inner loop
+    /// first, the feedforward and the DOB on what it makes of the driveline) rather than on
+    /// the bare driveline; absent: false (the paper's design).
+    #[serde(default)]
+    pub damping_in_gn: bool,
 }
 
 /// An explicit pedal map: `accel_mps2[i][j]` at `pedal_pct[i]`, `speed_mps[j]`.
@@ -435,6 +441,38 @@ impl MeasModel {
     }
 }
 
+/// Closes the active-damping loop in the linear model: each damped axle's machine gets
+/// `-(gain / ratio) (w_machine / ratio - w_body)` Nm at its shaft, as [`Controller::step`] adds
+/// it (the speed filter left out: it is fast beside the modes).
+fn close_damping_loop(lin: &mut LinearModel, topo: &Topology, spec: &DampingSpec) {
+    let index = |name: &str| lin.states.iter().position(|s| s == name);
+    let Some(body) = index("w_body_rad_s") else {
+        return;
+    };
+    let axles = topo.axles();
+    for (machine, gain) in [
+        (axles.front.map(|a| a.machine), spec.front_nm_s_per_rad),
+        (Some(axles.rear.machine), spec.rear_nm_s_per_rad),
+    ] {
+        let Some(src) = machine else { continue };
+        let (Some(col), Some(w)) = (
+            lin.inputs.iter().position(|&s| s == src),
+            index(&format!("w_{}_rad_s", src.as_str())),
+        ) else {
+            continue;
+        };
+        if !topo.connected(src) || gain == 0.0 {
+            continue;
+        }
+        let ratio = topo.wheel_ratios()[src];
+        let mut k = plant::nalgebra::DVector::zeros(lin.a.ncols());
+        k[w] = -gain / (ratio * ratio);
+        k[body] = gain / ratio;
+        let b = lin.b.column(col).into_owned();
+        lin.a += &b * k.transpose();
+    }
+}
+
 /// The torque lag shared by every machine `mode` drives (`None`: ideal machines), or why the
 /// design cannot carry the actuators.
 fn shared_lag(params: &Params, mode: Mode) -> Result<Option<f64>, DesignError> {
@@ -519,7 +557,10 @@ impl Controller {
         let design_params = params.linearised();
         // The driveline alone: the paper's design, for machines whose torque is as asked
         // (the actuators' lags are not in it yet: issue 14).
-        let lin = LinearModel::new_ideal(&design_params, mode);
+        let mut lin = LinearModel::new_ideal(&design_params, mode);
+        if cfg.design.damping_in_gn && cfg.damping.enabled {
+            close_damping_loop(&mut lin, &Topology::new(&design_params, mode), &cfg.damping);
+        }
         let mut gn = gn_design(&lin, 2.0 * std::f64::consts::PI * cfg.design.fast_limit_hz)?;
         let mut lag_in_gn = false;
         if cfg.design.actuators

@@ -411,13 +411,13 @@ fn robust_to_twenty_percent_parameter_errors() {
     }
 }
 
-/// Issue 14 item 3, first step: with the machines' 1.5 ms torque lag the paper's design (on
-/// ideal machines) misses the charge-depleting kick target; designed on the driveline behind the
-/// lag (`design.actuators`, a third-order Q for the added relative degree) it meets every
-/// target again, in series and charge-depleting mode. A lag the machines do not share, or an
-/// engine's delay, is refused naming why.
+/// Issue 14 item 3, the lag-aware design (`design.actuators`: `Gn` behind the machines' common
+/// torque lag, a third-order Q for the added relative degree): with a 1.5 ms lag on both machines
+/// it meets every target in series and charge-depleting mode, as the default design does (with
+/// the paper's design the lag cost cd its kick target: 4.27x, hence this design). A lag the
+/// machines do not share, or an engine's delay, is refused naming why.
 #[test]
-fn a_design_with_the_machines_lag_meets_the_targets_the_ideal_design_misses() {
+fn a_design_with_the_machines_lag_meets_the_targets_too() {
     let mut p = Params::default();
     p.fem.torque_time_constant_s = 0.0015;
     p.rem.torque_time_constant_s = 0.0015;
@@ -430,9 +430,8 @@ fn a_design_with_the_machines_lag_meets_the_targets_the_ideal_design_misses() {
     let cd = compare_mode(&p, Mode::ChargeDepleting, &sc, &with_lag).unwrap();
     let series = compare_mode(&p, Mode::CsSeries, &sc, &with_lag).unwrap();
     let kick = |m: &bench_server::compare::ModeComparison| m.kick_ratio.unwrap();
-    assert!(kick(&ideal) < 10.0, "ideal design: {}", kick(&ideal));
     assert!(kick(&cd) >= 10.0, "cd: {}", kick(&cd));
-    for m in [&cd, &series] {
+    for m in [&ideal, &cd, &series] {
         let failed: Vec<_> = m.targets.iter().filter(|t| !t.pass).collect();
         assert!(failed.is_empty(), "{}: {failed:?}", m.mode);
     }
@@ -449,51 +448,71 @@ fn a_design_with_the_machines_lag_meets_the_targets_the_ideal_design_misses() {
     assert!(e.to_string().contains("delay"), "{e}");
 }
 
-/// Issue 14 item 3: the paper's design with the actuators and the sensor as the plant has them
-/// inside its observer (`dob.actuator_model`: the DOB takes as applied what the actuators'
-/// models make of the requests; `dob.sensor_model`: it compares the measurement with the
-/// torque and the model response seen through the sensor's filter and delay). With the typical
-/// actuators (1.5 ms and 50 kNm/s machines, the engine's 15 ms delay and 50 ms manifold)
-/// cs-series and cs-parallel meet every target and cd's kick ratio is 7.3x, 1.8x without the
-/// actuator model; with a 1 ms filtered accelerometer one sample late cs-series and cs-parallel
-/// meet every target (cs-parallel 14.2x), without the sensor model cs-parallel misses (4.4x).
+/// Issue 14 item 3: the default design (the cascade: `Gn` with the active-damping loop closed,
+/// the DOB with the actuators and the accelerometer as the plant has them) meets every target
+/// in every mode with the typical actuators (1.5 ms and 50 kNm/s machines; the engine's 15 ms
+/// delay, 50 ms manifold, 50 Nm spark path), with a 1 ms filtered accelerometer one sample late,
+/// and with both plus 4096-count encoders and 10 ms wheel speeds; the paper's design (the bare
+/// driveline in `Gn`, `Gn_des` damped to 0.7) missed cd with the actuators (1.8x).
 #[test]
-fn the_observer_with_the_actuators_and_the_sensor_inside_meets_the_targets_they_broke() {
+fn the_default_design_meets_the_targets_with_real_actuators_and_sensors() {
     let sc = Scenario::default_scenario();
     let cfg = ControllerConfig::default();
     let real = Params::default().with_typical_actuators();
     let mut late = Params::default();
     late.sensors.accel_filter_time_constant_s = 0.001;
     late.sensors.accel_delay_samples = 1;
-    for (what, p) in [("typical actuators", &real), ("late sensor", &late)] {
-        for mode in [Mode::CsSeries, Mode::CsParallel] {
+    let mut both = real.clone();
+    both.sensors = late.sensors;
+    both.sensors.encoder_counts_per_rev = 4096;
+    both.sensors.wheel_speed_cycle_s = 0.01;
+    for (what, p) in [
+        ("typical actuators", &real),
+        ("late sensor", &late),
+        ("actuators and sensors", &both),
+    ] {
+        for mode in [Mode::CsSeries, Mode::ChargeDepleting, Mode::CsParallel] {
             let m = compare_mode(p, mode, &sc, &cfg).unwrap();
             let failed: Vec<_> = m.targets.iter().filter(|t| !t.pass).collect();
             assert!(failed.is_empty(), "{what}, {mode}: {failed:?}");
         }
     }
-    let kick = |p: &Params, mode, cfg: &ControllerConfig| {
-        compare_mode(p, mode, &sc, cfg).unwrap().kick_ratio.unwrap()
+}
+
+/// What the observer's models are for (`dob.actuator_model`, `dob.sensor_model`): on the
+/// charge-depleting grid extended by the actuators' time constants (x0.5/1/2, 243 plants; the
+/// controller designed on the nominal 1.5 ms) every run settles with the actuator model and 13
+/// do not without it (the observer reads the lag as a disturbance and rings). With a 1 ms
+/// filter and a 2-sample delay on the accelerometer the cd kick ratio is 69x with the sensor
+/// model and 5.1x < 10x without.
+#[test]
+fn the_observers_models_of_the_actuators_and_the_sensor_keep_the_loop_robust() {
+    let sc = Scenario::default_scenario();
+    let real = Params::default().with_typical_actuators();
+    let with = ControllerConfig::default();
+    let without = cfg_with(|c| c.dob.actuator_model = false);
+    let grid = |cfg: &ControllerConfig| {
+        bench_server::compare::robustness(&real, Mode::ChargeDepleting, &sc, cfg, 0.2).unwrap()
     };
-    let cd = kick(&real, Mode::ChargeDepleting, &cfg);
-    let cd_without = kick(
-        &real,
-        Mode::ChargeDepleting,
-        &cfg_with(|c| c.dob.actuator_model = false),
-    );
+    let (a, b) = (grid(&with), grid(&without));
+    assert_eq!(a.cases, 243);
+    assert!(a.all_stable, "with the model: {:?}", a.unsettled);
     assert!(
-        cd > 5.0 && cd_without < 5.0,
-        "cd {cd}, without the model {cd_without}"
+        b.unsettled.len() >= 5,
+        "without: {} unsettled",
+        b.unsettled.len()
     );
-    let par_without = kick(
-        &late,
-        Mode::CsParallel,
-        &cfg_with(|c| c.dob.sensor_model = false),
-    );
-    assert!(
-        par_without < 5.0,
-        "cs-parallel without the sensor model {par_without}"
-    );
+    let mut late = real.clone();
+    late.sensors.accel_filter_time_constant_s = 0.001;
+    late.sensors.accel_delay_samples = 2;
+    let kick = |cfg: &ControllerConfig| {
+        compare_mode(&late, Mode::ChargeDepleting, &sc, cfg)
+            .unwrap()
+            .kick_ratio
+            .unwrap()
+    };
+    let (on, off) = (kick(&with), kick(&cfg_with(|c| c.dob.sensor_model = false)));
+    assert!(on >= 10.0 && off < 10.0, "sensor model on {on}, off {off}");
 }
 
 /// The controller keeps each machine's torque within its actuator's rate limit (issue 14: a
@@ -530,7 +549,7 @@ fn the_controller_asks_no_machine_for_a_faster_torque_than_its_rate_limit() {
             rem.requested_max_nm_per_s > 40_000.0,
             "the limit was reached: {rem:?}"
         );
-        // And cd, where the rate limit still costs the kick target (issue 14 item 3 open):
+        // And cd (where the rate limit costs the lag-aware design its kick target, 2.2x):
         // asked within the limit all the same.
         let cd = compare_mode(&p, Mode::ChargeDepleting, &sc, &cfg).unwrap();
         for r in &cd.torque_rates {

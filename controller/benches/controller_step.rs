@@ -6,10 +6,22 @@ use std::hint::black_box;
 
 fn bench(c: &mut Criterion) {
     let params = Params::default();
+    // With the typical actuators and a filtered, late accelerometer: the observer's copies of
+    // them step too (`dob.actuator_model`, `dob.sensor_model`).
+    let mut real = params.with_typical_actuators();
+    real.sensors.accel_filter_time_constant_s = 0.001;
+    real.sensors.accel_delay_samples = 1;
+    for (p, suffix) in [(&params, ""), (&real, "-real")] {
+        bench_modes(c, p, suffix);
+    }
+    scheduled(c, &params);
+}
+
+fn bench_modes(c: &mut Criterion, params: &Params, suffix: &str) {
     for mode in Mode::ALL {
-        let mut ctl = Controller::new(&params, mode, &ControllerConfig::default(), 0.001).unwrap();
+        let mut ctl = Controller::new(params, mode, &ControllerConfig::default(), 0.001).unwrap();
         let mut k = 0u64;
-        c.bench_function(&format!("controller_step/{mode}"), |b| {
+        c.bench_function(&format!("controller_step/{mode}{suffix}"), |b| {
             b.iter(|| {
                 k += 1;
                 black_box(ctl.step(black_box(&ControllerInput {
@@ -26,10 +38,13 @@ fn bench(c: &mut Criterion) {
             })
         });
     }
+}
+
+fn scheduled(c: &mut Criterion, params: &Params) {
     // The controller for a switchable driveline: every design (cs-series, cd and cs-parallel
     // per gear) steps each step, one commands.
     let mut ctl = Scheduled::new(
-        &params,
+        params,
         Mode::ChargeDepleting,
         &ControllerConfig::default(),
         0.001,

@@ -940,8 +940,22 @@ impl Controller {
                         self.track(wheel, inp.accel_mps2)
                     }
                     // A held command, the ramp back: the DOB must see the torque that acted, or
-                    // it reads the missing response as a disturbance and winds up.
-                    _ => self.u_applied_prev = wheel,
+                    // it reads the missing response as a disturbance and winds up. With real
+                    // actuators, what their copies make of it: the last step redone with the
+                    // request the plant applied (the whole of it is the outer loop's then).
+                    _ => {
+                        self.u_applied_prev = match &mut self.outer_act {
+                            None => wheel,
+                            Some(m) => {
+                                let t = applied.torque_nm.per_source();
+                                Source::ALL
+                                    .into_iter()
+                                    .filter(|&s| self.connected[s])
+                                    .map(|s| m[s].amend_last_request(t[s]) * self.wheel_ratio[s])
+                                    .sum()
+                            }
+                        }
+                    }
                 }
             }
         }

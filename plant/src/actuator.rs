@@ -125,6 +125,8 @@ pub struct Actuator {
     max_step_nm: f64,
     // The lag's (machine) or the air path's (engine) torque at the step's start, Nm.
     y: f64,
+    // `y` before the last step (so that step can be redone with another request).
+    y_before: f64,
     // The torque applied over the last step, Nm.
     applied: f64,
     delay: [f64; MAX_DELAY_STEPS],
@@ -190,6 +192,7 @@ impl Actuator {
                 f64::INFINITY
             },
             y: 0.0,
+            y_before: 0.0,
             applied: 0.0,
             delay: [0.0; MAX_DELAY_STEPS],
             n_delay: steps as usize,
@@ -221,6 +224,7 @@ impl Actuator {
     /// Back to rest: zero torque, an empty delay (an engine that stopped).
     pub fn reset(&mut self) {
         self.y = 0.0;
+        self.y_before = 0.0;
         self.applied = 0.0;
         self.delay = [0.0; MAX_DELAY_STEPS];
         self.head = 0;
@@ -229,6 +233,7 @@ impl Actuator {
     /// Settled at `torque_nm`: the lag there, the delay full of it (as after a long time at it).
     pub fn settle(&mut self, torque_nm: f64) {
         self.y = torque_nm;
+        self.y_before = torque_nm;
         self.applied = torque_nm;
         self.delay = [torque_nm; MAX_DELAY_STEPS];
         self.head = 0;
@@ -237,6 +242,7 @@ impl Actuator {
     /// One step with `request_nm` held over it: returns the torque applied over the step (the
     /// continuous response's mean) and advances the state to the step's end.
     pub fn step(&mut self, request_nm: f64) -> f64 {
+        self.y_before = self.y;
         if self.is_ideal() {
             self.applied = request_nm;
             self.y = request_nm;
@@ -245,10 +251,7 @@ impl Actuator {
         match self.spec {
             ActuatorSpec::Ideal => unreachable!("handled above"),
             ActuatorSpec::Machine { .. } => self.lag(request_nm),
-            ActuatorSpec::Engine {
-                spark_reduction_limit_nm,
-                ..
-            } => {
+            ActuatorSpec::Engine { .. } => {
                 // What was asked `n_delay` steps ago acts now.
                 let asked = if self.n_delay == 0 {
                     request_nm
@@ -258,16 +261,56 @@ impl Actuator {
                     self.head = (self.head + 1) % self.n_delay;
                     out
                 };
-                // The air path follows what was asked (it cannot be emptied faster than the
-                // manifold); the spark path takes off at once what the air gives too much, up
-                // to its limit.
-                let air = self.lag(asked);
-                if asked < air {
-                    self.applied = asked.max(air - spark_reduction_limit_nm);
-                }
+                self.engine_torque(asked)
+            }
+        }
+    }
+
+    /// Redoes the last step as if `request_nm` had been held over it instead (the request that
+    /// acted was not the one stepped: a held command, a fallback): returns the torque applied
+    /// over it and leaves the state where that request would have. Exact: the lag restarts
+    /// from where the step started; an engine's request only waits in its delay line.
+    pub fn amend_last_request(&mut self, request_nm: f64) -> f64 {
+        if self.is_ideal() {
+            self.applied = request_nm;
+            self.y = request_nm;
+            return request_nm;
+        }
+        match self.spec {
+            ActuatorSpec::Ideal => unreachable!("handled above"),
+            ActuatorSpec::Machine { .. } => {
+                self.y = self.y_before;
+                self.lag(request_nm)
+            }
+            ActuatorSpec::Engine { .. } if self.n_delay == 0 => {
+                self.y = self.y_before;
+                self.engine_torque(request_nm)
+            }
+            ActuatorSpec::Engine { .. } => {
+                let last = (self.head + self.n_delay - 1) % self.n_delay;
+                self.delay[last] = request_nm;
                 self.applied
             }
         }
+    }
+
+    // The engine's torque over a step whose air path is asked `asked`.
+    fn engine_torque(&mut self, asked: f64) -> f64 {
+        let ActuatorSpec::Engine {
+            spark_reduction_limit_nm,
+            ..
+        } = self.spec
+        else {
+            unreachable!("engines only")
+        };
+        // The air path follows what was asked (it cannot be emptied faster than the
+        // manifold); the spark path takes off at once what the air gives too much, up
+        // to its limit.
+        let air = self.lag(asked);
+        if asked < air {
+            self.applied = asked.max(air - spark_reduction_limit_nm);
+        }
+        self.applied
     }
 
     // The lag (and rate limit) towards `u` over one step; sets `applied` to its mean.
@@ -311,6 +354,36 @@ mod tests {
             H,
         )
         .unwrap()
+    }
+
+    /// A step redone with another request (`amend_last_request`) leaves the actuator exactly as
+    /// if it had been stepped with that request: free lag, lag on its rate limit, engine with
+    /// and without a delay; the runs go on identically after it.
+    #[test]
+    fn a_step_amended_is_the_step_with_the_other_request() {
+        for make in [
+            || machine(0.0015, 0.0),
+            || machine(0.0015, 50_000.0),
+            || machine(0.0, 50_000.0),
+            || engine(0.015, 0.05, 50.0),
+            || engine(0.0, 0.05, 50.0),
+        ] {
+            let (mut a, mut b) = (make(), make());
+            for k in 0..200 {
+                let r = 100.0 * ((k as f64) * 0.13).sin() + if k > 50 { 150.0 } else { 0.0 };
+                if k % 7 == 3 {
+                    // `a` is stepped with the wrong request first, then amended.
+                    let amended = {
+                        a.step(r + 80.0);
+                        a.amend_last_request(r)
+                    };
+                    assert_eq!(amended.to_bits(), b.step(r).to_bits(), "k {k}");
+                } else {
+                    assert_eq!(a.step(r).to_bits(), b.step(r).to_bits(), "k {k}");
+                }
+                assert_eq!(a, b, "k {k}");
+            }
+        }
     }
 
     fn engine(delay: f64, tau: f64, spark: f64) -> Actuator {

@@ -244,9 +244,7 @@ impl Actuator {
     pub fn step(&mut self, request_nm: f64) -> f64 {
         self.y_before = self.y;
         if self.is_ideal() {
-            self.applied = request_nm;
-            self.y = request_nm;
-            return request_nm;
+            return self.pass_through(request_nm);
         }
         match self.spec {
             ActuatorSpec::Ideal => unreachable!("handled above"),
@@ -272,9 +270,7 @@ impl Actuator {
     /// from where the step started; an engine's request only waits in its delay line.
     pub fn amend_last_request(&mut self, request_nm: f64) -> f64 {
         if self.is_ideal() {
-            self.applied = request_nm;
-            self.y = request_nm;
-            return request_nm;
+            return self.pass_through(request_nm);
         }
         match self.spec {
             ActuatorSpec::Ideal => unreachable!("handled above"),
@@ -292,6 +288,13 @@ impl Actuator {
                 self.applied
             }
         }
+    }
+
+    // An ideal actuator: the request is the torque.
+    fn pass_through(&mut self, request_nm: f64) -> f64 {
+        self.applied = request_nm;
+        self.y = request_nm;
+        request_nm
     }
 
     // The engine's torque over a step whose air path is asked `asked`.

@@ -1,5 +1,7 @@
 //! ns per controller step, per mode: `cargo bench -p controller`.
-use controller::{Controller, ControllerConfig, ControllerInput, DriveController, Scheduled};
+use controller::{
+    Controller, ControllerConfig, ControllerInput, DriveController, PaperController, Scheduled,
+};
 use criterion::{Criterion, criterion_group, criterion_main};
 use plant::{Driveline, Mode, Params};
 use std::hint::black_box;
@@ -15,6 +17,42 @@ fn bench(c: &mut Criterion) {
         bench_modes(c, p, suffix);
     }
     scheduled(c, &params);
+    // With noise the default controller follows its copy of the vehicle (`crate::follow`): the
+    // copy's plant step and sensor chain, the designed controller on it, the residual loops.
+    let mut noisy = real.clone();
+    noisy.sensors.accel_noise_rms_mps2 = 0.03;
+    noisy.sensors.encoder_counts_per_rev = 4096;
+    noisy.sensors.wheel_speed_cycle_s = 0.01;
+    following(c, &noisy);
+}
+
+fn following(c: &mut Criterion, params: &Params) {
+    for mode in Mode::ALL {
+        let mut ctl =
+            PaperController::new(params, mode, &ControllerConfig::default(), 0.001).unwrap();
+        assert_eq!(ctl.signal_names().len(), 11);
+        let mut signals = [0.0; 11];
+        let mut k = 0u64;
+        c.bench_function(&format!("controller_step/{mode}-follow"), |b| {
+            b.iter(|| {
+                k += 1;
+                // The copy drives on with the pedal held: start it again now and then, so
+                // that the bench stays on a tip-in's speeds.
+                if k.is_multiple_of(5000) {
+                    ctl.reset();
+                }
+                let input = ControllerInput {
+                    k,
+                    pedal_pct: 40.0,
+                    accel_mps2: 1.9,
+                    speed_mps: 5.0,
+                    machine_speed_rad_s: [200.0, 280.0, 110.0],
+                    ..Default::default()
+                };
+                black_box(ctl.step(black_box(&input), &mut signals))
+            })
+        });
+    }
 }
 
 fn bench_modes(c: &mut Criterion, params: &Params, suffix: &str) {

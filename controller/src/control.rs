@@ -81,6 +81,11 @@ prewarp_hz = 0.0       # 0: the dominant driveline mode of Gn
 fast_limit_hz = 500.0  # poles and zeros of Gn above this are removed before inversion
 actuators = false      # true: Gn includes the machines' torque lag (feedforward.q_order >= 3 then)
 damping_in_gn = true   # Gn is the driveline with the active-damping loop closed (a cascade); false: the paper's bare driveline
+
+[follow]
+when = "auto"          # model following: "auto" (with a noisy accelerometer), "on", "off" (crate::follow)
+q_cutoff_hz = 8.0      # the residual observer's Bessel Q: what of the accelerometer's noise reaches the vehicle
+damping = true         # the active damping also acts on the residual speed differences
 "#;
 
 /// Feedforward section.
@@ -211,6 +216,9 @@ pub struct ControllerConfig {
     pub damping: DampingSpec,
     /// Design.
     pub design: DesignSpec,
+    /// Model following ([`crate::follow`]); absent: its defaults.
+    #[serde(default)]
+    pub follow: crate::follow::FollowSpec,
     /// Pedal map (default: derived from the vehicle, see [`PedalMap::derived`]).
     pub pedal_map: Option<PedalMapSpec>,
 }
@@ -348,8 +356,8 @@ pub fn desired_dynamics(gn: &Zpk, zeta: f64) -> Zpk {
 #[derive(Debug, Clone)]
 pub struct Controller {
     mode: Mode,
-    dt: f64,
-    cfg: ControllerConfig,
+    pub(crate) dt: f64,
+    pub(crate) cfg: ControllerConfig,
     gn: GnDesign,
     gn_dc: f64,
     pedal: PedalMap,
@@ -359,34 +367,36 @@ pub struct Controller {
     dob_q: Cascade,
     dob_f: Cascade,
     deriv: Cascade,
-    damp_front: Cascade,
-    damp_rear: Cascade,
-    radius: f64,
-    prewarp_hz: f64,
-    split: PerSource<f64>,
-    connected: PerSource<bool>,
-    wheel_ratio: PerSource<f64>,
-    limits: PerSource<Limit>,
+    pub(crate) damp_front: Cascade,
+    pub(crate) damp_rear: Cascade,
+    pub(crate) radius: f64,
+    pub(crate) prewarp_hz: f64,
+    pub(crate) split: PerSource<f64>,
+    pub(crate) connected: PerSource<bool>,
+    pub(crate) wheel_ratio: PerSource<f64>,
+    pub(crate) limits: PerSource<Limit>,
     // The machine on each axle (the front one only where the front axle is connected).
-    front_machine: Option<Source>,
-    rear_machine: Source,
+    pub(crate) front_machine: Option<Source>,
+    pub(crate) rear_machine: Source,
     u_applied_prev: f64,
     // The machines' torque rate limits as a step (Nm at the machine; infinite: none) and the
     // torques last sent.
-    max_step_nm: PerSource<f64>,
+    pub(crate) max_step_nm: PerSource<f64>,
     last_sent: PerSource<f64>,
     // The actuators and the measurement chain as the design knows them (issue 14), so that the
     // DOB and the PD compare the measured acceleration with what the torque that acted, seen
     // through the same sensor, should give. `None`/off for ideal ones (the paper's design).
     outer_act: Option<PerSource<Actuator>>,
     meas: MeasModel,
+    // Gn_des, for observers built on the same design (crate::follow).
+    pub(crate) desired: Zpk,
 }
 
 /// The measurement chain's filter and delay (`[sensors]` in the plant's parameters) applied to
 /// the DOB's torque path and the PD's model response: what the accelerometer would report of
 /// them. Off (identity) for an ideal sensor.
 #[derive(Debug, Clone)]
-struct MeasModel {
+pub(crate) struct MeasModel {
     on: bool,
     decay: f64,
     delay: usize,
@@ -397,7 +407,7 @@ struct MeasModel {
 }
 
 impl MeasModel {
-    fn new(spec: &plant::sensor::SensorSpec, dt_s: f64) -> MeasModel {
+    pub(crate) fn new(spec: &plant::sensor::SensorSpec, dt_s: f64) -> MeasModel {
         let tau = spec.accel_filter_time_constant_s;
         let delay = (spec.accel_delay_samples as usize).min(MAX_DELAY_SAMPLES);
         MeasModel {
@@ -410,7 +420,7 @@ impl MeasModel {
         }
     }
 
-    fn settle(&mut self, torque: f64, model: f64) {
+    pub(crate) fn settle(&mut self, torque: f64, model: f64) {
         self.filtered = [torque, model];
         self.line = [[torque; MAX_DELAY_SAMPLES], [model; MAX_DELAY_SAMPLES]];
         self.head = 0;
@@ -418,7 +428,7 @@ impl MeasModel {
 
     /// The torque path's and the model's values as the sensor reports them this step (the
     /// same filter, `x + (y - x) decay`, then the delay in samples).
-    fn process(&mut self, torque: f64, model: f64) -> (f64, f64) {
+    pub(crate) fn process(&mut self, torque: f64, model: f64) -> (f64, f64) {
         if !self.on {
             return (torque, model);
         }
@@ -701,6 +711,7 @@ impl Controller {
                 MeasModel::new(&plant::sensor::SensorSpec::default(), dt_s)
             },
             gn,
+            desired,
         })
     }
 

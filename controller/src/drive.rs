@@ -86,11 +86,20 @@ pub fn paper_signals(o: &ControllerOutput) -> [f64; PAPER_SIGNALS.len()] {
     ]
 }
 
-/// The paper's controller behind the trait.
+/// The paper's controller behind the trait: closing its loops on the measurement, or following
+/// its copy of the vehicle ([`crate::follow`], `[follow] when`).
 #[derive(Debug, Clone)]
 pub struct PaperController {
-    ctl: Controller,
+    ctl: Paper,
     names: Vec<String>,
+}
+
+#[derive(Debug, Clone)]
+// One per run, never per step: the size difference does not matter.
+#[allow(clippy::large_enum_variant)]
+enum Paper {
+    Direct(Controller),
+    Following(crate::follow::Follower),
 }
 
 impl PaperController {
@@ -101,9 +110,24 @@ impl PaperController {
         cfg: &ControllerConfig,
         dt_s: f64,
     ) -> Result<PaperController, DesignError> {
+        let (ctl, extra) = if cfg.follow.active(params) {
+            (
+                Paper::Following(crate::follow::Follower::new(params, mode, cfg, dt_s)?),
+                &crate::follow::FOLLOW_SIGNALS[..],
+            )
+        } else {
+            (
+                Paper::Direct(Controller::new(params, mode, cfg, dt_s)?),
+                &[][..],
+            )
+        };
         Ok(PaperController {
-            ctl: Controller::new(params, mode, cfg, dt_s)?,
-            names: PAPER_SIGNALS.iter().map(|s| s.to_string()).collect(),
+            ctl,
+            names: PAPER_SIGNALS
+                .iter()
+                .chain(extra)
+                .map(|s| s.to_string())
+                .collect(),
         })
     }
 }
@@ -114,17 +138,35 @@ impl DriveController for PaperController {
     }
 
     fn step(&mut self, input: &ControllerInput, signals: &mut [f64]) -> DriveCommand {
-        let o = self.ctl.step(input);
-        signals.copy_from_slice(&paper_signals(&o));
-        DriveCommand {
-            torque: o.torque,
-            wheel_torque_req_nm: o.u_total_nm,
-            ..Default::default()
+        let n = PAPER_SIGNALS.len();
+        match &mut self.ctl {
+            Paper::Direct(c) => {
+                let o = c.step(input);
+                signals.copy_from_slice(&paper_signals(&o));
+                DriveCommand {
+                    torque: o.torque,
+                    wheel_torque_req_nm: o.u_total_nm,
+                    ..Default::default()
+                }
+            }
+            Paper::Following(f) => {
+                let (torque, o, extra) = f.step(input);
+                signals[..n].copy_from_slice(&paper_signals(&o));
+                signals[n..].copy_from_slice(&extra);
+                DriveCommand {
+                    torque,
+                    wheel_torque_req_nm: o.u_total_nm + extra[0],
+                    ..Default::default()
+                }
+            }
         }
     }
 
     fn reset(&mut self) {
-        self.ctl.reset();
+        match &mut self.ctl {
+            Paper::Direct(c) => c.reset(),
+            Paper::Following(f) => f.reset(),
+        }
     }
 }
 

@@ -20,6 +20,7 @@ pub mod control;
 pub mod design;
 pub mod drive;
 pub mod filter;
+pub mod follow;
 pub mod pi;
 pub mod scheduled;
 

@@ -557,3 +557,62 @@ fn the_controller_asks_no_machine_for_a_faster_torque_than_its_rate_limit() {
         }
     }
 }
+
+/// Issue 14's design point: typical actuators, accelerometer noise 0.03 m/s^2 RMS behind a 1 ms
+/// filter and one sample of delay, 4096-count encoders, wheel speeds every 10 ms.
+fn design_point(seed: u64) -> Params {
+    let mut p = Params::default().with_typical_actuators();
+    p.sensors = plant::sensor::SensorSpec {
+        accel_noise_rms_mps2: 0.03,
+        accel_filter_time_constant_s: 0.001,
+        accel_delay_samples: 1,
+        encoder_counts_per_rev: 4096,
+        wheel_speed_cycle_s: 0.01,
+        seed,
+        ..Default::default()
+    };
+    p
+}
+
+/// With the noisy accelerometer the default controller follows its copy of the vehicle
+/// (`[follow] when = "auto"`) and meets every target in every mode on every seed tried; closing
+/// the fast loops on the measurement instead (`when = "off"`, the design that meets them without
+/// noise) fails them: the noise reaches the vehicle through the 150 Hz observer.
+#[test]
+fn with_a_noisy_accelerometer_the_follower_meets_the_targets_on_every_seed() {
+    let sc = Scenario::default_scenario();
+    let follow = ControllerConfig::default();
+    let direct = cfg_with(|c| c.follow.when = controller::follow::FollowWhen::Off);
+    let mut direct_failed = 0;
+    for seed in 0..4 {
+        let p = design_point(seed);
+        assert!(follow.follow.active(&p));
+        for mode in [Mode::CsSeries, Mode::ChargeDepleting, Mode::CsParallel] {
+            let m = compare_mode(&p, mode, &sc, &follow).unwrap();
+            let failed: Vec<_> = m.targets.iter().filter(|t| !t.pass).collect();
+            assert!(failed.is_empty(), "seed {seed}, {mode}: {failed:?}");
+            let d = compare_mode(&p, mode, &sc, &direct).unwrap();
+            direct_failed += d.targets.iter().any(|t| !t.pass) as usize;
+        }
+    }
+    assert!(
+        direct_failed >= 6,
+        "the direct design failed only {direct_failed} of 12 runs"
+    );
+}
+
+/// The design point's robustness grid (stiffness, damping, inertia, mass x0.8/1/1.2, the
+/// actuators' time constants x0.5/1/2, accelerometer delay 0/1/2 samples: 729 plants a mode,
+/// the controller designed on the nominal one): with the follower every run settles in every
+/// mode (closing the loops on the measurement, 30 to 47 a mode did not even without noise).
+#[test]
+fn with_a_noisy_accelerometer_every_plant_of_the_extended_grid_settles() {
+    let sc = Scenario::default_scenario();
+    let p = design_point(0);
+    for mode in [Mode::CsSeries, Mode::ChargeDepleting, Mode::CsParallel] {
+        let r = bench_server::compare::robustness(&p, mode, &sc, &ControllerConfig::default(), 0.2)
+            .unwrap();
+        assert_eq!(r.cases, 729, "{mode}");
+        assert!(r.all_stable, "{mode}: {:?}", r.unsettled);
+    }
+}

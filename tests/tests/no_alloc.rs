@@ -166,3 +166,63 @@ fn transitions_do_not_allocate() {
     assert_eq!(plant.gear(), 3);
     assert!(acc.is_finite());
 }
+
+/// The model-following controller ([`controller::follow`]) steps its copy of the vehicle, the
+/// copy's sensor chain and the residual loops: none of it allocates, through a tip-in, a tip-out
+/// and a safe-state episode, with noise, typical actuators and the whole chain.
+#[test]
+fn the_follower_does_not_allocate() {
+    use controller::DriveController;
+    let mut params = Params::default().with_typical_actuators();
+    params.sensors = plant::sensor::SensorSpec {
+        accel_noise_rms_mps2: 0.03,
+        accel_filter_time_constant_s: 0.001,
+        accel_delay_samples: 1,
+        encoder_counts_per_rev: 4096,
+        wheel_speed_cycle_s: 0.01,
+        ..Default::default()
+    };
+    let cfg = controller::ControllerConfig::default();
+    assert!(cfg.follow.active(&params));
+    for mode in Mode::ALL {
+        let mut plant = Plant::new(&params, mode, 0.001).unwrap();
+        let mut sensors = plant::sensor::Sensors::new(params.sensors, 0.001).unwrap();
+        let mut ctl = controller::PaperController::new(&params, mode, &cfg, 0.001).unwrap();
+        let mut signals = vec![0.0; ctl.signal_names().len()];
+        let before = allocations();
+        let mut acc = 0.0;
+        for k in 0..3000u64 {
+            let y = sensors.measure(&plant.measure());
+            let safe = (2500..2600).contains(&k);
+            let cmd = ctl.step(
+                &controller::ControllerInput {
+                    k,
+                    pedal_pct: if (500..2000).contains(&k) { 60.0 } else { 0.0 },
+                    accel_mps2: y.accel_mps2,
+                    speed_mps: y.speed_mps,
+                    machine_speed_rad_s: y.machine_speed_rad_s,
+                    applied: safe.then_some(controller::Applied {
+                        torque_nm: plant::MachineTorques::default(),
+                        by: controller::Fallback::Safe,
+                    }),
+                    ..Default::default()
+                },
+                &mut signals,
+            );
+            plant.step(&PlantInput {
+                torque_request: if safe {
+                    plant::MachineTorques::default()
+                } else {
+                    cmd.torque
+                },
+                ..Default::default()
+            });
+            acc += signals[8];
+        }
+        assert_eq!(allocations() - before, 0, "{mode}: the follower allocated");
+        assert!(
+            acc.is_finite() && acc != 0.0,
+            "{mode}: no correction at all"
+        );
+    }
+}

@@ -1,0 +1,382 @@
+//! Model following: the designed controller drives the controller's own copy of the nominal
+//! vehicle, and the vehicle is made to follow that copy (issue 14, a noisy accelerometer).
+//!
+//! A noisy accelerometer caps the bandwidth of any loop closed on it: a loop of bandwidth `B`
+//! passes about `sigma sqrt(B / 500 Hz)` of the sensor's white noise into the true acceleration
+//! (README "Sensors"), while the observer that takes the lashes' impacts out of a tip-in needs
+//! 150 Hz. Here the fast loop is closed on a model instead: per step
+//!
+//! ```text
+//! copy:     the nominal plant (lashes, friction, actuators) measured through the noise-free
+//!           sensor chain, driven by the designed controller (Controller::step) -> u_model
+//! residual: r = a_measured - a_model,  dw = (machine - wheel speed)_measured - (..)_model
+//! follow:   u_follow = Qs[u_follow seen] - (Qs/Gn_des)[r]      slow observer on the residual
+//!           + damping gains x dw                                inner loop on the residual
+//! vehicle:  u_model + u_follow, within each machine's limits and rate
+//! ```
+//!
+//! On the nominal vehicle without noise the residual is zero and the vehicle is driven exactly
+//! as by the designed controller; with noise only the slow observer (`Qs`, a few Hz) sees the
+//! accelerometer. What the copy does not know (a heavier vehicle, a stiffer shaft, a grade, late
+//! actuators) the residual loops correct, at their bandwidth. Only the fixed-mode paper
+//! controller follows ([`crate::PaperController`]); the scheduled one of a switchable run does
+//! not (its copy would need the control unit's clutches and shifts).
+//!
+//! ```
+//! use controller::{ControllerConfig, ControllerInput, DriveController, PaperController};
+//! use controller::follow::FollowWhen;
+//! use plant::{Mode, Params};
+//!
+//! let mut cfg = ControllerConfig::default();
+//! cfg.follow.when = FollowWhen::On;
+//! let mut c = PaperController::new(&Params::default(), Mode::CsSeries, &cfg, 0.001)?;
+//! assert!(c.signal_names().iter().any(|n| n == "u_follow_nm"));
+//! let mut signals = vec![0.0; c.signal_names().len()];
+//! let cmd = c.step(&ControllerInput { pedal_pct: 40.0, ..Default::default() }, &mut signals);
+//! assert!(cmd.torque.rem_nm > 0.0);
+//! # Ok::<(), controller::DesignError>(())
+//! ```
+
+use plant::sensor::{SensorSpec, Sensors};
+use plant::{MachineTorques, Mode, Params, PerSource, Plant, PlantInput, Source};
+
+use crate::control::MeasModel;
+use crate::filter::{Cascade, bessel_lowpass};
+use crate::{Applied, Controller, ControllerInput, ControllerOutput, DesignError, Fallback};
+
+/// When the controller follows its copy of the vehicle.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FollowWhen {
+    /// When the parameters' accelerometer is noisy (`sensors.accel_noise_rms_mps2 > 0`).
+    Auto,
+    /// Always.
+    On,
+    /// Never (the designed controller closes its loops on the measurement).
+    Off,
+}
+
+/// The `[follow]` section.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FollowSpec {
+    /// When.
+    pub when: FollowWhen,
+    /// Cutoff of the residual observer's Bessel Q (order `feedforward.q_order`), Hz.
+    pub q_cutoff_hz: f64,
+    /// The active damping (its gains and filter) also acts on the residual speed differences.
+    pub damping: bool,
+}
+
+impl Default for FollowSpec {
+    fn default() -> Self {
+        FollowSpec {
+            when: FollowWhen::Auto,
+            q_cutoff_hz: 8.0,
+            damping: true,
+        }
+    }
+}
+
+impl FollowSpec {
+    /// Whether a controller for the vehicle `params` follows.
+    pub fn active(&self, params: &Params) -> bool {
+        match self.when {
+            FollowWhen::Auto => params.sensors.accel_noise_rms_mps2 > 0.0,
+            FollowWhen::On => true,
+            FollowWhen::Off => false,
+        }
+    }
+}
+
+/// The names of the follower's own signals, after [`crate::PAPER_SIGNALS`].
+pub const FOLLOW_SIGNALS: [&str; 3] = ["u_follow_nm", "accel_model_mps2", "accel_residual_mps2"];
+
+/// The designed controller on its copy of the vehicle, and the loops on the residual.
+#[derive(Clone)]
+pub struct Follower {
+    inner: Controller,
+    model: Plant,
+    // The sensor chain without its noise (`None`: ideal), and as it starts.
+    sensors: Option<Sensors>,
+    sensors_new: Option<Sensors>,
+    started: bool,
+    q: Cascade,
+    qf: Cascade,
+    meas: MeasModel,
+    damping: bool,
+    damp_front: Cascade,
+    damp_rear: Cascade,
+    // What the correction added to the copy's command last step, without the damping's share
+    // (the observer's torque path), Nm at the wheels; the copy's last command.
+    follow_prev: f64,
+    model_sent: MachineTorques,
+    last_sent: PerSource<f64>,
+    // The correction's shares: the electric machines only (the engine's air path is too slow
+    // for a correction loop), in the mode's proportions.
+    share: PerSource<f64>,
+}
+
+impl std::fmt::Debug for Follower {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Follower")
+            .field("mode", &self.inner.mode())
+            .field("q_cutoff_hz", &self.inner.cfg.follow.q_cutoff_hz)
+            .finish_non_exhaustive()
+    }
+}
+
+impl Follower {
+    /// The controller `cfg` designed for `mode` of `params`, on a copy of `params`.
+    pub fn new(
+        params: &Params,
+        mode: Mode,
+        cfg: &crate::ControllerConfig,
+        dt_s: f64,
+    ) -> Result<Follower, DesignError> {
+        let inner = Controller::new(params, mode, cfg, dt_s)?;
+        let fc = cfg.follow.q_cutoff_hz;
+        if !(fc.is_finite() && fc > 0.0 && fc < 0.5 / dt_s) {
+            return Err(DesignError::Config(format!(
+                "follow.q_cutoff_hz must be > 0 and below the Nyquist frequency (got {fc})"
+            )));
+        }
+        let realise = |z: &crate::filter::Zpk| {
+            Cascade::tustin(z, dt_s, inner.prewarp_hz)
+                .map_err(|e| DesignError::Config(e.to_string()))
+        };
+        let q = bessel_lowpass(cfg.feedforward.q_order, fc);
+        let qf = q.mul(&inner.desired.inv());
+        let model =
+            Plant::new(params, mode, dt_s).map_err(|e| DesignError::Config(e.to_string()))?;
+        let chain = SensorSpec {
+            accel_noise_rms_mps2: 0.0,
+            ..params.sensors
+        };
+        let sensors = match chain.is_off() {
+            true => None,
+            false => {
+                Some(Sensors::new(chain, dt_s).map_err(|e| DesignError::Config(e.to_string()))?)
+            }
+        };
+        let electric = |s: Source| s != Source::Ice && inner.connected[s];
+        let total: f64 = Source::ALL
+            .into_iter()
+            .filter(|&s| electric(s))
+            .map(|s| inner.split[s])
+            .sum();
+        let share = PerSource::from_fn(|s| {
+            if !electric(s) {
+                0.0
+            } else if total > 0.0 {
+                inner.split[s] / total
+            } else {
+                // A mode whose split gives the machines nothing: the rear machine corrects.
+                if s == inner.rear_machine { 1.0 } else { 0.0 }
+            }
+        });
+        Ok(Follower {
+            q: realise(&q)?,
+            qf: realise(&qf)?,
+            meas: MeasModel::new(&params.sensors, dt_s),
+            damping: cfg.follow.damping && cfg.damping.enabled,
+            damp_front: inner.damp_front.clone(),
+            damp_rear: inner.damp_rear.clone(),
+            sensors_new: sensors.clone(),
+            sensors,
+            model,
+            started: false,
+            follow_prev: 0.0,
+            model_sent: MachineTorques::default(),
+            last_sent: PerSource::default(),
+            share,
+            inner,
+        })
+    }
+
+    /// The designed controller.
+    pub fn inner(&self) -> &Controller {
+        &self.inner
+    }
+
+    /// Back to rest: the copy is set rolling with the vehicle at the next step.
+    pub fn reset(&mut self) {
+        self.inner.reset();
+        self.started = false;
+        self.clear_residual();
+        self.last_sent = PerSource::default();
+    }
+
+    fn clear_residual(&mut self) {
+        for c in [
+            &mut self.q,
+            &mut self.qf,
+            &mut self.damp_front,
+            &mut self.damp_rear,
+        ] {
+            c.reset();
+        }
+        self.meas.settle(0.0, 0.0);
+        self.follow_prev = 0.0;
+        self.model_sent = MachineTorques::default();
+    }
+
+    // The copy set rolling at the vehicle's measured speed, shafts untwisted (as a run starts
+    // and as the vehicle is after the safe state's zero torque).
+    fn start_copy(&mut self, speed_mps: f64) {
+        self.model.reset();
+        self.model.set_initial_speed(speed_mps);
+        self.sensors.clone_from(&self.sensors_new);
+        self.started = true;
+    }
+
+    /// One step: the command for the vehicle, the designed controller's output on the copy,
+    /// and [`FOLLOW_SIGNALS`].
+    pub fn step(
+        &mut self,
+        inp: &ControllerInput,
+    ) -> (
+        MachineTorques,
+        ControllerOutput,
+        [f64; FOLLOW_SIGNALS.len()],
+    ) {
+        let speed = if inp.speed_mps.is_finite() {
+            inp.speed_mps.max(0.0)
+        } else {
+            0.0
+        };
+        let mut inner_applied = None;
+        if !self.started {
+            self.start_copy(speed);
+        }
+        if let Some(Applied { torque_nm, by }) = inp.applied {
+            self.last_sent = torque_nm.per_source();
+            match by {
+                // The vehicle had zero torque: the copy starts again from it, the designed
+                // controller takes over from the copy without a bump, the residual loops
+                // start from nothing.
+                Fallback::Safe => {
+                    self.start_copy(speed);
+                    self.clear_residual();
+                    inner_applied = Some(Applied {
+                        torque_nm: MachineTorques::default(),
+                        by: Fallback::Safe,
+                    });
+                }
+                // A held command, the ramp: the copy had its command, the vehicle this; the
+                // difference is what the residual observer's torque path carried.
+                Fallback::Held | Fallback::Ramping => {
+                    let w = self.inner.wheel_torque(&torque_nm)
+                        - self.inner.wheel_torque(&self.model_sent);
+                    if w.is_finite() {
+                        self.follow_prev = w;
+                    }
+                }
+            }
+        }
+        let truth = self.model.measure();
+        let m = match self.sensors.as_mut() {
+            Some(s) => s.measure(&truth),
+            None => truth,
+        };
+        let o = self.inner.step(&ControllerInput {
+            accel_mps2: m.accel_mps2,
+            speed_mps: m.speed_mps,
+            machine_speed_rad_s: m.machine_speed_rad_s,
+            applied: inner_applied,
+            ..*inp
+        });
+        self.model.step(&PlantInput {
+            torque_request: o.torque,
+            brake_torque_nm: inp.brake_torque_nm.max(0.0),
+            grade_rad: 0.0,
+        });
+        self.model_sent = o.torque;
+
+        // The residual loops.
+        let c = &self.inner;
+        let r = inp.accel_mps2 - m.accel_mps2;
+        // While the copy is held at rest by static friction and the vehicle stands too, no
+        // torque within the friction moves either: the loop is open and the observer would
+        // integrate the accelerometer's noise into a torque (and into the next tip-in). It
+        // starts from nothing when the copy moves.
+        let held = truth.speed_mps == 0.0 && speed == 0.0;
+        let u_obs = if held {
+            self.q.reset();
+            self.qf.reset();
+            self.meas.settle(0.0, 0.0);
+            0.0
+        } else if r.is_finite() {
+            let (seen, _) = self.meas.process(self.follow_prev, 0.0);
+            self.q.process(seen) - self.qf.process(r)
+        } else {
+            0.0
+        };
+        let mut speeds = inp.machine_speed_rad_s;
+        for w in &mut speeds {
+            if !w.is_finite() {
+                *w = 0.0;
+            }
+        }
+        let mut t = o.torque.per_source();
+        let mut damp_wheel = 0.0;
+        if self.damping {
+            for (machine, gain, filt) in [
+                (
+                    c.front_machine,
+                    c.cfg.damping.front_nm_s_per_rad,
+                    &mut self.damp_front,
+                ),
+                (
+                    Some(c.rear_machine),
+                    c.cfg.damping.rear_nm_s_per_rad,
+                    &mut self.damp_rear,
+                ),
+            ] {
+                let Some(src) = machine.filter(|m| c.connected[*m]) else {
+                    continue;
+                };
+                if gain == 0.0 {
+                    continue;
+                }
+                let ratio = c.wheel_ratio[src];
+                let dw_vehicle = speeds[src as usize] / ratio - speed / c.radius;
+                let dw_model = m.machine_speed_rad_s[src as usize] / ratio - m.speed_mps / c.radius;
+                let dw = filt.process(dw_vehicle - dw_model);
+                if dw.is_finite() {
+                    let want = -gain * dw;
+                    t[src] += want / ratio;
+                    damp_wheel += want;
+                }
+            }
+        }
+        for s in Source::ALL {
+            if c.connected[s] && self.share[s] != 0.0 {
+                t[s] += self.share[s] * u_obs / c.wheel_ratio[s];
+            }
+        }
+        // Within each machine's limit at the vehicle's speeds and its rate limit.
+        for s in Source::ALL {
+            if !c.connected[s] {
+                t[s] = 0.0;
+                continue;
+            }
+            let (lo, hi) = c.limits[s].bounds(speeds[s as usize]);
+            t[s] = t[s].clamp(lo, hi);
+            let step = c.max_step_nm[s];
+            if step.is_finite() {
+                t[s] = t[s].clamp(self.last_sent[s] - step, self.last_sent[s] + step);
+            }
+            if !t[s].is_finite() {
+                t[s] = o.torque.per_source()[s];
+            }
+        }
+        self.last_sent = t;
+        let torque = MachineTorques::from_per_source(t);
+        let follow = c.wheel_torque(&torque) - c.wheel_torque(&o.torque);
+        // What the limits cut counts against the observer (its own anti-windup), the damping
+        // is the vehicle's, as in the designed controller.
+        self.follow_prev = follow - damp_wheel;
+        (torque, o, [follow, truth.accel_mps2, r])
+    }
+}

@@ -1,0 +1,207 @@
+//! Model following ([`controller::follow`]): the designed controller on the controller's copy of
+//! the vehicle, the vehicle made to follow it by loops on the residual (issue 14 item 3).
+
+use controller::follow::FollowWhen;
+use controller::{
+    Applied, ControllerConfig, ControllerInput, DriveCommand, DriveController, Fallback,
+    PaperController,
+};
+use plant::sensor::{SensorSpec, Sensors};
+use plant::{MachineTorques, Mode, Params, Plant, PlantInput};
+
+fn cfg(when: FollowWhen) -> ControllerConfig {
+    let mut c = ControllerConfig::default();
+    c.follow.when = when;
+    c
+}
+
+/// The typical actuators and the design point's sensor chain, with `noise` m/s^2 RMS.
+fn vehicle(noise: f64) -> Params {
+    let mut p = Params::default().with_typical_actuators();
+    p.sensors = SensorSpec {
+        accel_noise_rms_mps2: noise,
+        accel_filter_time_constant_s: 0.001,
+        accel_delay_samples: 1,
+        encoder_counts_per_rev: 4096,
+        wheel_speed_cycle_s: 0.01,
+        seed: 5,
+        ..SensorSpec::default()
+    };
+    p
+}
+
+/// A closed loop of `steps` (pedal 40 % from step 100) of the plant `truth` measured through its
+/// chain and the controller designed for `design`; `fault(k)` is the fallback the plant applies
+/// instead of the command at step k (zero torque for `Safe`). Returns per step the command and
+/// the signals.
+fn closed_loop(
+    design: &Params,
+    truth: &Params,
+    mode: Mode,
+    cfg: &ControllerConfig,
+    steps: u64,
+    fault: impl Fn(u64) -> Option<Fallback>,
+) -> Vec<(DriveCommand, Vec<f64>, f64)> {
+    let mut c = PaperController::new(design, mode, cfg, 0.001).unwrap();
+    let mut plant = Plant::new(truth, mode, 0.001).unwrap();
+    let mut sensors = Sensors::new(truth.sensors, 0.001).unwrap();
+    let mut signals = vec![0.0; c.signal_names().len()];
+    let mut out = Vec::new();
+    let mut applied = None;
+    for k in 0..steps {
+        let y = plant.measure();
+        let m = sensors.measure(&y);
+        let cmd = c.step(
+            &ControllerInput {
+                k,
+                pedal_pct: if k >= 100 { 40.0 } else { 0.0 },
+                accel_mps2: m.accel_mps2,
+                speed_mps: m.speed_mps,
+                machine_speed_rad_s: m.machine_speed_rad_s,
+                applied: applied.take(),
+                ..Default::default()
+            },
+            &mut signals,
+        );
+        let request = match fault(k) {
+            Some(by) => {
+                applied = Some(Applied {
+                    torque_nm: MachineTorques::default(),
+                    by,
+                });
+                MachineTorques::default()
+            }
+            None => cmd.torque,
+        };
+        plant.step(&PlantInput {
+            torque_request: request,
+            ..Default::default()
+        });
+        out.push((cmd, signals.clone(), y.accel_mps2));
+    }
+    out
+}
+
+/// On the vehicle it was designed for, without noise, the copy and the vehicle measure alike,
+/// the residual is zero and the follower commands exactly what the designed controller does:
+/// bit for bit, every mode, typical actuators and the whole sensor chain (filter, delay,
+/// encoders, held wheel speeds).
+#[test]
+fn on_its_own_vehicle_the_follower_is_the_designed_controller_bit_for_bit() {
+    let p = vehicle(0.0);
+    for mode in Mode::ALL {
+        let on = closed_loop(&p, &p, mode, &cfg(FollowWhen::On), 2000, |_| None);
+        let off = closed_loop(&p, &p, mode, &cfg(FollowWhen::Off), 2000, |_| None);
+        assert_eq!(
+            on[0].1.len(),
+            off[0].1.len() + 3,
+            "{mode}: the follower's signals"
+        );
+        let mut moved = false;
+        for (k, (a, b)) in on.iter().zip(&off).enumerate() {
+            for (x, y) in a.0.torque.to_array().iter().zip(b.0.torque.to_array()) {
+                assert_eq!(x.to_bits(), y.to_bits(), "{mode} k {k}: {x} vs {y}");
+            }
+            // u_follow_nm and the residual: zero.
+            assert_eq!(a.1[8], 0.0, "{mode} k {k}");
+            assert_eq!(a.1[10], 0.0, "{mode} k {k}");
+            moved |= a.2 > 0.5;
+        }
+        assert!(moved, "{mode}: the vehicle never accelerated");
+    }
+}
+
+/// The follower corrects what its copy does not know: on a vehicle 10 % heavier with a 1 %
+/// grade the residual observer takes the acceleration back to the copy's within a second of
+/// the tip-in (without it, the vehicle would settle about 0.3 m/s^2 short).
+#[test]
+fn the_follower_takes_the_vehicle_to_its_copy() {
+    let design = vehicle(0.03);
+    let mut heavy = design.clone();
+    heavy.mass_kg *= 1.1;
+    for mode in Mode::ALL {
+        let mut c = PaperController::new(&design, mode, &cfg(FollowWhen::On), 0.001).unwrap();
+        let mut plant = Plant::new(&heavy, mode, 0.001).unwrap();
+        let mut sensors = Sensors::new(heavy.sensors, 0.001).unwrap();
+        let mut signals = vec![0.0; c.signal_names().len()];
+        let (mut err, mut follow) = (0.0f64, 0.0);
+        for k in 0..2500u64 {
+            let y = plant.measure();
+            let m = sensors.measure(&y);
+            let cmd = c.step(
+                &ControllerInput {
+                    k,
+                    pedal_pct: if k >= 100 { 40.0 } else { 0.0 },
+                    accel_mps2: m.accel_mps2,
+                    speed_mps: m.speed_mps,
+                    machine_speed_rad_s: m.machine_speed_rad_s,
+                    ..Default::default()
+                },
+                &mut signals,
+            );
+            plant.step(&PlantInput {
+                torque_request: cmd.torque,
+                grade_rad: 0.01,
+                ..Default::default()
+            });
+            if k >= 1100 {
+                // signals[9]: the copy's true acceleration.
+                err = err.max((y.accel_mps2 - signals[9]).abs());
+                follow += signals[8] / 1400.0;
+            }
+        }
+        assert!(
+            err < 0.05,
+            "{mode}: the vehicle is {err} m/s^2 off its copy"
+        );
+        assert!(
+            follow > 50.0,
+            "{mode}: the correction is only {follow} Nm on average"
+        );
+    }
+}
+
+/// While the vehicle stands held by static friction the residual observer has no loop to close
+/// and stays at zero (it would integrate the accelerometer's noise into a torque the tip-in
+/// then starts with); once the vehicle moves it acts.
+#[test]
+fn standing_still_the_residual_observer_does_not_integrate_the_noise() {
+    let p = vehicle(0.05);
+    for mode in Mode::ALL {
+        let run = closed_loop(&p, &p, mode, &cfg(FollowWhen::On), 400, |_| None);
+        for (k, (_, s, _)) in run.iter().take(100).enumerate() {
+            assert_eq!(s[8], 0.0, "{mode} k {k}: u_follow_nm {} at rest", s[8]);
+        }
+        assert!(
+            run[150..].iter().any(|(_, s, _)| s[8].abs() > 0.1),
+            "{mode}: the observer never acted"
+        );
+    }
+}
+
+/// After the safe state (the plant applied zero for 200 steps) the copy starts again from the
+/// vehicle as it is and the follower takes over without a bump: the first command after it
+/// is within a small step of zero, and the vehicle is back on its reference within 0.4 s.
+#[test]
+fn after_the_safe_state_the_follower_takes_over_from_the_vehicle() {
+    let p = vehicle(0.03);
+    for mode in Mode::ALL {
+        let run = closed_loop(&p, &p, mode, &cfg(FollowWhen::On), 3000, |k| {
+            (1000..1200).contains(&k).then_some(Fallback::Safe)
+        });
+        let first: f64 = run[1200].0.torque.to_array().iter().map(|t| t.abs()).sum();
+        let before: f64 = run[999].0.torque.to_array().iter().map(|t| t.abs()).sum();
+        assert!(
+            first < 0.25 * before,
+            "{mode}: {first} Nm right after the safe state ({before} before)"
+        );
+        for (k, (_, s, a)) in run.iter().enumerate().skip(1600) {
+            // signals[1]: the shaped reference.
+            assert!(
+                (a - s[1]).abs() < 0.1,
+                "{mode} k {k}: {a} vs reference {}",
+                s[1]
+            );
+        }
+    }
+}

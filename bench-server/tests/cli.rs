@@ -325,6 +325,11 @@ fn scenario_csv_and_defaults_round_trip() {
     // The printed defaults are valid files.
     let params = run_ok(bin().args(["defaults", "params"]));
     plant::Params::from_toml_str(&params).unwrap();
+    let dp = run_ok(bin().args(["defaults", "design-point"]));
+    assert_eq!(
+        plant::Params::from_toml_str(&dp).unwrap(),
+        plant::Params::default().at_design_point()
+    );
     let sc = run_ok(bin().args(["defaults", "scenario"]));
     hil_runtime::scenario::Scenario::from_toml_str(&sc, None).unwrap();
     // The CAN files too: the DBC parses without a warning, the mapping maps it.
@@ -629,4 +634,48 @@ fn an_impossible_duration_is_refused_before_anything_runs() {
     );
     assert!(e.contains("--duration"), "{e}");
     assert!(!d.join("r").exists(), "nothing started");
+}
+
+/// Issue 14's design point as the README runs it (`defaults design-point`, then `compare
+/// --seeds`): every target in every mode on every seed, exit 0, and the controlled traces carry
+/// the model-following controller's signals (it follows its copy of the vehicle with noise).
+#[test]
+fn compare_at_the_design_point_passes_every_target_on_every_seed() {
+    let d = scratch("compare-design-point");
+    let params = d.join("dp.toml");
+    std::fs::write(&params, run_ok(bin().args(["defaults", "design-point"]))).unwrap();
+    let out = bin()
+        .args(["compare", "--json", "--seeds", "2", "--params"])
+        .arg(&params)
+        .arg("--out")
+        .arg(d.join("out"))
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let sweeps = v["seeds"].as_array().unwrap();
+    assert_eq!(sweeps.len(), 3);
+    for s in sweeps {
+        assert_eq!(s["passed"], 2, "{s}");
+    }
+    for mode in ["cs-series", "cd", "cs-parallel"] {
+        let csv =
+            std::fs::read_to_string(d.join("out").join(format!("trace-{mode}-on.csv"))).unwrap();
+        let header = csv.lines().next().unwrap();
+        for col in [
+            "u_follow_nm",
+            "accel_model_mps2",
+            "accel_residual_mps2",
+            "accel_meas_mps2",
+        ] {
+            assert!(
+                header.split(',').any(|c| c == col),
+                "{mode}: no {col} in {header}"
+            );
+        }
+    }
 }

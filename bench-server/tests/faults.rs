@@ -29,8 +29,12 @@ fn stall(t_s: f64, duration_s: f64) -> String {
 }
 
 fn simulate(mode: Mode, sc: &Scenario) -> bench_server::offline::Run {
+    simulate_with(&Params::default(), mode, sc)
+}
+
+fn simulate_with(params: &Params, mode: Mode, sc: &Scenario) -> bench_server::offline::Run {
     run(&RunSpec {
-        params: Params::default(),
+        params: params.clone(),
         mode,
         scenario: sc.clone(),
         drive: Drive::Scenario(controller::ControllerSpec::default()),
@@ -40,13 +44,58 @@ fn simulate(mode: Mode, sc: &Scenario) -> bench_server::offline::Run {
 
 #[test]
 fn a_50_ms_controller_stall_recovers_without_a_bump_in_every_mode() {
+    stall_recovers(&Params::default(), true);
+}
+
+/// The same with the noisy accelerometer of issue 14's design point and the typical actuators:
+/// the controller follows its copy of the vehicle ([`controller::follow`]); after the gap the
+/// copy is put where the vehicle is (rolling, its shafts loaded: `Plant::set_loaded`). The ramp
+/// and the limits hold as above; the response is judged against the designed controller's own
+/// with the same actuators and chain and no noise (which does not follow): that one misses the
+/// bounds above (an overshoot of 0.36 m/s^2 in cs-series, 0.21 short at +250 ms in cd: its
+/// observer against the gate's 5 Nm/step ramp back, a ~14 Hz limit cycle for ~260 ms until the
+/// ramp meets the command; an open item), and the follower with noise stays within 0.1 of its
+/// peak and 0.25 of its value at +250 ms.
+#[test]
+fn a_50_ms_stall_of_the_model_following_controller_recovers_without_a_bump() {
+    let p = Params::default().at_design_point();
+    assert!(controller::ControllerConfig::default().follow.active(&p));
+    let mut quiet = p.clone();
+    quiet.sensors.accel_noise_rms_mps2 = 0.0;
+    assert!(
+        !controller::ControllerConfig::default()
+            .follow
+            .active(&quiet)
+    );
+    let noisy = stall_recovers(&p, false);
+    let designed = stall_recovers(&quiet, false);
+    for (mode, (n, d)) in Mode::ALL.iter().zip(noisy.iter().zip(&designed)) {
+        assert!(
+            n.0 <= d.0 + 0.1,
+            "{mode}: peak {} after the stall, designed {}",
+            n.0,
+            d.0
+        );
+        assert!(
+            (n.1 - d.1).abs() <= 0.25,
+            "{mode}: {} at +250 ms, designed {}",
+            n.1,
+            d.1
+        );
+    }
+}
+
+/// The stall of 3.0-3.05 s in every mode: the fallback sequence, the ramp and the limits, no
+/// swing below zero torque's; with `bounded`, the overshoot and the value 250 ms after within
+/// 0.3 m/s^2 of the acceleration before. Returns each mode's peak and value at +250 ms.
+fn stall_recovers(params: &Params, bounded: bool) -> Vec<(f64, f64)> {
+    let mut out = Vec::new();
     let (t0, t1) = (3.0, 3.05);
     let ramp = hil_runtime::plan::DEFAULT_RAMP_NM_PER_STEP;
-    let params = Params::default();
     for mode in Mode::ALL {
-        let r = simulate(mode, &scenario(&stall(t0, t1 - t0)));
+        let r = simulate_with(params, mode, &scenario(&stall(t0, t1 - t0)));
         // What zero torque gives: the same stall, never ended.
-        let z = simulate(mode, &scenario(&stall(t0, 0.99)));
+        let z = simulate_with(params, mode, &scenario(&stall(t0, 0.99)));
         let tr = &r.trace;
         let t = tr.column("t_s").unwrap();
         let a = tr.column("accel_mps2").unwrap();
@@ -64,7 +113,7 @@ fn a_50_ms_controller_stall_recovers_without_a_bump_in_every_mode() {
             state[i1], 3.0,
             "{mode}: ramping once the controller answers again"
         );
-        let topo = plant::Topology::new(&params, mode);
+        let topo = plant::Topology::new(params, mode);
         for s in Source::ALL.into_iter().filter(|&s| topo.connected(s)) {
             let q = tr.column(&format!("torque_{}_nm", s.as_str())).unwrap();
             let w = tr.column(&format!("speed_{}_rad_s", s.as_str())).unwrap();
@@ -91,21 +140,25 @@ fn a_50_ms_controller_stall_recovers_without_a_bump_in_every_mode() {
             .iter()
             .cloned()
             .fold(f64::MAX, f64::min);
-        assert!(max <= pre + 0.3, "{mode}: overshoot to {max} from {pre}");
-        assert!(
-            min >= zero_min,
-            "{mode}: a swing to {min}, below zero torque's {zero_min}"
-        );
-        assert!(
-            (a[i2] - pre).abs() <= 0.3,
-            "{mode}: {} 250 ms after the stall, {pre} before",
-            a[i2]
-        );
         eprintln!(
             "{mode}: pre {pre:.3} m/s2, after the stall max {max:.3} min {min:.3} (zero torque: {zero_min:.3}), at +250 ms {:.3}",
             a[i2]
         );
+        assert!(
+            min >= zero_min,
+            "{mode}: a swing to {min}, below zero torque's {zero_min}"
+        );
+        if bounded {
+            assert!(max <= pre + 0.3, "{mode}: overshoot to {max} from {pre}");
+            assert!(
+                (a[i2] - pre).abs() <= 0.3,
+                "{mode}: {} 250 ms after the stall, {pre} before",
+                a[i2]
+            );
+        }
+        out.push((max, a[i2]));
     }
+    out
 }
 
 /// A scenario file with `faults` for the processes.

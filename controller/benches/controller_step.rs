@@ -19,11 +19,7 @@ fn bench(c: &mut Criterion) {
     scheduled(c, &params);
     // With noise the default controller follows its copy of the vehicle (`crate::follow`): the
     // copy's plant step and sensor chain, the designed controller on it, the residual loops.
-    let mut noisy = real.clone();
-    noisy.sensors.accel_noise_rms_mps2 = 0.03;
-    noisy.sensors.encoder_counts_per_rev = 4096;
-    noisy.sensors.wheel_speed_cycle_s = 0.01;
-    following(c, &noisy);
+    following(c, &params.at_design_point());
 }
 
 fn following(c: &mut Criterion, params: &Params) {

@@ -18,7 +18,12 @@
 //! On the nominal vehicle without noise the residual is zero and the vehicle is driven exactly
 //! as by the designed controller; with noise only the slow observer (`Qs`, a few Hz) sees the
 //! accelerometer. What the copy does not know (a heavier vehicle, a stiffer shaft, a grade, late
-//! actuators) the residual loops correct, at their bandwidth. Only the fixed-mode paper
+//! actuators) the residual loops correct, at their bandwidth. When the plant did not apply
+//! the command (a late one held, the safe state, the ramp back) the copy gets what the vehicle
+//! got, one step later. After a gap in the steps (the
+//! controller stalled) the copy is put where the vehicle is as far as the measurement tells
+//! (rolling at its speed, each shaft carrying the torque applied now: `Plant::set_loaded`) and
+//! the designed controller settles there ([`Follower::resyncs`] counts it). Only the fixed-mode paper
 //! controller follows ([`crate::PaperController`]); the scheduled one of a switchable run does
 //! not (its copy would need the control unit's clutches and shifts).
 //!
@@ -108,9 +113,17 @@ pub struct Follower {
     damp_front: Cascade,
     damp_rear: Cascade,
     // What the correction added to the copy's command last step, without the damping's share
-    // (the observer's torque path), Nm at the wheels; the copy's last command.
+    // (the observer's torque path), Nm at the wheels.
     follow_prev: f64,
-    model_sent: MachineTorques,
+    // The residual observer's last output, Nm at the wheels.
+    u_obs_prev: f64,
+    // The copy's command of the last step and its brake: the copy steps with it at the next
+    // step, once it is known what the vehicle had instead (a held command, the ramp).
+    pending: Option<(MachineTorques, f64)>,
+    // The step index last answered (a gap: the controller missed steps, a stall).
+    last_k: Option<u64>,
+    // Times the copy was put back where the vehicle is (after a gap).
+    resyncs: u64,
     last_sent: PerSource<f64>,
     // The correction's shares: the electric machines only (the engine's air path is too slow
     // for a correction loop), in the mode's proportions.
@@ -187,7 +200,10 @@ impl Follower {
             model,
             started: false,
             follow_prev: 0.0,
-            model_sent: MachineTorques::default(),
+            u_obs_prev: 0.0,
+            pending: None,
+            last_k: None,
+            resyncs: 0,
             last_sent: PerSource::default(),
             share,
             inner,
@@ -199,10 +215,17 @@ impl Follower {
         &self.inner
     }
 
+    /// How often the copy was put back where the vehicle is (after gaps in the steps).
+    pub fn resyncs(&self) -> u64 {
+        self.resyncs
+    }
+
     /// Back to rest: the copy is set rolling with the vehicle at the next step.
     pub fn reset(&mut self) {
         self.inner.reset();
         self.started = false;
+        self.last_k = None;
+        self.resyncs = 0;
         self.clear_residual();
         self.last_sent = PerSource::default();
     }
@@ -218,7 +241,7 @@ impl Follower {
         }
         self.meas.settle(0.0, 0.0);
         self.follow_prev = 0.0;
-        self.model_sent = MachineTorques::default();
+        self.u_obs_prev = 0.0;
     }
 
     // The copy set rolling at the vehicle's measured speed, shafts untwisted (as a run starts
@@ -228,6 +251,7 @@ impl Follower {
         self.model.set_initial_speed(speed_mps);
         self.sensors.clone_from(&self.sensors_new);
         self.started = true;
+        self.pending = None;
     }
 
     /// One step: the command for the vehicle, the designed controller's output on the copy,
@@ -245,34 +269,68 @@ impl Follower {
         } else {
             0.0
         };
+        // A gap: the controller was stalled while the plant held its last command, went safe
+        // and ramped without it, so the copy missed what the vehicle did. It is put where the
+        // vehicle is, as far as the measurement tells: rolling at its speed, each shaft
+        // carrying the torque the vehicle has now (quasi-static, lashes closed), and the
+        // designed controller settles at that operating point (as it takes over from the safe
+        // state when it does not follow).
+        let gap = self.last_k.is_some_and(|l| inp.k != l.wrapping_add(1));
+        self.last_k = Some(inp.k);
+        if gap {
+            let applied = inp
+                .applied
+                .map_or(MachineTorques::from_per_source(self.last_sent), |a| {
+                    a.torque_nm
+                });
+            self.model.reset();
+            self.model.set_loaded(speed, &applied);
+            self.sensors.clone_from(&self.sensors_new);
+            self.pending = None;
+            self.clear_residual();
+            self.resyncs += 1;
+            self.started = true;
+            let a = self.model.measure().accel_mps2;
+            let wheel = self.inner.wheel_torque(&applied);
+            if wheel.is_finite() && a.is_finite() {
+                self.inner.settle(wheel, a);
+            }
+        }
         let mut inner_applied = None;
         if !self.started {
             self.start_copy(speed);
         }
+        let mut copy_gets = self.pending.take();
         if let Some(Applied { torque_nm, by }) = inp.applied {
             self.last_sent = torque_nm.per_source();
+            // (After a resync the copy is where the vehicle is now: nothing to catch up.)
             match by {
-                // The vehicle had zero torque: the copy starts again from it, the designed
-                // controller takes over from the copy without a bump, the residual loops
-                // start from nothing.
+                _ if gap => {}
+                // The safe state: the vehicle had zero torque (or what the ramp down left),
+                // so has the copy; the designed controller settles at the copy's operating
+                // point (it hears of it as from the plant) and the residual loops start again.
                 Fallback::Safe => {
-                    self.start_copy(speed);
-                    self.clear_residual();
-                    inner_applied = Some(Applied {
-                        torque_nm: MachineTorques::default(),
-                        by: Fallback::Safe,
-                    });
+                    let brake = copy_gets.map_or(0.0, |(_, b)| b);
+                    copy_gets = Some((torque_nm, brake));
+                    inner_applied = Some(Applied { torque_nm, by });
                 }
-                // A held command, the ramp: the copy had its command, the vehicle this; the
-                // difference is what the residual observer's torque path carried.
+                // A held command, the ramp back: the vehicle had this instead of the command,
+                // so the copy has it too (and the designed controller hears of it as from the
+                // plant); the correction did not act.
                 Fallback::Held | Fallback::Ramping => {
-                    let w = self.inner.wheel_torque(&torque_nm)
-                        - self.inner.wheel_torque(&self.model_sent);
-                    if w.is_finite() {
-                        self.follow_prev = w;
-                    }
+                    let brake = copy_gets.map_or(0.0, |(_, b)| b);
+                    copy_gets = Some((torque_nm, brake));
+                    inner_applied = Some(Applied { torque_nm, by });
+                    self.follow_prev = 0.0;
                 }
             }
+        }
+        if let Some((torque_request, brake_torque_nm)) = copy_gets {
+            self.model.step(&PlantInput {
+                torque_request,
+                brake_torque_nm,
+                grade_rad: 0.0,
+            });
         }
         let truth = self.model.measure();
         let m = match self.sensors.as_mut() {
@@ -286,22 +344,32 @@ impl Follower {
             applied: inner_applied,
             ..*inp
         });
-        self.model.step(&PlantInput {
-            torque_request: o.torque,
-            brake_torque_nm: inp.brake_torque_nm.max(0.0),
-            grade_rad: 0.0,
-        });
-        self.model_sent = o.torque;
+        let brake = if inp.brake_torque_nm.is_finite() {
+            inp.brake_torque_nm.max(0.0)
+        } else {
+            0.0
+        };
+        self.pending = Some((o.torque, brake));
 
         // The residual loops.
-        let c = &self.inner;
         let r = inp.accel_mps2 - m.accel_mps2;
         // While the copy is held at rest by static friction and the vehicle stands too, no
         // torque within the friction moves either: the loop is open and the observer would
         // integrate the accelerometer's noise into a torque (and into the next tip-in). It
         // starts from nothing when the copy moves.
+        // Likewise while the plant applies something else than the command (held, safe, the
+        // ramp back): the correction does not act, so the observer is held at its last output
+        // for a held command and starts again from nothing after the safe state and the ramp.
         let held = truth.speed_mps == 0.0 && speed == 0.0;
-        let u_obs = if held {
+        let u_obs = if let Some(Applied { by, .. }) = inp.applied {
+            match by {
+                Fallback::Held => self.u_obs_prev,
+                Fallback::Safe | Fallback::Ramping => {
+                    self.clear_residual();
+                    0.0
+                }
+            }
+        } else if held {
             self.q.reset();
             self.qf.reset();
             self.meas.settle(0.0, 0.0);
@@ -312,6 +380,8 @@ impl Follower {
         } else {
             0.0
         };
+        self.u_obs_prev = u_obs;
+        let c = &self.inner;
         let mut speeds = inp.machine_speed_rad_s;
         for w in &mut speeds {
             if !w.is_finite() {

@@ -6,7 +6,7 @@ use controller::{
     Applied, ControllerConfig, ControllerInput, DriveCommand, DriveController, Fallback,
     PaperController,
 };
-use plant::sensor::{SensorSpec, Sensors};
+use plant::sensor::Sensors;
 use plant::{MachineTorques, Mode, Params, Plant, PlantInput};
 
 fn cfg(when: FollowWhen) -> ControllerConfig {
@@ -17,16 +17,9 @@ fn cfg(when: FollowWhen) -> ControllerConfig {
 
 /// The typical actuators and the design point's sensor chain, with `noise` m/s^2 RMS.
 fn vehicle(noise: f64) -> Params {
-    let mut p = Params::default().with_typical_actuators();
-    p.sensors = SensorSpec {
-        accel_noise_rms_mps2: noise,
-        accel_filter_time_constant_s: 0.001,
-        accel_delay_samples: 1,
-        encoder_counts_per_rev: 4096,
-        wheel_speed_cycle_s: 0.01,
-        seed: 5,
-        ..SensorSpec::default()
-    };
+    let mut p = Params::default().at_design_point();
+    p.sensors.accel_noise_rms_mps2 = noise;
+    p.sensors.seed = 5;
     p
 }
 
@@ -179,22 +172,28 @@ fn standing_still_the_residual_observer_does_not_integrate_the_noise() {
     }
 }
 
-/// After the safe state (the plant applied zero for 200 steps) the copy starts again from the
-/// vehicle as it is and the follower takes over without a bump: the first command after it
-/// is within a small step of zero, and the vehicle is back on its reference within 0.4 s.
+/// Through the safe state (the plant applied zero for 200 steps, and said so) the copy gets what
+/// the vehicle got and stays with it, and the vehicle is back on its reference within 0.4 s of
+/// the end, the copy beside it.
 #[test]
-fn after_the_safe_state_the_follower_takes_over_from_the_vehicle() {
+fn through_the_safe_state_the_copy_stays_with_the_vehicle() {
     let p = vehicle(0.03);
     for mode in Mode::ALL {
         let run = closed_loop(&p, &p, mode, &cfg(FollowWhen::On), 3000, |k| {
             (1000..1200).contains(&k).then_some(Fallback::Safe)
         });
-        let first: f64 = run[1200].0.torque.to_array().iter().map(|t| t.abs()).sum();
-        let before: f64 = run[999].0.torque.to_array().iter().map(|t| t.abs()).sum();
-        assert!(
-            first < 0.25 * before,
-            "{mode}: {first} Nm right after the safe state ({before} before)"
-        );
+        for (k, (cmd, s, a)) in run.iter().enumerate().skip(1000) {
+            assert!(
+                cmd.torque.to_array().iter().all(|t| t.is_finite()),
+                "{mode} k {k}"
+            );
+            // signals[9]: the copy's true acceleration.
+            assert!(
+                (a - s[9]).abs() < 0.15,
+                "{mode} k {k}: vehicle {a}, copy {}",
+                s[9]
+            );
+        }
         for (k, (_, s, a)) in run.iter().enumerate().skip(1600) {
             // signals[1]: the shaped reference.
             assert!(

@@ -21,6 +21,58 @@ use crate::mode::Mode;
 /// EcoCAR 2 vehicle. Every value is commented with its source inside the file.
 pub const DEFAULT_PARAMS_TOML: &str = include_str!("default_params.toml");
 
+/// The embedded default file at issue 14's design point: the typical actuators
+/// ([`crate::actuator`]'s `TYPICAL_*`) and the sensor chain [`crate::sensor::SensorSpec::DESIGN_POINT`]
+/// written into it (`bench-server defaults design-point`); it parses to
+/// [`Params::at_design_point`] of the default.
+pub fn design_point_toml() -> String {
+    use crate::actuator::*;
+    let values = [
+        ("torque_delay_s", TYPICAL_ENGINE_DELAY_S),
+        ("manifold_time_constant_s", TYPICAL_MANIFOLD_TIME_CONSTANT_S),
+        ("spark_reduction_limit_nm", TYPICAL_SPARK_REDUCTION_LIMIT_NM),
+        ("torque_time_constant_s", TYPICAL_MACHINE_TIME_CONSTANT_S),
+        (
+            "torque_rate_limit_nm_per_s",
+            TYPICAL_MACHINE_RATE_LIMIT_NM_PER_S,
+        ),
+    ];
+    let mut out = String::from(
+        "# The embedded defaults at issue 14's design point: typical actuators and a noisy,\n\
+         # late, quantised measurement chain (bench-server defaults design-point).\n",
+    );
+    for line in DEFAULT_PARAMS_TOML.lines() {
+        let set = values.iter().find_map(|(key, v)| {
+            let rest = line.strip_prefix(key)?.strip_prefix(" = 0.0")?;
+            let value = format!("{v:?}");
+            // Keep the comment's column where the spaces allow.
+            let trim = (value.len() - 3).min(rest.len() - rest.trim_start().len() - 1);
+            Some(format!("{key} = {value}{}", &rest[trim..]))
+        });
+        out.push_str(set.as_deref().unwrap_or(line));
+        out.push('\n');
+    }
+    let s = crate::sensor::SensorSpec::DESIGN_POINT;
+    out.push_str(&format!(
+        "\n[sensors]                               # issue 14's design point\n\
+         accel_noise_rms_mps2 = {:?}\n\
+         accel_offset_mps2 = {:?}\n\
+         accel_filter_time_constant_s = {:?}\n\
+         accel_delay_samples = {}\n\
+         encoder_counts_per_rev = {}\n\
+         wheel_speed_cycle_s = {:?}\n\
+         seed = {}\n",
+        s.accel_noise_rms_mps2,
+        s.accel_offset_mps2,
+        s.accel_filter_time_constant_s,
+        s.accel_delay_samples,
+        s.encoder_counts_per_rev,
+        s.wheel_speed_cycle_s,
+        s.seed
+    ));
+    out
+}
+
 /// Standard gravity, m/s^2.
 pub const GRAVITY_MPS2: f64 = 9.80665;
 
@@ -831,6 +883,14 @@ impl Params {
         p.ice.torque_delay_s = 0.0;
         p.ice.manifold_time_constant_s = 0.0;
         p.ice.spark_reduction_limit_nm = 0.0;
+        p
+    }
+
+    /// These parameters at issue 14's design point: the typical actuators and the sensor chain
+    /// [`crate::sensor::SensorSpec::DESIGN_POINT`].
+    pub fn at_design_point(&self) -> Params {
+        let mut p = self.with_typical_actuators();
+        p.sensors = crate::sensor::SensorSpec::DESIGN_POINT;
         p
     }
 

@@ -71,6 +71,19 @@ impl Default for SensorSpec {
 }
 
 impl SensorSpec {
+    /// Issue 14's design point: accelerometer noise 0.03 m/s^2 RMS behind a 1 ms anti-alias
+    /// filter and one sample of delay, 4096-count machine encoders, wheel speeds every 10 ms
+    /// (`bench-server defaults design-point`, with the typical actuators).
+    pub const DESIGN_POINT: SensorSpec = SensorSpec {
+        accel_noise_rms_mps2: 0.03,
+        accel_offset_mps2: 0.0,
+        accel_filter_time_constant_s: 0.001,
+        accel_delay_samples: 1,
+        encoder_counts_per_rev: 4096,
+        wheel_speed_cycle_s: 0.01,
+        seed: 0,
+    };
+
     /// Whether the true signals pass unchanged.
     pub fn is_off(&self) -> bool {
         SensorSpec { seed: 0, ..*self } == SensorSpec::default()

@@ -502,6 +502,93 @@ impl Plant {
         }
     }
 
+    /// Sets every node rolling with the vehicle at `speed_mps` (as [`Plant::set_initial_speed`])
+    /// with each shaft twisted to carry what the machine torques `torques` put through it while
+    /// the driveline accelerates as one body, each lash closed on the side its torque pushes,
+    /// and the actuators settled at `torques`: the quasi-static state of a loaded driveline, for
+    /// a copy of the plant to take up where a vehicle is (`controller::follow` after a gap).
+    /// Each node's share of the common acceleration (its inertia) is taken out of the torque it
+    /// passes on (friction, the road loads and the brake included).
+    pub fn set_loaded(&mut self, speed_mps: f64, torques: &MachineTorques) {
+        self.set_initial_speed(speed_mps);
+        let n = self.n;
+        let req = torques.to_array();
+        let mut source = [0.0; MAX_NODES];
+        for (s, node) in self.source_node.iter().enumerate() {
+            if let Some(node) = node {
+                let t = if req[s].is_finite() { req[s] } else { 0.0 };
+                source[*node] += t;
+                self.actuators[s].settle(t);
+                self.applied[s] = t;
+            }
+        }
+        // The body's angular acceleration when everything turns as one: each node at rho times
+        // the body's speed (through the locked springs' ratios).
+        let ns = self.n_springs;
+        let mut rho = [f64::NAN; MAX_NODES];
+        rho[self.body] = 1.0;
+        for _ in 0..n {
+            for sp in &self.springs[..ns] {
+                if rho[sp.b].is_finite() && !rho[sp.a].is_finite() {
+                    rho[sp.a] = rho[sp.b] / sp.inv_ratio;
+                }
+            }
+        }
+        // Each node's friction at its speed, with the sources.
+        for i in 0..n {
+            let w = self.x[n + i];
+            source[i] -= self.viscous[i] * w + self.coulomb[i] * sat_sign(w, self.coulomb_eps[i]);
+        }
+        let (mut inertia, mut drive) = (0.0, 0.0);
+        for i in 0..n {
+            if rho[i].is_finite() {
+                inertia += self.inertia[i] * rho[i] * rho[i];
+                drive += source[i] * rho[i];
+            }
+        }
+        // (Drag, rolling resistance and grade, as a torque on the body: negative going forward.)
+        drive += self.road.body_torque_nm(
+            speed_mps.max(0.0),
+            self.radius,
+            self.brake_nm,
+            self.grade_rad,
+        );
+        let alpha = if inertia > 0.0 { drive / inertia } else { 0.0 };
+        for i in 0..n {
+            if rho[i].is_finite() {
+                source[i] -= self.inertia[i] * rho[i] * alpha;
+            }
+        }
+        // Torque each spring carries (b side): what its a node's sources and upstream springs
+        // bring, less what accelerating the node takes, through its ratio; a tree, so
+        // depth-many sweeps settle it.
+        let mut torque = [0.0; MAX_SPRINGS];
+        for _ in 0..ns {
+            for i in 0..ns {
+                let a = self.springs[i].a;
+                let upstream: f64 = (0..ns)
+                    .filter(|&j| self.springs[j].b == a)
+                    .map(|j| torque[j])
+                    .sum();
+                torque[i] = (source[a] + upstream) / self.springs[i].inv_ratio;
+            }
+        }
+        // Angles from the body out: x_a = (x_b + twist + offset) / inv_ratio.
+        let mut known = [false; MAX_NODES];
+        known[self.body] = true;
+        for _ in 0..n {
+            for (i, sp) in self.springs[..ns].iter().enumerate() {
+                if known[sp.b] && !known[sp.a] {
+                    let t = torque[i];
+                    let twist = if sp.c > 0.0 { t / sp.c } else { 0.0 }
+                        + if t != 0.0 { sp.alpha * t.signum() } else { 0.0 };
+                    self.x[sp.a] = (self.x[sp.b] + twist + self.offset[i]) / sp.inv_ratio;
+                    known[sp.a] = true;
+                }
+            }
+        }
+    }
+
     /// Replaces the state (angles then speeds). Panics if `x.len() != 2 n`.
     pub fn set_state(&mut self, x: &[f64]) {
         self.x[..2 * self.n].copy_from_slice(x);

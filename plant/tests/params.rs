@@ -220,3 +220,24 @@ fn clutch_and_control_unit_keys_are_optional_checked_and_named() {
     assert!(text.iter().any(|l| l.starts_with("coordinated_blend_s")));
     assert_eq!(p.tcu, base.tcu);
 }
+
+/// `bench-server defaults design-point`: the default file with the typical actuators and the
+/// design point's sensor chain written into it, parsing to exactly that, comments kept.
+#[test]
+fn the_design_point_file_is_the_defaults_with_typical_actuators_and_its_sensors() {
+    let text = plant::params::design_point_toml();
+    let p = Params::from_toml_str(&text).unwrap();
+    assert_eq!(p, Params::default().at_design_point());
+    assert_ne!(p, Params::default());
+    assert!(!p.ideal_actuators());
+    assert_eq!(p.sensors, plant::sensor::SensorSpec::DESIGN_POINT);
+    assert!(p.sensors.accel_noise_rms_mps2 > 0.0 && p.sensors.accel_delay_samples == 1);
+    assert!(
+        text.contains("torque_rate_limit_nm_per_s = 50000.0    # [A] 0: none"),
+        "{text}"
+    );
+    assert_eq!(
+        text.lines().count(),
+        DEFAULT_PARAMS_TOML.lines().count() + 11
+    );
+}

@@ -561,16 +561,8 @@ fn the_controller_asks_no_machine_for_a_faster_torque_than_its_rate_limit() {
 /// Issue 14's design point: typical actuators, accelerometer noise 0.03 m/s^2 RMS behind a 1 ms
 /// filter and one sample of delay, 4096-count encoders, wheel speeds every 10 ms.
 fn design_point(seed: u64) -> Params {
-    let mut p = Params::default().with_typical_actuators();
-    p.sensors = plant::sensor::SensorSpec {
-        accel_noise_rms_mps2: 0.03,
-        accel_filter_time_constant_s: 0.001,
-        accel_delay_samples: 1,
-        encoder_counts_per_rev: 4096,
-        wheel_speed_cycle_s: 0.01,
-        seed,
-        ..Default::default()
-    };
+    let mut p = Params::default().at_design_point();
+    p.sensors.seed = seed;
     p
 }
 

@@ -173,15 +173,7 @@ fn transitions_do_not_allocate() {
 #[test]
 fn the_follower_does_not_allocate() {
     use controller::DriveController;
-    let mut params = Params::default().with_typical_actuators();
-    params.sensors = plant::sensor::SensorSpec {
-        accel_noise_rms_mps2: 0.03,
-        accel_filter_time_constant_s: 0.001,
-        accel_delay_samples: 1,
-        encoder_counts_per_rev: 4096,
-        wheel_speed_cycle_s: 0.01,
-        ..Default::default()
-    };
+    let params = Params::default().at_design_point();
     let cfg = controller::ControllerConfig::default();
     assert!(cfg.follow.active(&params));
     for mode in Mode::ALL {

@@ -5,10 +5,15 @@ use anyhow::Result;
 use crate::cli::DefaultsArg;
 
 pub fn run(what: DefaultsArg) -> Result<()> {
+    let design_point;
     print!(
         "{}",
         match what {
             DefaultsArg::Params => plant::params::DEFAULT_PARAMS_TOML,
+            DefaultsArg::DesignPoint => {
+                design_point = plant::params::design_point_toml();
+                design_point.as_str()
+            }
             DefaultsArg::Scenario => hil_runtime::scenario::DEFAULT_SCENARIO_TOML,
             DefaultsArg::Controller => controller::DEFAULT_CONTROLLER_TOML,
             DefaultsArg::Budgets => bench_server::budget::DEFAULT_BUDGETS_TOML,

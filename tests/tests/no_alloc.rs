@@ -168,50 +168,55 @@ fn transitions_do_not_allocate() {
 }
 
 /// The model-following controller ([`controller::follow`]) steps its copy of the vehicle, the
-/// copy's sensor chain and the residual loops: none of it allocates, through a tip-in, a tip-out
-/// and a safe-state episode, with noise, typical actuators and the whole chain.
+/// copy's sensor chain and the residual loops: none of it allocates, through a tip-in, a tip-out,
+/// a safe-state episode and a gap in the steps (a stall: the copy put where the vehicle is,
+/// `Plant::set_loaded`), with noise, typical actuators and the whole chain.
 #[test]
 fn the_follower_does_not_allocate() {
-    use controller::DriveController;
     let params = Params::default().at_design_point();
     let cfg = controller::ControllerConfig::default();
     assert!(cfg.follow.active(&params));
     for mode in Mode::ALL {
         let mut plant = Plant::new(&params, mode, 0.001).unwrap();
         let mut sensors = plant::sensor::Sensors::new(params.sensors, 0.001).unwrap();
-        let mut ctl = controller::PaperController::new(&params, mode, &cfg, 0.001).unwrap();
-        let mut signals = vec![0.0; ctl.signal_names().len()];
+        let mut ctl = controller::follow::Follower::new(&params, mode, &cfg, 0.001).unwrap();
         let before = allocations();
         let mut acc = 0.0;
         for k in 0..3000u64 {
             let y = sensors.measure(&plant.measure());
-            let safe = (2500..2600).contains(&k);
-            let cmd = ctl.step(
-                &controller::ControllerInput {
-                    k,
-                    pedal_pct: if (500..2000).contains(&k) { 60.0 } else { 0.0 },
-                    accel_mps2: y.accel_mps2,
-                    speed_mps: y.speed_mps,
-                    machine_speed_rad_s: y.machine_speed_rad_s,
-                    applied: safe.then_some(controller::Applied {
-                        torque_nm: plant::MachineTorques::default(),
-                        by: controller::Fallback::Safe,
-                    }),
+            // The controller is not asked for steps 1200-1249 (stalled): the plant holds.
+            if (1200..1250).contains(&k) {
+                plant.step(&PlantInput {
+                    torque_request: y.applied,
                     ..Default::default()
-                },
-                &mut signals,
-            );
+                });
+                continue;
+            }
+            let safe = (2500..2600).contains(&k);
+            let (torque, _, signals) = ctl.step(&controller::ControllerInput {
+                k,
+                pedal_pct: if (500..2000).contains(&k) { 60.0 } else { 0.0 },
+                accel_mps2: y.accel_mps2,
+                speed_mps: y.speed_mps,
+                machine_speed_rad_s: y.machine_speed_rad_s,
+                applied: safe.then_some(controller::Applied {
+                    torque_nm: plant::MachineTorques::default(),
+                    by: controller::Fallback::Safe,
+                }),
+                ..Default::default()
+            });
             plant.step(&PlantInput {
                 torque_request: if safe {
                     plant::MachineTorques::default()
                 } else {
-                    cmd.torque
+                    torque
                 },
                 ..Default::default()
             });
-            acc += signals[8];
+            acc += signals[0];
         }
         assert_eq!(allocations() - before, 0, "{mode}: the follower allocated");
+        assert_eq!(ctl.resyncs(), 1, "{mode}: the gap was not seen");
         assert!(
             acc.is_finite() && acc != 0.0,
             "{mode}: no correction at all"

@@ -226,9 +226,9 @@ pub enum DefaultsArg {
     /// The signal mapping of that DBC (which signal carries what; the template for a foreign
     /// ECU's DBC).
     Mapping,
-    /// The default parameters at issue 14's design point: typical actuators and a noisy, late,
-    /// quantised sensor chain (the controller follows its copy of the vehicle then).
-    DesignPoint,
+    /// The default parameters as the paper's vehicle: ideal actuators, no measurement chain (the
+    /// defaults have issue 14's typical actuators and a noisy, late, quantised sensor chain).
+    Paper,
 }
 
 #[derive(Subcommand)]

@@ -705,7 +705,7 @@ mod tests {
 
     #[test]
     fn the_grid_spans_actuators_and_sensor_delays_only_where_the_vehicle_has_them() {
-        let ideal = Params::default();
+        let ideal = Params::paper();
         assert_eq!(actuator_levels(&ideal), vec![1.0]);
         assert_eq!(sensor_delay_levels(&ideal), vec![0]);
         let mut real = ideal.with_typical_actuators();

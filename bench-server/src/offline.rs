@@ -368,7 +368,9 @@ pub enum MeasuredError {
 
 /// Drives the model with the machine torques of a measured trace (zero-order hold on the 1 kHz
 /// grid; brake and grade columns as inputs where present) and returns the simulated trace, on the
-/// measured trace's time axis.
+/// measured trace's time axis. The torques are what acted on the driveline (a trace's
+/// `torque_*_nm`, a vehicle's estimated machine torques), so the model takes them through ideal
+/// actuators: its own lags and delays would act twice.
 pub fn simulate_measured(
     measured: &Table,
     params: Params,
@@ -422,7 +424,7 @@ pub fn simulate_measured(
         shift_map: None,
     };
     let run = run(&RunSpec {
-        params,
+        params: params.with_ideal_actuators(),
         mode,
         scenario,
         drive: Drive::MachineTorques(torques),

@@ -7,10 +7,11 @@ use std::process::Command;
 mod common;
 use common::{exe, json_of, scratch, serial};
 
-/// The default parameters with the typical actuators of `plant::actuator::TYPICAL_*` (1.5 ms and
-/// 50 kNm/s machines; the engine's 15 ms delay, 50 ms manifold and 50 Nm spark path).
+/// The paper's parameters with the typical actuators of `plant::actuator::TYPICAL_*` (1.5 ms and
+/// 50 kNm/s machines; the engine's 15 ms delay, 50 ms manifold and 50 Nm spark path), written
+/// into the file by hand: the actuators without the default's sensor chain.
 fn typical_actuators() -> String {
-    let mut text = plant::params::DEFAULT_PARAMS_TOML.to_string();
+    let mut text = plant::params::paper_toml();
     for (key, value) in [
         ("torque_time_constant_s", "0.0015"),
         ("torque_rate_limit_nm_per_s", "50000.0"),
@@ -23,7 +24,7 @@ fn typical_actuators() -> String {
         text = text.replace(&zero, &format!("\n{key} = {value} "));
     }
     let p: plant::Params = plant::Params::from_toml_str(&text).unwrap();
-    assert_eq!(p, plant::Params::default().with_typical_actuators());
+    assert_eq!(p, plant::Params::paper().with_typical_actuators());
     text
 }
 

@@ -51,6 +51,13 @@ fn json_of_validate(cmd: &mut Command) -> Value {
     v
 }
 
+/// The paper's vehicle (`defaults paper`: ideal actuators, no sensor chain) written into `dir`.
+fn paper(dir: &Path) -> PathBuf {
+    let f = dir.join("paper.toml");
+    std::fs::write(&f, run_ok(bin().args(["defaults", "paper"]))).unwrap();
+    f
+}
+
 fn simulate(dir: &Path, extra: &[&str]) -> Value {
     let s = run_ok(
         bin()
@@ -156,11 +163,15 @@ fn metrics_errors_name_the_problem() {
 #[test]
 fn validate_own_trace_is_exact_and_a_changed_model_is_detected() {
     let d = scratch("validate");
-    simulate(&d, &["--controller", "off"]);
+    let pp = paper(&d);
+    let pp = pp.to_str().unwrap();
+    simulate(&d, &["--controller", "off", "--params", pp]);
     let trace = d.join("trace.csv");
     // Driven by its own applied torques, the model reproduces its trace.
     let v: Value = serde_json::from_str(&run_ok(
-        bin().args(["validate", "--json", "--measured"]).arg(&trace),
+        bin()
+            .args(["validate", "--json", "--params", pp, "--measured"])
+            .arg(&trace),
     ))
     .unwrap();
     assert!(v["a_rms_mps2"].as_f64().unwrap() < 1e-9, "{v}");
@@ -168,8 +179,24 @@ fn validate_own_trace_is_exact_and_a_changed_model_is_detected() {
     assert_eq!(v["valid"], Value::Bool(true));
     let f = v["measured_freq_hz"].as_f64().unwrap();
     assert!((9.0..12.5).contains(&f), "dominant frequency {f}");
+    // On the defaults (real actuators, a noisy accelerometer) validation reads the measured
+    // acceleration and the model, driven by the torques that acted, is off by the noise (0.03
+    // m/s^2 RMS) and the chain's lag (1 ms filter, 1 sample: ~0.025 RMS over the tip-in's jerk).
+    let dd = scratch("validate-defaults");
+    simulate(&dd, &["--controller", "off"]);
+    let v0: Value = serde_json::from_str(&run_ok(
+        bin()
+            .args(["validate", "--json", "--measured"])
+            .arg(dd.join("trace.csv")),
+    ))
+    .unwrap();
+    assert_eq!(v0["measured_signal"], "accel_meas_mps2", "{v0}");
+    assert_eq!(v0["simulated_signal"], "accel_mps2", "{v0}");
+    let rms = v0["a_rms_mps2"].as_f64().unwrap();
+    assert!((0.028..0.05).contains(&rms), "{v0}");
+    assert_eq!(v0["valid"], Value::Bool(true));
     // A softer rear half-shaft moves the frequency and raises |a|rms.
-    let params = plant::params::DEFAULT_PARAMS_TOML.replacen(
+    let params = plant::params::paper_toml().replacen(
         "stiffness_nm_per_rad = 9500.0",
         "stiffness_nm_per_rad = 4000.0",
         1,
@@ -217,15 +244,76 @@ fn validate_own_trace_is_exact_and_a_changed_model_is_detected() {
     assert!(e.contains("no torque column"), "{e}");
 }
 
+/// A bad `[follow]` table in a controller file: refused before the run, naming the file, the
+/// line and the key (serde for the variant and an unknown key, the design for the cutoff).
+#[test]
+fn a_bad_follow_table_is_refused_naming_its_file_line_and_key() {
+    let d = scratch("bad-follow");
+    let text = run_ok(bin().args(["defaults", "controller"]));
+    for (from, to, needles) in [
+        (
+            "when = \"auto\"",
+            "when = \"sometimes\"",
+            &["line ", "sometimes", "auto"][..],
+        ),
+        (
+            "[follow]",
+            "[follow]\ngain = 3",
+            &["line ", "unknown field `gain`"][..],
+        ),
+        (
+            "q_cutoff_hz = 8.0",
+            "q_cutoff_hz = -1.0",
+            &["follow.q_cutoff_hz", "-1"][..],
+        ),
+    ] {
+        assert_eq!(text.matches(from).count(), 1, "{from}");
+        let f = d.join("follow.toml");
+        std::fs::write(&f, text.replacen(from, to, 1)).unwrap();
+        let e = run_err(
+            bin()
+                .args(["simulate", "--controller-config"])
+                .arg(&f)
+                .arg("--out")
+                .arg(d.join("out")),
+        );
+        assert!(e.contains("follow.toml"), "{e}");
+        for n in needles {
+            assert!(e.contains(n), "{to}: {e}");
+        }
+        assert!(
+            !d.join("out").join("trace.csv").exists(),
+            "{to}: nothing ran"
+        );
+    }
+}
+
 #[test]
 fn model_json_has_matrices_and_modes() {
-    for (mode, n) in [("cs-series", 3), ("cd", 6), ("cs-parallel", 7)] {
+    let d = scratch("model-json");
+    let pp = paper(&d);
+    // The defaults' actuators add their states: one a machine's lag, three the engine's (its
+    // delay's 2nd-order Padé and the manifold); the paper's vehicle has the driveline's alone.
+    for (mode, n, act) in [("cs-series", 3, 1), ("cd", 6, 2), ("cs-parallel", 7, 5)] {
+        let ideal: Value = serde_json::from_str(&run_ok(
+            bin()
+                .args(["model", "--json", "--mode", mode, "--params"])
+                .arg(&pp),
+        ))
+        .unwrap();
+        assert_eq!(ideal["states"].as_array().unwrap().len(), 2 * n, "{mode}");
+        assert_eq!(ideal["A"].as_array().unwrap().len(), 2 * n);
         let v: Value =
             serde_json::from_str(&run_ok(bin().args(["model", "--json", "--mode", mode]))).unwrap();
+        let m = 2 * n + act;
+        assert_eq!(v["states"].as_array().unwrap().len(), m, "{mode}");
         let a = v["A"].as_array().unwrap();
-        assert_eq!(a.len(), 2 * n);
-        assert!(a.iter().all(|r| r.as_array().unwrap().len() == 2 * n));
-        assert_eq!(v["B"].as_array().unwrap().len(), 2 * n);
+        assert_eq!(a.len(), m);
+        assert!(a.iter().all(|r| r.as_array().unwrap().len() == m));
+        assert_eq!(v["B"].as_array().unwrap().len(), m);
+        assert!(
+            v["topology"]["actuators"]["rem"]["Machine"]["time_constant_s"].as_f64() > Some(0.0)
+        );
         assert_eq!(v["C"].as_array().unwrap().len(), 2);
         assert_eq!(v["D"].as_array().unwrap().len(), 2);
         let modes = v["modes"].as_array().unwrap();
@@ -325,10 +413,14 @@ fn scenario_csv_and_defaults_round_trip() {
     // The printed defaults are valid files.
     let params = run_ok(bin().args(["defaults", "params"]));
     plant::Params::from_toml_str(&params).unwrap();
-    let dp = run_ok(bin().args(["defaults", "design-point"]));
     assert_eq!(
-        plant::Params::from_toml_str(&dp).unwrap(),
+        plant::Params::from_toml_str(&params).unwrap(),
         plant::Params::default().at_design_point()
+    );
+    let paper = run_ok(bin().args(["defaults", "paper"]));
+    assert_eq!(
+        plant::Params::from_toml_str(&paper).unwrap(),
+        plant::Params::paper()
     );
     let sc = run_ok(bin().args(["defaults", "scenario"]));
     hil_runtime::scenario::Scenario::from_toml_str(&sc, None).unwrap();
@@ -366,10 +458,12 @@ fn compare_prints_both_sides_and_writes_json() {
 }
 
 /// `compare --robustness`: the grid's verdict in compare.json, and its worst-kick vehicle's traces
-/// and figure written beside it, the controlled trace's kick the one the verdict names.
+/// and figure written beside it, the controlled trace's kick the one the verdict names (on the
+/// paper's vehicle: its 81 plants; the defaults' 729 are `tests/tests/controller.rs`'s).
 #[test]
 fn compare_robustness_writes_the_worst_case_it_judged() {
     let d = scratch("compare-robust");
+    let pp = paper(&d);
     let v: Value = serde_json::from_str(&run_ok(
         bin()
             .args([
@@ -378,8 +472,10 @@ fn compare_robustness_writes_the_worst_case_it_judged() {
                 "--robustness",
                 "--mode",
                 "cs-series",
-                "--out",
+                "--params",
             ])
+            .arg(&pp)
+            .arg("--out")
             .arg(&d),
     ))
     .unwrap();
@@ -422,7 +518,7 @@ fn compare_robustness_writes_the_worst_case_it_judged() {
 fn compare_over_noise_seeds_reports_the_worst_and_judges_them_all() {
     let d = scratch("compare-seeds");
     let params = d.join("noisy.toml");
-    let text = run_ok(bin().args(["defaults", "params"]));
+    let text = run_ok(bin().args(["defaults", "paper"]));
     let noisy = |seed: u64| {
         format!(
             "{text}\n[sensors]\naccel_noise_rms_mps2 = 0.003\naccel_delay_samples = 1\nseed = {seed}\n"
@@ -482,7 +578,9 @@ fn compare_over_noise_seeds_reports_the_worst_and_judges_them_all() {
     // Without noise every seed is the same run: refused.
     let e = run_err(
         bin()
-            .args(["compare", "--seeds", "2", "--out"])
+            .args(["compare", "--seeds", "2", "--params"])
+            .arg(paper(&d))
+            .arg("--out")
             .arg(d.join("quiet")),
     );
     assert!(e.contains("no acceleration noise"), "{e}");
@@ -494,7 +592,9 @@ fn compare_over_noise_seeds_reports_the_worst_and_judges_them_all() {
 /// controller that asks faster fails (exit non-zero, the target named).
 #[test]
 fn compare_with_actuators_puts_ideal_and_real_side_by_side_and_judges_the_rate_asked() {
+    // On the paper's vehicle (ideal, no sensors): the typical actuators come in beside it.
     let d = scratch("compare-actuators");
+    let pp = paper(&d);
     let o = bin()
         .args([
             "compare",
@@ -502,8 +602,10 @@ fn compare_with_actuators_puts_ideal_and_real_side_by_side_and_judges_the_rate_a
             "--actuators",
             "--mode",
             "cs-series",
-            "--out",
+            "--params",
         ])
+        .arg(&pp)
+        .arg("--out")
         .arg(&d)
         .output()
         .unwrap();
@@ -521,7 +623,9 @@ fn compare_with_actuators_puts_ideal_and_real_side_by_side_and_judges_the_rate_a
     let ideal = &v["modes"][0];
     let plain: Value = serde_json::from_str(&run_ok(
         bin()
-            .args(["compare", "--json", "--mode", "cs-series", "--out"])
+            .args(["compare", "--json", "--mode", "cs-series", "--params"])
+            .arg(&pp)
+            .arg("--out")
             .arg(scratch("compare-plain")),
     ))
     .unwrap();
@@ -636,17 +740,14 @@ fn an_impossible_duration_is_refused_before_anything_runs() {
     assert!(!d.join("r").exists(), "nothing started");
 }
 
-/// Issue 14's design point as the README runs it (`defaults design-point`, then `compare
-/// --seeds`): every target in every mode on every seed, exit 0, and the controlled traces carry
-/// the model-following controller's signals (it follows its copy of the vehicle with noise).
+/// Issue 14's design point, the embedded defaults, as the README runs it (`compare --seeds`):
+/// every target in every mode on every seed, exit 0, and the controlled traces carry the
+/// model-following controller's signals (it follows its copy of the vehicle with noise).
 #[test]
 fn compare_at_the_design_point_passes_every_target_on_every_seed() {
     let d = scratch("compare-design-point");
-    let params = d.join("dp.toml");
-    std::fs::write(&params, run_ok(bin().args(["defaults", "design-point"]))).unwrap();
     let out = bin()
-        .args(["compare", "--json", "--seeds", "2", "--params"])
-        .arg(&params)
+        .args(["compare", "--json", "--seeds", "2"])
         .arg("--out")
         .arg(d.join("out"))
         .output()

@@ -42,12 +42,13 @@ fn simulate_with(params: &Params, mode: Mode, sc: &Scenario) -> bench_server::of
     .unwrap()
 }
 
+/// On the paper's vehicle (ideal actuators, no sensor chain).
 #[test]
 fn a_50_ms_controller_stall_recovers_without_a_bump_in_every_mode() {
-    stall_recovers(&Params::default(), true);
+    stall_recovers(&Params::paper(), true);
 }
 
-/// The same with the noisy accelerometer of issue 14's design point and the typical actuators:
+/// The same on the defaults: the noisy accelerometer of issue 14's design point and the typical actuators:
 /// the controller follows its copy of the vehicle ([`controller::follow`]); after the gap the
 /// copy is put where the vehicle is (rolling, its shafts loaded: `Plant::set_loaded`). The ramp
 /// and the limits hold as above; the response is judged against the designed controller's own
@@ -58,7 +59,7 @@ fn a_50_ms_controller_stall_recovers_without_a_bump_in_every_mode() {
 /// peak and 0.25 of its value at +250 ms.
 #[test]
 fn a_50_ms_stall_of_the_model_following_controller_recovers_without_a_bump() {
-    let p = Params::default().at_design_point();
+    let p = Params::default();
     assert!(controller::ControllerConfig::default().follow.active(&p));
     let mut quiet = p.clone();
     quiet.sensors.accel_noise_rms_mps2 = 0.0;
@@ -277,14 +278,27 @@ fn injected_faults_repeat_bit_for_bit_and_show_in_trace_and_report() {
         f.iter().filter(|&&x| x != 0.0).count(),
         30 + 10 + 50 + 100 + 100 + 100 + 200
     );
-    // The derating held the REM to 30 % of its limit.
+    // The derating cut the REM's request to 30 % of its limit; its torque follows within the
+    // actuator's lag and rate limit (never up while above the cut, at most 50 Nm a step down),
+    // and is there within 10 ms.
     let q = tr.column("torque_rem_nm").unwrap();
     let w = tr.column("speed_rem_rad_s").unwrap();
     let topo = plant::Topology::new(&Params::default(), Mode::CsSeries);
-    for k in 0..t.len() {
+    let start = t.iter().position(|&v| v >= 3.2 - 1e-9).unwrap();
+    assert!(q[start - 1] > 0.4 * topo.limits()[Source::Rem].bounds(w[start]).1);
+    for k in start..t.len() {
         if f[k] as u32 & (1 << 6) != 0 {
             let (_, hi) = topo.limits()[Source::Rem].bounds(w[k]);
-            assert!(q[k] <= 0.3 * hi + 1e-9, "{} Nm at {} s", q[k], t[k]);
+            let cut = 0.3 * hi;
+            if q[k - 1] > cut {
+                assert!(q[k] <= q[k - 1] + 1e-9, "{} Nm at {} s", q[k], t[k]);
+                assert!(q[k - 1] - q[k] <= 50.0 + 1e-9, "{} Nm at {} s", q[k], t[k]);
+            } else {
+                assert!(q[k] <= cut + 1e-9, "{} Nm at {} s", q[k], t[k]);
+            }
+            if k >= start + 10 {
+                assert!(q[k] <= cut + 1e-3 * hi, "{} Nm at {} s", q[k], t[k]);
+            }
         }
     }
 }

@@ -430,12 +430,16 @@ fn the_exported_plant_fmu_under_the_native_controller_is_the_native_run() {
         .unwrap();
     let b = hil_runtime::trace::Table::read_path(Path::new(sim["trace_csv"].as_str().unwrap()))
         .unwrap();
-    // Every column the FMU run has (all but the twists, which it does not report), bit for bit.
+    // Every column the FMU run has (all but the twists, which it does not report), bit for bit;
+    // but the last row's applied torques: no step follows it, and where the native plant says
+    // what its actuators would give next, an FMU can only repeat the request.
     assert_eq!(b.names.len() + 2, a.names.len(), "{:?}", b.names);
     for name in &b.names {
         let (x, y) = (a.column(name).unwrap(), b.column(name).unwrap());
         assert_eq!(x.len(), y.len());
-        for (k, (p, q)) in x.iter().zip(y).enumerate() {
+        let applied = ["torque_ice_nm", "torque_fem_nm", "torque_rem_nm"].contains(&name.as_str());
+        let rows = if applied { x.len() - 1 } else { x.len() };
+        for (k, (p, q)) in x[..rows].iter().zip(y).enumerate() {
             assert_eq!(p.to_bits(), q.to_bits(), "{name} row {k}: {p} vs {q}");
         }
     }

@@ -33,7 +33,7 @@ fn chain(seed: u64) -> SensorSpec {
 fn with(sensors: SensorSpec) -> Params {
     Params {
         sensors,
-        ..Params::default()
+        ..Params::paper()
     }
 }
 
@@ -53,7 +53,7 @@ fn an_open_loop_run_keeps_its_truth_and_records_each_sensor_as_specified() {
     let tq: Vec<[f64; 3]> = (0..9001)
         .map(|k| [0.0, 0.0, if k < 1000 { 0.0 } else { 300.0 }])
         .collect();
-    let off = drive(Params::default(), Drive::MachineTorques(tq.clone()));
+    let off = drive(Params::paper(), Drive::MachineTorques(tq.clone()));
     let on = drive(with(chain(7)), Drive::MachineTorques(tq));
     assert!(off.trace.column("accel_meas_mps2").is_err());
     let col = |r: &bench_server::offline::Run, c: &str| r.trace.column(c).unwrap().to_vec();
@@ -109,7 +109,7 @@ fn an_open_loop_run_keeps_its_truth_and_records_each_sensor_as_specified() {
 #[test]
 fn the_controller_sees_the_measurement_and_a_seed_repeats_it_bit_for_bit() {
     let ctl = || Drive::Scenario(controller::ControllerSpec::default());
-    let off = drive(Params::default(), ctl());
+    let off = drive(Params::paper(), ctl());
     let a = drive(with(chain(7)), ctl());
     let b = drive(with(chain(7)), ctl());
     let c = drive(with(chain(8)), ctl());
@@ -129,7 +129,7 @@ fn lockstep_and_offline_runs_with_sensors_agree_and_validation_uses_the_measurem
     let d = scratch("sensors-lockstep");
     let params = format!(
         "{}\n[sensors]\naccel_noise_rms_mps2 = 0.03\naccel_delay_samples = 1\nencoder_counts_per_rev = 2048\nwheel_speed_cycle_s = 0.01\nseed = 3\n",
-        plant::params::DEFAULT_PARAMS_TOML
+        plant::params::paper_toml()
     );
     let pf = d.join("params.toml");
     std::fs::write(&pf, &params).unwrap();
@@ -194,10 +194,7 @@ fn a_bad_sensor_key_is_refused_naming_it() {
         let pf = d.join("params.toml");
         std::fs::write(
             &pf,
-            format!(
-                "{}\n[sensors]\n{table}\n",
-                plant::params::DEFAULT_PARAMS_TOML
-            ),
+            format!("{}\n[sensors]\n{table}\n", plant::params::paper_toml()),
         )
         .unwrap();
         let out = Command::new(exe("bench-server"))

@@ -351,15 +351,21 @@ fn what_cannot_run_with_transitions_is_refused_by_name() {
 
 #[test]
 fn compare_transitions_puts_each_case_side_by_side_and_its_exit_is_its_targets() {
+    // On the paper's vehicle (the scheduled controller does not follow a model: on the
+    // defaults' noisy accelerometer it rings, and its clamped-torque targets fail).
     let d = scratch("transitions-compare");
+    let paper = d.join("paper.toml");
+    std::fs::write(&paper, plant::params::paper_toml()).unwrap();
     let out = Command::new(exe("bench-server"))
         .args([
             "compare",
             "--transitions",
             "--robustness",
             "--json",
-            "--out",
+            "--params",
         ])
+        .arg(&paper)
+        .arg("--out")
         .arg(&d)
         .output()
         .unwrap();
@@ -476,11 +482,12 @@ fn a_shift_map_shifts_up_through_the_gears_where_its_lines_say() {
         })
         .collect();
     assert_eq!(shifts, vec![(1, 2), (2, 3), (3, 4), (4, 5), (5, 6)]);
-    // Each up-shift starts in the step the speed crosses the map's line at 60 % pedal.
+    // Each up-shift starts in the step the speed the control unit reads (the wheel speeds'
+    // message: the defaults' 10 ms cycle, held) crosses the map's line at 60 % pedal.
     let trace = table(&d.join("trace.csv"));
     let (t, v) = (
         trace.column("t_s").unwrap(),
-        trace.column("speed_mps").unwrap(),
+        trace.column("speed_meas_mps").unwrap(),
     );
     // upshift_speed_mps at 60 % pedal: the 50 % value + 0.2 (100 % - 50 %).
     let line = [5.4, 9.6, 13.8, 18.0, 22.2];
@@ -505,9 +512,11 @@ fn a_shift_map_shifts_up_through_the_gears_where_its_lines_say() {
 fn the_paper_controller_switches_its_design_with_the_driveline_without_a_bump() {
     let _g = serial();
     let d = scratch("transitions-paper");
-    // With the coordinated control unit, as a controller that smooths transitions runs.
+    // With the coordinated control unit, as a controller that smooths transitions runs, on the
+    // paper's vehicle (ideal actuators, no sensor chain: the scheduled controller does not
+    // follow a model, and closing its loops on the default's noisy accelerometer it rings).
     let defaults = Command::new(exe("bench-server"))
-        .args(["defaults", "params"])
+        .args(["defaults", "paper"])
         .output()
         .unwrap();
     let params = d.join("coordinated.toml");

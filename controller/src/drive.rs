@@ -311,7 +311,7 @@ mod tests {
 
     #[test]
     fn paper_signals_come_out_in_order() {
-        let p = Params::default();
+        let p = Params::paper();
         let mut c = ControllerSpec::default()
             .build(&p, Mode::CsSeries, 0.001)
             .unwrap();

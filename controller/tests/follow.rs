@@ -33,6 +33,7 @@ fn closed_loop(
     mode: Mode,
     cfg: &ControllerConfig,
     steps: u64,
+    grade_rad: f64,
     fault: impl Fn(u64) -> Option<Fallback>,
 ) -> Vec<(DriveCommand, Vec<f64>, f64)> {
     let mut c = PaperController::new(design, mode, cfg, 0.001).unwrap();
@@ -68,6 +69,7 @@ fn closed_loop(
         };
         plant.step(&PlantInput {
             torque_request: request,
+            grade_rad,
             ..Default::default()
         });
         out.push((cmd, signals.clone(), y.accel_mps2));
@@ -83,8 +85,8 @@ fn closed_loop(
 fn on_its_own_vehicle_the_follower_is_the_designed_controller_bit_for_bit() {
     let p = vehicle(0.0);
     for mode in Mode::ALL {
-        let on = closed_loop(&p, &p, mode, &cfg(FollowWhen::On), 2000, |_| None);
-        let off = closed_loop(&p, &p, mode, &cfg(FollowWhen::Off), 2000, |_| None);
+        let on = closed_loop(&p, &p, mode, &cfg(FollowWhen::On), 2000, 0.0, |_| None);
+        let off = closed_loop(&p, &p, mode, &cfg(FollowWhen::Off), 2000, 0.0, |_| None);
         assert_eq!(
             on[0].1.len(),
             off[0].1.len() + 3,
@@ -113,35 +115,20 @@ fn the_follower_takes_the_vehicle_to_its_copy() {
     let mut heavy = design.clone();
     heavy.mass_kg *= 1.1;
     for mode in Mode::ALL {
-        let mut c = PaperController::new(&design, mode, &cfg(FollowWhen::On), 0.001).unwrap();
-        let mut plant = Plant::new(&heavy, mode, 0.001).unwrap();
-        let mut sensors = Sensors::new(heavy.sensors, 0.001).unwrap();
-        let mut signals = vec![0.0; c.signal_names().len()];
+        let run = closed_loop(
+            &design,
+            &heavy,
+            mode,
+            &cfg(FollowWhen::On),
+            2500,
+            0.01,
+            |_| None,
+        );
         let (mut err, mut follow) = (0.0f64, 0.0);
-        for k in 0..2500u64 {
-            let y = plant.measure();
-            let m = sensors.measure(&y);
-            let cmd = c.step(
-                &ControllerInput {
-                    k,
-                    pedal_pct: if k >= 100 { 40.0 } else { 0.0 },
-                    accel_mps2: m.accel_mps2,
-                    speed_mps: m.speed_mps,
-                    machine_speed_rad_s: m.machine_speed_rad_s,
-                    ..Default::default()
-                },
-                &mut signals,
-            );
-            plant.step(&PlantInput {
-                torque_request: cmd.torque,
-                grade_rad: 0.01,
-                ..Default::default()
-            });
-            if k >= 1100 {
-                // signals[9]: the copy's true acceleration.
-                err = err.max((y.accel_mps2 - signals[9]).abs());
-                follow += signals[8] / 1400.0;
-            }
+        for (_, signals, accel) in &run[1100..] {
+            // signals[9]: the copy's true acceleration.
+            err = err.max((accel - signals[9]).abs());
+            follow += signals[8] / 1400.0;
         }
         assert!(
             err < 0.05,
@@ -161,7 +148,7 @@ fn the_follower_takes_the_vehicle_to_its_copy() {
 fn standing_still_the_residual_observer_does_not_integrate_the_noise() {
     let p = vehicle(0.05);
     for mode in Mode::ALL {
-        let run = closed_loop(&p, &p, mode, &cfg(FollowWhen::On), 400, |_| None);
+        let run = closed_loop(&p, &p, mode, &cfg(FollowWhen::On), 400, 0.0, |_| None);
         for (k, (_, s, _)) in run.iter().take(100).enumerate() {
             assert_eq!(s[8], 0.0, "{mode} k {k}: u_follow_nm {} at rest", s[8]);
         }
@@ -179,7 +166,7 @@ fn standing_still_the_residual_observer_does_not_integrate_the_noise() {
 fn through_the_safe_state_the_copy_stays_with_the_vehicle() {
     let p = vehicle(0.03);
     for mode in Mode::ALL {
-        let run = closed_loop(&p, &p, mode, &cfg(FollowWhen::On), 3000, |k| {
+        let run = closed_loop(&p, &p, mode, &cfg(FollowWhen::On), 3000, 0.0, |k| {
             (1000..1200).contains(&k).then_some(Fallback::Safe)
         });
         for (k, (cmd, s, a)) in run.iter().enumerate().skip(1000) {

@@ -21,55 +21,40 @@ use crate::mode::Mode;
 /// EcoCAR 2 vehicle. Every value is commented with its source inside the file.
 pub const DEFAULT_PARAMS_TOML: &str = include_str!("default_params.toml");
 
-/// The embedded default file at issue 14's design point: the typical actuators
-/// ([`crate::actuator`]'s `TYPICAL_*`) and the sensor chain [`crate::sensor::SensorSpec::DESIGN_POINT`]
-/// written into it (`bench-server defaults design-point`); it parses to
-/// [`Params::at_design_point`] of the default.
-pub fn design_point_toml() -> String {
-    use crate::actuator::*;
-    let values = [
-        ("torque_delay_s", TYPICAL_ENGINE_DELAY_S),
-        ("manifold_time_constant_s", TYPICAL_MANIFOLD_TIME_CONSTANT_S),
-        ("spark_reduction_limit_nm", TYPICAL_SPARK_REDUCTION_LIMIT_NM),
-        ("torque_time_constant_s", TYPICAL_MACHINE_TIME_CONSTANT_S),
-        (
-            "torque_rate_limit_nm_per_s",
-            TYPICAL_MACHINE_RATE_LIMIT_NM_PER_S,
-        ),
+/// The embedded default file as the paper's vehicle: every actuator ideal (torque as asked within
+/// the step) and no measurement chain (the controller sees the true signals). It parses to
+/// [`Params::paper`] (`bench-server defaults paper`): the vehicle of the paper's figures and of
+/// the tests that check the paper's model.
+pub fn paper_toml() -> String {
+    const IDEAL: [&str; 5] = [
+        "torque_delay_s",
+        "manifold_time_constant_s",
+        "spark_reduction_limit_nm",
+        "torque_time_constant_s",
+        "torque_rate_limit_nm_per_s",
     ];
     let mut out = String::from(
-        "# The embedded defaults at issue 14's design point: typical actuators and a noisy,\n\
-         # late, quantised measurement chain (bench-server defaults design-point).\n",
+        "# The embedded defaults as the paper's vehicle: ideal actuators, no measurement chain\n\
+         # (bench-server defaults paper).\n",
     );
+    let mut sensors = false;
     for line in DEFAULT_PARAMS_TOML.lines() {
-        let set = values.iter().find_map(|(key, v)| {
-            let rest = line.strip_prefix(key)?.strip_prefix(" = 0.0")?;
-            let value = format!("{v:?}");
+        if line.starts_with('[') {
+            sensors = line.starts_with("[sensors]");
+        }
+        if sensors {
+            continue;
+        }
+        let set = IDEAL.iter().find_map(|key| {
+            let rest = line.strip_prefix(key)?.strip_prefix(" = ")?;
             // Keep the comment's column where the spaces allow.
-            let trim = (value.len() - 3).min(rest.len() - rest.trim_start().len() - 1);
-            Some(format!("{key} = {value}{}", &rest[trim..]))
+            let comment = rest.find('#').unwrap_or(rest.len());
+            let width = comment.saturating_sub(4);
+            Some(format!("{key} = 0.0 {:width$}{}", "", &rest[comment..]))
         });
         out.push_str(set.as_deref().unwrap_or(line));
         out.push('\n');
     }
-    let s = crate::sensor::SensorSpec::DESIGN_POINT;
-    out.push_str(&format!(
-        "\n[sensors]                               # issue 14's design point\n\
-         accel_noise_rms_mps2 = {:?}\n\
-         accel_offset_mps2 = {:?}\n\
-         accel_filter_time_constant_s = {:?}\n\
-         accel_delay_samples = {}\n\
-         encoder_counts_per_rev = {}\n\
-         wheel_speed_cycle_s = {:?}\n\
-         seed = {}\n",
-        s.accel_noise_rms_mps2,
-        s.accel_offset_mps2,
-        s.accel_filter_time_constant_s,
-        s.accel_delay_samples,
-        s.encoder_counts_per_rev,
-        s.wheel_speed_cycle_s,
-        s.seed
-    ));
     out
 }
 
@@ -883,6 +868,14 @@ impl Params {
         p.ice.torque_delay_s = 0.0;
         p.ice.manifold_time_constant_s = 0.0;
         p.ice.spark_reduction_limit_nm = 0.0;
+        p
+    }
+
+    /// The paper's vehicle: the embedded default with every actuator ideal and no measurement
+    /// chain ([`paper_toml`]).
+    pub fn paper() -> Params {
+        let mut p = Params::default().with_ideal_actuators();
+        p.sensors = crate::sensor::SensorSpec::default();
         p
     }
 

@@ -73,7 +73,7 @@ impl Default for SensorSpec {
 impl SensorSpec {
     /// Issue 14's design point: accelerometer noise 0.03 m/s^2 RMS behind a 1 ms anti-alias
     /// filter and one sample of delay, 4096-count machine encoders, wheel speeds every 10 ms
-    /// (`bench-server defaults design-point`, with the typical actuators).
+    /// (the embedded defaults, with the typical actuators).
     pub const DESIGN_POINT: SensorSpec = SensorSpec {
         accel_noise_rms_mps2: 0.03,
         accel_offset_mps2: 0.0,

@@ -43,8 +43,8 @@ fn run_bounded(
 
 #[test]
 fn ideal_actuators_written_out_give_the_paper_plant_bit_for_bit() {
-    // The defaults have every actuator key at 0; a file that leaves them out is the same.
-    let text = plant::params::DEFAULT_PARAMS_TOML
+    // The paper's file has every actuator key at 0; a file that leaves them out is the same.
+    let text = plant::params::paper_toml()
         .lines()
         .filter(|l| {
             ![
@@ -59,13 +59,13 @@ fn ideal_actuators_written_out_give_the_paper_plant_bit_for_bit() {
         .collect::<Vec<_>>()
         .join("\n");
     let without = Params::from_toml_str(&text).unwrap();
-    assert_eq!(without, Params::default());
+    assert_eq!(without, Params::paper());
     // A spark limit alone (no delay, no manifold) is still ideal.
-    let mut spark = Params::default();
+    let mut spark = Params::paper();
     spark.ice.spark_reduction_limit_nm = 50.0;
     for mode in Mode::ALL {
         let u = input(80.0, 60.0, 120.0);
-        let (ta, aa) = run(&Params::default(), mode, &u, 300);
+        let (ta, aa) = run(&Params::paper(), mode, &u, 300);
         let (tb, ab) = run(&spark, mode, &u, 300);
         assert!(aa.iter().zip(&ab).all(|(x, y)| x.to_bits() == y.to_bits()));
         assert_eq!(ta, tb);
@@ -75,7 +75,7 @@ fn ideal_actuators_written_out_give_the_paper_plant_bit_for_bit() {
 #[test]
 fn a_machine_lag_gives_the_driveline_the_lags_mean_over_each_step() {
     let tau = 0.0015;
-    let mut p = Params::default();
+    let mut p = Params::paper();
     p.rem.torque_time_constant_s = tau;
     let (t, _) = run(&p, Mode::CsSeries, &input(0.0, 0.0, 100.0), 20);
     let int = |t: f64| 100.0 * (t - tau * (1.0 - (-t / tau).exp()));
@@ -92,17 +92,17 @@ fn a_machine_lag_gives_the_driveline_the_lags_mean_over_each_step() {
 
 #[test]
 fn an_engine_delay_holds_its_torque_back_and_the_driveline_waits_for_it() {
-    let mut p = Params::default();
+    let mut p = Params::paper();
     p.ice.torque_delay_s = 0.015;
     p.ice.manifold_time_constant_s = 0.05;
     let u = input(100.0, 0.0, 0.0);
     let (_, a0) = run(
-        &Params::default(),
+        &Params::paper(),
         Mode::CsParallel,
         &input(0.0, 0.0, 0.0),
         200,
     );
-    let (ti, ai) = run(&Params::default(), Mode::CsParallel, &u, 200);
+    let (ti, ai) = run(&Params::paper(), Mode::CsParallel, &u, 200);
     let (tr, ar) = run(&p, Mode::CsParallel, &u, 200);
     assert!(tr[..15].iter().all(|t| t.ice_nm == 0.0));
     assert!(tr[15].ice_nm > 0.0 && tr[15].ice_nm < 5.0, "{:?}", tr[15]);
@@ -128,7 +128,7 @@ fn an_engine_delay_holds_its_torque_back_and_the_driveline_waits_for_it() {
 
 #[test]
 fn a_rate_limit_holds_under_the_machines_speed_dependent_limit() {
-    let mut p = Params::default();
+    let mut p = Params::paper();
     p.fem.torque_rate_limit_nm_per_s = 20_000.0;
     // Asked for far more than the FEM can give at its speed (its power limit, about 124 Nm in
     // 1st at 10 m/s): its torque ramps at 20 Nm per step, never above the limit, and ends on it.
@@ -152,14 +152,14 @@ fn a_rate_limit_holds_under_the_machines_speed_dependent_limit() {
 
 #[test]
 fn bad_actuator_values_are_refused_naming_the_key() {
-    let text = plant::params::DEFAULT_PARAMS_TOML.replacen(
+    let text = plant::params::paper_toml().replacen(
         "\ntorque_time_constant_s = 0.0 ",
         "\ntorque_time_constant_s = -0.001 ",
         1,
     );
     let e = Params::from_toml_str(&text).unwrap_err().to_string();
     assert!(e.contains("fem.torque_time_constant_s"), "{e}");
-    let text = plant::params::DEFAULT_PARAMS_TOML.replacen(
+    let text = plant::params::paper_toml().replacen(
         "\ntorque_delay_s = 0.0 ",
         "\ntorque_delay_s = 0.5 ",
         1,

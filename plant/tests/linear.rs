@@ -19,7 +19,7 @@ impl Rng {
 
 #[test]
 fn nonlinear_rhs_equals_a_x_plus_b_u_without_nonlinearities() {
-    let p = Params::default().linearised();
+    let p = Params::paper().linearised();
     let mut rng = Rng(0x9E37_79B9_7F4A_7C15);
     for mode in Mode::ALL {
         let lin = LinearModel::new(&p, mode);
@@ -62,7 +62,7 @@ fn nonlinear_rhs_equals_a_x_plus_b_u_without_nonlinearities() {
 
 #[test]
 fn nonlinear_trajectory_equals_discretised_linear_model() {
-    let p = Params::default().linearised();
+    let p = Params::paper().linearised();
     for mode in Mode::ALL {
         let lin = LinearModel::new(&p, mode);
         let (ad, bd) = lin.discretise(0.001);
@@ -98,7 +98,7 @@ fn nonlinear_trajectory_equals_discretised_linear_model() {
 }
 
 fn two_mass(c: f64, d: f64, ratio: f64, j1: f64, j2: f64) -> Topology {
-    let base = Topology::new(&Params::default(), Mode::CsSeries);
+    let base = Topology::new(&Params::paper(), Mode::CsSeries);
     let node = |name, j| Node {
         name,
         inertia_kgm2: j,
@@ -161,7 +161,7 @@ fn two_mass(c: f64, d: f64, ratio: f64, j1: f64, j2: f64) -> Topology {
 
 #[test]
 fn parts_with_indices_out_of_range_are_refused() {
-    let base = Topology::new(&Params::default(), Mode::CsSeries);
+    let base = Topology::new(&Params::paper(), Mode::CsSeries);
     let parts = |body: usize, rem: usize| TopologyParts {
         mode: Mode::CsSeries,
         nodes: base.nodes().to_vec(),
@@ -234,7 +234,7 @@ fn gn_matches_hand_evaluated_transfer_function() {
 
 #[test]
 fn default_vehicle_reproduces_the_papers_frequencies() {
-    let p = Params::default();
+    let p = Params::paper();
     let series = LinearModel::new(&p, Mode::CsSeries).oscillating_modes();
     assert!(
         (9.0..12.0).contains(&series[0].freq_hz),
@@ -260,7 +260,7 @@ fn default_vehicle_reproduces_the_papers_frequencies() {
 
 #[test]
 fn machine_limits_clamp_torque_and_power() {
-    let p = Params::default();
+    let p = Params::paper();
     let mut plant = Plant::new(&p, Mode::CsSeries, 0.001).unwrap();
     let ask = PlantInput {
         torque_request: MachineTorques {
@@ -291,7 +291,7 @@ fn machine_limits_clamp_torque_and_power() {
 #[test]
 fn actuator_states_multiply_each_input_by_its_actuators_transfer_function() {
     use plant::nalgebra::{Complex, DVector};
-    let mut p = plant::Params::default();
+    let mut p = plant::Params::paper();
     p.fem.torque_time_constant_s = 0.0015;
     p.rem.torque_time_constant_s = 0.002;
     p.rem.torque_rate_limit_nm_per_s = 50_000.0; // not linear: not in the model

@@ -221,23 +221,49 @@ fn clutch_and_control_unit_keys_are_optional_checked_and_named() {
     assert_eq!(p.tcu, base.tcu);
 }
 
-/// `bench-server defaults design-point`: the default file with the typical actuators and the
-/// design point's sensor chain written into it, parsing to exactly that, comments kept.
+/// The defaults are issue 14's design point: the typical actuators and the design point's sensor
+/// chain.
 #[test]
-fn the_design_point_file_is_the_defaults_with_typical_actuators_and_its_sensors() {
-    let text = plant::params::design_point_toml();
-    let p = Params::from_toml_str(&text).unwrap();
-    assert_eq!(p, Params::default().at_design_point());
-    assert_ne!(p, Params::default());
+fn the_defaults_are_the_design_point() {
+    let p = Params::default();
+    assert_eq!(p, p.at_design_point());
     assert!(!p.ideal_actuators());
     assert_eq!(p.sensors, plant::sensor::SensorSpec::DESIGN_POINT);
-    assert!(p.sensors.accel_noise_rms_mps2 > 0.0 && p.sensors.accel_delay_samples == 1);
-    assert!(
-        text.contains("torque_rate_limit_nm_per_s = 50000.0    # [A] 0: none"),
-        "{text}"
+}
+
+/// `bench-server defaults paper`: the default file with every actuator ideal and without its
+/// `[sensors]`, parsing to exactly that, comments kept.
+#[test]
+fn the_paper_file_is_the_defaults_with_ideal_actuators_and_no_sensors() {
+    let text = plant::params::paper_toml();
+    let p = Params::from_toml_str(&text).unwrap();
+    assert_eq!(p, Params::paper());
+    assert_ne!(p, Params::default());
+    assert!(p.ideal_actuators());
+    assert!(p.sensors.is_off());
+    assert_eq!(
+        p.with_typical_actuators().at_design_point(),
+        Params::default()
     );
+    assert!(!text.contains("[sensors]"), "{text}");
+    let line = |t: &str, key: &str| {
+        t.lines()
+            .find(|l| l.starts_with(key))
+            .unwrap_or_else(|| panic!("{key} missing"))
+            .to_string()
+    };
+    for key in ["torque_delay_s", "torque_rate_limit_nm_per_s"] {
+        let (ideal, real) = (line(&text, key), line(DEFAULT_PARAMS_TOML, key));
+        assert!(ideal.starts_with(&format!("{key} = 0.0 ")), "{ideal}");
+        assert_eq!(ideal.find('#'), real.find('#'), "{ideal}\n{real}");
+    }
+    let sensors = DEFAULT_PARAMS_TOML
+        .lines()
+        .skip_while(|l| !l.starts_with("[sensors]"))
+        .count();
+    assert!(sensors >= 8);
     assert_eq!(
         text.lines().count(),
-        DEFAULT_PARAMS_TOML.lines().count() + 11
+        DEFAULT_PARAMS_TOML.lines().count() + 2 - sensors
     );
 }

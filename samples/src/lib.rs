@@ -30,9 +30,10 @@ pub const TOPIC_DRIVER_INPUT: &str = "driver-input";
 /// Topic of [`Progress`] (the plant to whoever shows the run's progress).
 pub const TOPIC_PROGRESS: &str = "progress";
 
-/// Most columns a [`TraceRow`] carries: 21 of the plant, up to 6 twists (cs-parallel) and up to
-/// [`MAX_SIGNALS`] of the controller make 41; every byte more is copied each step.
-pub const TRACE_MAX_COLUMNS: usize = 48;
+/// Most columns a [`TraceRow`] carries: the plant's (21, the measured signals beside the true
+/// ones with a sensor chain, the TCU's with transitions), up to 6 twists (cs-parallel) and up to
+/// [`MAX_SIGNALS`] of the controller: a switchable run with sensors has 50; 512 bytes a step.
+pub const TRACE_MAX_COLUMNS: usize = 64;
 
 /// The service name of `topic` in run `run_id`.
 pub fn service_name(run_id: &str, topic: &str) -> String {

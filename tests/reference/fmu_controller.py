@@ -4,7 +4,8 @@
 
 fmpy instantiates the FMU on its own, feeds it at every step k the trace's row k (the plant
 outputs the controller saw: accel_mps2, speed_mps, pedal_pct, the machine speeds; those the FMU
-declares), calls doStep(t_k, 1 ms) and reads wheel_torque_req_nm (or the machine torque
+declares; where the trace records a measurement beside the truth, `accel_meas_mps2` etc., the
+measurement, which is what the controller got), calls doStep(t_k, 1 ms) and reads wheel_torque_req_nm (or the machine torque
 requests): the bench's trace must hold the same command at row k. Prints one JSON line.
 """
 
@@ -18,6 +19,16 @@ from fmpy.fmi3 import FMU3Slave
 
 INS = ["accel_mps2", "speed_mps", "pedal_pct", "brake_torque_nm",
        "speed_ice_rad_s", "speed_fem_rad_s", "speed_rem_rad_s"]
+
+
+def measured(name):
+    """The trace column of what the controller got for input `name` with a sensor chain."""
+    if name == "speed_mps":
+        return "speed_meas_mps"
+    for tail in ("_mps2", "_rad_s"):
+        if name.endswith(tail) and name != "pedal_pct":
+            return name[: -len(tail)] + "_meas" + tail
+    return name
 
 
 def main():
@@ -42,11 +53,12 @@ def main():
     put = s.setFloat64 if v3 else s.setReal
     get = s.getFloat64 if v3 else s.getReal
     in_vr = [var[n].valueReference for n in ins]
+    cols = [measured(n) if measured(n) in tr.dtype.names else n for n in ins]
     out_vr = [var[n].valueReference for n in outs]
     differing, max_abs, first = 0, 0.0, None
     n = len(tr)
     for k in range(n):
-        put(in_vr, [float(tr[c][k]) for c in ins])
+        put(in_vr, [float(tr[c][k]) for c in cols])
         s.doStep(currentCommunicationPoint=k * 0.001, communicationStepSize=0.001)
         y = get(out_vr)
         for name, a in zip(outs, y):
@@ -57,7 +69,7 @@ def main():
             max_abs = max(max_abs, abs(a - b))
     s.terminate()
     s.freeInstance()
-    print(json.dumps({"rows": n, "inputs": ins, "outputs": outs, "differing_values": differing,
+    print(json.dumps({"rows": n, "inputs": ins, "columns": cols, "outputs": outs, "differing_values": differing,
                       "max_abs_difference": max_abs, "first_difference": first}))
 
 

@@ -53,7 +53,7 @@ fn closed_loop(
 #[test]
 fn feedforward_alone_tracks_the_shaped_reference_on_the_design_model() {
     // Plant = design model: no lash, no Coulomb friction, no road loads; limits out of the way.
-    let mut p = Params::default().linearised();
+    let mut p = Params::paper().linearised();
     for m in [&mut p.fem, &mut p.rem] {
         m.peak_torque_nm = 1e6;
         m.peak_power_w = 1e12;
@@ -98,7 +98,7 @@ fn feedforward_alone_tracks_the_shaped_reference_on_the_design_model() {
 
 #[test]
 fn disturbance_observer_removes_the_steady_error_of_a_grade() {
-    let p = Params::default();
+    let p = Params::paper();
     let grade = (4.0f64 / 100.0).atan(); // 4 % uphill, ~750 N
     for mode in Mode::ALL {
         let with = closed_loop(&p, mode, &ControllerConfig::default(), grade, 3000);
@@ -117,7 +117,7 @@ fn disturbance_observer_removes_the_steady_error_of_a_grade() {
 fn closed_loop_runs_are_bit_identical() {
     for mode in Mode::ALL {
         let spec = RunSpec {
-            params: Params::default(),
+            params: Params::paper(),
             mode,
             scenario: Scenario::default_scenario(),
             drive: Drive::Scenario(ControllerSpec::default()),
@@ -133,7 +133,7 @@ fn closed_loop_runs_are_bit_identical() {
 
 #[test]
 fn controlled_runs_meet_the_issue_targets_within_limits() {
-    let p = Params::default();
+    let p = Params::paper();
     let sc = Scenario::default_scenario();
     let cfg = ControllerConfig::default();
     let series = compare_mode(&p, Mode::CsSeries, &sc, &cfg).unwrap();
@@ -165,7 +165,7 @@ fn controlled_runs_meet_the_issue_targets_within_limits() {
 
 #[test]
 fn torque_sent_never_exceeds_the_limits() {
-    let p = Params::default();
+    let p = Params::paper();
     for mode in Mode::ALL {
         let ctl = Controller::new(&p, mode, &ControllerConfig::default(), 0.001).unwrap();
         for u in [-1e5, -3000.0, -100.0, 0.0, 500.0, 2500.0, 1e5] {
@@ -191,7 +191,7 @@ fn torque_sent_never_exceeds_the_limits() {
 
 #[test]
 fn bad_controller_config_is_rejected_with_the_key() {
-    let p = Params::default();
+    let p = Params::paper();
     let e = Controller::new(
         &p,
         Mode::CsSeries,
@@ -236,7 +236,7 @@ fn bad_controller_config_is_rejected_with_the_key() {
 #[test]
 fn discrete_closed_loop_is_stable_with_zero_and_one_sample_delay() {
     use plant::nalgebra::DMatrix;
-    let mut p = Params::default();
+    let mut p = Params::paper();
     for m in [&mut p.fem, &mut p.rem] {
         m.peak_torque_nm = 1e9;
         m.peak_power_w = 1e15;
@@ -390,7 +390,7 @@ fn discrete_closed_loop_is_stable_with_zero_and_one_sample_delay() {
 /// below a quarter of the nominal uncontrolled kick.
 #[test]
 fn robust_to_twenty_percent_parameter_errors() {
-    let p = Params::default();
+    let p = Params::paper();
     let sc = Scenario::default_scenario();
     let cfg = ControllerConfig::default();
     for mode in Mode::ALL {
@@ -418,7 +418,7 @@ fn robust_to_twenty_percent_parameter_errors() {
 /// machines do not share, or an engine's delay, is refused naming why.
 #[test]
 fn a_design_with_the_machines_lag_meets_the_targets_too() {
-    let mut p = Params::default();
+    let mut p = Params::paper();
     p.fem.torque_time_constant_s = 0.0015;
     p.rem.torque_time_constant_s = 0.0015;
     let sc = Scenario::default_scenario();
@@ -458,8 +458,8 @@ fn a_design_with_the_machines_lag_meets_the_targets_too() {
 fn the_default_design_meets_the_targets_with_real_actuators_and_sensors() {
     let sc = Scenario::default_scenario();
     let cfg = ControllerConfig::default();
-    let real = Params::default().with_typical_actuators();
-    let mut late = Params::default();
+    let real = Params::paper().with_typical_actuators();
+    let mut late = Params::paper();
     late.sensors.accel_filter_time_constant_s = 0.001;
     late.sensors.accel_delay_samples = 1;
     let mut both = real.clone();
@@ -488,7 +488,7 @@ fn the_default_design_meets_the_targets_with_real_actuators_and_sensors() {
 #[test]
 fn the_observers_models_of_the_actuators_and_the_sensor_keep_the_loop_robust() {
     let sc = Scenario::default_scenario();
-    let real = Params::default().with_typical_actuators();
+    let real = Params::paper().with_typical_actuators();
     let with = ControllerConfig::default();
     let without = cfg_with(|c| c.dob.actuator_model = false);
     let grid = |cfg: &ControllerConfig| {
@@ -520,7 +520,7 @@ fn the_observers_models_of_the_actuators_and_the_sensor_keep_the_loop_robust() {
 /// the series targets still hold, and without a limit nothing changes (the default traces).
 #[test]
 fn the_controller_asks_no_machine_for_a_faster_torque_than_its_rate_limit() {
-    let mut p = Params::default();
+    let mut p = Params::paper();
     for m in [&mut p.fem, &mut p.rem] {
         m.torque_time_constant_s = 0.0015;
         m.torque_rate_limit_nm_per_s = 50_000.0;
@@ -558,10 +558,12 @@ fn the_controller_asks_no_machine_for_a_faster_torque_than_its_rate_limit() {
     }
 }
 
-/// Issue 14's design point: typical actuators, accelerometer noise 0.03 m/s^2 RMS behind a 1 ms
-/// filter and one sample of delay, 4096-count encoders, wheel speeds every 10 ms.
+/// Issue 14's design point, the embedded defaults: typical actuators, accelerometer noise 0.03
+/// m/s^2 RMS behind a 1 ms filter and one sample of delay, 4096-count encoders, wheel speeds
+/// every 10 ms.
 fn design_point(seed: u64) -> Params {
-    let mut p = Params::default().at_design_point();
+    let mut p = Params::paper().at_design_point();
+    assert_eq!(p, Params::default());
     p.sensors.seed = seed;
     p
 }

@@ -109,7 +109,7 @@ fn integrator_matches_scipy_radau_reference_in_every_mode() {
         let params = Params {
             backlash_contact: contact,
             standstill_model: standstill,
-            ..Params::default()
+            ..Params::paper()
         };
         let mode_name = format!("{mode} {contact:?} {standstill:?}");
         let scenario = Scenario::default_scenario();
@@ -163,7 +163,7 @@ fn integrator_matches_scipy_radau_reference_in_every_mode() {
 /// RK4 at 2 us on `Plant::derivatives`, holding the same inputs the plant applied.
 #[test]
 fn integrator_matches_fine_rk4_on_a_tip_in_and_out() {
-    let params = Params::default();
+    let params = Params::paper();
     for mode in [Mode::CsSeries, Mode::ChargeDepleting] {
         let mut plant = Plant::new(&params, mode, DT_S).unwrap();
         let mut probe = plant.clone(); // evaluates derivatives with the same held input
@@ -232,7 +232,7 @@ fn the_backlash_contact_rules_agree_at_tip_in_and_differ_at_tip_out() {
         let r = run(&RunSpec {
             params: Params {
                 backlash_contact: contact,
-                ..Params::default()
+                ..Params::paper()
             },
             mode: Mode::CsSeries,
             scenario: Scenario::default_scenario(),
@@ -291,7 +291,7 @@ fn the_stick_model_matches_the_scipy_reference_from_rest_and_braked_to_a_stop() 
     ] {
         let params = Params {
             standstill_model: plant::params::Standstill::Stick,
-            ..Params::default()
+            ..Params::paper()
         };
         let (r, reference) = with_reference(
             &py,
@@ -355,7 +355,7 @@ fn closed_loop_errors(
     model_edit: &dyn Fn(&mut serde_json::Value),
     name: &str,
 ) -> [f64; 4] {
-    let mut params = Params::default().with_typical_actuators();
+    let mut params = Params::paper().with_typical_actuators();
     let (offset, tau, delay) = sensors.unwrap_or((0.0, 0.0, 0));
     params.sensors.accel_offset_mps2 = offset;
     params.sensors.accel_filter_time_constant_s = tau;

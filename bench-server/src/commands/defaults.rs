@@ -5,14 +5,14 @@ use anyhow::Result;
 use crate::cli::DefaultsArg;
 
 pub fn run(what: DefaultsArg) -> Result<()> {
-    let design_point;
+    let paper;
     print!(
         "{}",
         match what {
             DefaultsArg::Params => plant::params::DEFAULT_PARAMS_TOML,
-            DefaultsArg::DesignPoint => {
-                design_point = plant::params::design_point_toml();
-                design_point.as_str()
+            DefaultsArg::Paper => {
+                paper = plant::params::paper_toml();
+                paper.as_str()
             }
             DefaultsArg::Scenario => hil_runtime::scenario::DEFAULT_SCENARIO_TOML,
             DefaultsArg::Controller => controller::DEFAULT_CONTROLLER_TOML,

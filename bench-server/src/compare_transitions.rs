@@ -135,24 +135,32 @@ pub struct CasePair {
     pub controlled: offline::Run,
 }
 
-fn clamped(run: &offline::Run) -> f64 {
+/// Largest amount by which a torque request of a run's `trace` lay outside its machine's limits at the
+/// machine's speed, Nm: what the plant clamped. Measured on the request against the limits,
+/// not against the applied torque, which a real actuator's lag and rate limit keep behind any
+/// request within the limits.
+fn clamped(trace: &hil_runtime::trace::Table, params: &Params, mode: Mode) -> f64 {
     let mut worst: f64 = 0.0;
+    let topo = plant::Topology::switchable(params, mode);
     // An engine that does not run drags whatever it is asked (the trace says when; the
     // column is the state at the row, and the engine stops or fires within a step).
-    let running = run.trace.column("ice_running").ok();
-    for m in ["ice", "fem", "rem"] {
-        let (Ok(req), Ok(got)) = (
-            run.trace.column(&format!("torque_req_{m}_nm")),
-            run.trace.column(&format!("torque_{m}_nm")),
+    let running = trace.column("ice_running").ok();
+    for s in plant::Source::ALL {
+        let m = s.as_str();
+        let (Ok(req), Ok(w)) = (
+            trace.column(&format!("torque_req_{m}_nm")),
+            trace.column(&format!("speed_{m}_rad_s")),
         ) else {
             continue;
         };
         // The last row's torques are not applied (no step follows).
         for k in 0..req.len().saturating_sub(1) {
-            if m == "ice" && running.is_some_and(|on| on[k] == 0.0 || on[k + 1] == 0.0) {
+            if s == plant::Source::Ice && running.is_some_and(|on| on[k] == 0.0 || on[k + 1] == 0.0)
+            {
                 continue;
             }
-            worst = worst.max((req[k] - got[k]).abs());
+            let (lo, hi) = topo.limits()[s].bounds(w[k]);
+            worst = worst.max(req[k] - hi).max(lo - req[k]);
         }
     }
     worst
@@ -181,7 +189,7 @@ pub fn run_case(params: &Params, name: &str) -> anyhow::Result<CasePair> {
     let paper = run(true, controller::ControllerSpec::default())?;
     let case_run = |r: &offline::Run| CaseRun {
         transition: r.transitions.first().cloned(),
-        clamped_nm: clamped(r),
+        clamped_nm: clamped(&r.trace, params, *mode),
         trace_sha256: r.trace_sha256.clone(),
     };
     let (u, c, k) = (case_run(&off), case_run(&on), case_run(&paper));
@@ -380,6 +388,40 @@ pub fn robustness(params: &Params, name: &str, spread: f64) -> anyhow::Result<Ca
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The clamp is the request beyond the machine's limit at its speed (a request put 25 Nm
+    /// above it is clamped by 25 Nm), and a real actuator's lag behind a request within the
+    /// limit is none (the applied torque differs from the request by far more).
+    #[test]
+    fn a_request_beyond_the_limit_is_clamped_and_a_lag_is_not() {
+        let (p, mode) = (Params::paper(), Mode::ChargeDepleting);
+        let c = run_case(&p, "shift-2-3").unwrap();
+        let mut t = c.coordinated.trace.clone();
+        assert_eq!(clamped(&t, &p, mode), 0.0);
+        let i = t
+            .names
+            .iter()
+            .position(|n| n == "torque_req_rem_nm")
+            .unwrap();
+        let w = t.column("speed_rem_rad_s").unwrap()[2500];
+        let (_, hi) = plant::Topology::switchable(&p, mode).limits()[plant::Source::Rem].bounds(w);
+        t.cols[i][2500] = hi + 25.0;
+        assert!((clamped(&t, &p, mode) - 25.0).abs() < 1e-9);
+        let real = p.with_typical_actuators();
+        let r = run_case(&real, "shift-2-3").unwrap();
+        let t = &r.coordinated.trace;
+        assert_eq!(clamped(t, &real, mode), 0.0);
+        let (req, got) = (
+            t.column("torque_req_rem_nm").unwrap(),
+            t.column("torque_rem_nm").unwrap(),
+        );
+        let behind = req
+            .iter()
+            .zip(got)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max);
+        assert!(behind > 10.0, "{behind}");
+    }
 
     #[test]
     fn a_run_without_the_transition_asked_for_fails_its_case() {

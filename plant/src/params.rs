@@ -5,7 +5,8 @@
 //! is built from. Validation names the offending key, e.g. `front.half_shaft.stiffness_nm_per_rad
 //! must be > 0 (got -5)`. A partial file is merged over nothing: every key is required, so a file
 //! says exactly which vehicle it describes. Start from [`DEFAULT_PARAMS_TOML`] (printed by
-//! `bench-server model --print-params`) and edit.
+//! `bench-server defaults params`: issue 14's design point, real actuators and a noisy sensor
+//! chain) or [`paper_toml`] (`bench-server defaults paper`: the paper's ideal vehicle) and edit.
 //!
 //! Two of the paper's identification formulas are available both as helpers and in the file
 //! format: eq. (13) [`disc_inertia_kgm2`] (`{ mass_kg, radius_m }` wherever an inertia is expected)

@@ -36,7 +36,8 @@ pub fn paper_toml() -> String {
     ];
     let mut out = String::from(
         "# The embedded defaults as the paper's vehicle: ideal actuators, no measurement chain\n\
-         # (bench-server defaults paper).\n",
+         # (bench-server defaults paper). Every actuator key is 0 here; their comments describe\n\
+         # the defaults' real values (bench-server defaults params).\n",
     );
     let mut sensors = false;
     for line in DEFAULT_PARAMS_TOML.lines() {

@@ -264,6 +264,6 @@ fn the_paper_file_is_the_defaults_with_ideal_actuators_and_no_sensors() {
     assert!(sensors >= 8);
     assert_eq!(
         text.lines().count(),
-        DEFAULT_PARAMS_TOML.lines().count() + 2 - sensors
+        DEFAULT_PARAMS_TOML.lines().count() + 3 - sensors
     );
 }

@@ -746,18 +746,12 @@ fn an_impossible_duration_is_refused_before_anything_runs() {
 #[test]
 fn compare_at_the_design_point_passes_every_target_on_every_seed() {
     let d = scratch("compare-design-point");
-    let out = bin()
-        .args(["compare", "--json", "--seeds", "2"])
-        .arg("--out")
-        .arg(d.join("out"))
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let v: Value = serde_json::from_str(&run_ok(
+        bin()
+            .args(["compare", "--json", "--seeds", "2", "--out"])
+            .arg(d.join("out")),
+    ))
+    .unwrap();
     let sweeps = v["seeds"].as_array().unwrap();
     assert_eq!(sweeps.len(), 3);
     for s in sweeps {

@@ -427,6 +427,65 @@ pub struct RobustCase {
     pub stable: bool,
 }
 
+/// One row of `grid-MODE.csv`: a [`RobustCase`] with its factors in columns of their own.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct GridRow {
+    /// Factor on the shafts' stiffnesses.
+    pub stiffness_factor: f64,
+    /// Factor on the shafts' damping.
+    pub damping_factor: f64,
+    /// Factor on every inertia.
+    pub inertia_factor: f64,
+    /// Factor on the vehicle's mass.
+    pub mass_factor: f64,
+    /// Factor on the actuators' time constants and delay.
+    pub actuator_time_factor: f64,
+    /// Delay of the measured acceleration, samples.
+    pub sensor_delay_samples: u32,
+    /// Controlled tip-in kick, m/s^2.
+    pub kick_mps2: f64,
+    /// Controlled kick / nominal uncontrolled kick (target < 0.25).
+    pub kick_vs_nominal_uncontrolled: f64,
+    /// Uncontrolled jerk / controlled jerk of this vehicle (target >= 4).
+    pub jerk_ratio: f64,
+    /// The controlled run settled.
+    pub stable: bool,
+}
+
+impl From<&RobustCase> for GridRow {
+    fn from(c: &RobustCase) -> Self {
+        let [
+            stiffness_factor,
+            damping_factor,
+            inertia_factor,
+            mass_factor,
+        ] = c.factors;
+        Self {
+            stiffness_factor,
+            damping_factor,
+            inertia_factor,
+            mass_factor,
+            actuator_time_factor: c.actuator_time_factor,
+            sensor_delay_samples: c.sensor_delay_samples,
+            kick_mps2: c.kick_mps2,
+            kick_vs_nominal_uncontrolled: c.kick_vs_nominal_uncontrolled,
+            jerk_ratio: c.jerk_ratio,
+            stable: c.stable,
+        }
+    }
+}
+
+/// Writes every case of a grid as CSV (a header, then a [`GridRow`] a line): the whole grid, so
+/// that a failed one can be read case by case (which factor the kick follows), not only its worst.
+pub fn write_grid_csv<W: std::io::Write>(w: W, grid: &[RobustCase]) -> csv::Result<()> {
+    let mut out = csv::Writer::from_writer(w);
+    for c in grid {
+        out.serialize(GridRow::from(c))?;
+    }
+    out.flush()?;
+    Ok(())
+}
+
 /// The worst cases over the grid of one mode.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct Robustness {
@@ -448,6 +507,10 @@ pub struct Robustness {
     pub worst_jerk_case: RobustCase,
     /// Both targets met and all stable.
     pub pass: bool,
+    /// Every case, in grid order (stiffness outermost, the sensor delay innermost): written as
+    /// `grid-MODE.csv` by `compare --robustness`, not into the JSON report (729 rows a mode).
+    #[serde(skip)]
+    pub grid: Vec<RobustCase>,
 }
 
 /// Stability of a (nonlinear, saturating) closed-loop run, judged on its trace: bounded, and the
@@ -598,6 +661,7 @@ pub fn robustness_with(
             && worst_jerk.jerk_ratio >= 4.0,
         worst_kick_case: worst_kick,
         worst_jerk_case: worst_jerk,
+        grid: cases,
     })
 }
 

@@ -457,8 +457,9 @@ fn compare_prints_both_sides_and_writes_json() {
     assert_eq!(on_sim["tip_in"], m["on_tip_in"]);
 }
 
-/// `compare --robustness`: the grid's verdict in compare.json, and its worst-kick vehicle's traces
-/// and figure written beside it, the controlled trace's kick the one the verdict names (on the
+/// `compare --robustness`: the grid's verdict in compare.json, every case in grid-MODE.csv, and its
+/// worst-kick vehicle's traces and figure written beside it, the controlled trace's kick the one
+/// the verdict names (on the
 /// paper's vehicle: its 81 plants; the defaults' 729 are `tests/tests/controller.rs`'s).
 #[test]
 fn compare_robustness_writes_the_worst_case_it_judged() {
@@ -503,6 +504,42 @@ fn compare_robustness_writes_the_worst_case_it_judged() {
         (again - kick).abs() <= 1e-12 * kick,
         "worst case's trace kick {again}, verdict's {kick}"
     );
+    // Every case in grid-MODE.csv, the verdict's worst among them bit for bit.
+    let rows: Vec<bench_server::compare::GridRow> =
+        csv::Reader::from_path(d.join("grid-cs-series.csv"))
+            .unwrap()
+            .deserialize()
+            .collect::<Result<_, _>>()
+            .unwrap();
+    assert_eq!(rows.len(), 81);
+    let top = rows
+        .iter()
+        .max_by(|a, b| {
+            a.kick_vs_nominal_uncontrolled
+                .total_cmp(&b.kick_vs_nominal_uncontrolled)
+        })
+        .unwrap();
+    assert_eq!(
+        top.kick_mps2.to_bits(),
+        kick.to_bits(),
+        "{top:?} vs {worst}"
+    );
+    let factors: Vec<f64> = serde_json::from_value(worst["factors"].clone()).unwrap();
+    assert_eq!(
+        factors,
+        [
+            top.stiffness_factor,
+            top.damping_factor,
+            top.inertia_factor,
+            top.mass_factor
+        ]
+    );
+    assert!(rows.iter().all(|c| c.stable), "the verdict says all stable");
+    let lowest_jerk = rows
+        .iter()
+        .map(|c| c.jerk_ratio)
+        .fold(f64::INFINITY, f64::min);
+    assert_eq!(lowest_jerk, r["worst_jerk_ratio"].as_f64().unwrap());
     // The worst vehicle is a perturbed one: its uncontrolled trace differs from the nominal's.
     let nominal = std::fs::read(d.join("trace-cs-series-off.csv")).unwrap();
     assert_ne!(

@@ -143,6 +143,9 @@ pub fn run(opt: Options, files: &RunFiles, out: &Path, json: bool) -> Result<()>
             })
             .with_context(|| format!("robustness, mode {m}"))?;
             write_worst(&params, m, &scenario, &cfg, &r.worst_kick_case, out)?;
+            let mut grid = Vec::new();
+            compare::write_grid_csv(&mut grid, &r.grid).context("the grid as CSV")?;
+            super::write_out(out, &format!("grid-{m}.csv"), &grid)?;
             robust_results.push(r);
         }
     }
@@ -194,10 +197,15 @@ pub fn run(opt: Options, files: &RunFiles, out: &Path, json: bool) -> Result<()>
     print_seeds(&sweeps);
     print_robustness(&robust_results);
     println!(
-        "report {}, figures {}/compare-MODE{}.png",
+        "report {}, figures {}/compare-MODE{}.png{}",
         path.display(),
         out.display(),
-        if real.is_some() { "[-real]" } else { "" }
+        if real.is_some() { "[-real]" } else { "" },
+        if robust {
+            format!(", every grid case {}/grid-MODE.csv", out.display())
+        } else {
+            String::new()
+        }
     );
     verdict(all_pass, &path)
 }

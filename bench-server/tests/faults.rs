@@ -50,13 +50,13 @@ fn a_50_ms_controller_stall_recovers_without_a_bump_in_every_mode() {
 
 /// The same on the defaults: the noisy accelerometer of issue 14's design point and the typical actuators:
 /// the controller follows its copy of the vehicle ([`controller::follow`]); after the gap the
-/// copy is put where the vehicle is (rolling, its shafts loaded: `Plant::set_loaded`). The ramp
-/// and the limits hold as above; the response is judged against the designed controller's own
-/// with the same actuators and chain and no noise (which does not follow): that one misses the
-/// bounds above (an overshoot of 0.36 m/s^2 in cs-series, 0.21 short at +250 ms in cd: its
-/// observer against the gate's 5 Nm/step ramp back, a ~14 Hz limit cycle for ~260 ms until the
-/// ramp meets the command; an open item), and the follower with noise stays within 0.1 of its
-/// peak and 0.25 of its value at +250 ms.
+/// copy is put where the vehicle is (rolling, its shafts loaded: `Plant::set_loaded`). The ramp,
+/// the limits and the bounds hold as above, for the follower with noise and for the designed
+/// controller with the same actuators and chain and no noise (which does not follow); the
+/// follower within 0.1 of the designed one's peak and 0.25 of its value at +250 ms. (Before the
+/// observer and the PD were held through the ramp, the designed one overshot by 0.36 m/s^2 in
+/// cs-series and was 0.21 short at +250 ms in cd: a ~15 Hz limit cycle against the gate's
+/// 5 Nm/step ramp for its whole 250 ms window.)
 #[test]
 fn a_50_ms_stall_of_the_model_following_controller_recovers_without_a_bump() {
     let p = Params::default();
@@ -68,8 +68,8 @@ fn a_50_ms_stall_of_the_model_following_controller_recovers_without_a_bump() {
             .follow
             .active(&quiet)
     );
-    let noisy = stall_recovers(&p, false);
-    let designed = stall_recovers(&quiet, false);
+    let noisy = stall_recovers(&p, true);
+    let designed = stall_recovers(&quiet, true);
     for (mode, (n, d)) in Mode::ALL.iter().zip(noisy.iter().zip(&designed)) {
         assert!(
             n.0 <= d.0 + 0.1,
@@ -87,8 +87,9 @@ fn a_50_ms_stall_of_the_model_following_controller_recovers_without_a_bump() {
 }
 
 /// The stall of 3.0-3.05 s in every mode: the fallback sequence, the ramp and the limits, no
-/// swing below zero torque's; with `bounded`, the overshoot and the value 250 ms after within
-/// 0.3 m/s^2 of the acceleration before. Returns each mode's peak and value at +250 ms.
+/// swing below zero torque's; with `bounded`, the overshoot, the value 250 ms after and the
+/// 300 ms after the ramp's window ends (the observer taking over again) within 0.1 m/s^2 of the
+/// acceleration before. Returns each mode's peak and value at +250 ms.
 fn stall_recovers(params: &Params, bounded: bool) -> Vec<(f64, f64)> {
     let mut out = Vec::new();
     let (t0, t1) = (3.0, 3.05);
@@ -150,11 +151,21 @@ fn stall_recovers(params: &Params, bounded: bool) -> Vec<(f64, f64)> {
             "{mode}: a swing to {min}, below zero torque's {zero_min}"
         );
         if bounded {
-            assert!(max <= pre + 0.3, "{mode}: overshoot to {max} from {pre}");
+            assert!(max <= pre + 0.1, "{mode}: overshoot to {max} from {pre}");
             assert!(
-                (a[i2] - pre).abs() <= 0.3,
+                (a[i2] - pre).abs() <= 0.1,
                 "{mode}: {} 250 ms after the stall, {pre} before",
                 a[i2]
+            );
+            let end = state.iter().rposition(|&s| s == 3.0).unwrap();
+            let off = a[end..end + 300]
+                .iter()
+                .map(|x| (x - pre).abs())
+                .fold(0.0, f64::max);
+            assert!(
+                off <= 0.1,
+                "{mode}: {off} off the acceleration before within 300 ms of the ramp's end at {} s",
+                t[end]
             );
         }
         out.push((max, a[i2]));

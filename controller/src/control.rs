@@ -390,6 +390,9 @@ pub struct Controller {
     meas: MeasModel,
     // Gn_des, for observers built on the same design (crate::follow).
     pub(crate) desired: Zpk,
+    // The DOB's output at the last step whose command the plant applied as sent, Nm at the
+    // wheels (held through the ramp back from the safe state).
+    pub(crate) u_dob_applied: f64,
 }
 
 /// The measurement chain's filter and delay (`[sensors]` in the plant's parameters) applied to
@@ -712,6 +715,7 @@ impl Controller {
             },
             gn,
             desired,
+            u_dob_applied: 0.0,
         })
     }
 
@@ -874,6 +878,7 @@ impl Controller {
             c.reset();
         }
         self.u_applied_prev = 0.0;
+        self.u_dob_applied = 0.0;
         self.last_sent = PerSource::default();
         if let Some(m) = &mut self.outer_act {
             for src in Source::ALL {
@@ -1008,6 +1013,21 @@ impl Controller {
         } else {
             0.0
         };
+        // The ramp back from the safe state limits every machine to the gate's rate (5 Nm/ms)
+        // for its whole window: a 150 Hz observer and the PD closed through that slew limit
+        // swing against it (a ~15 Hz limit cycle of ±1.4 kNm at the wheels for the 250 ms).
+        // Through the ramp the feedforward, the disturbance as last estimated on applied
+        // commands, and the active damping (the driveline's own motion) act; the observer's
+        // filters keep running on the torque that acted and take over when the plant applies
+        // the commands as sent again.
+        let (u_dob, u_pd) = match inp.applied.map(|a| a.by) {
+            Some(Fallback::Ramping) => (self.u_dob_applied, 0.0),
+            None => {
+                self.u_dob_applied = u_dob;
+                (u_dob, u_pd)
+            }
+            Some(_) => (u_dob, u_pd),
+        };
         let u = u_ff + u_dob + u_pd;
         let u = if u.is_finite() { u } else { 0.0 };
         let mut speeds = inp.machine_speed_rad_s;
@@ -1134,5 +1154,52 @@ mod tests {
             }
         }
         assert!(!MeasModel::new(&SensorSpec::default(), 0.001).on);
+    }
+
+    /// Through the ramp back from the safe state the observer's output is the one of the last
+    /// step the plant applied as sent and the PD adds nothing (closed through the gate's slew
+    /// limit they swing against it); the observer's filters keep running on what acted, so the
+    /// first command applied as sent again has both live.
+    #[test]
+    fn through_the_ramp_the_observer_is_held_and_the_pd_is_off() {
+        use crate::{Applied, ControllerInput, Fallback};
+        let mut c = Controller::new(
+            &Params::paper(),
+            Mode::CsSeries,
+            &ControllerConfig::default(),
+            0.001,
+        )
+        .unwrap();
+        let inp = |k: u64| ControllerInput {
+            k,
+            pedal_pct: 40.0,
+            accel_mps2: 1.0 + 0.3 * (k as f64 * 0.07).sin(),
+            speed_mps: 5.0,
+            machine_speed_rad_s: [0.0, 50.0, 50.0],
+            ..Default::default()
+        };
+        let mut last = c.step(&inp(0));
+        for k in 1..300 {
+            last = c.step(&inp(k));
+        }
+        let held = last.u_dob_nm;
+        assert!(held.abs() > 1.0, "a live observer: {held}");
+        let mut ramp = last.torque;
+        for k in 300..360 {
+            ramp.rem_nm -= 2.0;
+            let o = c.step(&ControllerInput {
+                applied: Some(Applied {
+                    torque_nm: ramp,
+                    by: Fallback::Ramping,
+                }),
+                ..inp(k)
+            });
+            assert_eq!(o.u_dob_nm.to_bits(), held.to_bits(), "k {k}");
+            assert_eq!(o.u_pd_nm, 0.0, "k {k}");
+            assert_eq!(o.u_total_nm, o.u_ff_nm + held, "k {k}");
+        }
+        let o = c.step(&inp(360));
+        assert_ne!(o.u_dob_nm, held);
+        assert_ne!(o.u_pd_nm, 0.0);
     }
 }

@@ -392,7 +392,7 @@ pub struct Controller {
     pub(crate) desired: Zpk,
     // The DOB's output at the last step whose command the plant applied as sent, Nm at the
     // wheels (held through the ramp back from the safe state).
-    pub(crate) u_dob_applied: f64,
+    u_dob_applied: f64,
 }
 
 /// The measurement chain's filter and delay (`[sensors]` in the plant's parameters) applied to

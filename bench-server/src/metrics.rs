@@ -12,12 +12,16 @@
 //!   has fallen `delta` below it, a minimum once `s` has risen `delta` above it. Ripples smaller
 //!   than `delta` are ignored; the first maximum must also rise at least `delta` above the
 //!   baseline, so a dip right after the input is not taken for an oscillation.
-//! - **Drops.** A drop runs from a maximum to the following minimum. A descent still under way at
-//!   the end of the window (no minimum confirmed) counts only down to its lowest point within
-//!   twice the rise time to the first maximum (`t_peak + 2 (t_first_peak - t0)`): an oscillation's
-//!   next minimum comes about one rise time after its maximum, while a slow decline over seconds is
-//!   the operating point drifting (the pedal map's acceleration falls as the speed rises, road
-//!   load grows), not "the acceleration oscillation" the paper's kick is the amplitude of.
+//! - **Drops.** A drop runs from a maximum to the following minimum, counted only down to its
+//!   lowest point on the oscillation's time scale, and only if that part is at least `delta`:
+//!   within twice the rise time to the first maximum, `t_peak + 2 (t_first_peak - t0)`, or for
+//!   a later maximum twice the time from the one before, `t_peak + 2 (t_peak - t_prev_peak)`,
+//!   the longer. An oscillation's next minimum comes about half a period (about one rise time)
+//!   after its maximum, while a slow decline over seconds is the operating point
+//!   drifting (the pedal map's acceleration falls as the speed rises, road load grows), not "the
+//!   acceleration oscillation" the paper's kick is the amplitude of. This holds whether the
+//!   descent is still under way at the end of the window or turns at last (a decline of 0.08
+//!   m/s^2 over a second that then rises by `delta` is no kick of 0.08).
 //! - **kick**: the first drop, from the first maximum to the following minimum, m/s^2.
 //! - **jerk**: the sum of the first five drops (maximum to following minimum), m/s^2. (The paper's
 //!   figures, kick 2.66 and jerk 4.58 m/s^2, only fit a sum, not a mean or a maximum.)
@@ -321,6 +325,24 @@ pub fn tip_metrics(
 
     // Zig-zag turning points.
     let delta = cfg.prominence_mps2;
+    // The drop from the maximum at `peak` (`peak_v`) to the lowest point of `peak..until` on the
+    // oscillation's time scale after it (module docs), if at least `delta`: within twice the
+    // rise time to the first maximum, or twice the time from the maximum before, the longer.
+    let on_scale = |first: Option<(usize, f64)>,
+                    prev: Option<usize>,
+                    peak: usize,
+                    peak_v: f64,
+                    until: usize| {
+        let (ip, _) = first?;
+        let rise = t[ip] - t0;
+        let scale = 2.0 * prev.map_or(rise, |p| rise.max(t[peak] - t[p]));
+        let horizon = t[peak] + scale;
+        let low = (peak..until)
+            .take_while(|&i| t[i] <= horizon)
+            .map(s)
+            .fold(f64::INFINITY, f64::min);
+        (peak_v - low >= delta).then_some(peak_v - low)
+    };
     let mut drops = Vec::new();
     let mut first_peak: Option<(usize, f64)> = None;
     let mut rising = true;
@@ -328,6 +350,7 @@ pub fn tip_metrics(
     let mut ext_v = s(start);
     let mut peak_v = f64::NAN;
     let mut peak_i = start;
+    let mut prev_peak: Option<usize> = None;
     for i in start + 1..end {
         let v = s(i);
         if rising {
@@ -339,6 +362,9 @@ pub fn tip_metrics(
                     first_peak = Some((ext_i, ext_v));
                 }
                 peak_v = ext_v;
+                if first_peak.is_some_and(|(ip, _)| ip != ext_i) {
+                    prev_peak = Some(peak_i);
+                }
                 peak_i = ext_i;
                 rising = false;
                 ext_i = i;
@@ -348,22 +374,19 @@ pub fn tip_metrics(
             ext_i = i;
             ext_v = v;
         } else if v > ext_v + delta {
-            drops.push(peak_v - ext_v);
+            // A minimum confirmed long after its maximum (a slow decline that turns at last)
+            // counts, like an unfinished descent, only on the oscillation's time scale.
+            if let Some(d) = on_scale(first_peak, prev_peak, peak_i, peak_v, ext_i + 1) {
+                drops.push(d);
+            }
             rising = true;
             ext_i = i;
             ext_v = v;
         }
     }
-    if !rising && let Some((ip, _)) = first_peak {
+    if !rising && let Some(d) = on_scale(first_peak, prev_peak, peak_i, peak_v, end) {
         // An unfinished descent: only its part on the oscillation's time scale (module docs).
-        let horizon = t[peak_i] + 2.0 * (t[ip] - t0);
-        let low = (peak_i..end)
-            .take_while(|&i| t[i] <= horizon)
-            .map(s)
-            .fold(f64::INFINITY, f64::min);
-        if peak_v - low >= delta {
-            drops.push(peak_v - low);
-        }
+        drops.push(d);
     }
 
     // Initial bump between the 10 % and 90 % crossings of the first maximum.
@@ -671,6 +694,62 @@ mod tests {
             "{:?} vs {want}",
             m.kick_mps2
         );
+    }
+
+    #[test]
+    fn a_slow_decline_that_turns_at_last_is_no_kick_but_a_late_long_swing_is_a_drop() {
+        let t = grid(6000, 0.001);
+        // First-order rise to 2 m/s^2 (tau 30 ms), a decline of 0.05 m/s^2 per second for 3 s,
+        // then a rise of 0.1: the minimum is confirmed, 3 s after the maximum. A drop to it
+        // would report a kick of 0.15; on the oscillation's time scale there is none.
+        let a: Vec<f64> = t
+            .iter()
+            .map(|&x| match x {
+                x if x < 0.5 => 0.0,
+                x if x < 3.5 => 2.0 * (1.0 - (-(x - 0.5) / 0.03).exp()) - 0.05 * (x - 0.5),
+                x => 2.0 - 0.15 + 0.1 * ((x - 3.5) / 0.1).min(1.0),
+            })
+            .collect();
+        let m = tip_metrics(&t, &a, 0.5, 6.0, Tip::In, &MetricsConfig::default()).unwrap();
+        assert_eq!(m.kick_mps2, None, "{:?}", m.drops_mps2);
+        // The same at the fine prominence `compare` looks again with (0.002): what it finds is
+        // the decline within twice the rise time, not the 0.15 of the whole second.
+        let fine = MetricsConfig {
+            prominence_mps2: 0.002,
+            ..Default::default()
+        };
+        let m = tip_metrics(&t, &a, 0.5, 6.0, Tip::In, &fine).unwrap();
+        let k = m.kick_mps2.unwrap();
+        assert!(k < 0.05, "{:?}", m.drops_mps2);
+        // A small fast first swing, then a long one (the parallel mode's lash, then its
+        // engine), piecewise linear through (u s, m/s^2): the second maximum falls for 0.14 s,
+        // longer than twice the rise time to the first (0.04 s), but within twice the time from
+        // the first maximum (0.15 s), so all of it counts.
+        let knots = [
+            (0.0, 0.0),
+            (0.02, 1.0),
+            (0.035, 0.6),
+            (0.095, 3.0),
+            (0.235, 0.6),
+            (0.35, 2.0),
+        ];
+        let pwl = |u: f64| {
+            if u <= 0.0 {
+                return 0.0;
+            }
+            for w in knots.windows(2) {
+                let ((u0, v0), (u1, v1)) = (w[0], w[1]);
+                if u <= u1 {
+                    return v0 + (v1 - v0) * (u - u0) / (u1 - u0);
+                }
+            }
+            2.0
+        };
+        let b: Vec<f64> = t.iter().map(|&x| pwl(x - 0.5)).collect();
+        let m = tip_metrics(&t, &b, 0.5, 6.0, Tip::In, &MetricsConfig::default()).unwrap();
+        assert_eq!(m.drops_mps2.len(), 2, "{:?}", m.drops_mps2);
+        assert!((m.drops_mps2[0] - 0.4).abs() < 1e-9, "{:?}", m.drops_mps2);
+        assert!((m.drops_mps2[1] - 2.4).abs() < 1e-9, "{:?}", m.drops_mps2);
     }
 
     #[test]

@@ -595,6 +595,26 @@ fn with_a_noisy_accelerometer_the_follower_meets_the_targets_on_every_seed() {
     );
 }
 
+/// Less noise is no harder: on the paper's vehicle (ideal actuators, no filter or delay) with
+/// only the accelerometer's noise, at 0.003, 0.01 and 0.03 m/s^2 RMS, the follower meets every
+/// charge-depleting target. (At 0.01 the kick once read 5.4x: with nothing above the default
+/// prominence, `compare` looks again at 0.002 m/s^2, where the operating point's decline over
+/// the next second, 0.08 m/s^2, turned at last into a confirmed minimum and was taken for the
+/// kick; a drop now counts only on the oscillation's time scale, `bench_server::metrics`.)
+#[test]
+fn the_follower_meets_the_targets_at_every_noise_level() {
+    let sc = Scenario::default_scenario();
+    let cfg = ControllerConfig::default();
+    for noise in [0.003, 0.01, 0.03] {
+        let mut p = Params::paper();
+        p.sensors.accel_noise_rms_mps2 = noise;
+        assert!(cfg.follow.active(&p));
+        let m = compare_mode(&p, Mode::ChargeDepleting, &sc, &cfg).unwrap();
+        let failed: Vec<_> = m.targets.iter().filter(|t| !t.pass).collect();
+        assert!(failed.is_empty(), "noise {noise}: {failed:?}");
+    }
+}
+
 /// The design point's robustness grid (stiffness, damping, inertia, mass x0.8/1/1.2, the
 /// actuators' time constants x0.5/1/2, accelerometer delay 0/1/2 samples: 729 plants a mode,
 /// the controller designed on the nominal one): with the follower every run settles in every

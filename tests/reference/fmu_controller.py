@@ -10,6 +10,7 @@ requests): the bench's trace must hold the same command at row k. Prints one JSO
 """
 
 import json
+import os
 import sys
 
 import numpy as np
@@ -68,9 +69,13 @@ def main():
                 first = first or {"k": k, "column": name, "fmpy": a, "trace": b}
             max_abs = max(max_abs, abs(a - b))
     s.terminate()
-    s.freeInstance()
     print(json.dumps({"rows": n, "inputs": ins, "columns": cols, "outputs": outs, "differing_values": differing,
-                      "max_abs_difference": max_abs, "first_difference": first}))
+                      "max_abs_difference": max_abs, "first_difference": first}), flush=True)
+    # Not freeInstance, and no interpreter teardown: a pythonfmu FMU, whose embedded Python lives
+    # inside this Python process, now and then aborts there ("free(): corrupted unsorted chunks",
+    # NTNU-IHB/PythonFMU#228; here in 5 of 20 runs of the test), after every value above was
+    # compared. The process ends now; the OS frees what the instance held.
+    os._exit(0)
 
 
 if __name__ == "__main__":

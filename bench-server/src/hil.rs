@@ -434,6 +434,9 @@ fn salvage_spill(plan: &RunPlan) -> Option<RecorderSummary> {
 
 /// Who answers the plant's states in a run without an ECU.
 #[derive(Debug, Clone)]
+// A controller's configuration inline (a few hundred bytes): a value built once per run,
+// not in a loop, where a box would only add an indirection.
+#[allow(clippy::large_enum_variant)]
 pub enum ControllerChoice {
     /// One of the bench's controllers, in the controller process.
     Native(controller::ControllerSpec),

@@ -15,6 +15,9 @@ pub use hil_runtime::stepper::{scenario_steps, trace_columns};
 
 /// What drives the machines of an offline run.
 #[derive(Debug, Clone)]
+// A controller's configuration inline (a few hundred bytes): a value built once per run,
+// not in a loop, where a box would only add an indirection.
+#[allow(clippy::large_enum_variant)]
 pub enum Drive {
     /// The scenario through a controller (the uncontrolled pass-through is one).
     Scenario(ControllerSpec),

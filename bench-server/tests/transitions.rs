@@ -351,8 +351,7 @@ fn what_cannot_run_with_transitions_is_refused_by_name() {
 
 #[test]
 fn compare_transitions_puts_each_case_side_by_side_and_its_exit_is_its_targets() {
-    // On the paper's vehicle (the scheduled controller does not follow a model: on the
-    // defaults' noisy accelerometer it rings, and its clamped-torque targets fail).
+    // On the paper's vehicle (the defaults' noisy accelerometer: the next test).
     let d = scratch("transitions-compare");
     let paper = d.join("paper.toml");
     std::fs::write(&paper, plant::params::paper_toml()).unwrap();
@@ -462,6 +461,64 @@ fn compare_transitions_puts_each_case_side_by_side_and_its_exit_is_its_targets()
     for c in cases {
         let pp = |w: &str| c[w]["transition"]["peak_to_peak_mps2"].as_f64().unwrap();
         assert!(pp("controlled") < pp("coordinated"), "{c}");
+    }
+}
+
+/// On the embedded defaults (typical actuators, the noisy accelerometer, encoders, wheel speeds
+/// every 10 ms) the scheduled controller, which cannot follow a copy of the vehicle, closes on
+/// the measurement only its 12 Hz observer and carries the wheel speed on between messages
+/// (`controller::Scheduled::design_config`): every controlled target of every case is met on
+/// the nominal vehicle for three seeds of the noise, and on every vehicle of the grid. (With
+/// the fixed-mode design's 150 Hz observer and PD a shift rang at 3.5 m/s2 peak to peak and
+/// two transitions never locked up.)
+#[test]
+fn on_the_defaults_noisy_accelerometer_the_scheduled_controller_meets_every_transition_target() {
+    let d = scratch("transitions-defaults");
+    let run = |extra: &[&str], dir: &Path| {
+        let out = Command::new(exe("bench-server"))
+            .args(["compare", "--transitions", "--json"])
+            .args(extra)
+            .arg("--out")
+            .arg(dir)
+            .output()
+            .unwrap();
+        let r: Value = serde_json::from_slice(&out.stdout).unwrap();
+        assert_eq!(
+            out.status.success(),
+            r["all_targets_met"].as_bool().unwrap(),
+            "exit status is the verdict"
+        );
+        (out.status.success(), r)
+    };
+    let failed = |r: &Value| -> Vec<String> {
+        r["transitions"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .flat_map(|c| c["targets"].as_array().unwrap().iter())
+            .filter(|t| t["binding"] == true && t["pass"] != true)
+            .map(|t| t.to_string())
+            .collect()
+    };
+    let (ok, r) = run(&["--robustness"], &d.join("seed0"));
+    let grid_failed: Vec<_> = r["robustness"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|g| g["pass"] != true)
+        .collect();
+    assert!(ok, "nominal: {:?}\ngrid: {grid_failed:?}", failed(&r));
+    for seed in [1, 2] {
+        let text =
+            plant::params::DEFAULT_PARAMS_TOML.replace("\nseed = 0 ", &format!("\nseed = {seed} "));
+        assert_ne!(text, plant::params::DEFAULT_PARAMS_TOML);
+        let p = d.join(format!("seed{seed}.toml"));
+        std::fs::write(&p, text).unwrap();
+        let (ok, r) = run(
+            &["--params", p.to_str().unwrap()],
+            &d.join(format!("s{seed}")),
+        );
+        assert!(ok, "seed {seed}: {:?}", failed(&r));
     }
 }
 

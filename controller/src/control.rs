@@ -75,6 +75,7 @@ enabled = true
 front_nm_s_per_rad = 1200.0  # wheel torque per rad/s of front machine-to-wheel speed difference
 rear_nm_s_per_rad = 250.0    # same, rear axle (both calibrated with the cascade design on the grid extended by the actuators: README)
 filter_hz = 450.0            # low-pass on the speed difference (speed sensor noise; its lag is the inner loop's)
+wheel_speed_dead_reckoning = false  # between wheel-speed messages, the vehicle speed of the speed difference carried on by the accelerometer (the scheduled controller turns it on with a noisy one)
 
 [design]
 prewarp_hz = 0.0       # 0: the dominant driveline mode of Gn
@@ -86,6 +87,7 @@ damping_in_gn = true   # Gn is the driveline with the active-damping loop closed
 when = "auto"          # model following: "auto" (with a noisy accelerometer), "on", "off" (crate::follow)
 q_cutoff_hz = 8.0      # the residual observer's Bessel Q: what of the accelerometer's noise reaches the vehicle
 damping = true         # the active damping also acts on the residual speed differences
+scheduled_q_cutoff_hz = 12.0  # a run with transitions does not follow: its observer's cutoff with a noisy accelerometer (no PD then)
 "#;
 
 /// Feedforward section.
@@ -166,6 +168,74 @@ pub struct DampingSpec {
     pub rear_nm_s_per_rad: f64,
     /// First-order low-pass on the speed differences, Hz.
     pub filter_hz: f64,
+    /// With a wheel-speed message cycle (`sensors.wheel_speed_cycle_s`), the vehicle speed of
+    /// the speed differences is carried on between two messages by the measured acceleration
+    /// ([`HeldSpeed`]) rather than held; absent: false. The follower needs none (its copy's
+    /// wheel speeds are held alike, the holds cancel in the residual); the scheduled controller,
+    /// which does not follow, turns it on with a noisy accelerometer
+    /// ([`crate::Scheduled::design_config`]).
+    #[serde(default)]
+    pub wheel_speed_dead_reckoning: bool,
+}
+
+/// The vehicle speed between two wheel-speed messages: the message's value carried on by the
+/// measured acceleration, `v + a dt` a step, for at most one message cycle.
+///
+/// A held wheel speed lags the vehicle by up to a cycle (10 ms at 2 m/s^2: 0.02 m/s, 0.06 rad/s
+/// at the wheel, 72 Nm through the front's 1200 Nm s/rad), a sawtooth at the message rate in
+/// the active damping's speed difference. A new value starts again from it; the same value
+/// after a whole cycle (a message that did not change) too, so the accelerometer's noise and
+/// offset are integrated over one cycle at most (0.03 m/s^2 RMS over 10 ms: 1e-4 m/s).
+///
+/// ```
+/// use controller::control::HeldSpeed;
+///
+/// let mut v = HeldSpeed::new(10);
+/// assert_eq!(v.update(5.0, 2.0, 0.001), 5.0); // a message
+/// assert!((v.update(5.0, 2.0, 0.001) - 5.002).abs() < 1e-12); // carried on
+/// assert_eq!(v.update(5.03, 2.0, 0.001), 5.03); // the next message
+/// ```
+#[derive(Debug, Clone)]
+pub struct HeldSpeed {
+    cycle_steps: u32,
+    last: f64,
+    est: f64,
+    since: u32,
+}
+
+impl HeldSpeed {
+    /// A message every `cycle_steps` steps (0: every step, the measured speed passes).
+    pub fn new(cycle_steps: u32) -> HeldSpeed {
+        HeldSpeed {
+            cycle_steps,
+            last: f64::NAN,
+            est: 0.0,
+            since: 0,
+        }
+    }
+
+    /// The speed now from the measured (held) speed `speed_mps` and acceleration `accel_mps2`.
+    pub fn update(&mut self, speed_mps: f64, accel_mps2: f64, dt_s: f64) -> f64 {
+        if self.cycle_steps == 0 {
+            return speed_mps;
+        }
+        if speed_mps != self.last || self.since >= self.cycle_steps {
+            self.last = speed_mps;
+            self.est = speed_mps;
+            self.since = 0;
+        } else if accel_mps2.is_finite() {
+            self.est += accel_mps2 * dt_s;
+        }
+        self.since += 1;
+        self.est
+    }
+
+    /// Forgets the last message.
+    pub fn reset(&mut self) {
+        self.last = f64::NAN;
+        self.est = 0.0;
+        self.since = 0;
+    }
 }
 
 /// Design section.
@@ -393,6 +463,8 @@ pub struct Controller {
     // The DOB's output at the last step whose command the plant applied as sent, Nm at the
     // wheels (held through the ramp back from the safe state).
     u_dob_applied: f64,
+    // The active damping's vehicle speed between wheel-speed messages.
+    held_speed: HeldSpeed,
 }
 
 /// The measurement chain's filter and delay (`[sensors]` in the plant's parameters) applied to
@@ -716,6 +788,11 @@ impl Controller {
             gn,
             desired,
             u_dob_applied: 0.0,
+            held_speed: HeldSpeed::new(if cfg.damping.wheel_speed_dead_reckoning {
+                (params.sensors.wheel_speed_cycle_s / dt_s).round().max(0.0) as u32
+            } else {
+                0
+            }),
         })
     }
 
@@ -879,6 +956,7 @@ impl Controller {
         }
         self.u_applied_prev = 0.0;
         self.u_dob_applied = 0.0;
+        self.held_speed.reset();
         self.last_sent = PerSource::default();
         if let Some(m) = &mut self.outer_act {
             for src in Source::ALL {
@@ -1042,7 +1120,7 @@ impl Controller {
         let mut u_damp = 0.0;
         let mut damp_of = PerSource::<f64>::default();
         if self.cfg.damping.enabled {
-            let w_wheel = speed / self.radius;
+            let w_wheel = self.held_speed.update(speed, a, self.dt).max(0.0) / self.radius;
             let mut t = torque.per_source();
             let speed = PerSource::from_fn(|s| speeds[s as usize]);
             for (machine, gain, filt) in [
@@ -1116,6 +1194,38 @@ impl Controller {
 
 #[cfg(test)]
 mod tests {
+
+    #[test]
+    fn the_held_wheel_speed_is_carried_on_for_one_message_cycle_at_most() {
+        let dt = 0.001;
+        // Off: the measurement passes.
+        let mut off = HeldSpeed::new(0);
+        assert_eq!(off.update(3.0, 2.0, dt), 3.0);
+        // A message every 10 steps of a vehicle at 2 m/s^2: between messages the estimate is
+        // the last message plus 2 m/s^2 x the time since, bit for bit the true speed here.
+        let mut h = HeldSpeed::new(10);
+        let truth = |k: u32| 1.0 + 2.0 * f64::from(k) * dt;
+        for k in 0..40u32 {
+            let held = truth(k - k % 10);
+            let v = h.update(held, 2.0, dt);
+            assert!((v - truth(k)).abs() < 1e-12, "k {k}: {v} vs {}", truth(k));
+        }
+        // At standstill the message never changes: the noise is integrated over one cycle
+        // and then dropped (a new message of the same value).
+        let mut s = HeldSpeed::new(10);
+        let mut worst = 0.0f64;
+        for k in 0..1000 {
+            let v = s.update(0.0, 0.05, dt);
+            worst = worst.max(v.abs());
+            if k % 10 == 0 {
+                assert_eq!(v, 0.0, "k {k}");
+            }
+        }
+        assert!(worst <= 9.0 * 0.05 * dt + 1e-15, "{worst}");
+        // After a reset the first value is taken as a message.
+        s.reset();
+        assert_eq!(s.update(4.0, 1.0, dt), 4.0);
+    }
     use super::*;
     use plant::sensor::{SensorSpec, Sensors};
 

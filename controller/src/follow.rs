@@ -71,6 +71,15 @@ pub struct FollowSpec {
     pub q_cutoff_hz: f64,
     /// The active damping (its gains and filter) also acts on the residual speed differences.
     pub damping: bool,
+    /// Where this controller would follow but cannot (the scheduled controller of a run with
+    /// transitions, [`crate::Scheduled::design_config`]): the cutoff of each design's observer,
+    /// Hz, the most it closes on the noisy measurement; absent: 12.
+    #[serde(default = "scheduled_q_cutoff_default")]
+    pub scheduled_q_cutoff_hz: f64,
+}
+
+fn scheduled_q_cutoff_default() -> f64 {
+    12.0
 }
 
 impl Default for FollowSpec {
@@ -79,6 +88,7 @@ impl Default for FollowSpec {
             when: FollowWhen::Auto,
             q_cutoff_hz: 8.0,
             damping: true,
+            scheduled_q_cutoff_hz: scheduled_q_cutoff_default(),
         }
     }
 }

@@ -82,7 +82,14 @@ impl Scheduled {
         cfg: &ControllerConfig,
         dt_s: f64,
     ) -> Result<Scheduled, DesignError> {
-        let designs = designs_per_driveline(params, mode, cfg, dt_s)?;
+        let fc = cfg.follow.scheduled_q_cutoff_hz;
+        if cfg.follow.active(params) && !(fc.is_finite() && fc > 0.0 && fc < 0.5 / dt_s) {
+            return Err(DesignError::Config(format!(
+                "follow.scheduled_q_cutoff_hz must be > 0 and below the Nyquist frequency (got {fc})"
+            )));
+        }
+        let cfg = Scheduled::design_config(params, cfg);
+        let designs = designs_per_driveline(params, mode, &cfg, dt_s)?;
         let mut s = Scheduled {
             designs,
             active: 0,
@@ -103,6 +110,27 @@ impl Scheduled {
         });
         s.start = s.active;
         Ok(s)
+    }
+
+    /// What each design is made with on the vehicle `params`: `cfg`, unless the fixed-mode
+    /// controller would follow its copy of the vehicle there ([`crate::follow::FollowSpec::active`]:
+    /// a noisy accelerometer). This one cannot follow (its copy would need the control unit, its
+    /// clutches and its shifts), so it closes on the measurement only what the noise allows:
+    /// each design's observer at `[follow] scheduled_q_cutoff_hz` (when below `[dob]
+    /// q_cutoff_hz`), no PD, and the active damping's vehicle speed carried on between
+    /// wheel-speed messages (`[damping] wheel_speed_dead_reckoning`; the follower's residual
+    /// cancels the message hold against its copy's, this one has no copy). Feedforward and
+    /// shaping are unchanged. (With the 150 Hz observer and the PD on the 0.03 m/s^2
+    /// design-point noise a shift rang at 3.5 m/s^2 peak to peak, and the series -> parallel
+    /// switch and the engine start never locked up; the README has the calibration.)
+    pub fn design_config(params: &Params, cfg: &ControllerConfig) -> ControllerConfig {
+        let mut c = cfg.clone();
+        if cfg.follow.active(params) {
+            c.dob.q_cutoff_hz = cfg.dob.q_cutoff_hz.min(cfg.follow.scheduled_q_cutoff_hz);
+            c.pd.enabled = false;
+            c.damping.wheel_speed_dead_reckoning = true;
+        }
+        c
     }
 
     /// The design for the driveline `d` (cs-series: the one; a gear without a design: the
@@ -269,5 +297,43 @@ impl DriveController for Scheduled {
         self.active = self.start;
         self.started = false;
         self.fade = None;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn with_a_noisy_accelerometer_each_design_closes_only_a_slow_observer_on_it() {
+        let cfg = ControllerConfig::default();
+        // The paper's vehicle: no noise, the fixed-mode design as it is.
+        let quiet = Params::paper();
+        let c = Scheduled::design_config(&quiet, &cfg);
+        assert_eq!(c.dob.q_cutoff_hz, cfg.dob.q_cutoff_hz);
+        assert!(c.pd.enabled && !c.damping.wheel_speed_dead_reckoning);
+        // The defaults' noisy accelerometer: the observer at the scheduled cutoff, no PD, the
+        // wheel speed carried on between messages; everything else as configured.
+        let noisy = Params::default();
+        assert!(noisy.sensors.accel_noise_rms_mps2 > 0.0);
+        let c = Scheduled::design_config(&noisy, &cfg);
+        assert_eq!(c.dob.q_cutoff_hz, cfg.follow.scheduled_q_cutoff_hz);
+        assert!(!c.pd.enabled && c.damping.wheel_speed_dead_reckoning);
+        assert_eq!(c.feedforward.q_cutoff_hz, cfg.feedforward.q_cutoff_hz);
+        assert_eq!(c.damping.front_nm_s_per_rad, cfg.damping.front_nm_s_per_rad);
+        // ... and the designs are built with it.
+        let s = Scheduled::new(&noisy, Mode::CsSeries, &cfg, 0.001).unwrap();
+        for (_, d) in s.designs() {
+            assert_eq!(d.cfg.dob.q_cutoff_hz, 12.0);
+            assert!(!d.cfg.pd.enabled);
+        }
+        // A cutoff it cannot realise is refused by its key.
+        let mut bad = cfg.clone();
+        bad.follow.scheduled_q_cutoff_hz = 0.0;
+        let e = Scheduled::new(&noisy, Mode::CsSeries, &bad, 0.001).unwrap_err();
+        assert!(
+            e.to_string().contains("follow.scheduled_q_cutoff_hz"),
+            "{e}"
+        );
     }
 }

@@ -73,6 +73,9 @@ impl std::fmt::Display for OverrunPolicy {
 /// Who answers the plant's states.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case", tag = "source")]
+// A controller's configuration inline (a few hundred bytes): a value built once per run,
+// not in a loop, where a box would only add an indirection.
+#[allow(clippy::large_enum_variant)]
 pub enum CommandSource {
     /// The controller process, running this controller.
     Process {

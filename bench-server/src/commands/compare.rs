@@ -223,8 +223,11 @@ fn compare_one(
     let c = compare::compare_mode(params, m, scenario, cfg).with_context(|| format!("mode {m}"))?;
     let (off, on) = compare::run_pair(params, m, scenario, cfg)?;
     for (name, r) in [("off", &off), ("on", &on)] {
-        let p = out.join(format!("trace-{m}-{name}{suffix}.csv"));
-        std::fs::write(&p, &r.csv).with_context(|| format!("writing {}", p.display()))?;
+        super::write_out(
+            out,
+            &format!("trace-{m}-{name}{suffix}.csv"),
+            r.csv.as_bytes(),
+        )?;
     }
     let fig = out.join(format!("compare-{m}{suffix}.png"));
     compare::write_figure(&fig, m, scenario, &off, &on)
@@ -254,8 +257,11 @@ fn write_worst(
     )
     .with_context(|| format!("robustness, mode {m}: the worst case again"))?;
     for (name, r) in [("off", &off), ("on", &on)] {
-        let p = out.join(format!("trace-{m}-{name}-worst.csv"));
-        std::fs::write(&p, &r.csv).with_context(|| format!("writing {}", p.display()))?;
+        super::write_out(
+            out,
+            &format!("trace-{m}-{name}-worst.csv"),
+            r.csv.as_bytes(),
+        )?;
     }
     let fig = out.join(format!("compare-{m}-worst.png"));
     compare::write_figure(&fig, m, scenario, &off, &on)
@@ -479,8 +485,7 @@ pub fn transitions(
             ("on", &pair.coordinated),
             ("paper", &pair.controlled),
         ] {
-            let p = out.join(format!("trace-{name}-{which}.csv"));
-            std::fs::write(&p, &r.csv).with_context(|| format!("writing {}", p.display()))?;
+            super::write_out(out, &format!("trace-{name}-{which}.csv"), r.csv.as_bytes())?;
         }
         if let Some(t) = &pair.comparison.uncontrolled.transition {
             // All runs' transitions, whole (coordinated ones may take longer).

@@ -1194,6 +1194,8 @@ impl Controller {
 
 #[cfg(test)]
 mod tests {
+    use super::*;
+    use plant::sensor::{SensorSpec, Sensors};
 
     #[test]
     fn the_held_wheel_speed_is_carried_on_for_one_message_cycle_at_most() {
@@ -1202,7 +1204,7 @@ mod tests {
         let mut off = HeldSpeed::new(0);
         assert_eq!(off.update(3.0, 2.0, dt), 3.0);
         // A message every 10 steps of a vehicle at 2 m/s^2: between messages the estimate is
-        // the last message plus 2 m/s^2 x the time since, bit for bit the true speed here.
+        // the last message plus 2 m/s^2 x the time since: the true speed (to rounding).
         let mut h = HeldSpeed::new(10);
         let truth = |k: u32| 1.0 + 2.0 * f64::from(k) * dt;
         for k in 0..40u32 {
@@ -1226,9 +1228,6 @@ mod tests {
         s.reset();
         assert_eq!(s.update(4.0, 1.0, dt), 4.0);
     }
-    use super::*;
-    use plant::sensor::{SensorSpec, Sensors};
-
     /// The controller's copy of the measurement chain (filter, delay) reports a signal exactly
     /// as the plant's sensor reports the acceleration: so the DOB's torque path and the PD's
     /// model response line up with the measurement sample for sample.

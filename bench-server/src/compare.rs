@@ -486,6 +486,14 @@ pub fn write_grid_csv<W: std::io::Write>(w: W, grid: &[RobustCase]) -> csv::Resu
     Ok(())
 }
 
+/// The grid's kick target: every controlled kick below this fraction of the nominal vehicle's
+/// uncontrolled kick (the controller issue: "a quarter of the nominal uncontrolled kick").
+pub const GRID_KICK_LIMIT: f64 = 0.25;
+
+/// The grid's jerk target: every perturbed vehicle's uncontrolled jerk at least this many times
+/// its controlled jerk.
+pub const GRID_JERK_RATIO_LIMIT: f64 = 4.0;
+
 /// The worst cases over the grid of one mode.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct Robustness {
@@ -497,8 +505,11 @@ pub struct Robustness {
     pub all_stable: bool,
     /// The cases that did not settle.
     pub unsettled: Vec<RobustCase>,
-    /// Largest controlled kick over nominal uncontrolled kick (target < 0.25).
+    /// Largest controlled kick over nominal uncontrolled kick (target < [`GRID_KICK_LIMIT`]).
     pub worst_kick_vs_nominal_uncontrolled: f64,
+    /// The cases whose kick over the nominal uncontrolled kick is not below
+    /// [`GRID_KICK_LIMIT`]: how far from its target a failed grid is, not only its worst.
+    pub over_kick_limit: usize,
     /// Smallest jerk ratio (target >= 4).
     pub worst_jerk_ratio: f64,
     /// The case with the largest kick.
@@ -561,6 +572,96 @@ pub fn case_runs(
     Ok((off, on))
 }
 
+/// Where a vehicle of the robustness grid is: factors on stiffness, damping, inertia and mass,
+/// on the actuators' time constants and delay, and the acceleration's delay in samples.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GridPoint {
+    /// Stiffness, damping, inertia, mass.
+    pub factors: [f64; 4],
+    /// The actuators' time constants and delay.
+    pub actuator_time_factor: f64,
+    /// The measured acceleration's delay, samples.
+    pub sensor_delay_samples: u32,
+}
+
+/// One case of the robustness grid, judged as [`robustness`] judges it (its kick over the
+/// nominal vehicle's uncontrolled kick): to look at one corner without running the 729.
+pub fn robust_case(
+    params: &Params,
+    mode: Mode,
+    scenario: &Scenario,
+    cfg: &ControllerConfig,
+    at: GridPoint,
+) -> Result<RobustCase, RunError> {
+    let (nominal_kick, window) = grid_reference(params, mode, scenario, cfg)?;
+    grid_case(params, mode, scenario, cfg, at, nominal_kick, window)
+}
+
+// What every case of a grid is judged against: the nominal vehicle's uncontrolled tip-in kick,
+// and the tip-in window that `settled` looks at.
+fn grid_reference(
+    params: &Params,
+    mode: Mode,
+    scenario: &Scenario,
+    cfg: &ControllerConfig,
+) -> Result<(f64, (f64, f64)), RunError> {
+    let (off_nominal, _) = run_pair(params, mode, scenario, cfg)?;
+    let nominal_kick = off_nominal
+        .tip_in
+        .as_ref()
+        .and_then(|m| m.kick_mps2)
+        .unwrap_or(f64::NAN);
+    let window = scenario
+        .tip_windows()
+        .0
+        .unwrap_or((0.0, scenario.duration_s));
+    Ok((nominal_kick, window))
+}
+
+fn grid_case(
+    params: &Params,
+    mode: Mode,
+    scenario: &Scenario,
+    cfg: &ControllerConfig,
+    at: GridPoint,
+    nominal_kick: f64,
+    window: (f64, f64),
+) -> Result<RobustCase, RunError> {
+    let GridPoint {
+        factors,
+        actuator_time_factor,
+        sensor_delay_samples,
+    } = at;
+    let (off, on) = case_runs(
+        params,
+        mode,
+        scenario,
+        cfg,
+        factors,
+        actuator_time_factor,
+        sensor_delay_samples,
+    )?;
+    // As the nominal comparison measures it: below the default prominence at the fine one (an
+    // upper bound), so no case reads 0 or an infinite ratio.
+    let (kick, jerk_on) = controlled_kick_jerk(&on, scenario);
+    let kick = kick.unwrap_or(0.0);
+    let jerk_on = jerk_on.unwrap_or(0.0);
+    let jerk_off = off.tip_in.as_ref().and_then(|m| m.jerk_mps2).unwrap_or(0.0);
+    Ok(RobustCase {
+        factors,
+        actuator_time_factor,
+        sensor_delay_samples,
+        kick_mps2: kick,
+        kick_vs_nominal_uncontrolled: kick / nominal_kick,
+        jerk_ratio: if jerk_on > 0.0 {
+            jerk_off / jerk_on
+        } else {
+            f64::INFINITY
+        },
+        stable: settled(&on, window),
+    })
+}
+
 /// Runs the +-`spread` grid (3 levels per factor) on one mode; with real actuators also their
 /// time constants ×0.5/1/2, with sensors the acceleration delay 0-2 samples (729 cases).
 pub fn robustness(
@@ -582,16 +683,7 @@ pub fn robustness_with(
     spread: f64,
     progress: &mut dyn FnMut(usize, usize),
 ) -> Result<Robustness, RunError> {
-    let (off_nominal, _) = run_pair(params, mode, scenario, cfg)?;
-    let nominal_kick = off_nominal
-        .tip_in
-        .as_ref()
-        .and_then(|m| m.kick_mps2)
-        .unwrap_or(f64::NAN);
-    let window = scenario
-        .tip_windows()
-        .0
-        .unwrap_or((0.0, scenario.duration_s));
+    let (nominal_kick, window) = grid_reference(params, mode, scenario, cfg)?;
     let levels = [1.0 - spread, 1.0, 1.0 + spread];
     let (act, delays) = (actuator_levels(params), sensor_delay_levels(params));
     let mut inner: Vec<(f64, f64, u32)> = Vec::new();
@@ -608,27 +700,20 @@ pub fn robustness_with(
         for &kd in &levels {
             for &kj in &levels {
                 for &(km, ka, dl) in &inner {
-                    let (off, on) =
-                        case_runs(params, mode, scenario, cfg, [ks, kd, kj, km], ka, dl)?;
-                    // As the nominal comparison measures it: below the default prominence
-                    // at the fine one (an upper bound), so no case reads 0 or an infinite ratio.
-                    let (kick, jerk_on) = controlled_kick_jerk(&on, scenario);
-                    let kick = kick.unwrap_or(0.0);
-                    let jerk_on = jerk_on.unwrap_or(0.0);
-                    let jerk_off = off.tip_in.as_ref().and_then(|m| m.jerk_mps2).unwrap_or(0.0);
-                    cases.push(RobustCase {
+                    let g = GridPoint {
                         factors: [ks, kd, kj, km],
                         actuator_time_factor: ka,
                         sensor_delay_samples: dl,
-                        kick_mps2: kick,
-                        kick_vs_nominal_uncontrolled: kick / nominal_kick,
-                        jerk_ratio: if jerk_on > 0.0 {
-                            jerk_off / jerk_on
-                        } else {
-                            f64::INFINITY
-                        },
-                        stable: settled(&on, window),
-                    });
+                    };
+                    cases.push(grid_case(
+                        params,
+                        mode,
+                        scenario,
+                        cfg,
+                        g,
+                        nominal_kick,
+                        window,
+                    )?);
                     progress(cases.len(), n_cases);
                 }
             }
@@ -656,9 +741,13 @@ pub fn robustness_with(
         unsettled,
         worst_kick_vs_nominal_uncontrolled: worst_kick.kick_vs_nominal_uncontrolled,
         worst_jerk_ratio: worst_jerk.jerk_ratio,
+        over_kick_limit: cases
+            .iter()
+            .filter(|c| c.kick_vs_nominal_uncontrolled >= GRID_KICK_LIMIT)
+            .count(),
         pass: all_stable
-            && worst_kick.kick_vs_nominal_uncontrolled < 0.25
-            && worst_jerk.jerk_ratio >= 4.0,
+            && worst_kick.kick_vs_nominal_uncontrolled < GRID_KICK_LIMIT
+            && worst_jerk.jerk_ratio >= GRID_JERK_RATIO_LIMIT,
         worst_kick_case: worst_kick,
         worst_jerk_case: worst_jerk,
         grid: cases,

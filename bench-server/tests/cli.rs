@@ -540,6 +540,12 @@ fn compare_robustness_writes_the_worst_case_it_judged() {
         .map(|c| c.jerk_ratio)
         .fold(f64::INFINITY, f64::min);
     assert_eq!(lowest_jerk, r["worst_jerk_ratio"].as_f64().unwrap());
+    // The count over the kick limit is the CSV's.
+    let over = rows
+        .iter()
+        .filter(|c| c.kick_vs_nominal_uncontrolled >= bench_server::compare::GRID_KICK_LIMIT)
+        .count();
+    assert_eq!(r["over_kick_limit"].as_u64(), Some(over as u64), "{r}");
     // The worst vehicle is a perturbed one: its uncontrolled trace differs from the nominal's.
     let nominal = std::fs::read(d.join("trace-cs-series-off.csv")).unwrap();
     assert_ne!(

@@ -483,23 +483,39 @@ fn realtime_plant_goes_to_zero_torque_when_the_controller_falls_silent() {
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    // This test is the controller: 300 answers of 100 Nm, then silence.
-    let link = Link::open(&id).unwrap();
-    let mut ports = link.controller_ports().unwrap();
-    link.wait_for_peer(false, Duration::from_secs(10)).unwrap();
-    let mut answered = 0;
-    while answered < 300 {
-        if let Some(s) = ports.try_receive().unwrap() {
-            ports
-                .send(TorqueCommand {
-                    k: s.k,
-                    torque_nm: [0.0, 0.0, 100.0],
-                    ..Default::default()
-                })
-                .unwrap();
-            answered += 1;
+    // This test is the controller: 300 answers of 100 Nm, then silence. It answers from a
+    // thread set up as the controller process sets itself up (its core, SCHED_FIFO at its
+    // priority where permitted): a test thread at normal priority, sharing a core with other
+    // tests' work, misses every 0.5 ms answer time of a loaded 2-core machine (seen in CI: 0 of
+    // 300 on time), and the run then never had the torque this test follows down.
+    let core = plan.cores.controller;
+    let answerer = std::thread::spawn(move || {
+        if let Some(c) = core {
+            hil_runtime::rt::pin_to_core(c);
         }
-    }
+        let fifo = hil_runtime::rt::set_fifo(hil_runtime::plan::CONTROLLER_PRIORITY);
+        let link = Link::open(&id).unwrap();
+        let mut ports = link.controller_ports().unwrap();
+        link.wait_for_peer(false, Duration::from_secs(10)).unwrap();
+        // Bounded: a plant that died early must not leave a real-time thread spinning.
+        let until = std::time::Instant::now() + Duration::from_secs(20);
+        let mut answered = 0;
+        while answered < 300 && std::time::Instant::now() < until {
+            if let Some(s) = ports.try_receive().unwrap() {
+                ports
+                    .send(TorqueCommand {
+                        k: s.k,
+                        torque_nm: [0.0, 0.0, 100.0],
+                        ..Default::default()
+                    })
+                    .unwrap();
+                answered += 1;
+            }
+        }
+        (answered, fifo)
+    });
+    let (answered, fifo) = answerer.join().unwrap();
+    assert_eq!(answered, 300, "the plant stopped sending states");
     let out = plant.wait_with_output().unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && err.contains("watchdog"), "{err}");
@@ -513,7 +529,7 @@ fn realtime_plant_goes_to_zero_torque_when_the_controller_falls_silent() {
     let answered_rows = rem.iter().filter(|&&t| t == 100.0).count();
     assert!(
         answered_rows >= 10,
-        "only {answered_rows} rows with the controller's torque"
+        "only {answered_rows} rows with the controller's torque (SCHED_FIFO: {fifo:?})"
     );
     // Then down to zero at the ramp's rate (5 Nm per step: 20 steps), and zero to the end.
     let last_100 = rem.iter().rposition(|&t| t == 100.0).unwrap();

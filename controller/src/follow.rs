@@ -11,7 +11,8 @@
 //!           sensor chain, driven by the designed controller (Controller::step) -> u_model
 //! residual: r = a_measured - a_model,  dw = (machine - wheel speed)_measured - (..)_model
 //! follow:   u_follow = Qs[u_follow seen] - (Qs/Gn_des)[r]      slow observer on the residual
-//!           + damping gains x dw                                inner loop on the residual
+//!           + damping gains x (dw + 2 pi f_twist sum(dw) dt)    inner loop on the residual
+//!                                                               speed and angle (the lashes)
 //! vehicle:  u_model + u_follow, within each machine's limits and rate
 //! ```
 //!
@@ -67,7 +68,8 @@ pub enum FollowWhen {
 pub struct FollowSpec {
     /// When.
     pub when: FollowWhen,
-    /// Cutoff of the residual observer's Bessel Q (order `feedforward.q_order`), Hz.
+    /// Cutoff of the residual observer's Bessel Q (order `feedforward.q_order`), Hz, in every
+    /// mode not named in `q_cutoff_hz_by_mode`.
     pub q_cutoff_hz: f64,
     /// The active damping (its gains and filter) also acts on the residual speed differences.
     pub damping: bool,
@@ -76,10 +78,72 @@ pub struct FollowSpec {
     /// Hz, the most it closes on the noisy measurement; absent: 12.
     #[serde(default = "scheduled_q_cutoff_default")]
     pub scheduled_q_cutoff_hz: f64,
+    /// A mode's own cutoff of the residual observer, Hz (`[follow.q_cutoff_hz_by_mode]`, keys
+    /// the mode names). A file that has the table replaces the whole default one (an empty
+    /// table: every mode at `q_cutoff_hz`); absent: the default, cs-parallel at 10 Hz.
+    #[serde(default)]
+    pub q_cutoff_hz_by_mode: ModeCutoffsHz,
+    /// The damping on the residual also acts on the residual machine-to-wheel angle (the
+    /// integral of the residual speed difference: the vehicle's lashes and shafts kept in step
+    /// with the copy's), with the damping's gain times `2 pi twist_corner_hz` (the corner of
+    /// that PD), Hz; 0: on the speed difference only. Absent: 3.
+    #[serde(default = "twist_corner_default")]
+    pub twist_corner_hz: f64,
 }
 
 fn scheduled_q_cutoff_default() -> f64 {
     12.0
+}
+
+fn twist_corner_default() -> f64 {
+    3.0
+}
+
+/// Per-mode cutoffs, Hz; a mode without one takes `[follow] q_cutoff_hz`.
+///
+/// cs-parallel's default is faster than the others' 8 Hz: on the extended grid of the design
+/// point (`compare --robustness`, with the residual angle loop at 3 Hz) its worst kick over
+/// the nominal uncontrolled one is 0.220 at 8 Hz, 0.191 at 10, 0.221 at 12, and at 15 Hz 73 of
+/// its 729 plants do not settle; the nominal vehicle meets its targets on every noise seed tried
+/// at 8, 10 and 12 Hz (README, "Model following"). cs-series and cd keep 8 Hz: cd fails seeds
+/// above it.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModeCutoffsHz {
+    /// Charge-sustaining series.
+    #[serde(rename = "cs-series", default, skip_serializing_if = "Option::is_none")]
+    pub cs_series: Option<f64>,
+    /// Charge depleting.
+    #[serde(rename = "cd", default, skip_serializing_if = "Option::is_none")]
+    pub cd: Option<f64>,
+    /// Charge-sustaining parallel.
+    #[serde(
+        rename = "cs-parallel",
+        default,
+        skip_serializing_if = "Option::is_none"
+    )]
+    pub cs_parallel: Option<f64>,
+}
+
+impl Default for ModeCutoffsHz {
+    fn default() -> Self {
+        ModeCutoffsHz {
+            cs_series: None,
+            cd: None,
+            cs_parallel: Some(10.0),
+        }
+    }
+}
+
+impl ModeCutoffsHz {
+    /// The cutoff given for `mode`, if any.
+    pub fn get(&self, mode: Mode) -> Option<f64> {
+        match mode {
+            Mode::CsSeries => self.cs_series,
+            Mode::ChargeDepleting => self.cd,
+            Mode::CsParallel => self.cs_parallel,
+        }
+    }
 }
 
 impl Default for FollowSpec {
@@ -89,11 +153,20 @@ impl Default for FollowSpec {
             q_cutoff_hz: 8.0,
             damping: true,
             scheduled_q_cutoff_hz: scheduled_q_cutoff_default(),
+            q_cutoff_hz_by_mode: ModeCutoffsHz::default(),
+            twist_corner_hz: twist_corner_default(),
         }
     }
 }
 
 impl FollowSpec {
+    /// The residual observer's cutoff in `mode`, Hz.
+    pub fn q_cutoff_hz(&self, mode: Mode) -> f64 {
+        self.q_cutoff_hz_by_mode
+            .get(mode)
+            .unwrap_or(self.q_cutoff_hz)
+    }
+
     /// Whether a controller for the vehicle `params` follows.
     pub fn active(&self, params: &Params) -> bool {
         match self.when {
@@ -138,13 +211,22 @@ pub struct Follower {
     // The correction's shares: the electric machines only (the engine's air path is too slow
     // for a correction loop), in the mode's proportions.
     share: PerSource<f64>,
+    // The residual machine-to-wheel angle of each axle (front, rear), rad at the wheels: the
+    // integral of the residual speed difference the damping acts on.
+    twist_rad: [f64; 2],
+    // Its gain over the damping's, 1/s (2 pi `twist_corner_hz`).
+    twist_per_s: f64,
+    dt_s: f64,
 }
 
 impl std::fmt::Debug for Follower {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("Follower")
             .field("mode", &self.inner.mode())
-            .field("q_cutoff_hz", &self.inner.cfg.follow.q_cutoff_hz)
+            .field(
+                "q_cutoff_hz",
+                &self.inner.cfg.follow.q_cutoff_hz(self.inner.mode()),
+            )
             .finish_non_exhaustive()
     }
 }
@@ -158,10 +240,20 @@ impl Follower {
         dt_s: f64,
     ) -> Result<Follower, DesignError> {
         let inner = Controller::new(params, mode, cfg, dt_s)?;
-        let fc = cfg.follow.q_cutoff_hz;
+        let fc = cfg.follow.q_cutoff_hz(mode);
         if !(fc.is_finite() && fc > 0.0 && fc < 0.5 / dt_s) {
+            let key = match cfg.follow.q_cutoff_hz_by_mode.get(mode) {
+                Some(_) => format!("follow.q_cutoff_hz_by_mode.{mode}"),
+                None => "follow.q_cutoff_hz".to_string(),
+            };
             return Err(DesignError::Config(format!(
-                "follow.q_cutoff_hz must be > 0 and below the Nyquist frequency (got {fc})"
+                "{key} must be > 0 and below the Nyquist frequency (got {fc})"
+            )));
+        }
+        let tc = cfg.follow.twist_corner_hz;
+        if !(tc.is_finite() && tc >= 0.0 && tc < 0.5 / dt_s) {
+            return Err(DesignError::Config(format!(
+                "follow.twist_corner_hz must be >= 0 and below the Nyquist frequency (got {tc})"
             )));
         }
         let realise = |z: &crate::filter::Zpk| {
@@ -217,6 +309,9 @@ impl Follower {
             last_sent: PerSource::default(),
             share,
             inner,
+            twist_rad: [0.0; 2],
+            twist_per_s: std::f64::consts::TAU * tc,
+            dt_s,
         })
     }
 
@@ -252,6 +347,7 @@ impl Follower {
         self.meas.settle(0.0, 0.0);
         self.follow_prev = 0.0;
         self.u_obs_prev = 0.0;
+        self.twist_rad = [0.0; 2];
     }
 
     // The copy set rolling at the vehicle's measured speed, shafts untwisted (as a run starts
@@ -401,16 +497,20 @@ impl Follower {
         let mut t = o.torque.per_source();
         let mut damp_wheel = 0.0;
         if self.damping {
-            for (machine, gain, filt) in [
+            let [mut tw_front, mut tw_rear] = self.twist_rad;
+            let (dt_s, twist_per_s) = (self.dt_s, self.twist_per_s);
+            for (machine, gain, filt, tw) in [
                 (
                     c.front_machine,
                     c.cfg.damping.front_nm_s_per_rad,
                     &mut self.damp_front,
+                    &mut tw_front,
                 ),
                 (
                     Some(c.rear_machine),
                     c.cfg.damping.rear_nm_s_per_rad,
                     &mut self.damp_rear,
+                    &mut tw_rear,
                 ),
             ] {
                 let Some(src) = machine.filter(|m| c.connected[*m]) else {
@@ -422,13 +522,20 @@ impl Follower {
                 let ratio = c.wheel_ratio[src];
                 let dw_vehicle = speeds[src as usize] / ratio - speed / c.radius;
                 let dw_model = m.machine_speed_rad_s[src as usize] / ratio - m.speed_mps / c.radius;
-                let dw = filt.process(dw_vehicle - dw_model);
+                let raw = dw_vehicle - dw_model;
+                // The residual angle: exact from the encoders' counts and the wheel-speed
+                // messages (no noise to integrate); not while both stand held by friction.
+                if raw.is_finite() && !held {
+                    *tw += raw * dt_s;
+                }
+                let dw = filt.process(raw);
                 if dw.is_finite() {
-                    let want = -gain * dw;
+                    let want = -gain * (dw + twist_per_s * *tw);
                     t[src] += want / ratio;
                     damp_wheel += want;
                 }
             }
+            self.twist_rad = [tw_front, tw_rear];
         }
         for s in Source::ALL {
             if c.connected[s] && self.share[s] != 0.0 {

@@ -227,6 +227,30 @@ fn bad_controller_config_is_rejected_with_the_key() {
     let e =
         ControllerConfig::from_toml_str("[feedforward]\nenabled = true\nbogus = 1\n").unwrap_err();
     assert!(e.to_string().contains("bogus"), "{e}");
+    // A mode's own residual observer cutoff: a misspelt mode is named, a bad value names its key.
+    let file = controller::DEFAULT_CONTROLLER_TOML;
+    let e = ControllerConfig::from_toml_str(&file.replace("\ncs-parallel =", "\ncs_parallel ="))
+        .unwrap_err();
+    assert!(e.to_string().contains("cs_parallel"), "{e}");
+    // The follower's error for the file `toml` in `mode`.
+    let follow_error = |toml: &str, mode: Mode| {
+        let mut c = ControllerConfig::from_toml_str(toml).unwrap();
+        c.follow.when = controller::follow::FollowWhen::On;
+        controller::PaperController::new(&p, mode, &c, 0.001)
+            .unwrap_err()
+            .to_string()
+    };
+    let e = follow_error(&format!("{file}cd = 600.0\n"), Mode::ChargeDepleting);
+    assert!(e.contains("follow.q_cutoff_hz_by_mode.cd"), "{e}");
+    // The residual angle's corner: negative and NaN are refused with the key.
+    for bad in ["-1.0", "nan"] {
+        let toml = file.replace(
+            "\ntwist_corner_hz = 3.0",
+            &format!("\ntwist_corner_hz = {bad}"),
+        );
+        let e = follow_error(&toml, Mode::CsSeries);
+        assert!(e.contains("follow.twist_corner_hz"), "{bad}: {e}");
+    }
 }
 
 /// The discrete closed loop of the linear plant (exact ZOH) and the controller as implemented
@@ -628,5 +652,89 @@ fn with_a_noisy_accelerometer_every_plant_of_the_extended_grid_settles() {
             .unwrap();
         assert_eq!(r.cases, 729, "{mode}");
         assert!(r.all_stable, "{mode}: {:?}", r.unsettled);
+        // The verdict is its counters': every case stable, none over the kick limit, the
+        // smallest jerk ratio at the limit or above.
+        let over = r
+            .grid
+            .iter()
+            .filter(|c| c.kick_vs_nominal_uncontrolled >= bench_server::compare::GRID_KICK_LIMIT)
+            .count();
+        assert_eq!(r.over_kick_limit, over, "{mode}");
+        assert_eq!(
+            r.pass,
+            r.unsettled.is_empty()
+                && over == 0
+                && r.worst_jerk_ratio >= bench_server::compare::GRID_JERK_RATIO_LIMIT,
+            "{mode}"
+        );
+        // cs-series and cs-parallel also keep every kick below a quarter of the nominal
+        // uncontrolled one and every jerk ratio >= 4; cd does not (worst 0.90, 249 of 729 over:
+        // the lighter vehicle leads its copy through the launch, README "Model following";
+        // issue 14 open).
+        if mode != Mode::ChargeDepleting {
+            assert!(
+                r.pass,
+                "{mode}: worst kick {:.3} at {:?}, worst jerk ratio {:.2}",
+                r.worst_kick_vs_nominal_uncontrolled, r.worst_kick_case, r.worst_jerk_ratio
+            );
+        }
     }
+}
+
+/// The damping on the residual also acts on the residual machine-to-wheel angle (`[follow]
+/// twist_corner_hz`): at two corners of cd's extended grid with slow actuators and two samples
+/// of sensor delay (one a lighter vehicle, one the nominal mass) the speed difference alone
+/// leaves a kick of over half the nominal uncontrolled one, the angle term keeps it under a
+/// quarter.
+#[test]
+fn the_residual_angle_loop_takes_cds_slow_actuator_corners_under_a_quarter_kick() {
+    let sc = Scenario::default_scenario();
+    let p = design_point(0);
+    let default = ControllerConfig::default();
+    assert_eq!(default.follow.twist_corner_hz, 3.0);
+    let speed_only = cfg_with(|c| c.follow.twist_corner_hz = 0.0);
+    for factors in [[1.2, 1.0, 1.0, 0.8], [1.2, 0.8, 1.0, 1.0]] {
+        let at = bench_server::compare::GridPoint {
+            factors,
+            actuator_time_factor: 2.0,
+            sensor_delay_samples: 2,
+        };
+        let angle =
+            bench_server::compare::robust_case(&p, Mode::ChargeDepleting, &sc, &default, at)
+                .unwrap();
+        let speed =
+            bench_server::compare::robust_case(&p, Mode::ChargeDepleting, &sc, &speed_only, at)
+                .unwrap();
+        assert!(angle.stable && speed.stable, "{angle:?} {speed:?}");
+        assert!(angle.kick_vs_nominal_uncontrolled < 0.25, "{angle:?}");
+        assert!(speed.kick_vs_nominal_uncontrolled > 0.5, "{speed:?}");
+    }
+}
+
+/// cs-parallel's residual observer is faster than the other modes' (`[follow.q_cutoff_hz_by_mode]`
+/// cs-parallel = 10): at the 8 Hz grid's worst corner (stiffness x1.2, damping, inertia and mass
+/// x0.8, actuators x0.5, two samples of delay) its kick is 0.22 of the nominal uncontrolled
+/// one, at 10 Hz 0.04.
+#[test]
+fn cs_parallels_faster_residual_observer_takes_its_8_hz_worst_grid_corner_down() {
+    let sc = Scenario::default_scenario();
+    let p = design_point(0);
+    let at = bench_server::compare::GridPoint {
+        factors: [1.2, 0.8, 0.8, 0.8],
+        actuator_time_factor: 0.5,
+        sensor_delay_samples: 2,
+    };
+    let default = ControllerConfig::default();
+    assert_eq!(default.follow.q_cutoff_hz(Mode::CsParallel), 10.0);
+    let fast = bench_server::compare::robust_case(&p, Mode::CsParallel, &sc, &default, at).unwrap();
+    // The file's table emptied: every mode at `[follow] q_cutoff_hz`.
+    let eight = ControllerConfig::from_toml_str(
+        &controller::DEFAULT_CONTROLLER_TOML.replace("\ncs-parallel = 10.0", "\n"),
+    )
+    .unwrap();
+    assert_eq!(eight.follow.q_cutoff_hz(Mode::CsParallel), 8.0);
+    let slow = bench_server::compare::robust_case(&p, Mode::CsParallel, &sc, &eight, at).unwrap();
+    assert!(fast.stable && slow.stable, "{fast:?} {slow:?}");
+    assert!(fast.kick_vs_nominal_uncontrolled < 0.1, "{fast:?}");
+    assert!(slow.kick_vs_nominal_uncontrolled > 0.15, "{slow:?}");
 }

@@ -415,13 +415,17 @@ fn print_robustness(robust_results: &[bench_server::compare::Robustness]) {
     }
     for r in robust_results {
         println!(
-            "robustness {:<12} {} cases, all stable: {}, worst kick / nominal uncontrolled kick {:.3} (< 0.25) at {}, worst jerk ratio {:.2} (>= 4) at {}  {}",
+            "robustness {:<12} {} cases, all stable: {}, worst kick / nominal uncontrolled kick {:.3} (limit < {}; {} of {} cases over) at {}, worst jerk ratio {:.2} (limit >= {}) at {}  {}",
             r.mode.as_str(),
             r.cases,
             r.all_stable,
             r.worst_kick_vs_nominal_uncontrolled,
+            bench_server::compare::GRID_KICK_LIMIT,
+            r.over_kick_limit,
+            r.cases,
             case(&r.worst_kick_case),
             r.worst_jerk_ratio,
+            bench_server::compare::GRID_JERK_RATIO_LIMIT,
             case(&r.worst_jerk_case),
             if r.pass { "PASS" } else { "FAIL" }
         );

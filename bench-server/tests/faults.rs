@@ -409,3 +409,54 @@ fn a_realtime_stall_is_a_real_one_and_the_plant_recovers_from_it() {
         }
     }
 }
+
+/// Why the residual observer is not a slow trim by default: after a fault the vehicle could not
+/// follow its copy through (a wheel-speed message 1 m/s off for 0.1 s, which the residual angle
+/// integrates; the machine cut to 30 % for 0.2 s) the default 8 Hz observer has the vehicle back
+/// within 0.1 m/s^2 of its copy 0.3 s after each; a 0.1 Hz trim (which would halve cd's grid
+/// cases over the kick limit, README "Model following") leaves it 0.4 m/s^2 and more off for
+/// seconds, the machine at its limit.
+#[test]
+fn after_a_fault_the_8_hz_residual_observer_takes_the_vehicle_back_to_its_copy_a_slow_trim_does_not()
+ {
+    let sc = scenario(
+        "[[fault]]\nt_s = 2.7\nduration_s = 0.1\nkind = \"sensor_bias\"\nsignal = \"speed_mps\"\nvalue = 1.0\n\
+         [[fault]]\nt_s = 3.2\nduration_s = 0.2\nkind = \"torque_derate\"\nmachine = \"rem\"\npct = 30\n",
+    );
+    let off_after = |cfg: controller::ControllerConfig| {
+        let r = run(&RunSpec {
+            params: Params::default(),
+            mode: Mode::CsSeries,
+            scenario: sc.clone(),
+            drive: Drive::Scenario(controller::ControllerSpec::Paper(cfg)),
+        })
+        .unwrap();
+        let t = r.trace.column("t_s").unwrap();
+        let a = r.trace.column("accel_mps2").unwrap();
+        let m = r.trace.column("accel_model_mps2").unwrap();
+        // The largest gap to the copy from 0.3 s after each fault to the next one (or the end).
+        [(3.1, 3.2), (3.7, 4.0)].map(|(lo, hi)| {
+            t.iter()
+                .zip(a.iter().zip(m))
+                .filter(|(ti, _)| **ti >= lo && **ti < hi)
+                .map(|(_, (x, y))| (x - y).abs())
+                .fold(0.0f64, f64::max)
+        })
+    };
+    let default = controller::ControllerConfig::default();
+    assert_eq!(default.follow.q_cutoff_hz(Mode::CsSeries), 8.0);
+    let mut trim = default.clone();
+    trim.follow.q_cutoff_hz_by_mode.cs_series = Some(0.1);
+    let fast = off_after(default);
+    let slow = off_after(trim);
+    for (i, (f, s)) in fast.iter().zip(&slow).enumerate() {
+        assert!(
+            *f < 0.1,
+            "fault {i}: the 8 Hz observer leaves {f} m/s^2 {fast:?}"
+        );
+        assert!(
+            *s > 0.3,
+            "fault {i}: the trim leaves only {s} m/s^2 {slow:?}"
+        );
+    }
+}

@@ -711,6 +711,34 @@ fn the_residual_angle_loop_takes_cds_slow_actuator_corners_under_a_quarter_kick(
     }
 }
 
+/// A residual observer slow enough to be a trim of the level (`[follow.q_cutoff_hz_by_mode]`
+/// cd = 0.1) leaves a lighter vehicle its first peak: a vehicle 20 % lighter than its copy
+/// accelerates 25 % more from the first millisecond of the launch, and the default 8 Hz
+/// observer takes that lead back to the copy's level right after the first peak, a drop of
+/// 0.2 m/s^2 (0.45 of the nominal uncontrolled kick); the trim leaves it 0.17. (The default
+/// stays 8 Hz: the trim does not take the vehicle back to its copy after a fault it could not
+/// follow, `bench-server/tests/faults.rs`.)
+#[test]
+fn a_slow_trim_leaves_a_lighter_vehicles_first_peak_no_kick() {
+    let sc = Scenario::default_scenario();
+    let p = design_point(0);
+    let default = ControllerConfig::default();
+    assert_eq!(default.follow.q_cutoff_hz(Mode::ChargeDepleting), 8.0);
+    let trim = cfg_with(|c| c.follow.q_cutoff_hz_by_mode.cd = Some(0.1));
+    let at = bench_server::compare::GridPoint {
+        factors: [1.0, 1.0, 1.0, 0.8],
+        actuator_time_factor: 1.0,
+        sensor_delay_samples: 0,
+    };
+    let slow =
+        bench_server::compare::robust_case(&p, Mode::ChargeDepleting, &sc, &trim, at).unwrap();
+    let fast =
+        bench_server::compare::robust_case(&p, Mode::ChargeDepleting, &sc, &default, at).unwrap();
+    assert!(slow.stable && fast.stable, "{slow:?} {fast:?}");
+    assert!(slow.kick_vs_nominal_uncontrolled < 0.25, "{slow:?}");
+    assert!(fast.kick_vs_nominal_uncontrolled > 0.4, "{fast:?}");
+}
+
 /// cs-parallel's residual observer is faster than the other modes' (`[follow.q_cutoff_hz_by_mode]`
 /// cs-parallel = 10): at the 8 Hz grid's worst corner (stiffness x1.2, damping, inertia and mass
 /// x0.8, actuators x0.5, two samples of delay) its kick is 0.22 of the nominal uncontrolled

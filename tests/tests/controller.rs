@@ -681,6 +681,31 @@ fn with_a_noisy_accelerometer_every_plant_of_the_extended_grid_settles() {
     }
 }
 
+/// One corner of the design point's extended grid (seed 0, the default scenario), judged as
+/// `compare --robustness` judges it: stiffness, damping, inertia, mass factors, the actuators'
+/// time factor and the acceleration's delay in samples.
+fn grid_corner(
+    mode: Mode,
+    cfg: &ControllerConfig,
+    factors: [f64; 4],
+    actuator_time_factor: f64,
+    sensor_delay_samples: u32,
+) -> bench_server::compare::RobustCase {
+    let at = bench_server::compare::GridPoint {
+        factors,
+        actuator_time_factor,
+        sensor_delay_samples,
+    };
+    bench_server::compare::robust_case(
+        &design_point(0),
+        mode,
+        &Scenario::default_scenario(),
+        cfg,
+        at,
+    )
+    .unwrap()
+}
+
 /// The damping on the residual also acts on the residual machine-to-wheel angle (`[follow]
 /// twist_corner_hz`): at two corners of cd's extended grid with slow actuators and two samples
 /// of sensor delay (one a lighter vehicle, one the nominal mass) the speed difference alone
@@ -688,23 +713,12 @@ fn with_a_noisy_accelerometer_every_plant_of_the_extended_grid_settles() {
 /// quarter.
 #[test]
 fn the_residual_angle_loop_takes_cds_slow_actuator_corners_under_a_quarter_kick() {
-    let sc = Scenario::default_scenario();
-    let p = design_point(0);
     let default = ControllerConfig::default();
     assert_eq!(default.follow.twist_corner_hz, 3.0);
     let speed_only = cfg_with(|c| c.follow.twist_corner_hz = 0.0);
     for factors in [[1.2, 1.0, 1.0, 0.8], [1.2, 0.8, 1.0, 1.0]] {
-        let at = bench_server::compare::GridPoint {
-            factors,
-            actuator_time_factor: 2.0,
-            sensor_delay_samples: 2,
-        };
-        let angle =
-            bench_server::compare::robust_case(&p, Mode::ChargeDepleting, &sc, &default, at)
-                .unwrap();
-        let speed =
-            bench_server::compare::robust_case(&p, Mode::ChargeDepleting, &sc, &speed_only, at)
-                .unwrap();
+        let angle = grid_corner(Mode::ChargeDepleting, &default, factors, 2.0, 2);
+        let speed = grid_corner(Mode::ChargeDepleting, &speed_only, factors, 2.0, 2);
         assert!(angle.stable && speed.stable, "{angle:?} {speed:?}");
         assert!(angle.kick_vs_nominal_uncontrolled < 0.25, "{angle:?}");
         assert!(speed.kick_vs_nominal_uncontrolled > 0.5, "{speed:?}");
@@ -720,20 +734,12 @@ fn the_residual_angle_loop_takes_cds_slow_actuator_corners_under_a_quarter_kick(
 /// follow, `bench-server/tests/faults.rs`.)
 #[test]
 fn a_slow_trim_leaves_a_lighter_vehicles_first_peak_no_kick() {
-    let sc = Scenario::default_scenario();
-    let p = design_point(0);
     let default = ControllerConfig::default();
     assert_eq!(default.follow.q_cutoff_hz(Mode::ChargeDepleting), 8.0);
     let trim = cfg_with(|c| c.follow.q_cutoff_hz_by_mode.cd = Some(0.1));
-    let at = bench_server::compare::GridPoint {
-        factors: [1.0, 1.0, 1.0, 0.8],
-        actuator_time_factor: 1.0,
-        sensor_delay_samples: 0,
-    };
-    let slow =
-        bench_server::compare::robust_case(&p, Mode::ChargeDepleting, &sc, &trim, at).unwrap();
-    let fast =
-        bench_server::compare::robust_case(&p, Mode::ChargeDepleting, &sc, &default, at).unwrap();
+    let lighter = [1.0, 1.0, 1.0, 0.8];
+    let slow = grid_corner(Mode::ChargeDepleting, &trim, lighter, 1.0, 0);
+    let fast = grid_corner(Mode::ChargeDepleting, &default, lighter, 1.0, 0);
     assert!(slow.stable && fast.stable, "{slow:?} {fast:?}");
     assert!(slow.kick_vs_nominal_uncontrolled < 0.25, "{slow:?}");
     assert!(fast.kick_vs_nominal_uncontrolled > 0.4, "{fast:?}");
@@ -745,23 +751,17 @@ fn a_slow_trim_leaves_a_lighter_vehicles_first_peak_no_kick() {
 /// one, at 10 Hz 0.04.
 #[test]
 fn cs_parallels_faster_residual_observer_takes_its_8_hz_worst_grid_corner_down() {
-    let sc = Scenario::default_scenario();
-    let p = design_point(0);
-    let at = bench_server::compare::GridPoint {
-        factors: [1.2, 0.8, 0.8, 0.8],
-        actuator_time_factor: 0.5,
-        sensor_delay_samples: 2,
-    };
+    let corner = [1.2, 0.8, 0.8, 0.8];
     let default = ControllerConfig::default();
     assert_eq!(default.follow.q_cutoff_hz(Mode::CsParallel), 10.0);
-    let fast = bench_server::compare::robust_case(&p, Mode::CsParallel, &sc, &default, at).unwrap();
+    let fast = grid_corner(Mode::CsParallel, &default, corner, 0.5, 2);
     // The file's table emptied: every mode at `[follow] q_cutoff_hz`.
     let eight = ControllerConfig::from_toml_str(
         &controller::DEFAULT_CONTROLLER_TOML.replace("\ncs-parallel = 10.0", "\n"),
     )
     .unwrap();
     assert_eq!(eight.follow.q_cutoff_hz(Mode::CsParallel), 8.0);
-    let slow = bench_server::compare::robust_case(&p, Mode::CsParallel, &sc, &eight, at).unwrap();
+    let slow = grid_corner(Mode::CsParallel, &eight, corner, 0.5, 2);
     assert!(fast.stable && slow.stable, "{fast:?} {slow:?}");
     assert!(fast.kick_vs_nominal_uncontrolled < 0.1, "{fast:?}");
     assert!(slow.kick_vs_nominal_uncontrolled > 0.15, "{slow:?}");

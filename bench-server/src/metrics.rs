@@ -219,7 +219,8 @@ impl TipMetrics {
 }
 
 /// Why the window `[t0, t_end)` of a trace cannot be rated: the steps in it whose command the
-/// plant did not apply (`command_state` 1 held, 2 safe, 3 ramping) or with injected `faults`.
+/// plant did not apply (`command_state` 1 held, 2 safe, 3 ramping, 4 derated) or with injected
+/// `faults`.
 /// None when it is clean or the trace has neither column (a measured trace).
 pub fn window_problem(
     t: &[f64],
@@ -233,13 +234,14 @@ pub fn window_problem(
         .collect();
     let count =
         |col: Option<&[f64]>, v: f64| col.map_or(0, |c| idx.iter().filter(|&&i| c[i] == v).count());
-    let (held, safe, ramp) = (
+    let (held, safe, ramp, derated) = (
         count(command_state, 1.0),
         count(command_state, 2.0),
         count(command_state, 3.0),
+        count(command_state, 4.0),
     );
     let faulted = faults.map_or(0, |c| idx.iter().filter(|&&i| c[i] != 0.0).count());
-    if held + safe + ramp + faulted == 0 {
+    if held + safe + ramp + derated + faulted == 0 {
         return None;
     }
     let mut parts = Vec::new();
@@ -247,6 +249,7 @@ pub fn window_problem(
         (held, "held-command"),
         (safe, "safe-state"),
         (ramp, "ramping"),
+        (derated, "derated"),
         (faulted, "faulted"),
     ] {
         if n > 0 {
@@ -814,6 +817,30 @@ mod tests {
                 .unwrap_err()
                 .0
                 .contains("empty")
+        );
+    }
+
+    /// A window is judged by what the plant did with each of its steps' commands and by the
+    /// faults: every state but 0 and every fault bit is named with its count.
+    #[test]
+    fn a_window_with_a_fallback_or_a_fault_is_named_step_by_step() {
+        let t = grid(10, 0.1);
+        let clean = vec![0.0; 10];
+        assert_eq!(
+            window_problem(&t, Some(&clean), Some(&clean), 0.0, 1.0),
+            None
+        );
+        assert_eq!(window_problem(&t, None, None, 0.0, 1.0), None);
+        let state = [0.0, 1.0, 1.0, 2.0, 3.0, 4.0, 4.0, 4.0, 0.0, 0.0];
+        let faults = [0.0, 0.0, 0.0, 0.0, 0.0, 64.0, 64.0, 64.0, 64.0, 0.0];
+        assert_eq!(
+            window_problem(&t, Some(&state), Some(&faults), 0.0, 1.0).unwrap(),
+            "2 held-command, 1 safe-state, 1 ramping, 3 derated, 4 faulted steps in [0, 1) s"
+        );
+        // Only the window's steps count.
+        assert_eq!(
+            window_problem(&t, Some(&state), Some(&faults), 0.55, 1.0).unwrap(),
+            "2 derated, 3 faulted steps in [0.55, 1) s"
         );
     }
 

@@ -266,6 +266,16 @@ fn a_bad_follow_table_is_refused_naming_its_file_line_and_key() {
             "q_cutoff_hz = -1.0",
             &["follow.q_cutoff_hz", "-1"][..],
         ),
+        (
+            "residual_speed_limit_rad_s = 2.0",
+            "residual_speed_limit_rad_s = -2.0",
+            &["follow.residual_speed_limit_rad_s", "-2"][..],
+        ),
+        (
+            "twist_forget_hz = 0.0",
+            "twist_forget_hz = 600.0",
+            &["follow.twist_forget_hz", "600"][..],
+        ),
     ] {
         assert_eq!(text.matches(from).count(), 1, "{from}");
         let f = d.join("follow.toml");

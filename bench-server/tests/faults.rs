@@ -303,7 +303,10 @@ fn injected_faults_repeat_bit_for_bit_and_show_in_trace_and_report() {
             let cut = 0.3 * hi;
             if q[k - 1] > cut {
                 assert!(q[k] <= q[k - 1] + 1e-9, "{} Nm at {} s", q[k], t[k]);
-                assert!(q[k - 1] - q[k] <= 50.0 + 1e-9, "{} Nm at {} s", q[k], t[k]);
+                // (A step's mean torque: where the ramp at the limit gives way to the lag, the
+                // two steps' means may differ by up to 5.4 % more than the limit's step, as the
+                // sampled model checks the limit at the step's end: plant/src/actuator.rs.)
+                assert!(q[k - 1] - q[k] <= 50.0 * 1.055, "{} Nm at {} s", q[k], t[k]);
             } else {
                 assert!(q[k] <= cut + 1e-9, "{} Nm at {} s", q[k], t[k]);
             }
@@ -404,26 +407,38 @@ fn a_realtime_stall_is_a_real_one_and_the_plant_recovers_from_it() {
     let ramp = hil_runtime::plan::DEFAULT_RAMP_NM_PER_STEP;
     let q = tr.column("torque_rem_nm").unwrap();
     for k in 1..q.len() {
-        if state[k] >= 2.0 {
+        if state[k] == 2.0 || state[k] == 3.0 {
             assert!((q[k] - q[k - 1]).abs() <= ramp + 1e-9, "step {k}");
         }
     }
 }
 
-/// Why the residual observer is not a slow trim by default: after a fault the vehicle could not
-/// follow its copy through (a wheel-speed message 1 m/s off for 0.1 s, which the residual angle
-/// integrates; the machine cut to 30 % for 0.2 s) the default 8 Hz observer has the vehicle back
-/// within 0.1 m/s^2 of its copy 0.3 s after each; a 0.1 Hz trim (which would halve cd's grid
-/// cases over the kick limit, README "Model following") leaves it 0.4 m/s^2 and more off for
-/// seconds, the machine at its limit.
+/// A slow trim as the residual observer (`[follow] q_cutoff_hz` = 0.1, which halves cd's grid
+/// cases over the kick limit, README "Model following") would take a torque the vehicle could
+/// not apply, or what a speed sensor's fault put into the residual angle, out only over
+/// seconds. So the plant reports a derating as the torque it applied (`command_state` 4, the
+/// copy gets it), a residual speed beyond what the lashes make is not taken
+/// (`residual_speed_limit_rad_s` = 2, the default), and with the trim the residual angle
+/// forgets (`twist_forget_hz` = 0.5). Four faults in one cs-series run, each followed by a
+/// window before the next: the REM's encoder stuck for 0.1 s (1.5 s), a wheel-speed message 1
+/// m/s off (2.7 s) and 0.3 m/s off (4.0 s) for 0.1 s, the REM derated to 30 % for 0.2 s (3.2
+/// s). With the trim, and on the defaults (8 Hz), the vehicle is within 0.1 m/s^2 of its copy
+/// in every window; the trim without the gate is 0.5 off after the 1 m/s fault, without the
+/// forgetting 0.3-0.45 after the stuck encoder and the 0.3 m/s fault.
 #[test]
-fn after_a_fault_the_8_hz_residual_observer_takes_the_vehicle_back_to_its_copy_a_slow_trim_does_not()
- {
-    let sc = scenario(
-        "[[fault]]\nt_s = 2.7\nduration_s = 0.1\nkind = \"sensor_bias\"\nsignal = \"speed_mps\"\nvalue = 1.0\n\
-         [[fault]]\nt_s = 3.2\nduration_s = 0.2\nkind = \"torque_derate\"\nmachine = \"rem\"\npct = 30\n",
-    );
-    let off_after = |cfg: controller::ControllerConfig| {
+fn after_a_sensor_fault_or_a_derating_the_follower_takes_the_vehicle_back_to_its_copy() {
+    let sc = Scenario::from_toml_str(
+        "name = \"fault\"\nduration_s = 5.5\n[[event]]\nt_s = 1.0\nsignal = \"pedal_pct\"\nvalue = 40.0\n\
+         [[fault]]\nt_s = 1.5\nduration_s = 0.1\nkind = \"sensor_stuck\"\nsignal = \"speed_rem_rad_s\"\n\
+         [[fault]]\nt_s = 2.7\nduration_s = 0.1\nkind = \"sensor_bias\"\nsignal = \"speed_mps\"\nvalue = 1.0\n\
+         [[fault]]\nt_s = 3.2\nduration_s = 0.2\nkind = \"torque_derate\"\nmachine = \"rem\"\npct = 30\n\
+         [[fault]]\nt_s = 4.0\nduration_s = 0.1\nkind = \"sensor_bias\"\nsignal = \"speed_mps\"\nvalue = 0.3\n",
+        None,
+    )
+    .unwrap();
+    // The windows: stuck encoder, 1 m/s, derating, 0.3 m/s.
+    let windows = [(2.5, 2.7), (3.1, 3.2), (3.7, 4.0), (5.0, 5.5)];
+    let gaps = |cfg: controller::ControllerConfig| {
         let r = run(&RunSpec {
             params: Params::default(),
             mode: Mode::CsSeries,
@@ -431,32 +446,57 @@ fn after_a_fault_the_8_hz_residual_observer_takes_the_vehicle_back_to_its_copy_a
             drive: Drive::Scenario(controller::ControllerSpec::Paper(cfg)),
         })
         .unwrap();
-        let t = r.trace.column("t_s").unwrap();
+        let t = r.trace.column("t_s").unwrap().to_vec();
         let a = r.trace.column("accel_mps2").unwrap();
         let m = r.trace.column("accel_model_mps2").unwrap();
-        // The largest gap to the copy from 0.3 s after each fault to the next one (or the end).
-        [(3.1, 3.2), (3.7, 4.0)].map(|(lo, hi)| {
+        let gap = windows.map(|(lo, hi)| {
             t.iter()
                 .zip(a.iter().zip(m))
                 .filter(|(ti, _)| **ti >= lo && **ti < hi)
                 .map(|(_, (x, y))| (x - y).abs())
                 .fold(0.0f64, f64::max)
-        })
+        });
+        let state = r.trace.column("command_state").unwrap().to_vec();
+        (gap, t, state)
     };
     let default = controller::ControllerConfig::default();
     assert_eq!(default.follow.q_cutoff_hz(Mode::CsSeries), 8.0);
     let mut trim = default.clone();
     trim.follow.q_cutoff_hz_by_mode.cs_series = Some(0.1);
-    let fast = off_after(default);
-    let slow = off_after(trim);
-    for (i, (f, s)) in fast.iter().zip(&slow).enumerate() {
+    trim.follow.twist_forget_hz = 0.5;
+    let (on, t, state) = gaps(trim.clone());
+    for (i, g) in on.iter().enumerate() {
+        assert!(*g < 0.1, "trim, window {i}: {g} m/s^2 off the copy {on:?}");
+    }
+    let (fast, ..) = gaps(default);
+    for (i, g) in fast.iter().enumerate() {
         assert!(
-            *f < 0.1,
-            "fault {i}: the 8 Hz observer leaves {f} m/s^2 {fast:?}"
-        );
-        assert!(
-            *s > 0.3,
-            "fault {i}: the trim leaves only {s} m/s^2 {slow:?}"
+            *g < 0.1,
+            "8 Hz, window {i}: {g} m/s^2 off the copy {fast:?}"
         );
     }
+    // The derating reported: on its steps only, and on most of them (where the request was cut).
+    let derated: Vec<f64> = t
+        .iter()
+        .zip(&state)
+        .filter(|(_, s)| **s == 4.0)
+        .map(|(t, _)| *t)
+        .collect();
+    assert!(
+        derated.len() > 100,
+        "{} steps reported derated",
+        derated.len()
+    );
+    assert!(
+        derated.iter().all(|t| (3.2 - 1e-9..3.4 - 1e-9).contains(t)),
+        "{derated:?}"
+    );
+    let mut no_gate = trim.clone();
+    no_gate.follow.residual_speed_limit_rad_s = 0.0;
+    let (g, ..) = gaps(no_gate);
+    assert!(g[1] > 0.3, "without the gate after 1 m/s: {g:?}");
+    let mut no_forget = trim;
+    no_forget.follow.twist_forget_hz = 0.0;
+    let (g, ..) = gaps(no_forget);
+    assert!(g[0] > 0.2 && g[3] > 0.2, "without forgetting: {g:?}");
 }

@@ -85,10 +85,12 @@ damping_in_gn = true   # Gn is the driveline with the active-damping loop closed
 
 [follow]
 when = "auto"          # model following: "auto" (with a noisy accelerometer), "on", "off" (crate::follow)
-q_cutoff_hz = 8.0      # the residual observer's Bessel Q: what of the accelerometer's noise reaches the vehicle
+q_cutoff_hz = 8.0      # the residual observer's Bessel Q: what of the accelerometer's noise reaches the vehicle (0.1: a slow trim, README)
 damping = true         # the active damping also acts on the residual speed differences
 scheduled_q_cutoff_hz = 12.0  # a run with transitions does not follow: its observer's cutoff with a noisy accelerometer (no PD then)
 twist_corner_hz = 3.0  # the damping on the residual also on the residual machine-to-wheel angle: its gain x 2 pi x this (0: off)
+residual_speed_limit_rad_s = 2.0  # a larger residual machine-to-wheel speed difference is a speed sensor's fault, not the lashes: not taken (0: all taken)
+twist_forget_hz = 0.0  # the residual angle forgets with this corner (what a sensor's fault put in it; 0: never; 0.5 with a slow trim)
 
 [follow.q_cutoff_hz_by_mode]  # a mode's own residual observer cutoff (this table replaces the default one; modes not named: q_cutoff_hz)
 cs-parallel = 10.0            # faster than 8 for cs-parallel's grid (0.22 -> 0.19 of its kick); 15 Hz leaves plants unsettled

@@ -19,9 +19,10 @@
 //! On the nominal vehicle without noise the residual is zero and the vehicle is driven exactly
 //! as by the designed controller; with noise only the slow observer (`Qs`, a few Hz) sees the
 //! accelerometer. What the copy does not know (a heavier vehicle, a stiffer shaft, a grade, late
-//! actuators) the residual loops correct, at their bandwidth. When the plant did not apply
-//! the command (a late one held, the safe state, the ramp back) the copy gets what the vehicle
-//! got, one step later. After a gap in the steps (the
+//! actuators) the residual loops correct, at their bandwidth; a residual speed difference
+//! beyond what the lashes make is a speed sensor's fault and not taken. When the plant did not
+//! apply the command (a late one held, the safe state, the ramp back, a derated machine) the
+//! copy gets what the vehicle got, one step later. After a gap in the steps (the
 //! controller stalled) the copy is put where the vehicle is as far as the measurement tells
 //! (rolling at its speed, each shaft carrying the torque applied now: `Plant::set_loaded`) and
 //! the designed controller settles there ([`Follower::resyncs`] counts it). Only the fixed-mode paper
@@ -89,6 +90,27 @@ pub struct FollowSpec {
     /// that PD), Hz; 0: on the speed difference only. Absent: 3.
     #[serde(default = "twist_corner_default")]
     pub twist_corner_hz: f64,
+    /// The largest residual machine-to-wheel speed difference taken as true, rad/s at the
+    /// wheels: a larger one is a speed sensor's fault (a wheel-speed message off), not the
+    /// lashes (on the extended grid they make at most 1.3), and is neither integrated into the
+    /// residual angle nor damped; 0: every one taken. Absent: 2.
+    #[serde(default = "residual_speed_limit_default")]
+    pub residual_speed_limit_rad_s: f64,
+    /// The residual angle forgets with this corner, Hz (a leaky integral): what a speed
+    /// sensor's fault below `residual_speed_limit_rad_s` put into it (an encoder stuck for 0.1
+    /// s) is gone within a second. The 8 Hz residual observer takes its torque out faster;
+    /// with a slow trim (`q_cutoff_hz` = 0.1) 0.5 Hz does it (README, "Model following");
+    /// 0: it never forgets. Absent: 0.
+    #[serde(default = "twist_forget_default")]
+    pub twist_forget_hz: f64,
+}
+
+fn residual_speed_limit_default() -> f64 {
+    2.0
+}
+
+fn twist_forget_default() -> f64 {
+    0.0
 }
 
 fn scheduled_q_cutoff_default() -> f64 {
@@ -106,7 +128,8 @@ fn twist_corner_default() -> f64 {
 /// the nominal uncontrolled one is 0.220 at 8 Hz, 0.191 at 10, 0.221 at 12, and at 15 Hz 73 of
 /// its 729 plants do not settle; the nominal vehicle meets its targets on every noise seed tried
 /// at 8, 10 and 12 Hz (README, "Model following"). cs-series and cd keep 8 Hz: cd fails seeds
-/// above it.
+/// above it. With a slow trim elsewhere (`q_cutoff_hz` = 0.1) cs-parallel keeps 10 Hz: its
+/// engine's lag needs a fast observer (0.271 with 6 plants over the limit at 0.1 Hz).
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ModeCutoffsHz {
@@ -155,6 +178,8 @@ impl Default for FollowSpec {
             scheduled_q_cutoff_hz: scheduled_q_cutoff_default(),
             q_cutoff_hz_by_mode: ModeCutoffsHz::default(),
             twist_corner_hz: twist_corner_default(),
+            residual_speed_limit_rad_s: residual_speed_limit_default(),
+            twist_forget_hz: twist_forget_default(),
         }
     }
 }
@@ -216,6 +241,10 @@ pub struct Follower {
     twist_rad: [f64; 2],
     // Its gain over the damping's, 1/s (2 pi `twist_corner_hz`).
     twist_per_s: f64,
+    // `residual_speed_limit_rad_s`, infinite for none.
+    speed_limit_rad_s: f64,
+    // What of the residual angle is kept each step (`twist_forget_hz`).
+    twist_keep: f64,
     dt_s: f64,
 }
 
@@ -254,6 +283,18 @@ impl Follower {
         if !(tc.is_finite() && tc >= 0.0 && tc < 0.5 / dt_s) {
             return Err(DesignError::Config(format!(
                 "follow.twist_corner_hz must be >= 0 and below the Nyquist frequency (got {tc})"
+            )));
+        }
+        let sl = cfg.follow.residual_speed_limit_rad_s;
+        if !(sl.is_finite() && sl >= 0.0) {
+            return Err(DesignError::Config(format!(
+                "follow.residual_speed_limit_rad_s must be >= 0 (got {sl})"
+            )));
+        }
+        let tf = cfg.follow.twist_forget_hz;
+        if !(tf.is_finite() && tf >= 0.0 && tf < 0.5 / dt_s) {
+            return Err(DesignError::Config(format!(
+                "follow.twist_forget_hz must be >= 0 and below the Nyquist frequency (got {tf})"
             )));
         }
         let realise = |z: &crate::filter::Zpk| {
@@ -311,6 +352,8 @@ impl Follower {
             inner,
             twist_rad: [0.0; 2],
             twist_per_s: std::f64::consts::TAU * tc,
+            speed_limit_rad_s: if sl > 0.0 { sl } else { f64::INFINITY },
+            twist_keep: (-std::f64::consts::TAU * tf * dt_s).exp(),
             dt_s,
         })
     }
@@ -420,10 +463,11 @@ impl Follower {
                     copy_gets = Some((torque_nm, brake));
                     inner_applied = Some(Applied { torque_nm, by });
                 }
-                // A held command, the ramp back: the vehicle had this instead of the command,
-                // so the copy has it too (and the designed controller hears of it as from the
-                // plant); the correction did not act.
-                Fallback::Held | Fallback::Ramping => {
+                // A held command, the ramp back, a derated machine: the vehicle had this
+                // instead of the command, so the copy has it too (and the designed controller
+                // hears of it as from the plant); the correction did not act (or not all of
+                // it: the residual the vehicle's limit makes is not the copy's to correct).
+                Fallback::Held | Fallback::Ramping | Fallback::Derated => {
                     let brake = copy_gets.map_or(0.0, |(_, b)| b);
                     copy_gets = Some((torque_nm, brake));
                     inner_applied = Some(Applied { torque_nm, by });
@@ -469,7 +513,7 @@ impl Follower {
         let held = truth.speed_mps == 0.0 && speed == 0.0;
         let u_obs = if let Some(Applied { by, .. }) = inp.applied {
             match by {
-                Fallback::Held => self.u_obs_prev,
+                Fallback::Held | Fallback::Derated => self.u_obs_prev,
                 Fallback::Safe | Fallback::Ramping => {
                     self.clear_residual();
                     0.0
@@ -498,7 +542,12 @@ impl Follower {
         let mut damp_wheel = 0.0;
         if self.damping {
             let [mut tw_front, mut tw_rear] = self.twist_rad;
-            let (dt_s, twist_per_s) = (self.dt_s, self.twist_per_s);
+            let (dt_s, twist_per_s, limit, keep) = (
+                self.dt_s,
+                self.twist_per_s,
+                self.speed_limit_rad_s,
+                self.twist_keep,
+            );
             for (machine, gain, filt, tw) in [
                 (
                     c.front_machine,
@@ -523,10 +572,12 @@ impl Follower {
                 let dw_vehicle = speeds[src as usize] / ratio - speed / c.radius;
                 let dw_model = m.machine_speed_rad_s[src as usize] / ratio - m.speed_mps / c.radius;
                 let raw = dw_vehicle - dw_model;
+                // Beyond what the lashes make: a speed sensor's fault, taken as no difference.
+                let raw = if raw.abs() > limit { 0.0 } else { raw };
                 // The residual angle: exact from the encoders' counts and the wheel-speed
                 // messages (no noise to integrate); not while both stand held by friction.
                 if raw.is_finite() && !held {
-                    *tw += raw * dt_s;
+                    *tw = *tw * keep + raw * dt_s;
                 }
                 let dw = filt.process(raw);
                 if dw.is_finite() {

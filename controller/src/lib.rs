@@ -68,7 +68,7 @@ pub struct Applied {
     pub by: Fallback,
 }
 
-/// The plant's fallback when the command of a step is missing.
+/// Why the plant applied something else than the command of a step.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Fallback {
     /// The last command held.
@@ -77,6 +77,9 @@ pub enum Fallback {
     Safe,
     /// Ramping from the safe state back to the controller's command.
     Ramping,
+    /// The command came, but a machine could not apply all of it (its limit derated, as an
+    /// inverter reports when it is hot): the torques applied instead.
+    Derated,
 }
 
 /// What the controller commands for step `k`, with its parts (Fig. 17-18 of the paper).

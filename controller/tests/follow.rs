@@ -24,9 +24,9 @@ fn vehicle(noise: f64) -> Params {
 }
 
 /// A closed loop of `steps` (pedal 40 % from step 100) of the plant `truth` measured through its
-/// chain and the controller designed for `design`; `fault(k)` is the fallback the plant applies
-/// instead of the command at step k (zero torque for `Safe`). Returns per step the command and
-/// the signals.
+/// chain and the controller designed for `design`; `fault(k, command)` is what the plant applies
+/// at step k and what it reports of it (None: nothing). Returns per step the command and the
+/// signals.
 fn closed_loop(
     design: &Params,
     truth: &Params,
@@ -34,7 +34,7 @@ fn closed_loop(
     cfg: &ControllerConfig,
     steps: u64,
     grade_rad: f64,
-    fault: impl Fn(u64) -> Option<Fallback>,
+    fault: impl Fn(u64, MachineTorques) -> (MachineTorques, Option<Fallback>),
 ) -> Vec<(DriveCommand, Vec<f64>, f64)> {
     let mut c = PaperController::new(design, mode, cfg, 0.001).unwrap();
     let mut plant = Plant::new(truth, mode, 0.001).unwrap();
@@ -57,16 +57,11 @@ fn closed_loop(
             },
             &mut signals,
         );
-        let request = match fault(k) {
-            Some(by) => {
-                applied = Some(Applied {
-                    torque_nm: MachineTorques::default(),
-                    by,
-                });
-                MachineTorques::default()
-            }
-            None => cmd.torque,
-        };
+        let (request, by) = fault(k, cmd.torque);
+        applied = by.map(|by| Applied {
+            torque_nm: request,
+            by,
+        });
         plant.step(&PlantInput {
             torque_request: request,
             grade_rad,
@@ -85,8 +80,12 @@ fn closed_loop(
 fn on_its_own_vehicle_the_follower_is_the_designed_controller_bit_for_bit() {
     let p = vehicle(0.0);
     for mode in Mode::ALL {
-        let on = closed_loop(&p, &p, mode, &cfg(FollowWhen::On), 2000, 0.0, |_| None);
-        let off = closed_loop(&p, &p, mode, &cfg(FollowWhen::Off), 2000, 0.0, |_| None);
+        let on = closed_loop(&p, &p, mode, &cfg(FollowWhen::On), 2000, 0.0, |_, t| {
+            (t, None)
+        });
+        let off = closed_loop(&p, &p, mode, &cfg(FollowWhen::Off), 2000, 0.0, |_, t| {
+            (t, None)
+        });
         assert_eq!(
             on[0].1.len(),
             off[0].1.len() + 3,
@@ -122,7 +121,7 @@ fn the_follower_takes_the_vehicle_to_its_copy() {
             &cfg(FollowWhen::On),
             2500,
             0.01,
-            |_| None,
+            |_, t| (t, None),
         );
         let (mut err, mut follow) = (0.0f64, 0.0);
         for (_, signals, accel) in &run[1100..] {
@@ -148,7 +147,9 @@ fn the_follower_takes_the_vehicle_to_its_copy() {
 fn standing_still_the_residual_observer_does_not_integrate_the_noise() {
     let p = vehicle(0.05);
     for mode in Mode::ALL {
-        let run = closed_loop(&p, &p, mode, &cfg(FollowWhen::On), 400, 0.0, |_| None);
+        let run = closed_loop(&p, &p, mode, &cfg(FollowWhen::On), 400, 0.0, |_, t| {
+            (t, None)
+        });
         for (k, (_, s, _)) in run.iter().take(100).enumerate() {
             assert_eq!(s[8], 0.0, "{mode} k {k}: u_follow_nm {} at rest", s[8]);
         }
@@ -166,9 +167,18 @@ fn standing_still_the_residual_observer_does_not_integrate_the_noise() {
 fn through_the_safe_state_the_copy_stays_with_the_vehicle() {
     let p = vehicle(0.03);
     for mode in Mode::ALL {
-        let run = closed_loop(&p, &p, mode, &cfg(FollowWhen::On), 3000, 0.0, |k| {
-            (1000..1200).contains(&k).then_some(Fallback::Safe)
-        });
+        let run = closed_loop(
+            &p,
+            &p,
+            mode,
+            &cfg(FollowWhen::On),
+            3000,
+            0.0,
+            |k, t| match (1000..1200).contains(&k) {
+                true => (MachineTorques::default(), Some(Fallback::Safe)),
+                false => (t, None),
+            },
+        );
         for (k, (cmd, s, a)) in run.iter().enumerate().skip(1000) {
             assert!(
                 cmd.torque.to_array().iter().all(|t| t.is_finite()),
@@ -190,4 +200,38 @@ fn through_the_safe_state_the_copy_stays_with_the_vehicle() {
             );
         }
     }
+}
+
+/// A machine derated (the REM's request cut to 75 Nm for 0.2 s from 1.5 s, in cs-series) is
+/// what the vehicle could not follow its copy through: reported (`Fallback::Derated`, the
+/// torques applied), the copy gets them and the vehicle is within 0.01 m/s^2 of it from 0.3 s
+/// after the end (0.0014), even with a slow trim as the residual observer (0.1 Hz, the angle
+/// forgetting at 0.5 Hz); unreported, the trim leaves it 0.1 off (the copy accelerated on and
+/// the trim takes seconds to follow; the 8 Hz observer would: README "Model following").
+#[test]
+fn a_reported_derating_leaves_the_copy_with_the_vehicle() {
+    let p = vehicle(0.03);
+    let mut trim = cfg(FollowWhen::On);
+    trim.follow.q_cutoff_hz_by_mode.cs_series = Some(0.1);
+    trim.follow.twist_forget_hz = 0.5;
+    let gap_after = |report: bool| {
+        let run = closed_loop(&p, &p, Mode::CsSeries, &trim, 2500, 0.0, |k, t| {
+            if !(1500..1700).contains(&k) || t.rem_nm <= 75.0 {
+                return (t, None);
+            }
+            let cut = MachineTorques { rem_nm: 75.0, ..t };
+            (cut, report.then_some(Fallback::Derated))
+        });
+        // signals[9]: the copy's true acceleration.
+        run[2000..]
+            .iter()
+            .map(|(_, s, a)| (a - s[9]).abs())
+            .fold(0.0f64, f64::max)
+    };
+    let (reported, silent) = (gap_after(true), gap_after(false));
+    assert!(reported < 0.01, "reported: {reported} m/s^2 off the copy");
+    assert!(
+        silent > 0.05,
+        "unreported: only {silent} m/s^2 off the copy"
+    );
 }

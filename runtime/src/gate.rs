@@ -44,6 +44,9 @@ pub enum CommandState {
     Safe = 2,
     /// Back from the safe state: the torque ramps to the command.
     Ramping = 3,
+    /// The command came, but a machine's limit was cut below it (an injected derating): the
+    /// plant applied less. Set by the stepper after the gate (the gate itself never is in it).
+    Derated = 4,
 }
 
 impl CommandState {
@@ -54,6 +57,7 @@ impl CommandState {
             CommandState::Held => Some(controller::Fallback::Held),
             CommandState::Safe => Some(controller::Fallback::Safe),
             CommandState::Ramping => Some(controller::Fallback::Ramping),
+            CommandState::Derated => Some(controller::Fallback::Derated),
         }
     }
 
@@ -64,6 +68,7 @@ impl CommandState {
             Some(controller::Fallback::Held) => CommandState::Held,
             Some(controller::Fallback::Safe) => CommandState::Safe,
             Some(controller::Fallback::Ramping) => CommandState::Ramping,
+            Some(controller::Fallback::Derated) => CommandState::Derated,
         }
     }
 }
@@ -223,7 +228,7 @@ impl Gate {
                 }
             }
             CommandState::Ramping => self.counts.ramping += 1,
-            CommandState::Fresh => {}
+            CommandState::Fresh | CommandState::Derated => {}
         }
         (&self.applied, self.state)
     }

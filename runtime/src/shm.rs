@@ -470,6 +470,7 @@ pub fn view_of(s: &PlantState) -> crate::stepper::StepView {
                 1 => Some(controller::Fallback::Held),
                 2 => Some(controller::Fallback::Safe),
                 3 => Some(controller::Fallback::Ramping),
+                4 => Some(controller::Fallback::Derated),
                 _ => None,
             };
             by.map(|by| controller::Applied {

@@ -25,7 +25,7 @@ use plant::{MachineTorques, Mode, Params, Plant, PlantInput, PlantModel, Source}
 
 use crate::DT_S;
 use crate::faults::Faults;
-use crate::gate::{Gate, GateCounts, Reply};
+use crate::gate::{CommandState, Gate, GateCounts, Reply};
 use crate::plan::{DEFAULT_RAMP_NM_PER_STEP, DEFAULT_SAFE_AFTER_STEPS};
 use crate::scenario::{Scenario, Signal};
 
@@ -278,6 +278,10 @@ pub struct Stepper {
     end: LoopEnd,
     faults: Faults,
     gate: Gate,
+    // What the plant applied at the last step and what it did with the command (the gate's
+    // state, or `Derated` where an injected derating cut a command applied as it came): what
+    // the controller hears of it at the next step, as an inverter reports the torque it makes.
+    reported: (MachineTorques, CommandState),
     // The vehicle's control unit, on the switchable plant; the next scenario request.
     tcu: Option<plant::Tcu>,
     next_request: usize,
@@ -352,6 +356,7 @@ impl Stepper {
         Ok(Stepper {
             faults,
             gate,
+            reported: (MachineTorques::default(), CommandState::Fresh),
             row: vec![0.0; columns.len()],
             columns,
             n_signals: signals.len(),
@@ -445,7 +450,7 @@ impl Stepper {
             None => self.truth,
         };
         self.faults.falsify(self.k, &mut sample);
-        let (applied, state) = self.gate.last();
+        let (applied, state) = self.reported;
         let v = StepView {
             k: self.k,
             pedal_pct: d.pedal_pct,
@@ -455,7 +460,7 @@ impl Stepper {
                 .then(|| sc.at(Signal::WheelTorqueNm, t)),
             sample,
             applied: state.fallback().map(|by| controller::Applied {
-                torque_nm: applied.torque,
+                torque_nm: applied,
                 by,
             }),
             faults: self.faults.mask(self.k),
@@ -478,7 +483,7 @@ impl Stepper {
             .view
             .take()
             .expect("Stepper::view before Stepper::apply");
-        let (gated, state) = self.gate.next(self.k, reply, &self.faults);
+        let (gated, mut state) = self.gate.next(self.k, reply, &self.faults);
         let cmd = *gated;
         let cmd = &cmd;
         let mut torque_request = cmd.torque;
@@ -527,8 +532,18 @@ impl Stepper {
                 let (lo, hi) = b[s];
                 t[s] = t[s].clamp(lo * derate[s], hi * derate[s]);
             }
-            torque_request = MachineTorques::from_per_source(t);
+            let cut = MachineTorques::from_per_source(t);
+            // The controller hears of it where it commands the machines itself (with a
+            // control unit, the torques are the unit's, not the command's).
+            if state == CommandState::Fresh && self.tcu.is_none() && cut != torque_request {
+                state = CommandState::Derated;
+            }
+            torque_request = cut;
         }
+        self.reported = match self.tcu {
+            None => (torque_request, state),
+            Some(_) => (cmd.torque, state),
+        };
         let input = PlantInput {
             torque_request,
             brake_torque_nm: v.brake_torque_nm,

@@ -135,7 +135,8 @@ pub struct PlantState {
     /// that the controller can track it.
     pub applied_torque_nm: [f64; 3],
     /// What the plant did with the command of `k - 1`: 0 applied, 1 held, 2 safe state, 3
-    /// ramping back (the trace's `command_state`).
+    /// ramping back, 4 derated (it came, but a machine's limit was cut below it: the torques
+    /// applied are in [`PlantState::applied_torque_nm`]) (the trace's `command_state`).
     pub command_state: u32,
     /// Injected faults active at `k` (bits of the runtime's `FaultKind::bit`).
     pub faults: u32,

@@ -460,7 +460,14 @@ fn compare_prints_both_sides_and_writes_json() {
     let on = m["on_kick_mps2"].as_f64().unwrap();
     assert!((bench_server::compare::FINE_PROMINENCE_MPS2..0.05).contains(&on));
     assert!(off > 10.0 * on, "kick off {off} on {on}");
-    assert_eq!(m["kick_ratio"].as_f64().unwrap(), off / on);
+    // (Within an ulp or two: serde_json's default float parsing is not always correctly
+    // rounded, so the parsed `off` and `on` need not be the written ones to the last bit.)
+    let ratio = m["kick_ratio"].as_f64().unwrap();
+    assert!(
+        (ratio - off / on).abs() <= 1e-12 * ratio,
+        "{ratio} vs {}",
+        off / on
+    );
     assert!(d.join("compare.json").exists() && d.join("trace-cs-series-on.csv").exists());
     let on_sim = simulate(&scratch("compare-sim"), &["--mode", "cs-series"]);
     assert_eq!(on_sim["controller"], "paper");

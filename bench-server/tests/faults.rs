@@ -422,8 +422,8 @@ fn a_realtime_stall_is_a_real_one_and_the_plant_recovers_from_it() {
 /// forgets (`twist_forget_hz` = 0.5). Four faults in one cs-series run, each followed by a
 /// window before the next: the REM's encoder stuck for 0.1 s (1.5 s), a wheel-speed message 1
 /// m/s off (2.7 s) and 0.3 m/s off (4.0 s) for 0.1 s, the REM derated to 30 % for 0.2 s (3.2
-/// s). With the trim, and on the defaults (8 Hz), the vehicle is within 0.1 m/s^2 of its copy
-/// in every window; the trim without the gate is 0.5 off after the 1 m/s fault, without the
+/// s). With the trim, and on the defaults (8 Hz, trimming through the tip), the vehicle is
+/// within 0.1 m/s^2 of its copy in every window; the trim without the gate is 0.5 off after the 1 m/s fault, without the
 /// forgetting 0.3-0.45 after the stuck encoder and the 0.3 m/s fault.
 #[test]
 fn after_a_sensor_fault_or_a_derating_the_follower_takes_the_vehicle_back_to_its_copy() {

@@ -91,9 +91,14 @@ scheduled_q_cutoff_hz = 12.0  # a run with transitions does not follow: its obse
 twist_corner_hz = 3.0  # the damping on the residual also on the residual machine-to-wheel angle: its gain x 2 pi x this (0: off)
 residual_speed_limit_rad_s = 2.0  # a larger residual machine-to-wheel speed difference is a speed sensor's fault, not the lashes: not taken (0: all taken)
 twist_forget_hz = 0.0  # the residual angle forgets with this corner (what a sensor's fault put in it; 0: never; 0.5 with a slow trim)
+tip_trim_hz = 0.1      # through a tip the residual observer is a slow trim of this cutoff (a fast one takes a lighter vehicle's lead out after its first peak: a kick; 0: none)
+tip_release_s = 1.5    # after the tip the fast observer fades in over this
 
 [follow.q_cutoff_hz_by_mode]  # a mode's own residual observer cutoff (this table replaces the default one; modes not named: q_cutoff_hz)
 cs-parallel = 10.0            # faster than 8 for cs-parallel's grid (0.22 -> 0.19 of its kick); 15 Hz leaves plants unsettled
+
+[follow.tip_trim_hz_by_mode]  # a mode's own tip trim (this table replaces the default one; modes not named: tip_trim_hz)
+cs-parallel = 0.0             # none: its engine's lag needs the fast observer through the tip (6 grid plants over the limit with the trim)
 "#;
 
 /// Feedforward section.

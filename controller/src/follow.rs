@@ -11,14 +11,15 @@
 //!           sensor chain, driven by the designed controller (Controller::step) -> u_model
 //! residual: r = a_measured - a_model,  dw = (machine - wheel speed)_measured - (..)_model
 //! follow:   u_follow = Qs[u_follow seen] - (Qs/Gn_des)[r]      slow observer on the residual
+//!                      (through a tip a 0.1 Hz trim's, the 8 Hz one fading in after it)
 //!           + damping gains x (dw + 2 pi f_twist sum(dw) dt)    inner loop on the residual
 //!                                                               speed and angle (the lashes)
 //! vehicle:  u_model + u_follow, within each machine's limits and rate
 //! ```
 //!
 //! On the nominal vehicle without noise the residual is zero and the vehicle is driven exactly
-//! as by the designed controller; with noise only the slow observer (`Qs`, a few Hz) sees the
-//! accelerometer. What the copy does not know (a heavier vehicle, a stiffer shaft, a grade, late
+//! as by the designed controller; with noise only the slow observer (`Qs`, 8 Hz or slower) sees
+//! the accelerometer. What the copy does not know (a heavier vehicle, a stiffer shaft, a grade, late
 //! actuators) the residual loops correct, at their bandwidth; a residual speed difference
 //! beyond what the lashes make is a speed sensor's fault and not taken. When the plant did not
 //! apply the command (a late one held, the safe state, the ramp back, a derated machine) the
@@ -103,6 +104,43 @@ pub struct FollowSpec {
     /// 0: it never forgets. Absent: 0.
     #[serde(default = "twist_forget_default")]
     pub twist_forget_hz: f64,
+    /// Through a tip (while the copy's shaped reference moves faster than
+    /// [`TIP_REFERENCE_RATE_MPS3`]) the residual observer is a slow trim of this cutoff, Hz,
+    /// in every mode not named in `tip_trim_hz_by_mode`; after the tip the fast one
+    /// (`q_cutoff_hz`) fades in over `tip_release_s`. A fast observer takes a lighter
+    /// vehicle's lead over its copy out right after the first peak, a drop the kick counts;
+    /// the trim leaves it, and the fade takes it out slowly. 0: no trim. Absent: 0.1.
+    #[serde(default = "tip_trim_default")]
+    pub tip_trim_hz: f64,
+    /// A mode's own `tip_trim_hz` (keys the mode names, 0: none); a file's table replaces the
+    /// default one. Absent: cs-parallel 0 (its engine's lag needs the fast observer through
+    /// the tip too).
+    #[serde(default = "tip_trim_by_mode_default")]
+    pub tip_trim_hz_by_mode: ModeCutoffsHz,
+    /// How long the fast observer takes to fade in after a tip, s (> 0). Absent: 1.5.
+    #[serde(default = "tip_release_default")]
+    pub tip_release_s: f64,
+}
+
+/// The shaped reference's rate above which the follower takes it for a tip, m/s^3 (a tip-in
+/// of 2 m/s^2 through the 8 Hz shaping peaks at about 37; the pedal map's drift with the speed
+/// is below 0.1).
+pub const TIP_REFERENCE_RATE_MPS3: f64 = 1.0;
+
+fn tip_trim_default() -> f64 {
+    0.1
+}
+
+fn tip_trim_by_mode_default() -> ModeCutoffsHz {
+    ModeCutoffsHz {
+        cs_series: None,
+        cd: None,
+        cs_parallel: Some(0.0),
+    }
+}
+
+fn tip_release_default() -> f64 {
+    1.5
 }
 
 fn residual_speed_limit_default() -> f64 {
@@ -121,7 +159,8 @@ fn twist_corner_default() -> f64 {
     3.0
 }
 
-/// Per-mode cutoffs, Hz; a mode without one takes `[follow] q_cutoff_hz`.
+/// Per-mode cutoffs, Hz; a mode without one takes the `[follow]` key's (`q_cutoff_hz`,
+/// `tip_trim_hz`).
 ///
 /// cs-parallel's default is faster than the others' 8 Hz: on the extended grid of the design
 /// point (`compare --robustness`, with the residual angle loop at 3 Hz) its worst kick over
@@ -180,6 +219,9 @@ impl Default for FollowSpec {
             twist_corner_hz: twist_corner_default(),
             residual_speed_limit_rad_s: residual_speed_limit_default(),
             twist_forget_hz: twist_forget_default(),
+            tip_trim_hz: tip_trim_default(),
+            tip_trim_hz_by_mode: tip_trim_by_mode_default(),
+            tip_release_s: tip_release_default(),
         }
     }
 }
@@ -190,6 +232,13 @@ impl FollowSpec {
         self.q_cutoff_hz_by_mode
             .get(mode)
             .unwrap_or(self.q_cutoff_hz)
+    }
+
+    /// The trim's cutoff through a tip in `mode`, Hz (0: none).
+    pub fn tip_trim_hz(&self, mode: Mode) -> f64 {
+        self.tip_trim_hz_by_mode
+            .get(mode)
+            .unwrap_or(self.tip_trim_hz)
     }
 
     /// Whether a controller for the vehicle `params` follows.
@@ -217,6 +266,12 @@ pub struct Follower {
     q: Cascade,
     qf: Cascade,
     meas: MeasModel,
+    // The trim through a tip (`tip_trim_hz`): its Q and Q/Gn_des; the fast observer's weight
+    // (1: steady), its rise per step, the copy's last shaped reference.
+    trim: Option<(Cascade, Cascade)>,
+    fast_weight: f64,
+    release_per_step: f64,
+    last_ref: f64,
     damping: bool,
     damp_front: Cascade,
     damp_rear: Cascade,
@@ -331,7 +386,35 @@ impl Follower {
                 if s == inner.rear_machine { 1.0 } else { 0.0 }
             }
         });
+        let tt = cfg.follow.tip_trim_hz(mode);
+        if !(tt.is_finite() && tt >= 0.0 && tt < 0.5 / dt_s) {
+            let key = match cfg.follow.tip_trim_hz_by_mode.get(mode) {
+                Some(_) => format!("follow.tip_trim_hz_by_mode.{mode}"),
+                None => "follow.tip_trim_hz".to_string(),
+            };
+            return Err(DesignError::Config(format!(
+                "{key} must be >= 0 and below the Nyquist frequency (got {tt})"
+            )));
+        }
+        let rel = cfg.follow.tip_release_s;
+        if !(rel.is_finite() && rel > 0.0) {
+            return Err(DesignError::Config(format!(
+                "follow.tip_release_s must be > 0 (got {rel})"
+            )));
+        }
+        let trim = match tt {
+            f if f > 0.0 => {
+                let qs = bessel_lowpass(cfg.feedforward.q_order, f);
+                let qfs = qs.mul(&inner.desired.inv());
+                Some((realise(&qs)?, realise(&qfs)?))
+            }
+            _ => None,
+        };
         Ok(Follower {
+            trim,
+            fast_weight: 1.0,
+            release_per_step: (dt_s / rel).min(1.0),
+            last_ref: 0.0,
             q: realise(&q)?,
             qf: realise(&qf)?,
             meas: MeasModel::new(&params.sensors, dt_s),
@@ -376,17 +459,25 @@ impl Follower {
         self.resyncs = 0;
         self.clear_residual();
         self.last_sent = PerSource::default();
+        self.fast_weight = 1.0;
+        self.last_ref = 0.0;
+    }
+
+    // The residual observer's filters (and the tip trim's) from nothing.
+    fn reset_observers(&mut self) {
+        for c in [&mut self.q, &mut self.qf] {
+            c.reset();
+        }
+        if let Some((q, qf)) = &mut self.trim {
+            q.reset();
+            qf.reset();
+        }
     }
 
     fn clear_residual(&mut self) {
-        for c in [
-            &mut self.q,
-            &mut self.qf,
-            &mut self.damp_front,
-            &mut self.damp_rear,
-        ] {
-            c.reset();
-        }
+        self.damp_front.reset();
+        self.damp_rear.reset();
+        self.reset_observers();
         self.meas.settle(0.0, 0.0);
         self.follow_prev = 0.0;
         self.u_obs_prev = 0.0;
@@ -500,6 +591,15 @@ impl Follower {
             0.0
         };
         self.pending = Some((o.torque, brake));
+        if self.trim.is_some() {
+            let rate = (o.accel_ref_mps2 - self.last_ref) / self.dt_s;
+            self.last_ref = o.accel_ref_mps2;
+            self.fast_weight = if rate.abs() > TIP_REFERENCE_RATE_MPS3 || !rate.is_finite() {
+                0.0
+            } else {
+                (self.fast_weight + self.release_per_step).min(1.0)
+            };
+        }
 
         // The residual loops.
         let r = inp.accel_mps2 - m.accel_mps2;
@@ -520,13 +620,20 @@ impl Follower {
                 }
             }
         } else if held {
-            self.q.reset();
-            self.qf.reset();
+            self.reset_observers();
             self.meas.settle(0.0, 0.0);
             0.0
         } else if r.is_finite() {
             let (seen, _) = self.meas.process(self.follow_prev, 0.0);
-            self.q.process(seen) - self.qf.process(r)
+            let fast = self.q.process(seen) - self.qf.process(r);
+            match &mut self.trim {
+                Some((qs, qfs)) => {
+                    let slow = qs.process(seen) - qfs.process(r);
+                    let w = self.fast_weight;
+                    w * fast + (1.0 - w) * slow
+                }
+                None => fast,
+            }
         } else {
             0.0
         };

@@ -106,38 +106,49 @@ fn on_its_own_vehicle_the_follower_is_the_designed_controller_bit_for_bit() {
 }
 
 /// The follower corrects what its copy does not know: on a vehicle 10 % heavier with a 1 %
-/// grade the residual observer takes the acceleration back to the copy's within a second of
-/// the tip-in (without it, the vehicle would settle about 0.3 m/s^2 short).
+/// grade the residual observer takes the acceleration back to the copy's once the fast
+/// observer has faded in after the tip (`tip_release_s` = 1.5): within 0.05 m/s^2 from 1.8 s
+/// after the tip-in; with no trim through the tip (`tip_trim_hz` = 0) within a second
+/// (without the observer, the vehicle would settle about 0.3 m/s^2 short).
 #[test]
 fn the_follower_takes_the_vehicle_to_its_copy() {
     let design = vehicle(0.03);
     let mut heavy = design.clone();
     heavy.mass_kg *= 1.1;
-    for mode in Mode::ALL {
-        let run = closed_loop(
-            &design,
-            &heavy,
-            mode,
-            &cfg(FollowWhen::On),
-            2500,
-            0.01,
-            |_, t| (t, None),
-        );
-        let (mut err, mut follow) = (0.0f64, 0.0);
-        for (_, signals, accel) in &run[1100..] {
-            // signals[9]: the copy's true acceleration.
-            err = err.max((accel - signals[9]).abs());
-            follow += signals[8] / 1400.0;
+    let mut no_trim = cfg(FollowWhen::On);
+    no_trim.follow.tip_trim_hz = 0.0;
+    for (cfg, from) in [(cfg(FollowWhen::On), 1900), (no_trim, 1100)] {
+        for mode in Mode::ALL {
+            follows_its_copy(&design, &heavy, mode, &cfg, from);
         }
-        assert!(
-            err < 0.05,
-            "{mode}: the vehicle is {err} m/s^2 off its copy"
-        );
-        assert!(
-            follow > 50.0,
-            "{mode}: the correction is only {follow} Nm on average"
-        );
     }
+}
+
+/// On `heavy` (a grade of 0.01 rad), the controller designed for `design`: the vehicle within
+/// 0.05 m/s^2 of its copy from step `from` on, and the correction's mean above 50 Nm.
+fn follows_its_copy(
+    design: &Params,
+    heavy: &Params,
+    mode: Mode,
+    cfg: &ControllerConfig,
+    from: usize,
+) {
+    let run = closed_loop(design, heavy, mode, cfg, 3000, 0.01, |_, t| (t, None));
+    let tail = &run[from..];
+    // signals[9]: the copy's true acceleration; signals[8]: the correction, Nm.
+    let err = tail
+        .iter()
+        .map(|(_, s, a)| (a - s[9]).abs())
+        .fold(0.0f64, f64::max);
+    let follow = tail.iter().map(|(_, s, _)| s[8]).sum::<f64>() / tail.len() as f64;
+    assert!(
+        err < 0.05,
+        "{mode}: the vehicle is {err} m/s^2 off its copy from step {from}"
+    );
+    assert!(
+        follow > 50.0,
+        "{mode}: the correction is only {follow} Nm on average"
+    );
 }
 
 /// While the vehicle stands held by static friction the residual observer has no loop to close

@@ -240,8 +240,19 @@ fn bad_controller_config_is_rejected_with_the_key() {
             .unwrap_err()
             .to_string()
     };
-    let e = follow_error(&format!("{file}cd = 600.0\n"), Mode::ChargeDepleting);
+    let e = follow_error(
+        &file.replace("\ncs-parallel = 10.0", "\ncs-parallel = 10.0\ncd = 600.0"),
+        Mode::ChargeDepleting,
+    );
     assert!(e.contains("follow.q_cutoff_hz_by_mode.cd"), "{e}");
+    // The tip trim's table (the file's last) and its fade likewise.
+    let e = follow_error(&format!("{file}cd = 600.0\n"), Mode::ChargeDepleting);
+    assert!(e.contains("follow.tip_trim_hz_by_mode.cd"), "{e}");
+    let e = follow_error(
+        &file.replace("\ntip_release_s = 1.5", "\ntip_release_s = 0.0"),
+        Mode::CsSeries,
+    );
+    assert!(e.contains("follow.tip_release_s"), "{e}");
     // The residual angle's corner: negative and NaN are refused with the key.
     for bad in ["-1.0", "nan"] {
         let toml = file.replace(
@@ -668,9 +679,9 @@ fn with_a_noisy_accelerometer_every_plant_of_the_extended_grid_settles() {
             "{mode}"
         );
         // cs-series and cs-parallel also keep every kick below a quarter of the nominal
-        // uncontrolled one and every jerk ratio >= 4; cd does not (worst 0.90, 249 of 729 over:
-        // the lighter vehicle leads its copy through the launch, README "Model following";
-        // issue 14 open).
+        // uncontrolled one and every jerk ratio >= 4; cd does not (worst 0.485, 163 of 729
+        // over: lighter vehicles with a stiffer shaft or slower actuators, README "Model
+        // following"; issue 14 open).
         if mode != Mode::ChargeDepleting {
             assert!(
                 r.pass,
@@ -710,12 +721,17 @@ fn grid_corner(
 /// twist_corner_hz`): at two corners of cd's extended grid with slow actuators and two samples
 /// of sensor delay (one a lighter vehicle, one the nominal mass) the speed difference alone
 /// leaves a kick of over half the nominal uncontrolled one, the angle term keeps it under a
-/// quarter.
+/// quarter (both with the 8 Hz observer through the tip too, `tip_trim_hz` = 0, where the angle
+/// loop was calibrated; with the default's trim the speed difference alone gives 0.39 at the
+/// first corner).
 #[test]
 fn the_residual_angle_loop_takes_cds_slow_actuator_corners_under_a_quarter_kick() {
-    let default = ControllerConfig::default();
-    assert_eq!(default.follow.twist_corner_hz, 3.0);
-    let speed_only = cfg_with(|c| c.follow.twist_corner_hz = 0.0);
+    assert_eq!(ControllerConfig::default().follow.twist_corner_hz, 3.0);
+    let default = cfg_with(|c| c.follow.tip_trim_hz = 0.0);
+    let speed_only = cfg_with(|c| {
+        c.follow.tip_trim_hz = 0.0;
+        c.follow.twist_corner_hz = 0.0;
+    });
     for factors in [[1.2, 1.0, 1.0, 0.8], [1.2, 0.8, 1.0, 1.0]] {
         let angle = grid_corner(Mode::ChargeDepleting, &default, factors, 2.0, 2);
         let speed = grid_corner(Mode::ChargeDepleting, &speed_only, factors, 2.0, 2);
@@ -725,24 +741,29 @@ fn the_residual_angle_loop_takes_cds_slow_actuator_corners_under_a_quarter_kick(
     }
 }
 
-/// A residual observer slow enough to be a trim of the level (`[follow.q_cutoff_hz_by_mode]`
-/// cd = 0.1) leaves a lighter vehicle its first peak: a vehicle 20 % lighter than its copy
-/// accelerates 25 % more from the first millisecond of the launch, and the default 8 Hz
-/// observer takes that lead back to the copy's level right after the first peak, a drop of
-/// 0.2 m/s^2 (0.45 of the nominal uncontrolled kick); the trim leaves it 0.17. (The default
-/// stays 8 Hz: the trim does not take the vehicle back to its copy after a fault it could not
-/// follow, `bench-server/tests/faults.rs`.)
+/// A residual observer slow enough to be a trim of the level leaves a lighter vehicle its first
+/// peak: a vehicle 20 % lighter than its copy accelerates 25 % more from the first millisecond
+/// of the launch, and an 8 Hz observer takes that lead back to the copy's level right after the
+/// first peak, a drop of 0.2 m/s^2 (0.45 of the nominal uncontrolled kick). The default trims
+/// through the tip (`tip_trim_hz` = 0.1) and fades the 8 Hz observer in over 1.5 s after it:
+/// 0.244; a trim throughout (`q_cutoff_hz_by_mode` cd = 0.1) 0.17. (A trim throughout corrects
+/// an offset over seconds: README "Model following".)
 #[test]
 fn a_slow_trim_leaves_a_lighter_vehicles_first_peak_no_kick() {
     let default = ControllerConfig::default();
     assert_eq!(default.follow.q_cutoff_hz(Mode::ChargeDepleting), 8.0);
+    assert_eq!(default.follow.tip_trim_hz(Mode::ChargeDepleting), 0.1);
+    let eight = cfg_with(|c| c.follow.tip_trim_hz = 0.0);
     let trim = cfg_with(|c| c.follow.q_cutoff_hz_by_mode.cd = Some(0.1));
     let lighter = [1.0, 1.0, 1.0, 0.8];
-    let slow = grid_corner(Mode::ChargeDepleting, &trim, lighter, 1.0, 0);
-    let fast = grid_corner(Mode::ChargeDepleting, &default, lighter, 1.0, 0);
-    assert!(slow.stable && fast.stable, "{slow:?} {fast:?}");
-    assert!(slow.kick_vs_nominal_uncontrolled < 0.25, "{slow:?}");
+    let [fast, tip, slow] =
+        [&eight, &default, &trim].map(|c| grid_corner(Mode::ChargeDepleting, c, lighter, 1.0, 0));
+    for c in [&fast, &tip, &slow] {
+        assert!(c.stable, "{c:?}");
+    }
     assert!(fast.kick_vs_nominal_uncontrolled > 0.4, "{fast:?}");
+    assert!(tip.kick_vs_nominal_uncontrolled < 0.25, "{tip:?}");
+    assert!(slow.kick_vs_nominal_uncontrolled < 0.2, "{slow:?}");
 }
 
 /// cs-parallel's residual observer is faster than the other modes' (`[follow.q_cutoff_hz_by_mode]`

@@ -198,6 +198,15 @@ impl Default for ModeCutoffsHz {
 }
 
 impl ModeCutoffsHz {
+    /// The config key `mode`'s value comes from: `follow.{base}_by_mode.MODE` where the table
+    /// names the mode, else `follow.{base}`.
+    pub fn key(&self, mode: Mode, base: &str) -> String {
+        match self.get(mode) {
+            Some(_) => format!("follow.{base}_by_mode.{mode}"),
+            None => format!("follow.{base}"),
+        }
+    }
+
     /// The cutoff given for `mode`, if any.
     pub fn get(&self, mode: Mode) -> Option<f64> {
         match mode {
@@ -326,10 +335,7 @@ impl Follower {
         let inner = Controller::new(params, mode, cfg, dt_s)?;
         let fc = cfg.follow.q_cutoff_hz(mode);
         if !(fc.is_finite() && fc > 0.0 && fc < 0.5 / dt_s) {
-            let key = match cfg.follow.q_cutoff_hz_by_mode.get(mode) {
-                Some(_) => format!("follow.q_cutoff_hz_by_mode.{mode}"),
-                None => "follow.q_cutoff_hz".to_string(),
-            };
+            let key = cfg.follow.q_cutoff_hz_by_mode.key(mode, "q_cutoff_hz");
             return Err(DesignError::Config(format!(
                 "{key} must be > 0 and below the Nyquist frequency (got {fc})"
             )));
@@ -388,10 +394,7 @@ impl Follower {
         });
         let tt = cfg.follow.tip_trim_hz(mode);
         if !(tt.is_finite() && tt >= 0.0 && tt < 0.5 / dt_s) {
-            let key = match cfg.follow.tip_trim_hz_by_mode.get(mode) {
-                Some(_) => format!("follow.tip_trim_hz_by_mode.{mode}"),
-                None => "follow.tip_trim_hz".to_string(),
-            };
+            let key = cfg.follow.tip_trim_hz_by_mode.key(mode, "tip_trim_hz");
             return Err(DesignError::Config(format!(
                 "{key} must be >= 0 and below the Nyquist frequency (got {tt})"
             )));

@@ -132,11 +132,6 @@ impl Gate {
         }
     }
 
-    /// The command applied at the last step, and what it was.
-    pub fn last(&self) -> (&Command, CommandState) {
-        (&self.applied, self.state)
-    }
-
     /// The command to apply at step `k` for `reply`.
     pub fn next(&mut self, k: u64, reply: Reply, faults: &Faults) -> (&Command, CommandState) {
         let mut reply = match reply {

@@ -518,10 +518,81 @@ pub struct Robustness {
     pub worst_jerk_case: RobustCase,
     /// Both targets met and all stable.
     pub pass: bool,
+    /// The same targets on the controller issue's grid alone (stiffness, damping, inertia,
+    /// mass; 81 vehicles) at the vehicle's own actuators and acceleration delay: the part of
+    /// the grid that is not the actuator and sensor extension (the whole grid when there is
+    /// none); `None` when the vehicle's own delay is not one of the grid's (0-2 samples).
+    pub design_point: Option<DesignPointGrid>,
     /// Every case, in grid order (stiffness outermost, the sensor delay innermost): written as
     /// `grid-MODE.csv` by `compare --robustness`, not into the JSON report (729 rows a mode).
     #[serde(skip)]
     pub grid: Vec<RobustCase>,
+}
+
+/// The grid's targets over the vehicles at one actuator factor and acceleration delay.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct DesignPointGrid {
+    /// Factor on the actuators' time constants and delay of these cases.
+    pub actuator_time_factor: f64,
+    /// Delay of the measured acceleration of these cases, samples.
+    pub sensor_delay_samples: u32,
+    /// Cases.
+    pub cases: usize,
+    /// Every one stable.
+    pub all_stable: bool,
+    /// Largest controlled kick over the nominal uncontrolled kick (target < [`GRID_KICK_LIMIT`]).
+    pub worst_kick_vs_nominal_uncontrolled: f64,
+    /// Cases whose kick over the nominal uncontrolled one is not below [`GRID_KICK_LIMIT`].
+    pub over_kick_limit: usize,
+    /// Smallest jerk ratio (target >= [`GRID_JERK_RATIO_LIMIT`]).
+    pub worst_jerk_ratio: f64,
+    /// Both targets met and all stable.
+    pub pass: bool,
+}
+
+impl DesignPointGrid {
+    /// The cases of `grid` at `actuator_time_factor` and `sensor_delay_samples`, judged; `None`
+    /// when there are none.
+    pub fn of(
+        grid: &[RobustCase],
+        actuator_time_factor: f64,
+        sensor_delay_samples: u32,
+    ) -> Option<DesignPointGrid> {
+        let at: Vec<&RobustCase> = grid
+            .iter()
+            .filter(|c| {
+                c.actuator_time_factor == actuator_time_factor
+                    && c.sensor_delay_samples == sensor_delay_samples
+            })
+            .collect();
+        if at.is_empty() {
+            return None;
+        }
+        // (total_cmp, as the whole grid's worst: a NaN is the worst, not skipped.)
+        let worst_kick = at
+            .iter()
+            .map(|c| c.kick_vs_nominal_uncontrolled)
+            .max_by(f64::total_cmp)
+            .expect("non-empty");
+        let worst_jerk = at
+            .iter()
+            .map(|c| c.jerk_ratio)
+            .fold(f64::INFINITY, f64::min);
+        let all_stable = at.iter().all(|c| c.stable);
+        Some(DesignPointGrid {
+            actuator_time_factor,
+            sensor_delay_samples,
+            cases: at.len(),
+            all_stable,
+            worst_kick_vs_nominal_uncontrolled: worst_kick,
+            over_kick_limit: at
+                .iter()
+                .filter(|c| c.kick_vs_nominal_uncontrolled >= GRID_KICK_LIMIT)
+                .count(),
+            worst_jerk_ratio: worst_jerk,
+            pass: all_stable && worst_kick < GRID_KICK_LIMIT && worst_jerk >= GRID_JERK_RATIO_LIMIT,
+        })
+    }
 }
 
 /// Stability of a (nonlinear, saturating) closed-loop run, judged on its trace: bounded, and the
@@ -734,7 +805,9 @@ pub fn robustness_with(
         .clone();
     let all_stable = cases.iter().all(|c| c.stable);
     let unsettled = cases.iter().filter(|c| !c.stable).cloned().collect();
+    let design_point = DesignPointGrid::of(&cases, 1.0, params.sensors.accel_delay_samples);
     Ok(Robustness {
+        design_point,
         mode,
         cases: cases.len(),
         all_stable,
@@ -855,6 +928,62 @@ pub fn write_figure(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_design_point_grid_judges_only_its_own_cases() {
+        let case = |ka: f64, dl: u32, kick: f64, jerk: f64, stable: bool| RobustCase {
+            factors: [1.0; 4],
+            actuator_time_factor: ka,
+            sensor_delay_samples: dl,
+            kick_mps2: kick,
+            kick_vs_nominal_uncontrolled: kick,
+            jerk_ratio: jerk,
+            stable,
+        };
+        // The extension fails everything; the design point (x1, 1 sample) only its own.
+        let mut grid = vec![
+            case(2.0, 1, 0.9, 1.0, false),
+            case(1.0, 2, 0.8, 2.0, false),
+            case(0.5, 0, 0.7, 3.0, true),
+        ];
+        grid.push(case(1.0, 1, 0.1, 9.0, true));
+        grid.push(case(1.0, 1, 0.2, 5.0, true));
+        let d = DesignPointGrid::of(&grid, 1.0, 1).unwrap();
+        assert_eq!(
+            d,
+            DesignPointGrid {
+                actuator_time_factor: 1.0,
+                sensor_delay_samples: 1,
+                cases: 2,
+                all_stable: true,
+                worst_kick_vs_nominal_uncontrolled: 0.2,
+                over_kick_limit: 0,
+                worst_jerk_ratio: 5.0,
+                pass: true,
+            }
+        );
+        // Each target fails it on its own.
+        for (bad, why) in [
+            (
+                case(1.0, 1, GRID_KICK_LIMIT, 9.0, true),
+                "kick at the limit",
+            ),
+            (case(1.0, 1, 0.1, 3.9, true), "jerk ratio below 4"),
+            (case(1.0, 1, 0.1, 9.0, false), "unsettled"),
+            (
+                case(1.0, 1, f64::NAN, 9.0, true),
+                "no nominal kick to judge by",
+            ),
+        ] {
+            let mut g = grid.clone();
+            g.push(bad);
+            let d = DesignPointGrid::of(&g, 1.0, 1).unwrap();
+            assert!(!d.pass, "{why}: {d:?}");
+            assert_eq!(d.cases, 3, "{why}");
+        }
+        // A delay the grid does not have: nothing to judge.
+        assert_eq!(DesignPointGrid::of(&grid, 1.0, 3), None);
+    }
 
     #[test]
     fn the_grid_spans_actuators_and_sensor_delays_only_where_the_vehicle_has_them() {

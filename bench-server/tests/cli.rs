@@ -563,6 +563,16 @@ fn compare_robustness_writes_the_worst_case_it_judged() {
         .filter(|c| c.kick_vs_nominal_uncontrolled >= bench_server::compare::GRID_KICK_LIMIT)
         .count();
     assert_eq!(r["over_kick_limit"].as_u64(), Some(over as u64), "{r}");
+    // Without the actuator and sensor extension the design point's grid is the whole one.
+    let dp = &r["design_point"];
+    assert_eq!(dp["cases"].as_u64(), Some(81), "{r}");
+    assert_eq!(dp["over_kick_limit"], r["over_kick_limit"], "{r}");
+    assert_eq!(
+        dp["worst_kick_vs_nominal_uncontrolled"], r["worst_kick_vs_nominal_uncontrolled"],
+        "{r}"
+    );
+    assert_eq!(dp["worst_jerk_ratio"], r["worst_jerk_ratio"], "{r}");
+    assert_eq!(dp["pass"], r["pass"], "{r}");
     // The worst vehicle is a perturbed one: its uncontrolled trace differs from the nominal's.
     let nominal = std::fs::read(d.join("trace-cs-series-off.csv")).unwrap();
     assert_ne!(

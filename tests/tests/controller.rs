@@ -678,11 +678,36 @@ fn with_a_noisy_accelerometer_every_plant_of_the_extended_grid_settles() {
                 && r.worst_jerk_ratio >= bench_server::compare::GRID_JERK_RATIO_LIMIT,
             "{mode}"
         );
+        // The controller issue's 81 vehicles at the design point's own actuators and delay,
+        // judged apart: its counters are the grid's cases there.
+        let d = r
+            .design_point
+            .as_ref()
+            .expect("the design point's 1-sample delay is on the grid");
+        let at: Vec<_> = r
+            .grid
+            .iter()
+            .filter(|c| c.actuator_time_factor == 1.0 && c.sensor_delay_samples == 1)
+            .collect();
+        assert_eq!(d.cases, 81, "{mode}");
+        assert_eq!(at.len(), 81, "{mode}");
+        assert_eq!(
+            d.over_kick_limit,
+            at.iter()
+                .filter(|c| c.kick_vs_nominal_uncontrolled >= bench_server::compare::GRID_KICK_LIMIT)
+                .count(),
+            "{mode}"
+        );
+        assert!(d.worst_kick_vs_nominal_uncontrolled <= r.worst_kick_vs_nominal_uncontrolled);
+        assert!(d.worst_jerk_ratio >= r.worst_jerk_ratio);
+        assert!(!d.pass || d.over_kick_limit == 0, "{mode}");
         // cs-series and cs-parallel also keep every kick below a quarter of the nominal
-        // uncontrolled one and every jerk ratio >= 4; cd does not (worst 0.485, 163 of 729
+        // uncontrolled one and every jerk ratio >= 4, on the design point's 81 too; cd does
+        // not (its 81: worst 0.469, 20 over; the 729: worst 0.485, 163
         // over: lighter vehicles with a stiffer shaft or slower actuators, README "Model
         // following"; issue 14 open).
         if mode != Mode::ChargeDepleting {
+            assert!(d.pass, "{mode}: {d:?}");
             assert!(
                 r.pass,
                 "{mode}: worst kick {:.3} at {:?}, worst jerk ratio {:.2}",

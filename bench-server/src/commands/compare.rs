@@ -429,6 +429,27 @@ fn print_robustness(robust_results: &[bench_server::compare::Robustness]) {
             case(&r.worst_jerk_case),
             if r.pass { "PASS" } else { "FAIL" }
         );
+        // The controller issue's grid at the vehicle's own actuators and delay, when the grid
+        // is extended beyond it: how much of a failure is the extension's.
+        match &r.design_point {
+            Some(d) if d.cases < r.cases => println!(
+                "robustness {:<12} of which at the vehicle's actuators (x{}) and delay ({} samples): {} cases, all stable: {}, worst kick / nominal uncontrolled kick {:.3} ({} over), worst jerk ratio {:.2}  {}",
+                r.mode.as_str(),
+                d.actuator_time_factor,
+                d.sensor_delay_samples,
+                d.cases,
+                d.all_stable,
+                d.worst_kick_vs_nominal_uncontrolled,
+                d.over_kick_limit,
+                d.worst_jerk_ratio,
+                if d.pass { "PASS" } else { "FAIL" }
+            ),
+            Some(_) => {}
+            None => println!(
+                "robustness {:<12} the vehicle's own acceleration delay is not on the grid: no design-point figures",
+                r.mode.as_str()
+            ),
+        }
     }
 }
 

@@ -398,11 +398,13 @@ pub fn actuator_levels(p: &Params) -> Vec<f64> {
     }
 }
 
-/// The acceleration delays of the grid: 0, 1, 2 samples when the vehicle has sensors, else only
-/// its own (none).
+/// The acceleration delays of the grid: 0, 1, 2 samples when the vehicle has sensors (and its
+/// own beyond them, so that its design point is on the grid), else only its own (none).
 pub fn sensor_delay_levels(p: &Params) -> Vec<u32> {
+    let own = p.sensors.accel_delay_samples;
     match p.sensors.is_off() {
-        true => vec![p.sensors.accel_delay_samples],
+        true => vec![own],
+        false if own > 2 => vec![0, 1, 2, own],
         false => vec![0, 1, 2],
     }
 }
@@ -521,7 +523,8 @@ pub struct Robustness {
     /// The same targets on the controller issue's grid alone (stiffness, damping, inertia,
     /// mass; 81 vehicles) at the vehicle's own actuators and acceleration delay: the part of
     /// the grid that is not the actuator and sensor extension (the whole grid when there is
-    /// none); `None` when the vehicle's own delay is not one of the grid's (0-2 samples).
+    /// none); `None` only for a grid that does not hold the vehicle's own delay (this one always
+    /// does: [`sensor_delay_levels`]).
     pub design_point: Option<DesignPointGrid>,
     /// Every case, in grid order (stiffness outermost, the sensor delay innermost): written as
     /// `grid-MODE.csv` by `compare --robustness`, not into the JSON report (729 rows a mode).
@@ -995,6 +998,10 @@ mod tests {
         real.sensors.accel_delay_samples = 1;
         assert_eq!(actuator_levels(&real), vec![0.5, 1.0, 2.0]);
         assert_eq!(sensor_delay_levels(&real), vec![0, 1, 2]);
+        // A vehicle with a longer delay has its own on the grid too (its design point).
+        let mut late = real.clone();
+        late.sensors.accel_delay_samples = 3;
+        assert_eq!(sensor_delay_levels(&late), vec![0, 1, 2, 3]);
         // Time constants and delay scaled, limits kept.
         let slow = scale_actuators(&real, 2.0);
         assert_eq!(

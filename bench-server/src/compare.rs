@@ -571,31 +571,59 @@ impl DesignPointGrid {
         if at.is_empty() {
             return None;
         }
-        // (total_cmp, as the whole grid's worst: a NaN is the worst, not skipped.)
-        let worst_kick = at
-            .iter()
-            .map(|c| c.kick_vs_nominal_uncontrolled)
-            .max_by(f64::total_cmp)
-            .expect("non-empty");
-        let worst_jerk = at
-            .iter()
-            .map(|c| c.jerk_ratio)
-            .fold(f64::INFINITY, f64::min);
-        let all_stable = at.iter().all(|c| c.stable);
+        let (worst_kick, worst_jerk) = (worst_kick_case(&at), worst_jerk_case(&at));
+        let (over_kick_limit, all_stable, pass) = judge(&at, worst_kick, worst_jerk);
         Some(DesignPointGrid {
             actuator_time_factor,
             sensor_delay_samples,
             cases: at.len(),
             all_stable,
-            worst_kick_vs_nominal_uncontrolled: worst_kick,
-            over_kick_limit: at
-                .iter()
-                .filter(|c| c.kick_vs_nominal_uncontrolled >= GRID_KICK_LIMIT)
-                .count(),
-            worst_jerk_ratio: worst_jerk,
-            pass: all_stable && worst_kick < GRID_KICK_LIMIT && worst_jerk >= GRID_JERK_RATIO_LIMIT,
+            worst_kick_vs_nominal_uncontrolled: worst_kick.kick_vs_nominal_uncontrolled,
+            over_kick_limit,
+            worst_jerk_ratio: worst_jerk.jerk_ratio,
+            pass,
         })
     }
+}
+
+// The case with the largest kick over the nominal uncontrolled one (total_cmp: a NaN, no
+// nominal kick to judge by, is the worst, not skipped). `cases` is not empty.
+fn worst_kick_case<'a>(cases: &[&'a RobustCase]) -> &'a RobustCase {
+    cases
+        .iter()
+        .copied()
+        .max_by(|a, b| {
+            a.kick_vs_nominal_uncontrolled
+                .total_cmp(&b.kick_vs_nominal_uncontrolled)
+        })
+        .expect("non-empty")
+}
+
+// The case with the smallest jerk ratio. `cases` is not empty.
+fn worst_jerk_case<'a>(cases: &[&'a RobustCase]) -> &'a RobustCase {
+    cases
+        .iter()
+        .copied()
+        .min_by(|a, b| a.jerk_ratio.total_cmp(&b.jerk_ratio))
+        .expect("non-empty")
+}
+
+// The grid's targets over `cases` with their worst: (cases over the kick limit, every one
+// stable, all targets met).
+fn judge(
+    cases: &[&RobustCase],
+    worst_kick: &RobustCase,
+    worst_jerk: &RobustCase,
+) -> (usize, bool, bool) {
+    let over = cases
+        .iter()
+        .filter(|c| c.kick_vs_nominal_uncontrolled >= GRID_KICK_LIMIT)
+        .count();
+    let all_stable = cases.iter().all(|c| c.stable);
+    let pass = all_stable
+        && worst_kick.kick_vs_nominal_uncontrolled < GRID_KICK_LIMIT
+        && worst_jerk.jerk_ratio >= GRID_JERK_RATIO_LIMIT;
+    (over, all_stable, pass)
 }
 
 /// Stability of a (nonlinear, saturating) closed-loop run, judged on its trace: bounded, and the
@@ -793,20 +821,10 @@ pub fn robustness_with(
             }
         }
     }
-    let worst_kick = cases
-        .iter()
-        .max_by(|a, b| {
-            a.kick_vs_nominal_uncontrolled
-                .total_cmp(&b.kick_vs_nominal_uncontrolled)
-        })
-        .expect("non-empty")
-        .clone();
-    let worst_jerk = cases
-        .iter()
-        .min_by(|a, b| a.jerk_ratio.total_cmp(&b.jerk_ratio))
-        .expect("non-empty")
-        .clone();
-    let all_stable = cases.iter().all(|c| c.stable);
+    let all: Vec<&RobustCase> = cases.iter().collect();
+    let (worst_kick, worst_jerk) = (worst_kick_case(&all), worst_jerk_case(&all));
+    let (over_kick_limit, all_stable, pass) = judge(&all, worst_kick, worst_jerk);
+    let (worst_kick, worst_jerk) = (worst_kick.clone(), worst_jerk.clone());
     let unsettled = cases.iter().filter(|c| !c.stable).cloned().collect();
     let design_point = DesignPointGrid::of(&cases, 1.0, params.sensors.accel_delay_samples);
     Ok(Robustness {
@@ -817,13 +835,8 @@ pub fn robustness_with(
         unsettled,
         worst_kick_vs_nominal_uncontrolled: worst_kick.kick_vs_nominal_uncontrolled,
         worst_jerk_ratio: worst_jerk.jerk_ratio,
-        over_kick_limit: cases
-            .iter()
-            .filter(|c| c.kick_vs_nominal_uncontrolled >= GRID_KICK_LIMIT)
-            .count(),
-        pass: all_stable
-            && worst_kick.kick_vs_nominal_uncontrolled < GRID_KICK_LIMIT
-            && worst_jerk.jerk_ratio >= GRID_JERK_RATIO_LIMIT,
+        over_kick_limit,
+        pass,
         worst_kick_case: worst_kick,
         worst_jerk_case: worst_jerk,
         grid: cases,

@@ -12,8 +12,9 @@
 //! residual: r = a_measured - a_model,  dw = (machine - wheel speed)_measured - (..)_model
 //! follow:   u_follow = Qs[u_follow seen] - (Qs/Gn_des)[r]      slow observer on the residual
 //!                      (through a tip a 0.1 Hz trim's, the 8 Hz one fading in after it)
-//!           + damping gains x (dw + 2 pi f_twist sum(dw) dt)    inner loop on the residual
-//!                                                               speed and angle (the lashes)
+//!           + k_axle damping gains x (dw + 2 pi f_twist sum(dw) dt)    inner loop on the
+//!                                            residual speed and angle (the lashes; k_axle
+//!                                            1.5 front, 1 rear)
 //! vehicle:  u_model + u_follow, within each machine's limits and rate
 //! ```
 //!
@@ -91,6 +92,15 @@ pub struct FollowSpec {
     /// that PD), Hz; 0: on the speed difference only. Absent: 3.
     #[serde(default = "twist_corner_default")]
     pub twist_corner_hz: f64,
+    /// The damping on the residual of the front axle: its gain over `[damping]
+    /// front_nm_s_per_rad` (the copy's own inner loop keeps that gain; this one acts only on
+    /// what the vehicle does apart from its copy), on the speed difference and the angle
+    /// alike; > 0. Absent: 1.5 (README, "The residual loop's own front gain").
+    #[serde(default = "front_damping_factor_default")]
+    pub front_damping_factor: f64,
+    /// The same for the rear axle, over `[damping] rear_nm_s_per_rad`; > 0. Absent: 1.
+    #[serde(default = "rear_damping_factor_default")]
+    pub rear_damping_factor: f64,
     /// The largest residual machine-to-wheel speed difference taken as true, rad/s at the
     /// wheels: a larger one is a speed sensor's fault (a wheel-speed message off), not the
     /// lashes (on the extended grid they make at most 1.3), and is neither integrated into the
@@ -157,6 +167,14 @@ fn scheduled_q_cutoff_default() -> f64 {
 
 fn twist_corner_default() -> f64 {
     3.0
+}
+
+fn front_damping_factor_default() -> f64 {
+    1.5
+}
+
+fn rear_damping_factor_default() -> f64 {
+    1.0
 }
 
 /// Per-mode cutoffs, Hz; a mode without one takes the `[follow]` key's (`q_cutoff_hz`,
@@ -226,6 +244,8 @@ impl Default for FollowSpec {
             scheduled_q_cutoff_hz: scheduled_q_cutoff_default(),
             q_cutoff_hz_by_mode: ModeCutoffsHz::default(),
             twist_corner_hz: twist_corner_default(),
+            front_damping_factor: front_damping_factor_default(),
+            rear_damping_factor: rear_damping_factor_default(),
             residual_speed_limit_rad_s: residual_speed_limit_default(),
             twist_forget_hz: twist_forget_default(),
             tip_trim_hz: tip_trim_default(),
@@ -345,6 +365,17 @@ impl Follower {
             return Err(DesignError::Config(format!(
                 "follow.twist_corner_hz must be >= 0 and below the Nyquist frequency (got {tc})"
             )));
+        }
+        for (key, v) in [
+            (
+                "follow.front_damping_factor",
+                cfg.follow.front_damping_factor,
+            ),
+            ("follow.rear_damping_factor", cfg.follow.rear_damping_factor),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(DesignError::Config(format!("{key} must be > 0 (got {v})")));
+            }
         }
         let sl = cfg.follow.residual_speed_limit_rad_s;
         if !(sl.is_finite() && sl >= 0.0) {
@@ -661,13 +692,13 @@ impl Follower {
             for (machine, gain, filt, tw) in [
                 (
                     c.front_machine,
-                    c.cfg.damping.front_nm_s_per_rad,
+                    c.cfg.damping.front_nm_s_per_rad * c.cfg.follow.front_damping_factor,
                     &mut self.damp_front,
                     &mut tw_front,
                 ),
                 (
                     Some(c.rear_machine),
-                    c.cfg.damping.rear_nm_s_per_rad,
+                    c.cfg.damping.rear_nm_s_per_rad * c.cfg.follow.rear_damping_factor,
                     &mut self.damp_rear,
                     &mut tw_rear,
                 ),

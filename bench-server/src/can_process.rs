@@ -18,7 +18,7 @@ use hil_runtime::rt;
 use hil_runtime::scenario::Signal;
 use hil_runtime::shm::Link;
 use hil_runtime::stepper::Command;
-use hil_runtime::summary::{BridgeCounters, BridgeSummary, write_summary};
+use hil_runtime::summary::{BridgeCounters, BridgeSummary, write_summary_reserved};
 use hil_samples::{DriverInput, FLAG_END, TorqueCommand};
 use io_bridge::backend::{self, Bus, LogWriter};
 use io_bridge::dbc::Database;
@@ -468,6 +468,11 @@ pub fn bridge(a: BridgeArgs) -> Result<()> {
     }
     let mapping = load_mapping(&a.files)?;
     let pinned = a.core.map(rt::pin_to_core);
+    // Room for the summary, whatever fills the disk meanwhile.
+    let reserve = a
+        .out
+        .as_deref()
+        .map(|d| hil_runtime::files::Reserve::take(d, "io-bridge", 64 << 10));
     // The kernel's threads that move a tty's bytes, real-time for the run (from a thread of its
     // own, started before this one turns SCHED_FIFO).
     let tty_hold = a.tty_workers_fifo.map(rt::TtyWorkersHold::start);
@@ -821,11 +826,10 @@ pub fn bridge(a: BridgeArgs) -> Result<()> {
             .collect(),
         tty_workers,
     };
-    match &a.out {
-        Some(dir) => {
-            write_summary(dir, "io-bridge", &summary).context("writing the bridge's summary")?
-        }
-        None => println!("{}", serde_json::to_string(&summary)?),
+    match (&a.out, reserve) {
+        (Some(dir), Some(reserve)) => write_summary_reserved(reserve, dir, "io-bridge", &summary)
+            .context("writing the bridge's summary")?,
+        _ => println!("{}", serde_json::to_string(&summary)?),
     }
     Ok(())
 }

@@ -200,6 +200,66 @@ fn small_disk(d: &Path) -> Option<Mounted> {
     Some(Mounted(d.to_path_buf()))
 }
 
+/// Writes zeros into `p` until the disk is full (ENOSPC); the bytes written.
+fn fill_disk(p: &Path) -> u64 {
+    use std::io::Write;
+    let mut f = std::fs::File::create(p).unwrap();
+    let block = vec![0u8; 4096];
+    let mut n = 0u64;
+    loop {
+        match f.write(&block) {
+            Ok(0) => return n,
+            Ok(k) => n += k as u64,
+            Err(e) if e.raw_os_error() == Some(28) => return n,
+            Err(e) => panic!("filling {}: {e}", p.display()),
+        }
+    }
+}
+
+#[test]
+fn a_summary_goes_into_the_space_reserved_for_it_whoever_fills_the_disk_at_the_end() {
+    // At the end of a run the plant writes its summary while the recorder formats the trace
+    // into the same directory: space the plant freed for its summary went to the recorder when
+    // the recorder asked first, and the run lost the plant's summary (a flaky CI failure).
+    let _serial = serial();
+    let d = scratch("reserve");
+    let Some(_mounted) = small_disk(&d) else {
+        return;
+    };
+    let summary = vec![b'x'; 20 << 10];
+    let reserve = hil_runtime::files::Reserve::take(&d, "plant", 64 << 10);
+    assert!(fill_disk(&d.join("trace.csv")) > 0);
+    reserve
+        .write_atomic(&d.join("plant.summary.json"), &summary)
+        .expect("the summary fits in its reserve on a full disk");
+    assert_eq!(
+        std::fs::read(d.join("plant.summary.json")).unwrap(),
+        summary
+    );
+    assert!(
+        !d.join(".plant.reserve").exists(),
+        "the placeholder is renamed"
+    );
+    // The old way, freeing the space first, loses the summary to a writer that asks first.
+    std::fs::remove_file(d.join("trace.csv")).unwrap();
+    let reserve = hil_runtime::files::Reserve::take(&d, "controller", 64 << 10);
+    fill_disk(&d.join("trace.csv"));
+    reserve.release();
+    fill_disk(&d.join("trace2.csv"));
+    let lost = hil_runtime::files::write_atomic(&d.join("controller.summary.json"), &summary);
+    assert_eq!(lost.unwrap_err().raw_os_error(), Some(28));
+    // A summary longer than its reserve still needs free space, and says so.
+    let reserve = hil_runtime::files::Reserve::take(&d, "recorder", 4 << 10);
+    assert_eq!(
+        reserve
+            .write_atomic(&d.join("recorder.summary.json"), &summary)
+            .unwrap_err()
+            .raw_os_error(),
+        Some(28)
+    );
+    assert!(!d.join("recorder.summary.json").exists(), "no half summary");
+}
+
 #[test]
 fn a_full_disk_cuts_the_trace_at_its_last_whole_row_and_fails_the_run_saying_so() {
     let _serial = serial();

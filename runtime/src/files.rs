@@ -79,33 +79,67 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
 }
 
 /// Disk space held for a file that must be written at the end whatever fills the disk meanwhile
-/// (a summary, a report): a preallocated placeholder, released just before the write.
+/// (a summary, a report): a preallocated placeholder that the file is later written into.
+///
+/// Writing into the reserved blocks ([`Reserve::write_atomic`]) rather than freeing them first
+/// matters when several processes share the disk: space freed at the end of a run goes to
+/// whichever writer asks first (the recorder formatting its trace, say), and the summary that
+/// needed it would be lost.
 pub struct Reserve {
     path: std::path::PathBuf,
+    file: Option<std::fs::File>,
 }
 
 impl Reserve {
-    /// Holds `bytes` in `dir` for `name` (best effort: a file system that cannot preallocate
-    /// gives an empty placeholder).
+    /// Holds `bytes` in `dir` for `name` (best effort: a file system that cannot preallocate,
+    /// or a disk already full, gives a placeholder without the space).
     pub fn take(dir: &Path, name: &str, bytes: u64) -> Reserve {
         let path = dir.join(format!(".{name}.reserve"));
-        if let Ok(f) = std::fs::File::create(&path) {
+        let file = std::fs::File::create(&path).ok();
+        if let Some(f) = &file {
             let _ = nix::fcntl::fallocate(
-                &f,
+                f,
                 nix::fcntl::FallocateFlags::empty(),
                 0,
                 bytes as nix::libc::off_t,
             );
         }
-        Reserve { path }
+        Reserve { path, file }
     }
 
-    /// Frees the space (for the write that follows).
+    /// Writes `bytes` to `path` (in the same directory) atomically, into the reserved space:
+    /// the placeholder is overwritten from its start, cut to the length, flushed to disk and
+    /// renamed over `path`. Bytes beyond the reservation need free space like any write.
+    pub fn write_atomic(mut self, path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+        use std::io::{Seek, Write};
+        let Some(mut f) = self.file.take() else {
+            // No placeholder: an ordinary atomic write, after freeing the name.
+            let _ = std::fs::remove_file(&self.path);
+            return write_atomic(path, bytes);
+        };
+        let r = (|| {
+            f.seek(std::io::SeekFrom::Start(0))?;
+            f.write_all(bytes)?;
+            f.set_len(bytes.len() as u64)?;
+            f.sync_all()?;
+            std::fs::rename(&self.path, path)
+        })();
+        drop(f);
+        if r.is_err() {
+            // The space is freed (Drop) and the ordinary way tried: what is left may suffice.
+            let _ = std::fs::remove_file(&self.path);
+            return write_atomic(path, bytes);
+        }
+        Ok(())
+    }
+
+    /// Frees the space (for writes that follow).
     pub fn release(self) {}
 }
 
 impl Drop for Reserve {
     fn drop(&mut self) {
+        // After a successful `write_atomic` the name is gone; removing it again is harmless.
         let _ = std::fs::remove_file(&self.path);
     }
 }

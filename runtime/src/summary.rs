@@ -294,6 +294,18 @@ pub fn write_summary<T: Serialize>(dir: &Path, process: &str, s: &T) -> std::io:
     crate::files::write_atomic(&summary_path(dir, process), text.as_bytes())
 }
 
+/// Writes a summary atomically into the space `reserve` holds (taken at the process's start),
+/// so a disk filled meanwhile, by this run or another writer, still gets the summary.
+pub fn write_summary_reserved<T: Serialize>(
+    reserve: crate::files::Reserve,
+    dir: &Path,
+    process: &str,
+    s: &T,
+) -> std::io::Result<()> {
+    let text = serde_json::to_string_pretty(s)?;
+    reserve.write_atomic(&summary_path(dir, process), text.as_bytes())
+}
+
 /// A summary that cannot be had.
 #[derive(Debug, thiserror::Error)]
 pub enum SummaryError {

@@ -20,7 +20,7 @@ use hil_runtime::latency::{Hop, HopRecorder};
 use hil_runtime::plan::{CONTROLLER_PRIORITY, CommandSource, RunPlan};
 use hil_runtime::shm::{Backoff, Link, command_sample, view_of};
 use hil_runtime::stepper::Command;
-use hil_runtime::summary::{ControllerSummary, Memory, write_summary};
+use hil_runtime::summary::{ControllerSummary, Memory, write_summary_reserved};
 use hil_runtime::{files, rt};
 use hil_samples::FLAG_END;
 
@@ -222,6 +222,6 @@ fn run(args: Args) -> Result<()> {
             steady_state: probe.report(),
         },
     };
-    reserve.release();
-    write_summary(&plan.out, "controller", &summary).context("writing the controller's summary")
+    write_summary_reserved(reserve, &plan.out, "controller", &summary)
+        .context("writing the controller's summary")
 }

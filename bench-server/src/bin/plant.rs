@@ -15,7 +15,7 @@ use hil_runtime::pacing::{Answer, Lockstep, Pacer, Realtime, Stop};
 use hil_runtime::plan::{PLANT_PRIORITY, RunPlan};
 use hil_runtime::shm::{Link, TraceDelivery, command_of, state_sample};
 use hil_runtime::stepper::{DriverStep, Stepper};
-use hil_runtime::summary::{Memory, PlantSummary, write_summary};
+use hil_runtime::summary::{Memory, PlantSummary, write_summary_reserved};
 use hil_runtime::{files, rt};
 use hil_samples::{FLAG_ABORTED, FLAG_END, PlantState, TRACE_MAX_COLUMNS, TraceRow};
 
@@ -246,8 +246,8 @@ fn run(args: Args) -> Result<()> {
             ..r.timing.clone()
         });
     }
-    reserve.release();
-    write_summary(&plan.out, "plant", &summary).context("writing the plant's summary")?;
+    write_summary_reserved(reserve, &plan.out, "plant", &summary)
+        .context("writing the plant's summary")?;
     match failure {
         None => Ok(()),
         Some(e) => bail!(

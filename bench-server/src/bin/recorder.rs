@@ -20,7 +20,7 @@ use hil_runtime::files;
 use hil_runtime::plan::RunPlan;
 use hil_runtime::rt;
 use hil_runtime::shm::{Link, TraceDelivery};
-use hil_runtime::summary::{RecorderSummary, write_summary};
+use hil_runtime::summary::{RecorderSummary, write_summary_reserved};
 use hil_runtime::trace::{RowSpill, TraceWriteError, TraceWriter};
 use hil_samples::{FLAG_ABORTED, FLAG_END};
 
@@ -228,8 +228,8 @@ fn run(args: Args) -> Result<()> {
         peak_rss_kib: rt::peak_rss_kib(),
         error: error.clone(),
     };
-    reserve.release();
-    write_summary(&plan.out, "recorder", &summary).context("writing the recorder's summary")?;
+    write_summary_reserved(reserve, &plan.out, "recorder", &summary)
+        .context("writing the recorder's summary")?;
     if let Some(why) = error {
         bail!(
             "{why}: trace {} holds {written} of the {rows} rows received (incomplete)",

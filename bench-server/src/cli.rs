@@ -349,6 +349,12 @@ pub enum Cmd {
         /// Spread of the robustness grid (fraction).
         #[arg(long, default_value_t = 0.2)]
         spread: f64,
+        /// With --robustness: what each case's controller is designed on. `nominal` is the
+        /// grid's target; `mass` (the case's mass known: a perfect mass estimate) and `vehicle`
+        /// (every factor known) are diagnostics that tell a robustness failure from a limit of
+        /// the design, their verdicts reported, not binding.
+        #[arg(long, value_enum, default_value_t = bench_server::compare::GridDesign::Nominal, requires = "robustness", conflicts_with = "transitions")]
+        design_on: bench_server::compare::GridDesign,
         /// With sensor noise (`[sensors] accel_noise_rms_mps2` in the parameter file): compare
         /// each mode with this many noise seeds from the file's `seed` on; every target must hold
         /// on every seed, and the worst seed's runs are the ones reported and drawn.

@@ -496,11 +496,71 @@ pub const GRID_KICK_LIMIT: f64 = 0.25;
 /// its controlled jerk.
 pub const GRID_JERK_RATIO_LIMIT: f64 = 4.0;
 
+/// What each case's controller of a robustness grid is designed on.
+///
+/// The controller issue's grid designs on the nominal vehicle (the controller does not know
+/// the perturbation): that is the target. The other two are diagnostics that tell a
+/// robustness failure from a design limit: `mass` is what a perfect mass estimate would give
+/// an adaptive design at best, `vehicle` what the design gives on a vehicle it knows exactly.
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Default,
+    serde::Serialize,
+    serde::Deserialize,
+    clap::ValueEnum,
+)]
+#[serde(rename_all = "snake_case")]
+pub enum GridDesign {
+    /// The nominal vehicle (the grid's target).
+    #[default]
+    Nominal,
+    /// The nominal vehicle with the case's mass.
+    Mass,
+    /// The case's vehicle: every factor known (its actuators and sensors too).
+    Vehicle,
+}
+
+impl GridDesign {
+    /// The parameters the controller is designed on for the case `plant` of the grid on
+    /// `nominal` with mass factor `km`.
+    pub fn design_params(self, nominal: &Params, plant: &Params, km: f64) -> Params {
+        match self {
+            GridDesign::Nominal => nominal.clone(),
+            GridDesign::Mass => perturb(nominal, 1.0, 1.0, 1.0, km),
+            GridDesign::Vehicle => plant.clone(),
+        }
+    }
+}
+
+impl Robustness {
+    /// Whether this grid's verdict is the target's (designed on the nominal vehicle), or a
+    /// diagnostic's, reported only.
+    pub fn binding(&self) -> bool {
+        self.design == GridDesign::Nominal
+    }
+}
+
+impl std::fmt::Display for GridDesign {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            GridDesign::Nominal => "the nominal vehicle",
+            GridDesign::Mass => "the nominal vehicle with the case's mass",
+            GridDesign::Vehicle => "the case's vehicle",
+        })
+    }
+}
+
 /// The worst cases over the grid of one mode.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct Robustness {
     /// Mode.
     pub mode: Mode,
+    /// What each case's controller was designed on (the target: `nominal`).
+    pub design: GridDesign,
     /// Cases run.
     pub cases: usize,
     /// Every case stable.
@@ -651,7 +711,8 @@ fn settled(r: &Run, window: (f64, f64)) -> bool {
 /// One case of the robustness grid, uncontrolled and controlled: the plant perturbed by `factors`
 /// (stiffness, damping, inertia, mass, as [`perturb`]), its actuators' time constants times
 /// `actuator_time_factor`, its acceleration delayed `sensor_delay_samples`; the controller
-/// designed on the nominal `params` (it does not know the perturbation).
+/// designed on what `design` says (the nominal `params`: it does not know the perturbation).
+#[allow(clippy::too_many_arguments)] // the case's coordinates on the grid, one each
 pub fn case_runs(
     params: &Params,
     mode: Mode,
@@ -660,6 +721,7 @@ pub fn case_runs(
     factors: [f64; 4],
     actuator_time_factor: f64,
     sensor_delay_samples: u32,
+    design: GridDesign,
 ) -> Result<(Run, Run), RunError> {
     let [ks, kd, kj, km] = factors;
     let mut p = scale_actuators(&perturb(params, ks, kd, kj, km), actuator_time_factor);
@@ -670,7 +732,8 @@ pub fn case_runs(
         scenario: scenario.clone(),
         drive: Drive::Scenario(ControllerSpec::Uncontrolled {}),
     })?;
-    let on = crate::offline::run_with_design(&p, params, mode, scenario, cfg)?;
+    let design = design.design_params(params, &p, km);
+    let on = crate::offline::run_with_design(&p, &design, mode, scenario, cfg)?;
     Ok((off, on))
 }
 
@@ -694,9 +757,18 @@ pub fn robust_case(
     scenario: &Scenario,
     cfg: &ControllerConfig,
     at: GridPoint,
+    design: GridDesign,
 ) -> Result<RobustCase, RunError> {
     let (nominal_kick, window) = grid_reference(params, mode, scenario, cfg)?;
-    grid_case(params, mode, scenario, cfg, at, nominal_kick, window)
+    grid_case(
+        params,
+        mode,
+        scenario,
+        cfg,
+        (at, design),
+        nominal_kick,
+        window,
+    )
 }
 
 // What every case of a grid is judged against: the nominal vehicle's uncontrolled tip-in kick,
@@ -725,7 +797,7 @@ fn grid_case(
     mode: Mode,
     scenario: &Scenario,
     cfg: &ControllerConfig,
-    at: GridPoint,
+    (at, design): (GridPoint, GridDesign),
     nominal_kick: f64,
     window: (f64, f64),
 ) -> Result<RobustCase, RunError> {
@@ -742,6 +814,7 @@ fn grid_case(
         factors,
         actuator_time_factor,
         sensor_delay_samples,
+        design,
     )?;
     // As the nominal comparison measures it: below the default prominence at the fine one (an
     // upper bound), so no case reads 0 or an infinite ratio.
@@ -773,16 +846,24 @@ pub fn robustness(
     cfg: &ControllerConfig,
     spread: f64,
 ) -> Result<Robustness, RunError> {
-    robustness_with(params, mode, scenario, cfg, spread, &mut |_, _| {})
+    robustness_with(
+        params,
+        mode,
+        scenario,
+        cfg,
+        (spread, GridDesign::Nominal),
+        &mut |_, _| {},
+    )
 }
 
-/// [`robustness`], calling `progress(done, of)` after each case (for a progress bar).
+/// [`robustness`] with each case's controller designed on `design`, calling
+/// `progress(done, of)` after each case (for a progress bar).
 pub fn robustness_with(
     params: &Params,
     mode: Mode,
     scenario: &Scenario,
     cfg: &ControllerConfig,
-    spread: f64,
+    (spread, design): (f64, GridDesign),
     progress: &mut dyn FnMut(usize, usize),
 ) -> Result<Robustness, RunError> {
     let (nominal_kick, window) = grid_reference(params, mode, scenario, cfg)?;
@@ -812,7 +893,7 @@ pub fn robustness_with(
                         mode,
                         scenario,
                         cfg,
-                        g,
+                        (g, design),
                         nominal_kick,
                         window,
                     )?);
@@ -830,6 +911,7 @@ pub fn robustness_with(
     Ok(Robustness {
         design_point,
         mode,
+        design,
         cases: cases.len(),
         all_stable,
         unsettled,

@@ -844,3 +844,53 @@ fn compare_at_the_design_point_passes_every_target_on_every_seed() {
         }
     }
 }
+
+/// `compare --robustness --design-on vehicle`: each case's controller designed on the case's
+/// vehicle, said in compare.json and on the screen as a diagnostic; asked without the grid,
+/// refused naming what it needs.
+#[test]
+fn compare_design_on_is_a_diagnostic_of_the_grid_and_needs_it() {
+    let d = scratch("compare-design-on");
+    let pp = paper(&d);
+    let err = run_err(bin().args(["compare", "--design-on", "mass", "--mode", "cs-series"]));
+    assert!(err.contains("--robustness"), "{err}");
+    let err = run_err(bin().args(["compare", "--robustness", "--design-on", "exact"]));
+    assert!(err.contains("nominal") && err.contains("vehicle"), "{err}");
+    let text = run_ok(
+        bin()
+            .args([
+                "compare",
+                "--robustness",
+                "--design-on",
+                "vehicle",
+                "--mode",
+                "cs-series",
+                "--params",
+            ])
+            .arg(&pp)
+            .arg("--out")
+            .arg(&d),
+    );
+    assert!(
+        text.contains("designed on the case's vehicle (a diagnostic"),
+        "{text}"
+    );
+    let v: Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("compare.json")).unwrap()).unwrap();
+    let r = &v["robustness"][0];
+    assert_eq!(r["design"], "vehicle", "{r}");
+    assert_eq!(r["cases"], 81, "{r}");
+    // The verdict word of a diagnostic grid is a report, not PASS / FAIL.
+    let line = text
+        .lines()
+        .find(|l| l.starts_with("robustness cs-series") && l.contains("cases, all stable"))
+        .unwrap();
+    assert!(
+        line.ends_with(if r["pass"] == true {
+            "met (reported)"
+        } else {
+            "missed (reported)"
+        }),
+        "{line}"
+    );
+}

@@ -754,6 +754,7 @@ fn grid_corner(
         &Scenario::default_scenario(),
         cfg,
         at,
+        bench_server::compare::GridDesign::Nominal,
     )
     .unwrap()
 }
@@ -883,4 +884,57 @@ fn cs_parallels_faster_residual_observer_takes_its_8_hz_worst_grid_corner_down()
     assert!(fast.stable && slow.stable, "{fast:?} {slow:?}");
     assert!(fast.kick_vs_nominal_uncontrolled < 0.1, "{fast:?}");
     assert!(slow.kick_vs_nominal_uncontrolled > 0.12, "{slow:?}");
+}
+
+/// `compare --robustness --design-on`: the grid with each case's controller designed on the
+/// nominal vehicle (the target), on the nominal with the case's mass, or on the case's vehicle.
+/// At the nominal vehicle the three are one design (bit for bit); a vehicle that differs in its
+/// mass only gets the same design from `mass` and `vehicle`, another than the nominal one. And
+/// cd's lighter, stiffer corner at the design point is a limit of the design (its 8 Hz
+/// shaping), not of its robustness: designed on that very vehicle its kick stays over the
+/// grid's quarter (0.531 of the nominal uncontrolled kick, 0.410 designed on the nominal;
+/// README "What the lighter vehicles' kick is").
+#[test]
+fn a_grid_designed_on_each_vehicle_tells_a_limit_of_the_design_from_one_of_robustness() {
+    use bench_server::compare::{GRID_KICK_LIMIT, GridDesign, GridPoint, robust_case};
+    let (p, sc, cfg) = (
+        design_point(0),
+        Scenario::default_scenario(),
+        ControllerConfig::default(),
+    );
+    let case = |factors: [f64; 4], design: GridDesign| {
+        let at = GridPoint {
+            factors,
+            actuator_time_factor: 1.0,
+            sensor_delay_samples: 1,
+        };
+        robust_case(&p, Mode::ChargeDepleting, &sc, &cfg, at, design).unwrap()
+    };
+    let bits =
+        |c: &bench_server::compare::RobustCase| (c.kick_mps2.to_bits(), c.jerk_ratio.to_bits());
+    let nominal = case([1.0; 4], GridDesign::Nominal);
+    for d in [GridDesign::Mass, GridDesign::Vehicle] {
+        assert_eq!(bits(&case([1.0; 4], d)), bits(&nominal), "{d:?}");
+    }
+    let light = [1.0, 1.0, 1.0, 0.8];
+    let (n, m, v) = (
+        case(light, GridDesign::Nominal),
+        case(light, GridDesign::Mass),
+        case(light, GridDesign::Vehicle),
+    );
+    assert_eq!(bits(&m), bits(&v));
+    assert_ne!(bits(&m), bits(&n));
+    let corner = [1.2, 1.0, 1.2, 0.8];
+    let (n, v) = (
+        case(corner, GridDesign::Nominal),
+        case(corner, GridDesign::Vehicle),
+    );
+    assert!(n.stable && v.stable);
+    assert!(
+        v.kick_vs_nominal_uncontrolled > GRID_KICK_LIMIT
+            && v.kick_vs_nominal_uncontrolled > n.kick_vs_nominal_uncontrolled,
+        "designed on the vehicle {:.3}, on the nominal {:.3}",
+        v.kick_vs_nominal_uncontrolled,
+        n.kick_vs_nominal_uncontrolled
+    );
 }

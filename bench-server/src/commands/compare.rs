@@ -50,6 +50,8 @@ pub struct Options {
     pub actuators: bool,
     /// Noise seeds per mode.
     pub seeds: u64,
+    /// What each grid case's controller is designed on.
+    pub design: bench_server::compare::GridDesign,
 }
 
 pub fn run(opt: Options, files: &RunFiles, out: &Path, json: bool) -> Result<()> {
@@ -59,6 +61,7 @@ pub fn run(opt: Options, files: &RunFiles, out: &Path, json: bool) -> Result<()>
         spread,
         actuators,
         seeds,
+        design,
     } = opt;
     if !(spread.is_finite() && spread > 0.0 && spread < 0.9) {
         bail!("--spread must be within (0, 0.9) (got {spread})");
@@ -135,14 +138,28 @@ pub fn run(opt: Options, files: &RunFiles, out: &Path, json: bool) -> Result<()>
             real_results.push(one(rp, "-real")?);
         }
         if robust {
-            let r = compare::robustness_with(&params, m, &scenario, &cfg, spread, &mut |_, _| {
-                if let Some(b) = &bar {
-                    b.inc(1);
-                    b.set_message(format!("robustness {m}"));
-                }
-            })
+            let r = compare::robustness_with(
+                &params,
+                m,
+                &scenario,
+                &cfg,
+                (spread, design),
+                &mut |_, _| {
+                    if let Some(b) = &bar {
+                        b.inc(1);
+                        b.set_message(format!("robustness {m}"));
+                    }
+                },
+            )
             .with_context(|| format!("robustness, mode {m}"))?;
-            write_worst(&params, m, &scenario, &cfg, &r.worst_kick_case, out)?;
+            write_worst(
+                &params,
+                m,
+                &scenario,
+                &cfg,
+                (&r.worst_kick_case, design),
+                out,
+            )?;
             let mut grid = Vec::new();
             compare::write_grid_csv(&mut grid, &r.grid).context("the grid as CSV")?;
             super::write_out(out, &format!("grid-{m}.csv"), &grid)?;
@@ -156,7 +173,7 @@ pub fn run(opt: Options, files: &RunFiles, out: &Path, json: bool) -> Result<()>
         .iter()
         .chain(&real_results)
         .all(|c| c.targets.iter().all(|t| t.pass))
-        && robust_results.iter().all(|r| r.pass);
+        && robust_results.iter().all(|r| r.pass || !r.binding());
     let report = CompareReport {
         command: "compare",
         actuators: if real.is_some() { "ideal" } else { "as given" },
@@ -242,7 +259,10 @@ fn write_worst(
     m: Mode,
     scenario: &hil_runtime::scenario::Scenario,
     cfg: &controller::ControllerConfig,
-    case: &bench_server::compare::RobustCase,
+    (case, design): (
+        &bench_server::compare::RobustCase,
+        bench_server::compare::GridDesign,
+    ),
     out: &Path,
 ) -> Result<()> {
     use bench_server::compare;
@@ -254,6 +274,7 @@ fn write_worst(
         case.factors,
         case.actuator_time_factor,
         case.sensor_delay_samples,
+        design,
     )
     .with_context(|| format!("robustness, mode {m}: the worst case again"))?;
     for (name, r) in [("off", &off), ("on", &on)] {
@@ -394,6 +415,12 @@ fn case(c: &bench_server::compare::RobustCase) -> String {
 }
 
 fn print_robustness(robust_results: &[bench_server::compare::Robustness]) {
+    if let Some(r) = robust_results.iter().find(|r| !r.binding()) {
+        println!(
+            "robustness: each case's controller designed on {} (a diagnostic: the grid's target designs on the nominal vehicle, so its verdict is reported, not binding)",
+            r.design
+        );
+    }
     for r in robust_results {
         // The first few on the screen; every one in compare.json.
         const SHOWN: usize = 5;
@@ -427,7 +454,7 @@ fn print_robustness(robust_results: &[bench_server::compare::Robustness]) {
             r.worst_jerk_ratio,
             bench_server::compare::GRID_JERK_RATIO_LIMIT,
             case(&r.worst_jerk_case),
-            if r.pass { "PASS" } else { "FAIL" }
+            verdict_word(r.pass, r.binding())
         );
         // The controller issue's grid at the vehicle's own actuators and delay, when the grid
         // is extended beyond it: how much of a failure is the extension's.
@@ -442,7 +469,7 @@ fn print_robustness(robust_results: &[bench_server::compare::Robustness]) {
                 d.worst_kick_vs_nominal_uncontrolled,
                 d.over_kick_limit,
                 d.worst_jerk_ratio,
-                if d.pass { "PASS" } else { "FAIL" }
+                verdict_word(d.pass, r.binding())
             ),
             Some(_) => {}
             None => println!(

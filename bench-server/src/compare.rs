@@ -418,6 +418,8 @@ pub struct RobustCase {
     pub actuator_time_factor: f64,
     /// Delay of the measured acceleration, samples.
     pub sensor_delay_samples: u32,
+    /// What its controller was designed on.
+    pub design: GridDesign,
     /// Controlled tip-in kick, m/s^2 (0 when no oscillation is left).
     pub kick_mps2: f64,
     /// Controlled kick / nominal uncontrolled kick.
@@ -444,6 +446,8 @@ pub struct GridRow {
     pub actuator_time_factor: f64,
     /// Delay of the measured acceleration, samples.
     pub sensor_delay_samples: u32,
+    /// What the case's controller was designed on (`nominal`: the grid's target).
+    pub design: GridDesign,
     /// Controlled tip-in kick, m/s^2.
     pub kick_mps2: f64,
     /// Controlled kick / nominal uncontrolled kick (target < 0.25).
@@ -469,6 +473,7 @@ impl From<&RobustCase> for GridRow {
             mass_factor,
             actuator_time_factor: c.actuator_time_factor,
             sensor_delay_samples: c.sensor_delay_samples,
+            design: c.design,
             kick_mps2: c.kick_mps2,
             kick_vs_nominal_uncontrolled: c.kick_vs_nominal_uncontrolled,
             jerk_ratio: c.jerk_ratio,
@@ -826,6 +831,7 @@ fn grid_case(
         factors,
         actuator_time_factor,
         sensor_delay_samples,
+        design,
         kick_mps2: kick,
         kick_vs_nominal_uncontrolled: kick / nominal_kick,
         jerk_ratio: if jerk_on > 0.0 {
@@ -1033,6 +1039,7 @@ mod tests {
             factors: [1.0; 4],
             actuator_time_factor: ka,
             sensor_delay_samples: dl,
+            design: GridDesign::Nominal,
             kick_mps2: kick,
             kick_vs_nominal_uncontrolled: kick,
             jerk_ratio: jerk,

@@ -529,6 +529,10 @@ fn compare_robustness_writes_the_worst_case_it_judged() {
             .collect::<Result<_, _>>()
             .unwrap();
     assert_eq!(rows.len(), 81);
+    assert!(
+        rows.iter()
+            .all(|c| c.design == bench_server::compare::GridDesign::Nominal)
+    );
     let top = rows
         .iter()
         .max_by(|a, b| {
@@ -879,7 +883,20 @@ fn compare_design_on_is_a_diagnostic_of_the_grid_and_needs_it() {
         serde_json::from_str(&std::fs::read_to_string(d.join("compare.json")).unwrap()).unwrap();
     let r = &v["robustness"][0];
     assert_eq!(r["design"], "vehicle", "{r}");
+    assert_eq!(r["worst_kick_case"]["design"], "vehicle", "{r}");
     assert_eq!(r["cases"], 81, "{r}");
+    // Every row of grid-MODE.csv says what its controller was designed on.
+    let grid = std::fs::read_to_string(d.join("grid-cs-series.csv")).unwrap();
+    let mut lines = grid.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = header.iter().position(|h| *h == "design").unwrap();
+    let rows: Vec<&str> = lines.collect();
+    assert_eq!(rows.len(), 81);
+    assert!(
+        rows.iter()
+            .all(|l| l.split(',').nth(col) == Some("vehicle")),
+        "{grid}"
+    );
     // The verdict word of a diagnostic grid is a report, not PASS / FAIL.
     let line = text
         .lines()

@@ -355,6 +355,10 @@ pub enum Cmd {
         /// the design, their verdicts reported, not binding.
         #[arg(long, value_enum, default_value_t = bench_server::compare::GridDesign::Nominal, requires = "robustness", conflicts_with = "transitions")]
         design_on: bench_server::compare::GridDesign,
+        /// Runs at once on the robustness grid and over the seeds (threads; default: the
+        /// machine's cores). The results do not depend on it.
+        #[arg(long, default_value_t = bench_server::compare::default_jobs())]
+        jobs: usize,
         /// With sensor noise (`[sensors] accel_noise_rms_mps2` in the parameter file): compare
         /// each mode with this many noise seeds from the file's `seed` on; every target must hold
         /// on every seed, and the worst seed's runs are the ones reported and drawn.

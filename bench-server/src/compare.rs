@@ -299,21 +299,27 @@ pub struct SeedSweep {
 
 /// [`compare_mode`] with the sensors' seed `first`, `first + 1`, ... (`n` seeds): with noise
 /// one seed is one sample of the closed loop, and a target holds only if it holds on every one.
-/// Returns the worst seed's comparison, with the sweep.
+/// Returns the worst seed's comparison, with the sweep. `jobs` seeds run at once (the results do
+/// not depend on it).
 pub fn compare_seeds(
     params: &Params,
     mode: Mode,
     scenario: &Scenario,
     cfg: &ControllerConfig,
-    first: u64,
-    n: u64,
+    (first, n): (u64, u64),
+    jobs: usize,
 ) -> Result<(ModeComparison, SeedSweep), RunError> {
-    let mut all = Vec::new();
-    for seed in first..first + n.max(1) {
-        let mut p = params.clone();
-        p.sensors.seed = seed;
-        all.push((seed, compare_mode(&p, mode, scenario, cfg)?));
-    }
+    let seeds: Vec<u64> = (first..first + n.max(1)).collect();
+    let mut all = par_map(
+        &seeds,
+        jobs,
+        &|&seed| {
+            let mut p = params.clone();
+            p.sensors.seed = seed;
+            Ok((seed, compare_mode(&p, mode, scenario, cfg)?))
+        },
+        &mut |_, _| {},
+    )?;
     let failed = |c: &ModeComparison| c.targets.iter().filter(|t| !t.pass).count();
     let worst = all
         .iter()
@@ -857,21 +863,120 @@ pub fn robustness(
         mode,
         scenario,
         cfg,
-        (spread, GridDesign::Nominal),
+        &GridSpec::new(spread),
         &mut |_, _| {},
     )
 }
 
-/// [`robustness`] with each case's controller designed on `design`, calling
-/// `progress(done, of)` after each case (for a progress bar).
+/// How a robustness grid is run.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GridSpec {
+    /// Spread of each factor (fraction): the levels `1 - spread`, 1, `1 + spread`.
+    pub spread: f64,
+    /// What each case's controller is designed on.
+    pub design: GridDesign,
+    /// Cases run at once (threads; 1: all in the calling thread). The results do not depend on
+    /// it: every case is a run of its own, and they come back in grid order.
+    pub jobs: usize,
+}
+
+impl GridSpec {
+    /// The controller issue's grid at `spread`, designed on the nominal vehicle, on every core.
+    pub fn new(spread: f64) -> Self {
+        GridSpec {
+            spread,
+            design: GridDesign::Nominal,
+            jobs: default_jobs(),
+        }
+    }
+}
+
+/// The machine's cores (1 when it cannot say).
+pub fn default_jobs() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get())
+}
+
+/// `f` over `items` on `jobs` threads, the results in the items' order; `progress(done, of)`
+/// after each, in the calling thread. The first error in the items' order is returned (the
+/// others stop taking items once one failed).
+fn par_map<T: Sync, R: Send>(
+    items: &[T],
+    jobs: usize,
+    f: &(dyn Fn(&T) -> Result<R, RunError> + Sync),
+    progress: &mut dyn FnMut(usize, usize),
+) -> Result<Vec<R>, RunError> {
+    use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+    let n = items.len();
+    if jobs <= 1 || n <= 1 {
+        let mut out = Vec::with_capacity(n);
+        for it in items {
+            out.push(f(it)?);
+            progress(out.len(), n);
+        }
+        return Ok(out);
+    }
+    let (next, failed) = (AtomicUsize::new(0), AtomicBool::new(false));
+    let mut slots: Vec<Option<R>> = (0..n).map(|_| None).collect();
+    let mut first_error: Option<(usize, RunError)> = None;
+    std::thread::scope(|scope| {
+        let (tx, rx) = std::sync::mpsc::channel();
+        for _ in 0..jobs.min(n) {
+            let (tx, next, failed) = (tx.clone(), &next, &failed);
+            scope.spawn(move || {
+                while !failed.load(Ordering::Relaxed) {
+                    let i = next.fetch_add(1, Ordering::Relaxed);
+                    let Some(it) = items.get(i) else { break };
+                    let r = f(it);
+                    if r.is_err() {
+                        failed.store(true, Ordering::Relaxed);
+                    }
+                    if tx.send((i, r)).is_err() {
+                        break;
+                    }
+                }
+            });
+        }
+        drop(tx);
+        let mut done = 0;
+        for (i, r) in rx {
+            match r {
+                Ok(v) => {
+                    slots[i] = Some(v);
+                    done += 1;
+                    progress(done, n);
+                }
+                Err(e) => {
+                    if first_error.as_ref().is_none_or(|(j, _)| i < *j) {
+                        first_error = Some((i, e));
+                    }
+                }
+            }
+        }
+    });
+    if let Some((_, e)) = first_error {
+        return Err(e);
+    }
+    Ok(slots
+        .into_iter()
+        .map(|s| s.expect("every item ran: no error was sent"))
+        .collect())
+}
+
+/// [`robustness`] as `spec` says (spread, design, threads), calling `progress(done, of)` after
+/// each case (for a progress bar).
 pub fn robustness_with(
     params: &Params,
     mode: Mode,
     scenario: &Scenario,
     cfg: &ControllerConfig,
-    (spread, design): (f64, GridDesign),
+    spec: &GridSpec,
     progress: &mut dyn FnMut(usize, usize),
 ) -> Result<Robustness, RunError> {
+    let GridSpec {
+        spread,
+        design,
+        jobs,
+    } = *spec;
     let (nominal_kick, window) = grid_reference(params, mode, scenario, cfg)?;
     let levels = [1.0 - spread, 1.0, 1.0 + spread];
     let (act, delays) = (actuator_levels(params), sensor_delay_levels(params));
@@ -883,31 +988,36 @@ pub fn robustness_with(
             }
         }
     }
-    let n_cases = levels.len().pow(3) * inner.len();
-    let mut cases = Vec::new();
+    let mut points = Vec::new();
     for &ks in &levels {
         for &kd in &levels {
             for &kj in &levels {
                 for &(km, ka, dl) in &inner {
-                    let g = GridPoint {
+                    points.push(GridPoint {
                         factors: [ks, kd, kj, km],
                         actuator_time_factor: ka,
                         sensor_delay_samples: dl,
-                    };
-                    cases.push(grid_case(
-                        params,
-                        mode,
-                        scenario,
-                        cfg,
-                        (g, design),
-                        nominal_kick,
-                        window,
-                    )?);
-                    progress(cases.len(), n_cases);
+                    });
                 }
             }
         }
     }
+    let cases = par_map(
+        &points,
+        jobs,
+        &|&g| {
+            grid_case(
+                params,
+                mode,
+                scenario,
+                cfg,
+                (g, design),
+                nominal_kick,
+                window,
+            )
+        },
+        progress,
+    )?;
     let all: Vec<&RobustCase> = cases.iter().collect();
     let (worst_kick, worst_jerk) = (worst_kick_case(&all), worst_jerk_case(&all));
     let (over_kick_limit, all_stable, pass) = judge(&all, worst_kick, worst_jerk);
@@ -1032,6 +1142,47 @@ pub fn write_figure(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_parallel_grid_keeps_the_grids_order_and_its_first_error() {
+        let items: Vec<u64> = (0..60).collect();
+        let square = |&i: &u64| -> Result<u64, RunError> {
+            // Later items finish first now and then: the order must not come from completion.
+            std::thread::sleep(std::time::Duration::from_micros((60 - i) * 20 % 300));
+            Ok(i * i)
+        };
+        let want: Vec<u64> = items.iter().map(|i| i * i).collect();
+        for jobs in [1, 2, 3, 8, 100] {
+            let mut calls = Vec::new();
+            let got = par_map(&items, jobs, &square, &mut |done, of| {
+                calls.push((done, of))
+            })
+            .unwrap();
+            assert_eq!(got, want, "jobs {jobs}");
+            assert_eq!(
+                calls,
+                (1..=60).map(|d| (d, 60)).collect::<Vec<_>>(),
+                "jobs {jobs}"
+            );
+        }
+        let failing = |&i: &u64| -> Result<u64, RunError> {
+            if i == 37 || i == 41 {
+                Err(RunError::TooLong {
+                    steps: i,
+                    columns: 0,
+                    gib: 0.0,
+                })
+            } else {
+                Ok(i)
+            }
+        };
+        for jobs in [1, 2, 8] {
+            match par_map(&items, jobs, &failing, &mut |_, _| {}) {
+                Err(RunError::TooLong { steps, .. }) => assert_eq!(steps, 37, "jobs {jobs}"),
+                other => panic!("jobs {jobs}: {other:?}"),
+            }
+        }
+    }
 
     #[test]
     fn the_design_point_grid_judges_only_its_own_cases() {

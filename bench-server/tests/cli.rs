@@ -649,6 +649,24 @@ fn compare_over_noise_seeds_reports_the_worst_and_judges_them_all() {
     assert_ne!(cd[0]["kick_ratio"], cd[1]["kick_ratio"]);
     assert_eq!(v["all_targets_met"], every_seed_passed);
     assert_eq!(out.status.success(), every_seed_passed);
+    // The seeds ran on the machine's cores; one at a time gives the same sweep, to the bit.
+    let serial: Value = serde_json::from_slice(
+        &bin()
+            .args([
+                "compare", "--json", "--seeds", "3", "--jobs", "1", "--params",
+            ])
+            .arg(&params)
+            .arg("--out")
+            .arg(d.join("serial"))
+            .output()
+            .unwrap()
+            .stdout,
+    )
+    .unwrap();
+    assert_eq!(serial["seeds"], v["seeds"]);
+    assert_eq!(serial["modes"], v["modes"]);
+    let e = run_err(bin().args(["compare", "--jobs", "0", "--mode", "cd"]));
+    assert!(e.contains("--jobs must be at least 1"), "{e}");
     // Without noise every seed is the same run: refused.
     let e = run_err(
         bin()

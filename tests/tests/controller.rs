@@ -938,3 +938,40 @@ fn a_grid_designed_on_each_vehicle_tells_a_limit_of_the_design_from_one_of_robus
         n.kick_vs_nominal_uncontrolled
     );
 }
+
+/// The robustness grid on several threads gives the grid of one thread, case for case and bit for
+/// bit (each case is a run of its own; they come back in grid order).
+#[test]
+fn the_robustness_grid_on_several_threads_is_the_grid_of_one() {
+    use bench_server::compare::{GridSpec, robustness_with};
+    let p = Params::paper();
+    let sc = Scenario::default_scenario();
+    let cfg = ControllerConfig::default();
+    let grid = |jobs| {
+        let spec = GridSpec {
+            jobs,
+            ..GridSpec::new(0.2)
+        };
+        robustness_with(&p, Mode::CsSeries, &sc, &cfg, &spec, &mut |_, _| {}).unwrap()
+    };
+    let (one, three) = (grid(1), grid(3));
+    assert_eq!(one.grid.len(), 81);
+    let bits = |r: &bench_server::compare::Robustness| {
+        r.grid
+            .iter()
+            .map(|c| {
+                (
+                    c.factors,
+                    c.kick_mps2.to_bits(),
+                    c.jerk_ratio.to_bits(),
+                    c.stable,
+                )
+            })
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(bits(&one), bits(&three));
+    assert_eq!(
+        one.worst_kick_vs_nominal_uncontrolled.to_bits(),
+        three.worst_kick_vs_nominal_uncontrolled.to_bits()
+    );
+}

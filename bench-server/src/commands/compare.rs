@@ -52,6 +52,8 @@ pub struct Options {
     pub seeds: u64,
     /// What each grid case's controller is designed on.
     pub design: bench_server::compare::GridDesign,
+    /// Runs at once.
+    pub jobs: usize,
 }
 
 pub fn run(opt: Options, files: &RunFiles, out: &Path, json: bool) -> Result<()> {
@@ -62,7 +64,11 @@ pub fn run(opt: Options, files: &RunFiles, out: &Path, json: bool) -> Result<()>
         actuators,
         seeds,
         design,
+        jobs,
     } = opt;
+    if jobs == 0 {
+        bail!("--jobs must be at least 1");
+    }
     if !(spread.is_finite() && spread > 0.0 && spread < 0.9) {
         bail!("--spread must be within (0, 0.9) (got {spread})");
     }
@@ -102,7 +108,12 @@ pub fn run(opt: Options, files: &RunFiles, out: &Path, json: bool) -> Result<()>
     };
     std::fs::create_dir_all(out)
         .with_context(|| format!("creating output directory {}", out.display()))?;
-    let cases = if robust { 81 } else { 0 };
+    // The grid's cases per mode: 81 vehicles, times the actuator and delay levels it extends by.
+    let cases = if robust {
+        81 * compare::actuator_levels(&params).len() * compare::sensor_delay_levels(&params).len()
+    } else {
+        0
+    };
     let sets = 1 + real.is_some() as usize;
     let bar = super::run::progress_bar(
         json,
@@ -117,7 +128,7 @@ pub fn run(opt: Options, files: &RunFiles, out: &Path, json: bool) -> Result<()>
         let mut one = |p: &plant::Params, suffix: &str| -> Result<_> {
             let c = if seeds > 1 {
                 let (_, sweep) =
-                    compare::compare_seeds(p, m, &scenario, &cfg, p.sensors.seed, seeds)
+                    compare::compare_seeds(p, m, &scenario, &cfg, (p.sensors.seed, seeds), jobs)
                         .with_context(|| format!("mode {m}, {seeds} seeds"))?;
                 // The worst seed's runs written and drawn.
                 let mut worst = p.clone();
@@ -143,7 +154,11 @@ pub fn run(opt: Options, files: &RunFiles, out: &Path, json: bool) -> Result<()>
                 m,
                 &scenario,
                 &cfg,
-                (spread, design),
+                &compare::GridSpec {
+                    spread,
+                    design,
+                    jobs,
+                },
                 &mut |_, _| {
                     if let Some(b) = &bar {
                         b.inc(1);

@@ -310,7 +310,7 @@ pub fn compare_seeds(
     jobs: usize,
 ) -> Result<(ModeComparison, SeedSweep), RunError> {
     let seeds: Vec<u64> = (first..first + n.max(1)).collect();
-    let mut all = par_map(
+    let mut all = par_map::<_, _, RunError>(
         &seeds,
         jobs,
         &|&seed| {
@@ -899,12 +899,12 @@ pub fn default_jobs() -> usize {
 /// `f` over `items` on `jobs` threads, the results in the items' order; `progress(done, of)`
 /// after each, in the calling thread. The first error in the items' order is returned (the
 /// others stop taking items once one failed).
-fn par_map<T: Sync, R: Send>(
+pub(crate) fn par_map<T: Sync, R: Send, E: Send>(
     items: &[T],
     jobs: usize,
-    f: &(dyn Fn(&T) -> Result<R, RunError> + Sync),
+    f: &(dyn Fn(&T) -> Result<R, E> + Sync),
     progress: &mut dyn FnMut(usize, usize),
-) -> Result<Vec<R>, RunError> {
+) -> Result<Vec<R>, E> {
     use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
     let n = items.len();
     if jobs <= 1 || n <= 1 {
@@ -917,7 +917,7 @@ fn par_map<T: Sync, R: Send>(
     }
     let (next, failed) = (AtomicUsize::new(0), AtomicBool::new(false));
     let mut slots: Vec<Option<R>> = (0..n).map(|_| None).collect();
-    let mut first_error: Option<(usize, RunError)> = None;
+    let mut first_error: Option<(usize, E)> = None;
     std::thread::scope(|scope| {
         let (tx, rx) = std::sync::mpsc::channel();
         for _ in 0..jobs.min(n) {

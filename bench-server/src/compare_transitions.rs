@@ -330,48 +330,65 @@ pub struct CaseRobustness {
     pub pass: bool,
 }
 
-/// Runs case `name` on the ±`spread` grid around `params`.
-pub fn robustness(params: &Params, name: &str, spread: f64) -> anyhow::Result<CaseRobustness> {
+/// Runs case `name` on the ±`spread` grid around `params`, `jobs` cells at once (the result
+/// does not depend on it: the cells are judged in grid order).
+pub fn robustness(
+    params: &Params,
+    name: &str,
+    spread: f64,
+    jobs: usize,
+) -> anyhow::Result<CaseRobustness> {
     let levels = [1.0 - spread, 1.0, 1.0 + spread];
-    let mut targets: Vec<WorstTarget> = Vec::new();
-    let (mut cells, mut missing) = (0, 0);
+    let mut grid = Vec::new();
     for &ks in &levels {
         for &kd in &levels {
             for &kj in &levels {
                 for &km in &levels {
-                    let p = crate::compare::perturb(params, ks, kd, kj, km);
-                    let c = run_case(&p, name)?.comparison;
-                    cells += 1;
-                    if c.coordinated.transition.is_none() || c.controlled.transition.is_none() {
-                        missing += 1;
-                    }
-                    for t in &c.targets {
-                        let at_least = t.what.contains("(x)");
-                        let worse = |a: f64, b: f64| if at_least { a < b } else { a > b };
-                        let w = match targets.iter_mut().find(|w| w.what == t.what) {
-                            Some(w) => w,
-                            None => {
-                                targets.push(WorstTarget {
-                                    what: t.what.clone(),
-                                    limit: t.limit,
-                                    worst: t.value,
-                                    worst_factors: [ks, kd, kj, km],
-                                    failed_cells: 0,
-                                    binding: t.binding,
-                                });
-                                targets.last_mut().expect("pushed")
-                            }
-                        };
-                        // NaN (a metric that could not be taken) is the worst of all.
-                        if t.value.is_nan() || worse(t.value, w.worst) {
-                            w.worst = t.value;
-                            w.worst_factors = [ks, kd, kj, km];
-                        }
-                        if !t.pass {
-                            w.failed_cells += 1;
-                        }
-                    }
+                    grid.push([ks, kd, kj, km]);
                 }
+            }
+        }
+    }
+    let runs = crate::compare::par_map(
+        &grid,
+        jobs,
+        &|&[ks, kd, kj, km]| {
+            let p = crate::compare::perturb(params, ks, kd, kj, km);
+            anyhow::Ok(run_case(&p, name)?.comparison)
+        },
+        &mut |_, _| {},
+    )?;
+    let mut targets: Vec<WorstTarget> = Vec::new();
+    let (mut cells, mut missing) = (0, 0);
+    for (&[ks, kd, kj, km], c) in grid.iter().zip(runs) {
+        cells += 1;
+        if c.coordinated.transition.is_none() || c.controlled.transition.is_none() {
+            missing += 1;
+        }
+        for t in &c.targets {
+            let at_least = t.what.contains("(x)");
+            let worse = |a: f64, b: f64| if at_least { a < b } else { a > b };
+            let w = match targets.iter_mut().find(|w| w.what == t.what) {
+                Some(w) => w,
+                None => {
+                    targets.push(WorstTarget {
+                        what: t.what.clone(),
+                        limit: t.limit,
+                        worst: t.value,
+                        worst_factors: [ks, kd, kj, km],
+                        failed_cells: 0,
+                        binding: t.binding,
+                    });
+                    targets.last_mut().expect("pushed")
+                }
+            };
+            // NaN (a metric that could not be taken) is the worst of all.
+            if t.value.is_nan() || worse(t.value, w.worst) {
+                w.worst = t.value;
+                w.worst_factors = [ks, kd, kj, km];
+            }
+            if !t.pass {
+                w.failed_cells += 1;
             }
         }
     }

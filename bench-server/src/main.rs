@@ -65,11 +65,17 @@ fn main() -> ExitCode {
             transitions: true,
             robustness,
             spread,
+            jobs,
             files,
             out,
             json,
             ..
-        } => commands::compare::transitions(robustness.then_some(spread), &files, &out, json.json),
+        } => commands::compare::transitions(
+            (robustness.then_some(spread), jobs),
+            &files,
+            &out,
+            json.json,
+        ),
         Cmd::Compare {
             robustness,
             spread,

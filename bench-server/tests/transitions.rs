@@ -371,6 +371,25 @@ fn compare_transitions_puts_each_case_side_by_side_and_its_exit_is_its_targets()
     let r: Value = serde_json::from_slice(&out.stdout).unwrap();
     let all = r["all_targets_met"].as_bool().unwrap();
     assert_eq!(out.status.success(), all, "exit status is the verdict");
+    // The grid ran on the machine's cores; one cell at a time judges it the same.
+    let serial = Command::new(exe("bench-server"))
+        .args([
+            "compare",
+            "--transitions",
+            "--robustness",
+            "--json",
+            "--jobs",
+            "1",
+            "--params",
+        ])
+        .arg(&paper)
+        .arg("--out")
+        .arg(d.join("serial"))
+        .output()
+        .unwrap();
+    let serial: Value = serde_json::from_slice(&serial.stdout).unwrap();
+    assert_eq!(serial["robustness"], r["robustness"]);
+    assert_eq!(serial["robustness"].as_array().unwrap().len(), 5);
     let cases = r["transitions"].as_array().unwrap();
     assert_eq!(cases.len(), 5);
     for c in cases {

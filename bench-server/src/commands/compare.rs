@@ -525,12 +525,15 @@ struct TransitionsReport<'a> {
 /// `compare --transitions`: each embedded transition case uncontrolled and coordinated, side by
 /// side, its figure, the targets; exits non-zero when one fails.
 pub fn transitions(
-    robust_spread: Option<f64>,
+    (robust_spread, jobs): (Option<f64>, usize),
     files: &RunFiles,
     out: &Path,
     json: bool,
 ) -> Result<()> {
     use bench_server::compare_transitions::{CASES, robustness, run_case};
+    if jobs == 0 {
+        bail!("--jobs must be at least 1");
+    }
     if let Some(s) = robust_spread
         && !(s.is_finite() && s > 0.0 && s < 0.9)
     {
@@ -598,7 +601,9 @@ pub fn transitions(
     if let Some(spread) = robust_spread {
         let bar = super::run::progress_bar(json, CASES.len() as u64, "cases on the grid");
         for (name, _, _) in CASES {
-            grid.push(robustness(&params, name, spread).with_context(|| format!("case {name}"))?);
+            grid.push(
+                robustness(&params, name, spread, jobs).with_context(|| format!("case {name}"))?,
+            );
             if let Some(b) = &bar {
                 b.inc(1);
             }

@@ -1052,6 +1052,23 @@ pub fn write_figure(
     off: &Run,
     on: &Run,
 ) -> std::io::Result<()> {
+    write_figure_titled(
+        path,
+        &format!("{mode}: uncontrolled (off) vs controlled (on)"),
+        scenario,
+        off,
+        on,
+    )
+}
+
+/// [`write_figure`] under a title of the caller's (which vehicle of a grid, say).
+pub fn write_figure_titled(
+    path: &std::path::Path,
+    title: &str,
+    scenario: &Scenario,
+    off: &Run,
+    on: &Run,
+) -> std::io::Result<()> {
     use crate::plot::{PALETTE, Panel, Series, render};
     let (tin, tout) = scenario.tip_windows();
     let window = |w: Option<(f64, f64)>| w.map(|(t0, t1)| (t0 - 0.05, (t0 + 0.6).min(t1)));
@@ -1130,13 +1147,7 @@ pub fn write_figure(
             ..Default::default()
         });
     }
-    render(
-        path,
-        &format!("{mode}: uncontrolled (off) vs controlled (on)"),
-        "time (s)",
-        &panels,
-        1200,
-    )
+    render(path, title, "time (s)", &panels, 1200)
 }
 
 #[cfg(test)]

@@ -274,7 +274,7 @@ fn write_worst(
     m: Mode,
     scenario: &hil_runtime::scenario::Scenario,
     cfg: &controller::ControllerConfig,
-    (case, design): (
+    (worst, design): (
         &bench_server::compare::RobustCase,
         bench_server::compare::GridDesign,
     ),
@@ -286,9 +286,9 @@ fn write_worst(
         m,
         scenario,
         cfg,
-        case.factors,
-        case.actuator_time_factor,
-        case.sensor_delay_samples,
+        worst.factors,
+        worst.actuator_time_factor,
+        worst.sensor_delay_samples,
         design,
     )
     .with_context(|| format!("robustness, mode {m}: the worst case again"))?;
@@ -300,7 +300,16 @@ fn write_worst(
         )?;
     }
     let fig = out.join(format!("compare-{m}-worst.png"));
-    compare::write_figure(&fig, m, scenario, &off, &on)
+    compare::write_figure_titled(
+        &fig,
+        &format!(
+            "{m}: the grid's worst kick, {} (controller designed on {design}): uncontrolled (off) vs controlled (on)",
+            case(worst)
+        ),
+        scenario,
+        &off,
+        &on,
+    )
         .with_context(|| format!("writing {}", fig.display()))
 }
 

@@ -27,6 +27,53 @@ pub struct ModeArg {
     pub mode: Option<Mode>,
 }
 
+/// `compare --case`: a vehicle of the robustness grid (`KS,KD,KJ,KM[,ACT[,DELAY]]`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CaseArg {
+    /// Stiffness, damping, inertia, mass factors.
+    pub factors: [f64; 4],
+    /// Factor on the actuators' time constants and delay (absent: 1).
+    pub actuator_time_factor: Option<f64>,
+    /// The measured acceleration's delay, samples (absent: the parameter file's).
+    pub sensor_delay_samples: Option<u32>,
+}
+
+fn parse_case(s: &str) -> Result<CaseArg, String> {
+    let parts: Vec<&str> = s.split(',').map(str::trim).collect();
+    if !(4..=6).contains(&parts.len()) {
+        return Err(format!(
+            "{} values; give KS,KD,KJ,KM (stiffness, damping, inertia, mass factors), then optionally ACT (actuator time factor) and DELAY (samples)",
+            parts.len()
+        ));
+    }
+    let names = ["KS", "KD", "KJ", "KM", "ACT"];
+    let mut factors = [0.0; 5];
+    for (i, p) in parts.iter().take(5).enumerate() {
+        let v: f64 = p
+            .parse()
+            .map_err(|_| format!("{}: `{p}` is not a number", names[i]))?;
+        if !(v.is_finite() && v > 0.0) {
+            return Err(format!(
+                "{}: a factor must be finite and > 0 (got {p})",
+                names[i]
+            ));
+        }
+        factors[i] = v;
+    }
+    let delay = match parts.get(5) {
+        Some(p) => Some(
+            p.parse::<u32>()
+                .map_err(|_| format!("DELAY: `{p}` is not a whole number of samples"))?,
+        ),
+        None => None,
+    };
+    Ok(CaseArg {
+        factors: [factors[0], factors[1], factors[2], factors[3]],
+        actuator_time_factor: (parts.len() > 4).then_some(factors[4]),
+        sensor_delay_samples: delay,
+    })
+}
+
 fn parse_mode(s: &str) -> Result<Mode, String> {
     s.parse().map_err(|e: plant::UnknownMode| e.to_string())
 }
@@ -332,6 +379,7 @@ pub enum Cmd {
     },
     /// Uncontrolled vs controlled per mode: kick, jerk, bump, response time, the controller's
     /// targets.
+    #[command(group = clap::ArgGroup::new("grid").args(["robustness", "case"]))]
     Compare {
         /// Also run the robustness grid: stiffness, damping, inertia, mass each at -x, 0, +x.
         #[arg(long)]
@@ -353,8 +401,15 @@ pub enum Cmd {
         /// grid's target; `mass` (the case's mass known: a perfect mass estimate) and `vehicle`
         /// (every factor known) are diagnostics that tell a robustness failure from a limit of
         /// the design, their verdicts reported, not binding.
-        #[arg(long, value_enum, default_value_t = bench_server::compare::GridDesign::Nominal, requires = "robustness", conflicts_with = "transitions")]
+        #[arg(long, value_enum, default_value_t = bench_server::compare::GridDesign::Nominal, requires = "grid", conflicts_with = "transitions")]
         design_on: bench_server::compare::GridDesign,
+        /// Instead of the whole grid: one vehicle of it, stiffness, damping, inertia and mass
+        /// factors, then optionally the factor on the actuators' time constants (default 1) and
+        /// the acceleration's delay in samples (default: the parameter file's). Its traces
+        /// (`trace-MODE-{off,on}-case.csv`), figure (`compare-MODE-case.png`) and verdict
+        /// against the grid's targets, beside the modes' comparison.
+        #[arg(long, value_name = "KS,KD,KJ,KM[,ACT[,DELAY]]", value_parser = parse_case, conflicts_with_all = ["transitions", "actuators", "seeds"])]
+        case: Option<CaseArg>,
         /// Runs at once on the robustness grid and over the seeds (threads; default: the
         /// machine's cores). The results do not depend on it.
         #[arg(long, default_value_t = bench_server::compare::default_jobs())]

@@ -437,6 +437,17 @@ pub struct RobustCase {
     pub stable: bool,
 }
 
+impl RobustCase {
+    /// The grid's targets met by this case: settled, its kick below [`GRID_KICK_LIMIT`] of the
+    /// nominal uncontrolled kick, its jerk ratio at least [`GRID_JERK_RATIO_LIMIT`] (a NaN
+    /// meets none).
+    pub fn meets_targets(&self) -> bool {
+        self.stable
+            && self.kick_vs_nominal_uncontrolled < GRID_KICK_LIMIT
+            && self.jerk_ratio >= GRID_JERK_RATIO_LIMIT
+    }
+}
+
 /// One row of `grid-MODE.csv`: a [`RobustCase`] with its factors in columns of their own.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct GridRow {
@@ -691,9 +702,11 @@ fn judge(
         .filter(|c| c.kick_vs_nominal_uncontrolled >= GRID_KICK_LIMIT)
         .count();
     let all_stable = cases.iter().all(|c| c.stable);
+    // Every case on its own (a NaN ratio, which the worst-case search may pass over, fails).
     let pass = all_stable
         && worst_kick.kick_vs_nominal_uncontrolled < GRID_KICK_LIMIT
-        && worst_jerk.jerk_ratio >= GRID_JERK_RATIO_LIMIT;
+        && worst_jerk.jerk_ratio >= GRID_JERK_RATIO_LIMIT
+        && cases.iter().all(|c| c.meets_targets());
     (over, all_stable, pass)
 }
 

@@ -929,3 +929,166 @@ fn compare_design_on_is_a_diagnostic_of_the_grid_and_needs_it() {
         "{line}"
     );
 }
+
+/// `compare --case`: one vehicle of the robustness grid, judged as the grid judges it, its
+/// traces and figure written; its numbers those of the grid's own row and of the library.
+#[test]
+fn compare_case_runs_one_vehicle_of_the_grid_as_the_grid_judges_it() {
+    use bench_server::compare::{GridDesign, GridPoint};
+    // On the default vehicle (real actuators, sensors): the light, stiff corner of cd with
+    // slower actuators and no delay, against the library's own judgement of that case.
+    let d = scratch("compare-case");
+    let out = bin()
+        .args([
+            "compare",
+            "--mode",
+            "cd",
+            "--case",
+            "1.2, 1.2,1.2,0.8,2,0",
+            "--json",
+            "--out",
+        ])
+        .arg(&d)
+        .output()
+        .unwrap();
+    let v: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let c = &v["case"][0];
+    let lib = bench_server::compare::robust_case(
+        &plant::Params::default(),
+        plant::Mode::ChargeDepleting,
+        &hil_runtime::scenario::Scenario::default_scenario(),
+        &controller::ControllerConfig::default(),
+        GridPoint {
+            factors: [1.2, 1.2, 1.2, 0.8],
+            actuator_time_factor: 2.0,
+            sensor_delay_samples: 0,
+        },
+        GridDesign::Nominal,
+    )
+    .unwrap();
+    assert_eq!(c["factors"], serde_json::json!([1.2, 1.2, 1.2, 0.8]), "{c}");
+    assert_eq!(c["actuator_time_factor"], 2.0);
+    assert_eq!(c["sensor_delay_samples"], 0);
+    assert_eq!(c["design"], "nominal");
+    for (key, want) in [
+        ("kick_mps2", lib.kick_mps2),
+        (
+            "kick_vs_nominal_uncontrolled",
+            lib.kick_vs_nominal_uncontrolled,
+        ),
+        ("jerk_ratio", lib.jerk_ratio),
+    ] {
+        assert_eq!(
+            c[key].as_f64().unwrap().to_bits(),
+            want.to_bits(),
+            "{key}: {c}"
+        );
+    }
+    assert_eq!(c["stable"], lib.stable);
+    // The verdict is the grid's targets on its numbers, and the exit code follows it.
+    let meets = lib.stable && lib.kick_vs_nominal_uncontrolled < 0.25 && lib.jerk_ratio >= 4.0;
+    assert_eq!(c["meets_targets"], meets, "{c}");
+    assert_eq!(c["binding"], true);
+    let nominal_met = v["modes"][0]["targets"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .all(|t| t["pass"] == true);
+    assert_eq!(v["all_targets_met"], nominal_met && meets, "{v}");
+    assert_eq!(out.status.success(), nominal_met && meets, "{v}");
+    for f in [
+        "trace-cd-off-case.csv",
+        "trace-cd-on-case.csv",
+        "compare-cd-case.png",
+    ] {
+        assert!(std::fs::metadata(d.join(f)).unwrap().len() > 1000, "{f}");
+    }
+    // The nominal vehicle as a case is the nominal comparison's controlled kick, and the
+    // defaults are the vehicle's own actuators and delay (1 sample).
+    let v: Value = serde_json::from_str(&run_ok(
+        bin()
+            .args([
+                "compare", "--mode", "cd", "--case", "1,1,1,1", "--json", "--out",
+            ])
+            .arg(scratch("compare-case-nominal")),
+    ))
+    .unwrap();
+    let c = &v["case"][0];
+    assert_eq!(c["actuator_time_factor"], 1.0);
+    assert_eq!(c["sensor_delay_samples"], 1);
+    assert_eq!(
+        c["kick_mps2"].as_f64().unwrap().to_bits(),
+        v["modes"][0]["on_kick_mps2"].as_f64().unwrap().to_bits(),
+        "{v}"
+    );
+
+    // On the paper's vehicle a case is the row of the grid run whole.
+    let d = scratch("compare-case-grid");
+    let pp = paper(&d);
+    let _ = bin()
+        .args(["compare", "--robustness", "--mode", "cs-series", "--params"])
+        .arg(&pp)
+        .arg("--out")
+        .arg(&d)
+        .output()
+        .unwrap();
+    let grid = std::fs::read_to_string(d.join("grid-cs-series.csv")).unwrap();
+    let header: Vec<&str> = grid.lines().next().unwrap().split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    let row: Vec<&str> = grid
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').collect::<Vec<_>>())
+        .find(|r| r[..4] == ["1.2", "0.8", "1.2", "0.8"])
+        .unwrap();
+    let out = bin()
+        .args([
+            "compare",
+            "--mode",
+            "cs-series",
+            "--case",
+            "1.2,0.8,1.2,0.8",
+            "--json",
+            "--params",
+        ])
+        .arg(&pp)
+        .arg("--out")
+        .arg(scratch("compare-case-paper"))
+        .output()
+        .unwrap();
+    let v: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(out.status.success(), v["all_targets_met"] == true, "{v}");
+    let c = &v["case"][0];
+    for key in ["kick_mps2", "kick_vs_nominal_uncontrolled", "jerk_ratio"] {
+        let from_grid: f64 = row[col(key)].parse().unwrap();
+        assert_eq!(
+            c[key].as_f64().unwrap().to_bits(),
+            from_grid.to_bits(),
+            "{key}: {c}"
+        );
+    }
+    assert_eq!(c["stable"].to_string(), row[col("stable")]);
+
+    // Wrong cases are refused by name; the grid and one case are either, not both.
+    let err = run_err(bin().args(["compare", "--case", "1,1,1"]));
+    assert!(err.contains("KS,KD,KJ,KM"), "{err}");
+    let err = run_err(bin().args(["compare", "--case", "1,1,1,0"]));
+    assert!(err.contains("KM") && err.contains("> 0"), "{err}");
+    let err = run_err(bin().args(["compare", "--case", "1,1,1,1,1,1.5"]));
+    assert!(err.contains("DELAY"), "{err}");
+    let err = run_err(bin().args(["compare", "--case", "1,1,1,1", "--robustness"]));
+    assert!(err.contains("cannot be used with"), "{err}");
+    let err = run_err(
+        bin()
+            .args([
+                "compare",
+                "--mode",
+                "cs-series",
+                "--case",
+                "1,1,1,1,2",
+                "--params",
+            ])
+            .arg(&pp),
+    );
+    assert!(err.contains("ideal"), "{err}");
+}

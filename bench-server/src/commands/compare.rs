@@ -10,7 +10,7 @@ use bench_server::metrics::{MetricsConfig, TipMetrics};
 use plant::Mode;
 
 use super::render::fmt_opt;
-use crate::cli::RunFiles;
+use crate::cli::{CaseArg, RunFiles};
 
 /// `compare.json` and `compare --json`.
 #[derive(Serialize)]
@@ -26,7 +26,26 @@ struct CompareReport<'a> {
     seeds: Option<&'a Vec<bench_server::compare::SeedSweep>>,
     /// With `--actuators`: the same comparison with real actuators.
     real_actuators: Option<RealActuators<'a>>,
+    /// With `--case`: that vehicle of the grid, per mode.
+    case: Option<&'a Vec<CaseVerdict>>,
     all_targets_met: bool,
+}
+
+/// One vehicle of the robustness grid (`compare --case`) and its verdict.
+#[derive(Serialize)]
+struct CaseVerdict {
+    mode: Mode,
+    #[serde(flatten)]
+    case: bench_server::compare::RobustCase,
+    /// The grid's kick limit (of the nominal uncontrolled kick, exclusive).
+    kick_limit: f64,
+    /// The grid's least jerk ratio.
+    jerk_ratio_limit: f64,
+    /// The grid's targets met (settled, kick, jerk).
+    meets_targets: bool,
+    /// Whether it decides the exit code: designed on the nominal vehicle (`--design-on`
+    /// nominal); the other designs are diagnostics, reported only.
+    binding: bool,
 }
 
 /// The comparison with real actuators (`compare --actuators`).
@@ -52,6 +71,8 @@ pub struct Options {
     pub seeds: u64,
     /// What each grid case's controller is designed on.
     pub design: bench_server::compare::GridDesign,
+    /// One vehicle of the grid instead of all of it.
+    pub case: Option<CaseArg>,
     /// Runs at once.
     pub jobs: usize,
 }
@@ -64,6 +85,7 @@ pub fn run(opt: Options, files: &RunFiles, out: &Path, json: bool) -> Result<()>
         actuators,
         seeds,
         design,
+        case,
         jobs,
     } = opt;
     if jobs == 0 {
@@ -93,6 +115,7 @@ pub fn run(opt: Options, files: &RunFiles, out: &Path, json: bool) -> Result<()>
     } else {
         (given, None)
     };
+    let at = case.map(|c| grid_point(c, &params)).transpose()?;
     let scenario = hil_runtime::files::scenario(files.scenario.as_deref())?;
     // compare rates the paper's controller against the uncontrolled vehicle.
     let cfg = match hil_runtime::files::controller_spec(files.controller_config.as_deref())? {
@@ -112,7 +135,7 @@ pub fn run(opt: Options, files: &RunFiles, out: &Path, json: bool) -> Result<()>
     let cases = if robust {
         81 * compare::actuator_levels(&params).len() * compare::sensor_delay_levels(&params).len()
     } else {
-        0
+        at.is_some() as usize
     };
     let sets = 1 + real.is_some() as usize;
     let bar = super::run::progress_bar(
@@ -124,6 +147,7 @@ pub fn run(opt: Options, files: &RunFiles, out: &Path, json: bool) -> Result<()>
     let mut robust_results = Vec::new();
     let mut real_results = Vec::new();
     let mut sweeps = Vec::new();
+    let mut case_results = Vec::new();
     for &m in &modes {
         let mut one = |p: &plant::Params, suffix: &str| -> Result<_> {
             let c = if seeds > 1 {
@@ -167,18 +191,33 @@ pub fn run(opt: Options, files: &RunFiles, out: &Path, json: bool) -> Result<()>
                 },
             )
             .with_context(|| format!("robustness, mode {m}"))?;
-            write_worst(
+            write_case(
                 &params,
-                m,
-                &scenario,
-                &cfg,
+                (m, &scenario, &cfg),
                 (&r.worst_kick_case, design),
                 out,
+                "worst",
             )?;
             let mut grid = Vec::new();
             compare::write_grid_csv(&mut grid, &r.grid).context("the grid as CSV")?;
             super::write_out(out, &format!("grid-{m}.csv"), &grid)?;
             robust_results.push(r);
+        }
+        if let Some(at) = at {
+            let c = compare::robust_case(&params, m, &scenario, &cfg, at, design)
+                .with_context(|| format!("mode {m}, the case {}", point(&at)))?;
+            if let Some(b) = &bar {
+                b.inc(1);
+            }
+            write_case(&params, (m, &scenario, &cfg), (&c, design), out, "case")?;
+            case_results.push(CaseVerdict {
+                mode: m,
+                meets_targets: c.meets_targets(),
+                binding: design == compare::GridDesign::Nominal,
+                kick_limit: compare::GRID_KICK_LIMIT,
+                jerk_ratio_limit: compare::GRID_JERK_RATIO_LIMIT,
+                case: c,
+            });
         }
     }
     if let Some(b) = &bar {
@@ -188,7 +227,8 @@ pub fn run(opt: Options, files: &RunFiles, out: &Path, json: bool) -> Result<()>
         .iter()
         .chain(&real_results)
         .all(|c| c.targets.iter().all(|t| t.pass))
-        && robust_results.iter().all(|r| r.pass || !r.binding());
+        && robust_results.iter().all(|r| r.pass || !r.binding())
+        && case_results.iter().all(|c| c.meets_targets || !c.binding);
     let report = CompareReport {
         command: "compare",
         actuators: if real.is_some() { "ideal" } else { "as given" },
@@ -202,6 +242,7 @@ pub fn run(opt: Options, files: &RunFiles, out: &Path, json: bool) -> Result<()>
             rem: p.rem.actuator(),
             modes: &real_results,
         }),
+        case: at.is_some().then_some(&case_results),
         all_targets_met: all_pass,
     };
     let path = super::write_out(out, "compare.json", super::pretty(&report)?.as_bytes())?;
@@ -228,6 +269,7 @@ pub fn run(opt: Options, files: &RunFiles, out: &Path, json: bool) -> Result<()>
     }
     print_seeds(&sweeps);
     print_robustness(&robust_results);
+    print_cases(&case_results);
     println!(
         "report {}, figures {}/compare-MODE{}.png{}",
         path.display(),
@@ -235,6 +277,11 @@ pub fn run(opt: Options, files: &RunFiles, out: &Path, json: bool) -> Result<()>
         if real.is_some() { "[-real]" } else { "" },
         if robust {
             format!(", every grid case {}/grid-MODE.csv", out.display())
+        } else if at.is_some() {
+            format!(
+                ", the case's {}/compare-MODE-case.png and trace-MODE-{{off,on}}-case.csv",
+                out.display()
+            )
         } else {
             String::new()
         }
@@ -267,18 +314,22 @@ fn compare_one(
     Ok(c)
 }
 
-/// The grid's worst-kick vehicle run again, its traces (`trace-MODE-{off,on}-worst.csv`) and
-/// figure (`compare-MODE-worst.png`) written: the case a user looks at when the grid fails.
-fn write_worst(
+/// A vehicle of the grid run again, its traces (`trace-MODE-{off,on}-TAG.csv`) and figure
+/// (`compare-MODE-TAG.png`) written: the grid's worst-kick case (`worst`), the case a user looks
+/// at when the grid fails, or the one asked for (`case`).
+fn write_case(
     params: &plant::Params,
-    m: Mode,
-    scenario: &hil_runtime::scenario::Scenario,
-    cfg: &controller::ControllerConfig,
-    (worst, design): (
+    (m, scenario, cfg): (
+        Mode,
+        &hil_runtime::scenario::Scenario,
+        &controller::ControllerConfig,
+    ),
+    (c, design): (
         &bench_server::compare::RobustCase,
         bench_server::compare::GridDesign,
     ),
     out: &Path,
+    tag: &str,
 ) -> Result<()> {
     use bench_server::compare;
     let (off, on) = compare::case_runs(
@@ -286,31 +337,89 @@ fn write_worst(
         m,
         scenario,
         cfg,
-        worst.factors,
-        worst.actuator_time_factor,
-        worst.sensor_delay_samples,
+        c.factors,
+        c.actuator_time_factor,
+        c.sensor_delay_samples,
         design,
     )
-    .with_context(|| format!("robustness, mode {m}: the worst case again"))?;
+    .with_context(|| format!("robustness, mode {m}: the case {} again", case(c)))?;
     for (name, r) in [("off", &off), ("on", &on)] {
         super::write_out(
             out,
-            &format!("trace-{m}-{name}-worst.csv"),
+            &format!("trace-{m}-{name}-{tag}.csv"),
             r.csv.as_bytes(),
         )?;
     }
-    let fig = out.join(format!("compare-{m}-worst.png"));
+    let fig = out.join(format!("compare-{m}-{tag}.png"));
+    let what = if tag == "worst" {
+        "the grid's worst kick"
+    } else {
+        "a case of the grid"
+    };
     compare::write_figure_titled(
         &fig,
         &format!(
-            "{m}: the grid's worst kick, {} (controller designed on {design}): uncontrolled (off) vs controlled (on)",
-            case(worst)
+            "{m}: {what}, {} (controller designed on {design}): uncontrolled (off) vs controlled (on)",
+            case(c)
         ),
         scenario,
         &off,
         &on,
     )
-        .with_context(|| format!("writing {}", fig.display()))
+    .with_context(|| format!("writing {}", fig.display()))
+}
+
+/// The grid point `--case` names, its defaults filled in from the parameters (actuators as
+/// they are, the acceleration's own delay).
+fn grid_point(c: CaseArg, params: &plant::Params) -> Result<bench_server::compare::GridPoint> {
+    let act = c.actuator_time_factor.unwrap_or(1.0);
+    if params.ideal_actuators() && act != 1.0 {
+        bail!(
+            "--case: actuator time factor {act}, but the parameter file's actuators are ideal (no time constants to scale); leave it out or give 1"
+        );
+    }
+    if let Some(d) = c.sensor_delay_samples
+        && d as usize > plant::sensor::MAX_DELAY_SAMPLES
+    {
+        bail!(
+            "--case: a delay of {d} samples is more than the sensor model's {}",
+            plant::sensor::MAX_DELAY_SAMPLES
+        );
+    }
+    Ok(bench_server::compare::GridPoint {
+        factors: c.factors,
+        actuator_time_factor: act,
+        sensor_delay_samples: c
+            .sensor_delay_samples
+            .unwrap_or(params.sensors.accel_delay_samples),
+    })
+}
+
+fn point(p: &bench_server::compare::GridPoint) -> String {
+    format!(
+        "{:?} actuators x{} delay {}",
+        p.factors, p.actuator_time_factor, p.sensor_delay_samples
+    )
+}
+
+/// Per mode the `--case` vehicle against the grid's targets.
+fn print_cases(cases: &[CaseVerdict]) {
+    for c in cases {
+        let r = &c.case;
+        println!(
+            "case {:<12} {} (controller designed on {}): kick {:.4} m/s^2, {:.3} of the nominal uncontrolled kick (limit < {}), jerk ratio {:.2} (limit >= {}), settled: {}  {}",
+            c.mode.to_string(),
+            case(r),
+            r.design,
+            r.kick_mps2,
+            r.kick_vs_nominal_uncontrolled,
+            c.kick_limit,
+            r.jerk_ratio,
+            c.jerk_ratio_limit,
+            r.stable,
+            verdict_word(c.meets_targets, c.binding)
+        );
+    }
 }
 
 /// Per mode (and actuator set) the spread over the seeds.

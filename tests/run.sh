@@ -29,4 +29,9 @@ cd "$root"
 # The plant FMU's shared library (plant-fmu, a cdylib) is built by `cargo build`, not by
 # `cargo test`: export-fmu and its tests pack it.
 cargo build --workspace --release
+# clap checks its command-line definitions only with debug assertions: the CLI's unit tests
+# once in a debug build (bench-server/src/cli.rs), when the whole suite is asked for.
+if [ $# -eq 0 ]; then
+  cargo test -p bench-server --bin bench-server cli::
+fi
 exec cargo test --workspace --release "$@"

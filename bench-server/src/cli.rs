@@ -379,7 +379,7 @@ pub enum Cmd {
     },
     /// Uncontrolled vs controlled per mode: kick, jerk, bump, response time, the controller's
     /// targets.
-    #[command(group = clap::ArgGroup::new("grid").args(["robustness", "case"]))]
+    #[command(group = clap::ArgGroup::new("cases").args(["robustness", "case"]))]
     Compare {
         /// Also run the robustness grid: stiffness, damping, inertia, mass each at -x, 0, +x.
         #[arg(long)]
@@ -397,11 +397,17 @@ pub enum Cmd {
         /// Spread of the robustness grid (fraction).
         #[arg(long, default_value_t = 0.2)]
         spread: f64,
+        /// With --robustness: the extended grid (the 81 vehicles times the actuator time
+        /// factors x0.5/1/2 and acceleration delays 0-2 samples, the target) or its design point
+        /// alone (the 81 at the vehicle's own actuators and delay: ten times faster, for
+        /// calibrating; its verdict is that of the 81).
+        #[arg(long, value_enum, default_value_t = bench_server::compare::GridExtent::Extended, requires = "robustness", conflicts_with = "transitions")]
+        grid: bench_server::compare::GridExtent,
         /// With --robustness: what each case's controller is designed on. `nominal` is the
         /// grid's target; `mass` (the case's mass known: a perfect mass estimate) and `vehicle`
         /// (every factor known) are diagnostics that tell a robustness failure from a limit of
         /// the design, their verdicts reported, not binding.
-        #[arg(long, value_enum, default_value_t = bench_server::compare::GridDesign::Nominal, requires = "grid", conflicts_with = "transitions")]
+        #[arg(long, value_enum, default_value_t = bench_server::compare::GridDesign::Nominal, requires = "cases", conflicts_with = "transitions")]
         design_on: bench_server::compare::GridDesign,
         /// Instead of the whole grid: one vehicle of it, stiffness, damping, inertia and mass
         /// factors, then optionally the factor on the actuators' time constants (default 1) and
@@ -489,4 +495,45 @@ pub enum Cmd {
     },
     /// Print the JSON Schema of `report.json` (generated from the report's types).
     Schema,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// clap's own checks of the definition (a group and an argument of one name, a `requires`
+    /// naming nothing, ...): they exist in debug builds only, so this test does too
+    /// (`tests/run.sh` runs it in a debug build).
+    #[cfg(debug_assertions)]
+    #[test]
+    fn the_command_line_is_well_formed() {
+        use clap::CommandFactory;
+        Cli::command().debug_assert();
+    }
+
+    #[test]
+    fn a_case_is_four_factors_then_the_actuators_and_the_delay() {
+        let c = parse_case("1.2,0.8, 1,1").unwrap();
+        assert_eq!(c.factors, [1.2, 0.8, 1.0, 1.0]);
+        assert_eq!(
+            (c.actuator_time_factor, c.sensor_delay_samples),
+            (None, None)
+        );
+        let c = parse_case("1,1,1,1,2,0").unwrap();
+        assert_eq!(
+            (c.actuator_time_factor, c.sensor_delay_samples),
+            (Some(2.0), Some(0))
+        );
+        for bad in [
+            "",
+            "1,1,1",
+            "1,1,1,1,1,1,1",
+            "1,1,1,-1",
+            "1,1,1,inf",
+            "1,1,1,1,0",
+            "1,1,1,1,1,x",
+        ] {
+            assert!(parse_case(bad).is_err(), "{bad}");
+        }
+    }
 }

@@ -583,6 +583,8 @@ pub struct Robustness {
     pub mode: Mode,
     /// What each case's controller was designed on (the target: `nominal`).
     pub design: GridDesign,
+    /// Which grid: the extended one (the target) or its design point alone.
+    pub extent: GridExtent,
     /// Cases run.
     pub cases: usize,
     /// Every case stable.
@@ -881,6 +883,49 @@ pub fn robustness(
     )
 }
 
+/// Which robustness grid is run.
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Default,
+    serde::Serialize,
+    serde::Deserialize,
+    clap::ValueEnum,
+)]
+#[serde(rename_all = "kebab-case")]
+pub enum GridExtent {
+    /// The controller issue's 81 vehicles times the actuator time factors and acceleration
+    /// delays of issue 14 ([`actuator_levels`], [`sensor_delay_levels`]; 729 cases with real
+    /// actuators and sensors): the target.
+    #[default]
+    Extended,
+    /// The 81 vehicles alone, at the vehicle's own actuators and acceleration delay (the
+    /// extended grid's design point, ten times faster: for calibrating).
+    DesignPoint,
+}
+
+impl std::fmt::Display for GridExtent {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            GridExtent::Extended => "extended",
+            GridExtent::DesignPoint => "design-point",
+        })
+    }
+}
+
+impl GridExtent {
+    /// The actuator time factors and acceleration delays of this grid on the vehicle `p`.
+    pub fn levels(self, p: &Params) -> (Vec<f64>, Vec<u32>) {
+        match self {
+            GridExtent::Extended => (actuator_levels(p), sensor_delay_levels(p)),
+            GridExtent::DesignPoint => (vec![1.0], vec![p.sensors.accel_delay_samples]),
+        }
+    }
+}
+
 /// How a robustness grid is run.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct GridSpec {
@@ -888,6 +933,8 @@ pub struct GridSpec {
     pub spread: f64,
     /// What each case's controller is designed on.
     pub design: GridDesign,
+    /// Which grid.
+    pub extent: GridExtent,
     /// Cases run at once (threads; 1: all in the calling thread). The results do not depend on
     /// it: every case is a run of its own, and they come back in grid order.
     pub jobs: usize,
@@ -899,6 +946,7 @@ impl GridSpec {
         GridSpec {
             spread,
             design: GridDesign::Nominal,
+            extent: GridExtent::Extended,
             jobs: default_jobs(),
         }
     }
@@ -988,11 +1036,12 @@ pub fn robustness_with(
     let GridSpec {
         spread,
         design,
+        extent,
         jobs,
     } = *spec;
     let (nominal_kick, window) = grid_reference(params, mode, scenario, cfg)?;
     let levels = [1.0 - spread, 1.0, 1.0 + spread];
-    let (act, delays) = (actuator_levels(params), sensor_delay_levels(params));
+    let (act, delays) = extent.levels(params);
     let mut inner: Vec<(f64, f64, u32)> = Vec::new();
     for &km in &levels {
         for &ka in &act {
@@ -1041,6 +1090,7 @@ pub fn robustness_with(
         design_point,
         mode,
         design,
+        extent,
         cases: cases.len(),
         all_stable,
         unsettled,

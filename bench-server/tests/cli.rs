@@ -1092,3 +1092,44 @@ fn compare_case_runs_one_vehicle_of_the_grid_as_the_grid_judges_it() {
     );
     assert!(err.contains("ideal"), "{err}");
 }
+
+/// `compare --robustness --grid design-point`: the 81 vehicles at the vehicle's own actuators
+/// and delay alone (on the default vehicle, whose extended grid is 729 a mode), said so, and
+/// judged: the exit code follows its verdict.
+#[test]
+fn compare_grid_design_point_runs_the_81_alone_and_says_so() {
+    let d = scratch("compare-grid-design-point");
+    let out = bin()
+        .args([
+            "compare",
+            "--robustness",
+            "--grid",
+            "design-point",
+            "--mode",
+            "cd",
+            "--out",
+        ])
+        .arg(&d)
+        .output()
+        .unwrap();
+    let text = String::from_utf8(out.stdout).unwrap();
+    assert!(text.contains("(--grid design-point)"), "{text}");
+    let v: Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("compare.json")).unwrap()).unwrap();
+    let r = &v["robustness"][0];
+    assert_eq!(r["extent"], "design-point", "{r}");
+    assert_eq!(r["cases"], 81, "{r}");
+    assert_eq!(r["design_point"]["cases"], 81, "{r}");
+    assert_eq!(r["design_point"]["sensor_delay_samples"], 1, "{r}");
+    assert_eq!(r["pass"], r["design_point"]["pass"], "{r}");
+    let grid = std::fs::read_to_string(d.join("grid-cd.csv")).unwrap();
+    assert_eq!(grid.lines().count(), 1 + 81);
+    assert_eq!(out.status.success(), v["all_targets_met"] == true, "{v}");
+    let err = run_err(bin().args(["compare", "--grid", "design-point", "--mode", "cd"]));
+    assert!(err.contains("--robustness"), "{err}");
+    let err = run_err(bin().args(["compare", "--robustness", "--grid", "81"]));
+    assert!(
+        err.contains("design-point") && err.contains("extended"),
+        "{err}"
+    );
+}

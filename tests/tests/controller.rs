@@ -717,6 +717,43 @@ fn with_a_noisy_accelerometer_every_plant_of_the_extended_grid_settles() {
         assert!(d.worst_kick_vs_nominal_uncontrolled <= r.worst_kick_vs_nominal_uncontrolled);
         assert!(d.worst_jerk_ratio >= r.worst_jerk_ratio);
         assert!(!d.pass || d.over_kick_limit == 0, "{mode}");
+        // `--grid design-point` runs those 81 alone: the same cases bit for bit, the same
+        // verdict.
+        let alone = bench_server::compare::robustness_with(
+            &p,
+            mode,
+            &sc,
+            &ControllerConfig::default(),
+            &bench_server::compare::GridSpec {
+                extent: bench_server::compare::GridExtent::DesignPoint,
+                ..bench_server::compare::GridSpec::new(0.2)
+            },
+            &mut |_, _| {},
+        )
+        .unwrap();
+        assert_eq!(alone.cases, 81, "{mode}");
+        let bits = |c: &bench_server::compare::RobustCase| {
+            (
+                c.factors.map(f64::to_bits),
+                c.actuator_time_factor.to_bits(),
+                c.sensor_delay_samples,
+                c.kick_mps2.to_bits(),
+                c.kick_vs_nominal_uncontrolled.to_bits(),
+                c.jerk_ratio.to_bits(),
+                c.stable,
+            )
+        };
+        assert_eq!(
+            alone.grid.iter().map(bits).collect::<Vec<_>>(),
+            at.iter().map(|c| bits(c)).collect::<Vec<_>>(),
+            "{mode}"
+        );
+        assert_eq!(alone.design_point.as_ref(), Some(d), "{mode}");
+        assert_eq!(
+            (alone.pass, alone.over_kick_limit),
+            (d.pass, d.over_kick_limit),
+            "{mode}"
+        );
         // cs-series and cs-parallel also keep every kick below a quarter of the nominal
         // uncontrolled one and every jerk ratio >= 4, on the design point's 81 too; cd does
         // not (its 81: worst 0.469, 20 over; the 729: worst 0.485, 163

@@ -71,6 +71,8 @@ pub struct Options {
     pub seeds: u64,
     /// What each grid case's controller is designed on.
     pub design: bench_server::compare::GridDesign,
+    /// Which grid.
+    pub extent: bench_server::compare::GridExtent,
     /// One vehicle of the grid instead of all of it.
     pub case: Option<CaseArg>,
     /// Runs at once.
@@ -85,6 +87,7 @@ pub fn run(opt: Options, files: &RunFiles, out: &Path, json: bool) -> Result<()>
         actuators,
         seeds,
         design,
+        extent,
         case,
         jobs,
     } = opt;
@@ -133,7 +136,8 @@ pub fn run(opt: Options, files: &RunFiles, out: &Path, json: bool) -> Result<()>
         .with_context(|| format!("creating output directory {}", out.display()))?;
     // The grid's cases per mode: 81 vehicles, times the actuator and delay levels it extends by.
     let cases = if robust {
-        81 * compare::actuator_levels(&params).len() * compare::sensor_delay_levels(&params).len()
+        let (act, delays) = extent.levels(&params);
+        81 * act.len() * delays.len()
     } else {
         at.is_some() as usize
     };
@@ -181,6 +185,7 @@ pub fn run(opt: Options, files: &RunFiles, out: &Path, json: bool) -> Result<()>
                 &compare::GridSpec {
                     spread,
                     design,
+                    extent,
                     jobs,
                 },
                 &mut |_, _| {
@@ -552,6 +557,14 @@ fn print_robustness(robust_results: &[bench_server::compare::Robustness]) {
         println!(
             "robustness: each case's controller designed on {} (a diagnostic: the grid's target designs on the nominal vehicle, so its verdict is reported, not binding)",
             r.design
+        );
+    }
+    if robust_results
+        .iter()
+        .any(|r| r.extent == bench_server::compare::GridExtent::DesignPoint)
+    {
+        println!(
+            "robustness: the 81 vehicles at the vehicle's own actuators and delay alone (--grid design-point); the extended grid, the target, was not run"
         );
     }
     for r in robust_results {

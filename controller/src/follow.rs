@@ -130,6 +130,20 @@ pub struct FollowSpec {
     /// How long the fast observer takes to fade in after a tip, s (> 0). Absent: 1.5.
     #[serde(default = "tip_release_default")]
     pub tip_release_s: f64,
+    /// With a trim through the tip: the fast observer still acts while the copy's shaped
+    /// reference has covered less than this fraction of the tip's step (from where it was at
+    /// the tip's start to the pedal map's demand), and what it asks for then is held through
+    /// the rest of the tip, the trim acting on top (0: the trim from the tip's start; within
+    /// 0..=1). A lighter vehicle's lead over its copy grows during the rise: taken out while
+    /// the acceleration still rises it only slows the rise, taken out after the first peak it
+    /// is a kick (README, "The rise's correction held"). Absent: 0.6 (the 8 Hz shaping's first
+    /// 40 ms, before the front lash's contact at about 53 ms).
+    #[serde(default = "tip_rise_fraction_default")]
+    pub tip_rise_fraction: f64,
+}
+
+fn tip_rise_fraction_default() -> f64 {
+    0.6
 }
 
 /// The shaped reference's rate above which the follower takes it for a tip, m/s^3 (a tip-in
@@ -251,6 +265,7 @@ impl Default for FollowSpec {
             tip_trim_hz: tip_trim_default(),
             tip_trim_hz_by_mode: tip_trim_by_mode_default(),
             tip_release_s: tip_release_default(),
+            tip_rise_fraction: tip_rise_fraction_default(),
         }
     }
 }
@@ -301,6 +316,13 @@ pub struct Follower {
     fast_weight: f64,
     release_per_step: f64,
     last_ref: f64,
+    // `tip_rise_fraction`; where the copy's shaped reference stood when the tip began, the
+    // fraction of the tip's step it has covered, and the fast observer's output held when it
+    // reached `rise_fraction` (0 before and outside a tip).
+    rise_fraction: f64,
+    tip_start_ref: f64,
+    tip_covered: f64,
+    held: f64,
     damping: bool,
     damp_front: Cascade,
     damp_rear: Cascade,
@@ -430,6 +452,12 @@ impl Follower {
                 "{key} must be >= 0 and below the Nyquist frequency (got {tt})"
             )));
         }
+        let rf = cfg.follow.tip_rise_fraction;
+        if !(0.0..=1.0).contains(&rf) {
+            return Err(DesignError::Config(format!(
+                "follow.tip_rise_fraction must be within 0..=1 (got {rf})"
+            )));
+        }
         let rel = cfg.follow.tip_release_s;
         if !(rel.is_finite() && rel > 0.0) {
             return Err(DesignError::Config(format!(
@@ -449,6 +477,10 @@ impl Follower {
             fast_weight: 1.0,
             release_per_step: (dt_s / rel).min(1.0),
             last_ref: 0.0,
+            rise_fraction: rf,
+            tip_start_ref: 0.0,
+            tip_covered: 0.0,
+            held: 0.0,
             q: realise(&q)?,
             qf: realise(&qf)?,
             meas: MeasModel::new(&params.sensors, dt_s),
@@ -506,6 +538,7 @@ impl Follower {
             q.reset();
             qf.reset();
         }
+        self.held = 0.0;
     }
 
     fn clear_residual(&mut self) {
@@ -626,9 +659,21 @@ impl Follower {
         };
         self.pending = Some((o.torque, brake));
         if self.trim.is_some() {
-            let rate = (o.accel_ref_mps2 - self.last_ref) / self.dt_s;
+            let before = self.last_ref;
+            let rate = (o.accel_ref_mps2 - before) / self.dt_s;
             self.last_ref = o.accel_ref_mps2;
             self.fast_weight = if rate.abs() > TIP_REFERENCE_RATE_MPS3 || !rate.is_finite() {
+                if self.fast_weight > 0.0 {
+                    // A tip begins: its step runs from where the reference stood a step ago.
+                    self.tip_start_ref = before;
+                    self.held = 0.0;
+                }
+                let step = o.accel_desired_mps2 - self.tip_start_ref;
+                self.tip_covered = if step.abs() > 1e-9 {
+                    (o.accel_ref_mps2 - self.tip_start_ref) / step
+                } else {
+                    1.0
+                };
                 0.0
             } else {
                 (self.fast_weight + self.release_per_step).min(1.0)
@@ -664,7 +709,14 @@ impl Follower {
                 Some((qs, qfs)) => {
                     let slow = qs.process(seen) - qfs.process(r);
                     let w = self.fast_weight;
-                    w * fast + (1.0 - w) * slow
+                    if w == 0.0 && self.tip_covered < self.rise_fraction {
+                        // The rise: the fast observer acts, and what it asks for is held
+                        // once the reference has covered `tip_rise_fraction`.
+                        self.held = fast;
+                        fast
+                    } else {
+                        w * fast + (1.0 - w) * (slow + self.held)
+                    }
                 }
                 None => fast,
             }

@@ -770,6 +770,68 @@ fn with_a_noisy_accelerometer_every_plant_of_the_extended_grid_settles() {
     }
 }
 
+/// `[follow] tip_rise_fraction`: through the rise of a tip the fast residual observer still
+/// acts, its correction held after; cd's design-point grid has fewer vehicles over the kick
+/// limit and a smaller worst than with the trim from the tip's start (0, the earlier
+/// behaviour), the nominal cd keeps its kick target, and cs-parallel, which has no trim, is
+/// not touched (bit for bit).
+#[test]
+fn holding_the_rises_correction_takes_cds_lighter_vehicles_closer_to_the_limit() {
+    use bench_server::compare::{GridExtent, GridSpec, robustness_with};
+    let default = ControllerConfig::default();
+    assert_eq!(default.follow.tip_rise_fraction, 0.6);
+    let from_start = cfg_with(|c| c.follow.tip_rise_fraction = 0.0);
+    let sc = Scenario::default_scenario();
+    let p = design_point(0);
+    let grid = |cfg: &ControllerConfig| {
+        let spec = GridSpec {
+            extent: GridExtent::DesignPoint,
+            ..GridSpec::new(0.2)
+        };
+        robustness_with(&p, Mode::ChargeDepleting, &sc, cfg, &spec, &mut |_, _| {}).unwrap()
+    };
+    let (held, trimmed) = (grid(&default), grid(&from_start));
+    assert_eq!((held.cases, trimmed.cases), (81, 81));
+    assert!(held.all_stable && trimmed.all_stable);
+    assert!(
+        held.over_kick_limit < trimmed.over_kick_limit
+            && held.worst_kick_vs_nominal_uncontrolled < trimmed.worst_kick_vs_nominal_uncontrolled,
+        "held: {} over (worst {:.3}); from the start: {} ({:.3})",
+        held.over_kick_limit,
+        held.worst_kick_vs_nominal_uncontrolled,
+        trimmed.over_kick_limit,
+        trimmed.worst_kick_vs_nominal_uncontrolled
+    );
+    let nominal =
+        bench_server::compare::compare_mode(&p, Mode::ChargeDepleting, &sc, &default).unwrap();
+    assert!(
+        nominal.targets.iter().all(|t| t.pass),
+        "{:?}",
+        nominal.targets
+    );
+    let [a, b] = [&default, &from_start].map(|c| {
+        bench_server::compare::run_pair(&p, Mode::CsParallel, &sc, c)
+            .unwrap()
+            .1
+            .trace_sha256
+    });
+    assert_eq!(a, b, "cs-parallel has no trim through the tip");
+    for bad in [-0.1, 1.5, f64::NAN] {
+        let e = controller::PaperController::new(
+            &p,
+            Mode::ChargeDepleting,
+            &cfg_with(|c| {
+                c.follow.tip_rise_fraction = bad;
+                c.follow.when = controller::follow::FollowWhen::On;
+            }),
+            0.001,
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("follow.tip_rise_fraction"), "{e}");
+    }
+}
+
 /// One corner of the design point's extended grid (seed 0, the default scenario), judged as
 /// `compare --robustness` judges it: stiffness, damping, inertia, mass factors, the actuators'
 /// time factor and the acceleration's delay in samples.
@@ -858,13 +920,17 @@ fn a_slow_trim_leaves_a_lighter_vehicles_first_peak_no_kick() {
 /// loop keeping `[damping]`'s): on cd's 81 vehicles of the controller issue's grid at the
 /// design point's own actuators and delay it takes the cases over the kick limit from 20 to 9
 /// and the worst kick down (0.469 -> 0.410 of the nominal uncontrolled one); cs-series has no
-/// front machine, so nothing changes there.
+/// front machine, so nothing changes there. Measured, as then, with the trim from the tip's
+/// start (`tip_rise_fraction` = 0; with the rise's correction held, the default since, 13 -> 5).
 #[test]
 fn the_residual_loops_stronger_front_gain_halves_cds_design_point_kicks_over_the_limit() {
-    let default = ControllerConfig::default();
-    assert_eq!(default.follow.front_damping_factor, 1.5);
-    assert_eq!(default.follow.rear_damping_factor, 1.0);
-    let copys = cfg_with(|c| c.follow.front_damping_factor = 1.0);
+    assert_eq!(ControllerConfig::default().follow.front_damping_factor, 1.5);
+    assert_eq!(ControllerConfig::default().follow.rear_damping_factor, 1.0);
+    let default = cfg_with(|c| c.follow.tip_rise_fraction = 0.0);
+    let copys = cfg_with(|c| {
+        c.follow.tip_rise_fraction = 0.0;
+        c.follow.front_damping_factor = 1.0;
+    });
     let levels = [0.8, 1.0, 1.2];
     let judge = |cfg: &ControllerConfig| {
         let mut over = 0;

@@ -435,6 +435,11 @@ pub struct RobustCase {
     /// The controlled run settled: bounded and within 0.05 m/s^2 of its reference at the end of
     /// the tip-in window, with no growing oscillation.
     pub stable: bool,
+    /// Controlled tip-out kick, m/s^2, measured as the tip-in's (NaN: the scenario has no
+    /// tip-out). Reported, not judged: the grid's targets are the tip-in's.
+    pub tip_out_kick_mps2: f64,
+    /// Controlled tip-out kick / the nominal vehicle's uncontrolled tip-out kick.
+    pub tip_out_kick_vs_nominal_uncontrolled: f64,
 }
 
 impl RobustCase {
@@ -473,6 +478,10 @@ pub struct GridRow {
     pub jerk_ratio: f64,
     /// The controlled run settled.
     pub stable: bool,
+    /// Controlled tip-out kick, m/s^2 (reported, not judged).
+    pub tip_out_kick_mps2: f64,
+    /// Controlled tip-out kick / nominal uncontrolled tip-out kick.
+    pub tip_out_kick_vs_nominal_uncontrolled: f64,
 }
 
 impl From<&RobustCase> for GridRow {
@@ -495,6 +504,8 @@ impl From<&RobustCase> for GridRow {
             kick_vs_nominal_uncontrolled: c.kick_vs_nominal_uncontrolled,
             jerk_ratio: c.jerk_ratio,
             stable: c.stable,
+            tip_out_kick_mps2: c.tip_out_kick_mps2,
+            tip_out_kick_vs_nominal_uncontrolled: c.tip_out_kick_vs_nominal_uncontrolled,
         }
     }
 }
@@ -602,6 +613,11 @@ pub struct Robustness {
     pub worst_kick_case: RobustCase,
     /// The case with the smallest jerk ratio.
     pub worst_jerk_case: RobustCase,
+    /// Largest controlled tip-out kick over the nominal vehicle's uncontrolled tip-out kick:
+    /// reported, not judged (the grid's targets are the tip-in's).
+    pub worst_tip_out_kick_vs_nominal_uncontrolled: f64,
+    /// The case with that tip-out kick.
+    pub worst_tip_out_case: RobustCase,
     /// Both targets met and all stable.
     pub pass: bool,
     /// The same targets on the controller issue's grid alone (stiffness, damping, inertia,
@@ -785,37 +801,58 @@ pub fn robust_case(
     at: GridPoint,
     design: GridDesign,
 ) -> Result<RobustCase, RunError> {
-    let (nominal_kick, window) = grid_reference(params, mode, scenario, cfg)?;
-    grid_case(
-        params,
-        mode,
-        scenario,
-        cfg,
-        (at, design),
-        nominal_kick,
-        window,
-    )
+    let reference = grid_reference(params, mode, scenario, cfg)?;
+    grid_case(params, mode, scenario, cfg, (at, design), reference)
 }
 
-// What every case of a grid is judged against: the nominal vehicle's uncontrolled tip-in kick,
-// and the tip-in window that `settled` looks at.
+// What every case of a grid is judged against: the nominal vehicle's uncontrolled tip-in kick
+// (and, reported, its tip-out kick), and the tip-in window that `settled` looks at.
+#[derive(Debug, Clone, Copy)]
+struct GridReference {
+    tip_in_kick: f64,
+    tip_out_kick: f64,
+    window: (f64, f64),
+}
+
 fn grid_reference(
     params: &Params,
     mode: Mode,
     scenario: &Scenario,
     cfg: &ControllerConfig,
-) -> Result<(f64, (f64, f64)), RunError> {
+) -> Result<GridReference, RunError> {
     let (off_nominal, _) = run_pair(params, mode, scenario, cfg)?;
-    let nominal_kick = off_nominal
-        .tip_in
-        .as_ref()
-        .and_then(|m| m.kick_mps2)
-        .unwrap_or(f64::NAN);
+    let kick = |m: &Option<TipMetrics>| m.as_ref().and_then(|m| m.kick_mps2).unwrap_or(f64::NAN);
     let window = scenario
         .tip_windows()
         .0
         .unwrap_or((0.0, scenario.duration_s));
-    Ok((nominal_kick, window))
+    Ok(GridReference {
+        tip_in_kick: kick(&off_nominal.tip_in),
+        tip_out_kick: kick(&off_nominal.tip_out),
+        window,
+    })
+}
+
+// The controlled tip-out's kick as the tip-in's is measured (at the fine prominence when the
+// default finds nothing, an upper bound); NaN without a tip-out.
+fn controlled_tip_out_kick(on: &Run, scenario: &Scenario) -> f64 {
+    if let Some(k) = on.tip_out.as_ref().and_then(|m| m.kick_mps2) {
+        return k;
+    }
+    let (_, Some((t0, t1))) = scenario.tip_windows() else {
+        return f64::NAN;
+    };
+    let cfg = crate::metrics::MetricsConfig {
+        prominence_mps2: FINE_PROMINENCE_MPS2,
+        ..Default::default()
+    };
+    let t = on.trace.column("t_s").expect("own column");
+    let a = on.trace.column("accel_mps2").expect("own column");
+    crate::metrics::tip_metrics(t, a, t0, t1, crate::metrics::Tip::Out, &cfg)
+        .ok()
+        .and_then(|m| m.kick_mps2)
+        .unwrap_or(FINE_PROMINENCE_MPS2)
+        .max(FINE_PROMINENCE_MPS2)
 }
 
 fn grid_case(
@@ -824,9 +861,13 @@ fn grid_case(
     scenario: &Scenario,
     cfg: &ControllerConfig,
     (at, design): (GridPoint, GridDesign),
-    nominal_kick: f64,
-    window: (f64, f64),
+    reference: GridReference,
 ) -> Result<RobustCase, RunError> {
+    let GridReference {
+        tip_in_kick: nominal_kick,
+        tip_out_kick: nominal_tip_out_kick,
+        window,
+    } = reference;
     let GridPoint {
         factors,
         actuator_time_factor,
@@ -848,6 +889,7 @@ fn grid_case(
     let kick = kick.unwrap_or(0.0);
     let jerk_on = jerk_on.unwrap_or(0.0);
     let jerk_off = off.tip_in.as_ref().and_then(|m| m.jerk_mps2).unwrap_or(0.0);
+    let tip_out = controlled_tip_out_kick(&on, scenario);
     Ok(RobustCase {
         factors,
         actuator_time_factor,
@@ -861,6 +903,8 @@ fn grid_case(
             f64::INFINITY
         },
         stable: settled(&on, window),
+        tip_out_kick_mps2: tip_out,
+        tip_out_kick_vs_nominal_uncontrolled: tip_out / nominal_tip_out_kick,
     })
 }
 
@@ -1039,7 +1083,7 @@ pub fn robustness_with(
         extent,
         jobs,
     } = *spec;
-    let (nominal_kick, window) = grid_reference(params, mode, scenario, cfg)?;
+    let reference = grid_reference(params, mode, scenario, cfg)?;
     let levels = [1.0 - spread, 1.0, 1.0 + spread];
     let (act, delays) = extent.levels(params);
     let mut inner: Vec<(f64, f64, u32)> = Vec::new();
@@ -1067,23 +1111,24 @@ pub fn robustness_with(
     let cases = par_map(
         &points,
         jobs,
-        &|&g| {
-            grid_case(
-                params,
-                mode,
-                scenario,
-                cfg,
-                (g, design),
-                nominal_kick,
-                window,
-            )
-        },
+        &|&g| grid_case(params, mode, scenario, cfg, (g, design), reference),
         progress,
     )?;
     let all: Vec<&RobustCase> = cases.iter().collect();
     let (worst_kick, worst_jerk) = (worst_kick_case(&all), worst_jerk_case(&all));
     let (over_kick_limit, all_stable, pass) = judge(&all, worst_kick, worst_jerk);
     let (worst_kick, worst_jerk) = (worst_kick.clone(), worst_jerk.clone());
+    // The tip-out, reported: the largest over the nominal uncontrolled tip-out kick (a NaN, no
+    // tip-out, the worst as for the tip-in).
+    let worst_tip_out = all
+        .iter()
+        .copied()
+        .max_by(|a, b| {
+            a.tip_out_kick_vs_nominal_uncontrolled
+                .total_cmp(&b.tip_out_kick_vs_nominal_uncontrolled)
+        })
+        .expect("non-empty")
+        .clone();
     let unsettled = cases.iter().filter(|c| !c.stable).cloned().collect();
     let design_point = DesignPointGrid::of(&cases, 1.0, params.sensors.accel_delay_samples);
     Ok(Robustness {
@@ -1100,6 +1145,9 @@ pub fn robustness_with(
         pass,
         worst_kick_case: worst_kick,
         worst_jerk_case: worst_jerk,
+        worst_tip_out_kick_vs_nominal_uncontrolled: worst_tip_out
+            .tip_out_kick_vs_nominal_uncontrolled,
+        worst_tip_out_case: worst_tip_out,
         grid: cases,
     })
 }
@@ -1269,6 +1317,8 @@ mod tests {
             kick_vs_nominal_uncontrolled: kick,
             jerk_ratio: jerk,
             stable,
+            tip_out_kick_mps2: 0.01,
+            tip_out_kick_vs_nominal_uncontrolled: 0.01,
         };
         // The extension fails everything; the design point (x1, 1 sample) only its own.
         let mut grid = vec![

@@ -177,6 +177,23 @@ fn legend(
     Ok(())
 }
 
+/// The largest font size up to `max` at which `title` fits the width of `area` (a grid case's
+/// title names its factors and design and can run past the figure's edge); 10 at least.
+fn title_size<DB: DrawingBackend>(
+    area: &DrawingArea<DB, plotters::coord::Shift>,
+    title: &str,
+    max: u32,
+) -> u32 {
+    let width = area.dim_in_pixel().0;
+    (10..=max)
+        .rev()
+        .find(|&size| {
+            area.estimate_text_size(title, &TextStyle::from((FONT, size).into_font()))
+                .is_ok_and(|(w, _)| w + 60 <= width)
+        })
+        .unwrap_or(10)
+}
+
 /// Renders stacked panels to a PNG file; `width` in pixels.
 pub fn render(
     path: &Path,
@@ -190,7 +207,8 @@ pub fn render(
     let height = 40 + panels.len().max(1) as u32 * panel_h + 30;
     let root = BitMapBackend::new(path, (width as u32, height)).into_drawing_area();
     root.fill(&WHITE).map_err(err)?;
-    let root = root.titled(title, (FONT, 20).into_font()).map_err(err)?;
+    let size = title_size(&root, title, 20);
+    let root = root.titled(title, (FONT, size).into_font()).map_err(err)?;
     let (body, foot) = root.split_vertically(root.dim_in_pixel().1 - 24);
     foot.draw(&Text::new(
         x_label.to_string(),
@@ -317,7 +335,8 @@ pub fn plot_percentiles(
     let (w, h) = (1100u32, 620u32);
     let root = BitMapBackend::new(path, (w, h)).into_drawing_area();
     root.fill(&WHITE).map_err(err)?;
-    let root = root.titled(title, (FONT, 19).into_font()).map_err(err)?;
+    let size = title_size(&root, title, 19);
+    let root = root.titled(title, (FONT, size).into_font()).map_err(err)?;
     let (plot, side) = root.split_horizontally(w - 300);
     let nines = |q: f64| (1.0 / (1.0 - q)).log10();
     let pts: Vec<(Hop, Vec<(f64, f64)>)> = curves

@@ -1124,6 +1124,24 @@ fn compare_grid_design_point_runs_the_81_alone_and_says_so() {
     assert_eq!(r["pass"], r["design_point"]["pass"], "{r}");
     let grid = std::fs::read_to_string(d.join("grid-cd.csv")).unwrap();
     assert_eq!(grid.lines().count(), 1 + 81);
+    assert!(
+        grid.lines()
+            .next()
+            .unwrap()
+            .ends_with(",tip_out_kick_mps2,tip_out_kick_vs_nominal_uncontrolled"),
+        "{grid}"
+    );
+    assert!(
+        text.contains("robustness cd           tip-out (reported, not judged)"),
+        "{text}"
+    );
+    assert!(
+        r["worst_tip_out_kick_vs_nominal_uncontrolled"]
+            .as_f64()
+            .unwrap()
+            > 0.0,
+        "{r}"
+    );
     assert_eq!(out.status.success(), v["all_targets_met"] == true, "{v}");
     let err = run_err(bin().args(["compare", "--grid", "design-point", "--mode", "cd"]));
     assert!(err.contains("--robustness"), "{err}");

@@ -95,7 +95,7 @@ residual_speed_limit_rad_s = 2.0  # a larger residual machine-to-wheel speed dif
 twist_forget_hz = 0.0  # the residual angle forgets with this corner (what a sensor's fault put in it; 0: never; 0.5 with a slow trim)
 tip_trim_hz = 0.1      # through a tip the residual observer is a slow trim of this cutoff (a fast one takes a lighter vehicle's lead out after its first peak: a kick; 0: none)
 tip_release_s = 1.5    # after the tip the fast observer fades in over this
-tip_rise_fraction = 0.6  # with a trim: the fast observer still acts until the shaped reference has covered this much of the tip's step, its correction then held (cd's design-point grid: 9 -> 5 of 81 over the kick limit; 0: the trim from the start)
+tip_rise_fraction = 0.6  # with a trim: through a tip-in the fast observer still acts until the shaped reference has covered this much of the step, its correction then held (cd's design-point grid: 9 -> 5 of 81 over the kick limit; 0: the trim from the start, as at a tip-out)
 
 [follow.q_cutoff_hz_by_mode]  # a mode's own residual observer cutoff (this table replaces the default one; modes not named: q_cutoff_hz)
 cs-parallel = 10.0            # faster than 8 for cs-parallel's grid (0.22 -> 0.19 of its kick); 15 Hz leaves plants unsettled

@@ -130,11 +130,11 @@ pub struct FollowSpec {
     /// How long the fast observer takes to fade in after a tip, s (> 0). Absent: 1.5.
     #[serde(default = "tip_release_default")]
     pub tip_release_s: f64,
-    /// With a trim through the tip: the fast observer still acts while the copy's shaped
-    /// reference has covered less than this fraction of the tip's step (from where it was at
-    /// the tip's start to the pedal map's demand), and what it asks for then is held through
-    /// the rest of the tip, the trim acting on top (0: the trim from the tip's start; within
-    /// 0..=1). A lighter vehicle's lead over its copy grows during the rise: taken out while
+    /// With a trim through the tip: through a tip-in (a step up) the fast observer still acts
+    /// while the copy's shaped reference has covered less than this fraction of the step (from
+    /// where it was at the tip's start to the pedal map's demand), and what it asks for then is
+    /// held through the rest of the tip, the trim acting on top (0: the trim from the tip's
+    /// start, as at a tip-out; within 0..=1). A lighter vehicle's lead over its copy grows during the rise: taken out while
     /// the acceleration still rises it only slows the rise, taken out after the first peak it
     /// is a kick (README, "The rise's correction held"). Absent: 0.6 (the 8 Hz shaping's first
     /// 40 ms, before the front lash's contact at about 53 ms).
@@ -668,8 +668,11 @@ impl Follower {
                     self.tip_start_ref = before;
                     self.held = 0.0;
                 }
+                // Only a tip-in's rise (a step up): at a tip-out the correction a lighter
+                // vehicle needed while it accelerated is stale by the end of the step, and
+                // held it would brake the vehicle (README, "The rise's correction held").
                 let step = o.accel_desired_mps2 - self.tip_start_ref;
-                self.tip_covered = if step.abs() > 1e-9 {
+                self.tip_covered = if step > 1e-9 {
                     (o.accel_ref_mps2 - self.tip_start_ref) / step
                 } else {
                     1.0

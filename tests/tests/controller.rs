@@ -687,6 +687,30 @@ fn with_a_noisy_accelerometer_every_plant_of_the_extended_grid_settles() {
             .filter(|c| c.kick_vs_nominal_uncontrolled >= bench_server::compare::GRID_KICK_LIMIT)
             .count();
         assert_eq!(r.over_kick_limit, over, "{mode}");
+        // The tip-out, reported beside: every case has one, measured as a controlled kick is
+        // (at least the fine prominence), and the worst reported is the grid's largest.
+        assert!(
+            r.grid
+                .iter()
+                .all(|c| c.tip_out_kick_mps2 >= bench_server::compare::FINE_PROMINENCE_MPS2),
+            "{mode}"
+        );
+        let worst_out = r
+            .grid
+            .iter()
+            .map(|c| c.tip_out_kick_vs_nominal_uncontrolled)
+            .fold(f64::MIN, f64::max);
+        assert_eq!(
+            r.worst_tip_out_kick_vs_nominal_uncontrolled.to_bits(),
+            worst_out.to_bits(),
+            "{mode}"
+        );
+        assert_eq!(
+            r.worst_tip_out_case
+                .tip_out_kick_vs_nominal_uncontrolled
+                .to_bits(),
+            worst_out.to_bits()
+        );
         assert_eq!(
             r.pass,
             r.unsettled.is_empty()
@@ -808,6 +832,46 @@ fn holding_the_rises_correction_takes_cds_lighter_vehicles_closer_to_the_limit()
         nominal.targets.iter().all(|t| t.pass),
         "{:?}",
         nominal.targets
+    );
+    // Only a tip-in's rise is held: at the tip-out the correction a lighter vehicle needed
+    // while it accelerated is stale, and held it brakes the vehicle (the light, stiff corner:
+    // 0.148 m/s^2 of kick and 0.4 m/s^2 of deceleration against a 0.1 reference when the
+    // tip-out held it too). The tip-out's kick there, measured as compare measures a
+    // controlled one (at the fine prominence), stays as small as with the trim from the start.
+    let tip_out_kick = |cfg: &ControllerConfig| {
+        let (_, on) = bench_server::compare::case_runs(
+            &p,
+            Mode::ChargeDepleting,
+            &sc,
+            cfg,
+            [1.2, 1.2, 1.2, 0.8],
+            1.0,
+            1,
+            bench_server::compare::GridDesign::Nominal,
+        )
+        .unwrap();
+        let (_, Some((t0, t1))) = sc.tip_windows() else {
+            panic!("the default scenario has a tip-out")
+        };
+        let fine = bench_server::metrics::MetricsConfig {
+            prominence_mps2: bench_server::compare::FINE_PROMINENCE_MPS2,
+            ..Default::default()
+        };
+        let m = bench_server::metrics::tip_metrics(
+            on.trace.column("t_s").unwrap(),
+            on.trace.column("accel_mps2").unwrap(),
+            t0,
+            t1,
+            bench_server::metrics::Tip::Out,
+            &fine,
+        )
+        .unwrap();
+        m.kick_mps2.unwrap_or(0.0)
+    };
+    let (out_held, out_trimmed) = (tip_out_kick(&default), tip_out_kick(&from_start));
+    assert!(
+        out_held < 0.05 && out_held < 2.0 * out_trimmed.max(0.01),
+        "tip-out kick {out_held} (from the start: {out_trimmed})"
     );
     let [a, b] = [&default, &from_start].map(|c| {
         bench_server::compare::run_pair(&p, Mode::CsParallel, &sc, c)

@@ -412,7 +412,7 @@ fn print_cases(cases: &[CaseVerdict]) {
     for c in cases {
         let r = &c.case;
         println!(
-            "case {:<12} {} (controller designed on {}): kick {:.4} m/s^2, {:.3} of the nominal uncontrolled kick (limit < {}), jerk ratio {:.2} (limit >= {}), settled: {}  {}",
+            "case {:<12} {} (controller designed on {}): kick {:.4} m/s^2, {:.3} of the nominal uncontrolled kick (limit < {}), jerk ratio {:.2} (limit >= {}), settled: {}  {}; tip-out kick {:.4} m/s^2, {:.3} of the nominal uncontrolled one (reported)",
             c.mode.to_string(),
             case(r),
             r.design,
@@ -422,7 +422,9 @@ fn print_cases(cases: &[CaseVerdict]) {
             r.jerk_ratio,
             c.jerk_ratio_limit,
             r.stable,
-            verdict_word(c.meets_targets, c.binding)
+            verdict_word(c.meets_targets, c.binding),
+            r.tip_out_kick_mps2,
+            r.tip_out_kick_vs_nominal_uncontrolled,
         );
     }
 }
@@ -601,6 +603,12 @@ fn print_robustness(robust_results: &[bench_server::compare::Robustness]) {
             bench_server::compare::GRID_JERK_RATIO_LIMIT,
             case(&r.worst_jerk_case),
             verdict_word(r.pass, r.binding())
+        );
+        println!(
+            "robustness {:<12} tip-out (reported, not judged): worst kick / nominal uncontrolled tip-out kick {:.3} at {}",
+            r.mode.as_str(),
+            r.worst_tip_out_kick_vs_nominal_uncontrolled,
+            case(&r.worst_tip_out_case),
         );
         // The controller issue's grid at the vehicle's own actuators and delay, when the grid
         // is extended beyond it: how much of a failure is the extension's.

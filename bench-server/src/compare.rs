@@ -689,13 +689,15 @@ impl DesignPointGrid {
 // The case with the largest kick over the nominal uncontrolled one (total_cmp: a NaN, no
 // nominal kick to judge by, is the worst, not skipped). `cases` is not empty.
 fn worst_kick_case<'a>(cases: &[&'a RobustCase]) -> &'a RobustCase {
+    largest_by(cases, |c| c.kick_vs_nominal_uncontrolled)
+}
+
+// The case with the largest `key` (total_cmp: a NaN is the largest). `cases` is not empty.
+fn largest_by<'a>(cases: &[&'a RobustCase], key: fn(&RobustCase) -> f64) -> &'a RobustCase {
     cases
         .iter()
         .copied()
-        .max_by(|a, b| {
-            a.kick_vs_nominal_uncontrolled
-                .total_cmp(&b.kick_vs_nominal_uncontrolled)
-        })
+        .max_by(|a, b| key(a).total_cmp(&key(b)))
         .expect("non-empty")
 }
 
@@ -1120,15 +1122,7 @@ pub fn robustness_with(
     let (worst_kick, worst_jerk) = (worst_kick.clone(), worst_jerk.clone());
     // The tip-out, reported: the largest over the nominal uncontrolled tip-out kick (a NaN, no
     // tip-out, the worst as for the tip-in).
-    let worst_tip_out = all
-        .iter()
-        .copied()
-        .max_by(|a, b| {
-            a.tip_out_kick_vs_nominal_uncontrolled
-                .total_cmp(&b.tip_out_kick_vs_nominal_uncontrolled)
-        })
-        .expect("non-empty")
-        .clone();
+    let worst_tip_out = largest_by(&all, |c| c.tip_out_kick_vs_nominal_uncontrolled).clone();
     let unsettled = cases.iter().filter(|c| !c.stable).cloned().collect();
     let design_point = DesignPointGrid::of(&cases, 1.0, params.sensors.accel_delay_samples);
     Ok(Robustness {

@@ -1151,3 +1151,84 @@ fn compare_grid_design_point_runs_the_81_alone_and_says_so() {
         "{err}"
     );
 }
+
+/// `compare` reuses its directory: a run that writes fewer files than the one before it leaves
+/// none of the earlier run's beside its report, a user's own file survives, and a second
+/// `compare` into a directory another one is writing is refused before it touches anything.
+#[test]
+fn compare_leaves_no_earlier_runs_files_beside_its_report() {
+    let d = scratch("compare-owns-its-files");
+    let mine = d.join("notes.txt");
+    std::fs::write(&mine, b"a user's file").unwrap();
+    run_ok(
+        bin()
+            .args([
+                "compare",
+                "--mode",
+                "cs-series",
+                "--case",
+                "1.2,1,1,1",
+                "--out",
+            ])
+            .arg(&d),
+    );
+    let case_files = [
+        "trace-cs-series-off-case.csv",
+        "trace-cs-series-on-case.csv",
+        "compare-cs-series-case.png",
+    ];
+    for f in case_files {
+        assert!(d.join(f).exists(), "{f}");
+    }
+    let manifest = std::fs::read_to_string(d.join(".compare-files")).unwrap();
+    for f in case_files
+        .iter()
+        .chain(&["compare.json", "trace-cs-series-on.csv"])
+    {
+        assert!(manifest.lines().any(|l| l == *f), "{f} not in\n{manifest}");
+    }
+    // The nominal comparison alone, into the same directory: the case's files are gone, its
+    // own are there, compare.json is the new run's (no `case`).
+    run_ok(
+        bin()
+            .args(["compare", "--mode", "cs-series", "--out"])
+            .arg(&d),
+    );
+    for f in case_files {
+        assert!(!d.join(f).exists(), "{f} of the earlier run is still there");
+    }
+    for f in [
+        "compare.json",
+        "trace-cs-series-off.csv",
+        "trace-cs-series-on.csv",
+        "compare-cs-series.png",
+    ] {
+        assert!(d.join(f).exists(), "{f}");
+    }
+    let v: Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("compare.json")).unwrap()).unwrap();
+    assert!(v.get("case").is_none_or(Value::is_null), "{v}");
+    assert_eq!(std::fs::read(&mine).unwrap(), b"a user's file");
+
+    // Another compare holds the directory: refused, nothing of the earlier run removed.
+    let lock = std::fs::File::options()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(d.join(".compare.lock"))
+        .unwrap();
+    lock.try_lock().unwrap();
+    let err = run_err(
+        bin()
+            .args(["compare", "--mode", "cs-series", "--out"])
+            .arg(&d),
+    );
+    assert!(err.contains("another `compare` is writing into"), "{err}");
+    assert!(d.join("compare.json").exists() && d.join("compare-cs-series.png").exists());
+    drop(lock);
+    run_ok(
+        bin()
+            .args(["compare", "--mode", "cs-series", "--out"])
+            .arg(&d),
+    );
+}

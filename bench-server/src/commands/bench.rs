@@ -156,6 +156,9 @@ pub fn run(which: &[BenchArg], o: &Opts, out: &Path, json: bool) -> Result<()> {
         bail!("bench fmu measures a controller FMU: give --fmu PATH");
     }
     let me = std::env::current_exe().context("locating the bench-server executable")?;
+    // bench.json and ipc_rtt.hgrm of this run only (a `bench lockstep` after a `bench` leaves
+    // no earlier round-trip histogram beside its report); the runs' own directories are below.
+    let mut outputs = super::outputs::Outputs::claim(out, "bench", "bench.json")?;
     let mut report = BenchReport::default();
     let phases = [BenchArg::Ipc, BenchArg::Lockstep, BenchArg::Realtime]
         .iter()
@@ -182,7 +185,7 @@ pub fn run(which: &[BenchArg], o: &Opts, out: &Path, json: bool) -> Result<()> {
         phase("ipc floor");
         let f = bench::ipc_floor(&me, o.round_trips)?;
         done();
-        super::write_out(out, "ipc_rtt.hgrm", f.rtt_hgrm.as_bytes())?;
+        outputs.write("ipc_rtt.hgrm", f.rtt_hgrm.as_bytes())?;
         report.ipc = Some(f);
     }
     let mut memory_from: Option<(&'static str, Outcome)> = None;
@@ -267,7 +270,7 @@ pub fn run(which: &[BenchArg], o: &Opts, out: &Path, json: bool) -> Result<()> {
     if let Some(b) = &bar {
         b.finish_and_clear();
     }
-    super::write_out(out, "bench.json", super::pretty(&report)?.as_bytes())?;
+    outputs.write("bench.json", super::pretty(&report)?.as_bytes())?;
     if json {
         print!("{}", super::pretty(&report)?);
         return Ok(());

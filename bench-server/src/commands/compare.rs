@@ -132,8 +132,9 @@ pub fn run(opt: Options, files: &RunFiles, out: &Path, json: bool) -> Result<()>
         Some(m) => vec![m],
         None => Mode::ALL.to_vec(),
     };
-    std::fs::create_dir_all(out)
-        .with_context(|| format!("creating output directory {}", out.display()))?;
+    // From here on the directory holds this run's files only.
+    let mut outputs = super::outputs::Outputs::claim(out, "compare", "compare.json")?;
+    let out = &mut outputs;
     // The grid's cases per mode: 81 vehicles, times the actuator and delay levels it extends by.
     let cases = if robust {
         let (act, delays) = extent.levels(&params);
@@ -161,11 +162,11 @@ pub fn run(opt: Options, files: &RunFiles, out: &Path, json: bool) -> Result<()>
                 // The worst seed's runs written and drawn.
                 let mut worst = p.clone();
                 worst.sensors.seed = sweep.worst_seed;
-                let c = compare_one(&worst, m, &scenario, &cfg, out, suffix)?;
+                let c = compare_one(&worst, m, &scenario, &cfg, &mut *out, suffix)?;
                 sweeps.push(sweep);
                 c
             } else {
-                compare_one(p, m, &scenario, &cfg, out, suffix)?
+                compare_one(p, m, &scenario, &cfg, &mut *out, suffix)?
             };
             if let Some(b) = &bar {
                 b.inc(seeds);
@@ -200,12 +201,12 @@ pub fn run(opt: Options, files: &RunFiles, out: &Path, json: bool) -> Result<()>
                 &params,
                 (m, &scenario, &cfg),
                 (&r.worst_kick_case, design),
-                out,
+                &mut *out,
                 "worst",
             )?;
             let mut grid = Vec::new();
             compare::write_grid_csv(&mut grid, &r.grid).context("the grid as CSV")?;
-            super::write_out(out, &format!("grid-{m}.csv"), &grid)?;
+            out.write(&format!("grid-{m}.csv"), &grid)?;
             robust_results.push(r);
         }
         if let Some(at) = at {
@@ -214,7 +215,13 @@ pub fn run(opt: Options, files: &RunFiles, out: &Path, json: bool) -> Result<()>
             if let Some(b) = &bar {
                 b.inc(1);
             }
-            write_case(&params, (m, &scenario, &cfg), (&c, design), out, "case")?;
+            write_case(
+                &params,
+                (m, &scenario, &cfg),
+                (&c, design),
+                &mut *out,
+                "case",
+            )?;
             case_results.push(CaseVerdict {
                 mode: m,
                 meets_targets: c.meets_targets(),
@@ -250,7 +257,8 @@ pub fn run(opt: Options, files: &RunFiles, out: &Path, json: bool) -> Result<()>
         case: at.is_some().then_some(&case_results),
         all_targets_met: all_pass,
     };
-    let path = super::write_out(out, "compare.json", super::pretty(&report)?.as_bytes())?;
+    let path = out.write("compare.json", super::pretty(&report)?.as_bytes())?;
+    let out = out.dir();
     if json {
         print!("{}", super::pretty(&report)?);
         return verdict(all_pass, &path);
@@ -300,20 +308,16 @@ fn compare_one(
     m: Mode,
     scenario: &hil_runtime::scenario::Scenario,
     cfg: &controller::ControllerConfig,
-    out: &Path,
+    out: &mut super::outputs::Outputs,
     suffix: &str,
 ) -> Result<bench_server::compare::ModeComparison> {
     use bench_server::compare;
     let c = compare::compare_mode(params, m, scenario, cfg).with_context(|| format!("mode {m}"))?;
     let (off, on) = compare::run_pair(params, m, scenario, cfg)?;
     for (name, r) in [("off", &off), ("on", &on)] {
-        super::write_out(
-            out,
-            &format!("trace-{m}-{name}{suffix}.csv"),
-            r.csv.as_bytes(),
-        )?;
+        out.write(&format!("trace-{m}-{name}{suffix}.csv"), r.csv.as_bytes())?;
     }
-    let fig = out.join(format!("compare-{m}{suffix}.png"));
+    let fig = out.path(&format!("compare-{m}{suffix}.png"))?;
     compare::write_figure(&fig, m, scenario, &off, &on)
         .with_context(|| format!("writing {}", fig.display()))?;
     Ok(c)
@@ -333,7 +337,7 @@ fn write_case(
         &bench_server::compare::RobustCase,
         bench_server::compare::GridDesign,
     ),
-    out: &Path,
+    out: &mut super::outputs::Outputs,
     tag: &str,
 ) -> Result<()> {
     use bench_server::compare;
@@ -349,13 +353,9 @@ fn write_case(
     )
     .with_context(|| format!("robustness, mode {m}: the case {} again", case(c)))?;
     for (name, r) in [("off", &off), ("on", &on)] {
-        super::write_out(
-            out,
-            &format!("trace-{m}-{name}-{tag}.csv"),
-            r.csv.as_bytes(),
-        )?;
+        out.write(&format!("trace-{m}-{name}-{tag}.csv"), r.csv.as_bytes())?;
     }
-    let fig = out.join(format!("compare-{m}-{tag}.png"));
+    let fig = out.path(&format!("compare-{m}-{tag}.png"))?;
     let what = if tag == "worst" {
         "the grid's worst kick"
     } else {
@@ -684,8 +684,7 @@ pub fn transitions(
         );
     }
     let params = hil_runtime::files::params(files.params.params.as_deref())?;
-    std::fs::create_dir_all(out)
-        .with_context(|| format!("creating output directory {}", out.display()))?;
+    let mut outputs = super::outputs::Outputs::claim(out, "compare", "compare.json")?;
     let mut rows = Vec::new();
     for (name, _, _) in CASES {
         let pair = run_case(&params, name).with_context(|| format!("case {name}"))?;
@@ -694,7 +693,7 @@ pub fn transitions(
             ("on", &pair.coordinated),
             ("paper", &pair.controlled),
         ] {
-            super::write_out(out, &format!("trace-{name}-{which}.csv"), r.csv.as_bytes())?;
+            outputs.write(&format!("trace-{name}-{which}.csv"), r.csv.as_bytes())?;
         }
         if let Some(t) = &pair.comparison.uncontrolled.transition {
             // All runs' transitions, whole (coordinated ones may take longer).
@@ -724,7 +723,7 @@ pub fn transitions(
                     ],
                 ),
             ] {
-                let png = out.join(file);
+                let png = outputs.path(&file)?;
                 bench_server::plot::transition_figure(
                     &png,
                     &format!("{}: {title}", t.kind.label()),
@@ -761,7 +760,7 @@ pub fn transitions(
         robustness: robust_spread.map(|_| &grid),
         all_targets_met: all_pass,
     };
-    let path = super::write_out(out, "compare.json", super::pretty(&report)?.as_bytes())?;
+    let path = outputs.write("compare.json", super::pretty(&report)?.as_bytes())?;
     if json {
         print!("{}", super::pretty(&report)?);
         return verdict(all_pass, &path);

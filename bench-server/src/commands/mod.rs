@@ -8,6 +8,7 @@ pub mod doctor;
 pub mod export_fmu;
 pub mod metrics;
 pub mod model;
+pub mod outputs;
 pub mod render;
 pub mod run;
 pub mod simulate;

@@ -9,7 +9,7 @@ use bench_server::metrics::TipMetrics;
 use bench_server::offline::{self, DT_S, Drive, RunSpec};
 
 use super::render::print_tip_table;
-use super::{controller_choice, inputs, pretty, write_out};
+use super::{controller_choice, inputs, pretty};
 use crate::cli::{ControllerArg, RunFiles};
 
 /// `report.json` of `simulate`.
@@ -57,7 +57,9 @@ pub fn run(on: &ControllerArg, files: &RunFiles, out: &Path, json: bool) -> Resu
         (offline::RunError::Plant(_), _) => anyhow::Error::new(e).context("the plant FMU failed"),
         _ => anyhow::Error::new(e).context("building the plant and controller"),
     })?;
-    let trace_path = write_out(out, "trace.csv", run.csv.as_bytes())?;
+    // From here on the directory holds this run's files only.
+    let mut outputs = super::outputs::Outputs::claim(out, "simulate", "report.json")?;
+    let trace_path = outputs.write("trace.csv", run.csv.as_bytes())?;
     let report = SimulateReport {
         command: "simulate",
         mode: inp.mode,
@@ -73,7 +75,7 @@ pub fn run(on: &ControllerArg, files: &RunFiles, out: &Path, json: bool) -> Resu
         trace_csv: trace_path.display().to_string(),
         controller_failure: run.controller_failure.clone(),
     };
-    let png = out.join("trace.png");
+    let png = outputs.path("trace.png")?;
     trace_figure(
         &png,
         &format!("simulate: {}, controller {kind}: trace", inp.mode),
@@ -83,12 +85,12 @@ pub fn run(on: &ControllerArg, files: &RunFiles, out: &Path, json: bool) -> Resu
         run.tip_out.as_ref(),
     )?;
     let figures = transition_figures(
-        out,
+        &mut outputs,
         &format!("simulate: {}, controller {kind}", inp.mode),
         &[("", &run.trace)],
         &run.transitions,
     )?;
-    let report_path = write_out(out, "report.json", pretty(&report)?.as_bytes())?;
+    let report_path = outputs.write("report.json", pretty(&report)?.as_bytes())?;
     // Written whole, and failed: the controller stopped answering (the trace shows the held
     // command and the safe state that followed).
     let failed = |r: &SimulateReport| -> Result<()> {
@@ -127,26 +129,17 @@ pub fn run(on: &ControllerArg, files: &RunFiles, out: &Path, json: bool) -> Resu
 }
 
 /// One figure per transition (`transition-N.png`, N from 1), of each trace over the first's
-/// transition window; returns the files written. Files of an earlier run's transitions that
-/// this run does not have are removed, so a directory never mixes two runs' figures.
+/// transition window; returns the files written. (An earlier run's figures that this run does
+/// not have were removed when `out` was claimed: a directory never mixes two runs' figures.)
 pub fn transition_figures(
-    out: &Path,
+    out: &mut super::outputs::Outputs,
     title: &str,
     traces: &[(&str, &hil_runtime::trace::Table)],
     transitions: &[bench_server::transitions::TransitionMetrics],
 ) -> Result<Vec<std::path::PathBuf>> {
-    if let Ok(dir) = std::fs::read_dir(out) {
-        for e in dir.flatten() {
-            let name = e.file_name().to_string_lossy().to_string();
-            if name.starts_with("transition-") && name.ends_with(".png") {
-                std::fs::remove_file(e.path())
-                    .with_context(|| format!("removing {}", e.path().display()))?;
-            }
-        }
-    }
     let mut files = Vec::new();
     for (i, m) in transitions.iter().enumerate() {
-        let png = out.join(format!("transition-{}.png", i + 1));
+        let png = out.path(&format!("transition-{}.png", i + 1))?;
         let window = (
             m.t_start_s - 0.3,
             m.t_end_s + bench_server::transitions::SETTLE_S,

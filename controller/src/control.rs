@@ -72,7 +72,7 @@ derivative_filter_hz = 40.0
 
 [damping]
 enabled = true
-front_nm_s_per_rad = 1200.0  # wheel torque per rad/s of front machine-to-wheel speed difference
+front_nm_s_per_rad = 1500.0  # wheel torque per rad/s of front machine-to-wheel speed difference (1200 until the rise's correction was held: cd's extended grid 72 -> 34 of 729 over the kick limit, README)
 rear_nm_s_per_rad = 250.0    # same, rear axle (both calibrated with the cascade design on the grid extended by the actuators: README)
 filter_hz = 450.0            # low-pass on the speed difference (speed sensor noise; its lag is the inner loop's)
 wheel_speed_dead_reckoning = false  # between wheel-speed messages, the vehicle speed of the speed difference carried on by the accelerometer (the scheduled controller turns it on with a noisy one)
@@ -196,7 +196,7 @@ pub struct DampingSpec {
 /// measured acceleration, `v + a dt` a step, for at most one message cycle.
 ///
 /// A held wheel speed lags the vehicle by up to a cycle (10 ms at 2 m/s^2: 0.02 m/s, 0.06 rad/s
-/// at the wheel, 72 Nm through the front's 1200 Nm s/rad), a sawtooth at the message rate in
+/// at the wheel, 90 Nm through the front's 1500 Nm s/rad), a sawtooth at the message rate in
 /// the active damping's speed difference. A new value starts again from it; the same value
 /// after a whole cycle (a message that did not change) too, so the accelerometer's noise and
 /// offset are integrated over one cycle at most (0.03 m/s^2 RMS over 10 ms: 1e-4 m/s).

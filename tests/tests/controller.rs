@@ -13,6 +13,11 @@ fn cfg_with(edit: impl Fn(&mut ControllerConfig)) -> ControllerConfig {
     c
 }
 
+/// The copy's front active damping (`[damping] front_nm_s_per_rad`) the follower's loops were
+/// calibrated at before it became 1500 (2026-12-24): the tests of those calibrations measure
+/// what they measured then.
+const FRONT_DAMPING_BEFORE: f64 = 1200.0;
+
 /// Closed loop of `Controller` and `Plant` for `steps`, pedal 40 % from step 100; returns
 /// (a_meas, a_model) where a_model is what the design promises, Q[a_ref].
 fn closed_loop(
@@ -533,9 +538,10 @@ fn the_default_design_meets_the_targets_with_real_actuators_and_sensors() {
 /// What the observer's models are for (`dob.actuator_model`, `dob.sensor_model`): on the
 /// charge-depleting grid extended by the actuators' time constants (x0.5/1/2, 243 plants; the
 /// controller designed on the nominal 1.5 ms) every run settles with the actuator model and 13
-/// do not without it (the observer reads the lag as a disturbance and rings). With a 1 ms
-/// filter and a 2-sample delay on the accelerometer the cd kick ratio is 69x with the sensor
-/// model and 5.1x < 10x without.
+/// do not without it (the observer reads the lag as a disturbance and rings). With a 2 ms
+/// filter and a 2-sample delay on the accelerometer the cd kick ratio is 105x with the sensor
+/// model and 3.1x < 10x without (with a 1 ms filter 57x and 14.5x; at the front damping before,
+/// 1200, 69x and 5.1x).
 #[test]
 fn the_observers_models_of_the_actuators_and_the_sensor_keep_the_loop_robust() {
     let sc = Scenario::default_scenario();
@@ -554,7 +560,7 @@ fn the_observers_models_of_the_actuators_and_the_sensor_keep_the_loop_robust() {
         b.unsettled.len()
     );
     let mut late = real.clone();
-    late.sensors.accel_filter_time_constant_s = 0.001;
+    late.sensors.accel_filter_time_constant_s = 0.002;
     late.sensors.accel_delay_samples = 2;
     let kick = |cfg: &ControllerConfig| {
         compare_mode(&late, Mode::ChargeDepleting, &sc, cfg)
@@ -798,13 +804,18 @@ fn with_a_noisy_accelerometer_every_plant_of_the_extended_grid_settles() {
 /// acts, its correction held after; cd's design-point grid has fewer vehicles over the kick
 /// limit and a smaller worst than with the trim from the tip's start (0, the earlier
 /// behaviour), the nominal cd keeps its kick target, and cs-parallel, which has no trim, is
-/// not touched (bit for bit).
+/// not touched (bit for bit). Measured at the copy's front damping of then (1200; with 1500,
+/// the default since, the tip-out's kick in the light, stiff corner is 0.070 held, 0.041 from
+/// the start: reported by the grid, README "The copy's front damping").
 #[test]
 fn holding_the_rises_correction_takes_cds_lighter_vehicles_closer_to_the_limit() {
     use bench_server::compare::{GridExtent, GridSpec, robustness_with};
-    let default = ControllerConfig::default();
-    assert_eq!(default.follow.tip_rise_fraction, 0.6);
-    let from_start = cfg_with(|c| c.follow.tip_rise_fraction = 0.0);
+    assert_eq!(ControllerConfig::default().follow.tip_rise_fraction, 0.6);
+    let default = cfg_with(|c| c.damping.front_nm_s_per_rad = FRONT_DAMPING_BEFORE);
+    let from_start = cfg_with(|c| {
+        c.damping.front_nm_s_per_rad = FRONT_DAMPING_BEFORE;
+        c.follow.tip_rise_fraction = 0.0;
+    });
     let sc = Scenario::default_scenario();
     let p = design_point(0);
     let grid = |cfg: &ControllerConfig| {
@@ -896,6 +907,42 @@ fn holding_the_rises_correction_takes_cds_lighter_vehicles_closer_to_the_limit()
     }
 }
 
+/// The copy's front active damping (`[damping] front_nm_s_per_rad` = 1500, 1200 before): with
+/// the rise's correction held, a copy whose front axle is damped more (its 5.6 Hz mode at
+/// ζ 0.83 instead of 0.68) gives the vehicle a reference it follows better when it is lighter:
+/// on cd's extended grid (729 vehicles, seed 0) 72 -> 34 over the kick limit, every one
+/// settled. The cost is the tip-out's, reported and not judged: cd's worst tip-out kick 0.044 ->
+/// 0.072 of the nominal uncontrolled one (README, "The copy's front damping").
+#[test]
+fn the_copys_stronger_front_damping_halves_cds_extended_grid_kicks_over_the_limit() {
+    assert_eq!(
+        ControllerConfig::default().damping.front_nm_s_per_rad,
+        1500.0
+    );
+    let before = cfg_with(|c| c.damping.front_nm_s_per_rad = FRONT_DAMPING_BEFORE);
+    let sc = Scenario::default_scenario();
+    let p = design_point(0);
+    let grid = |cfg: &ControllerConfig| {
+        bench_server::compare::robustness(&p, Mode::ChargeDepleting, &sc, cfg, 0.2).unwrap()
+    };
+    let (now, then) = (grid(&ControllerConfig::default()), grid(&before));
+    assert_eq!((now.cases, then.cases), (729, 729));
+    assert!(now.all_stable && then.all_stable);
+    assert!(
+        2 * now.over_kick_limit <= then.over_kick_limit,
+        "1500: {} over (worst {:.3}); 1200: {} ({:.3})",
+        now.over_kick_limit,
+        now.worst_kick_vs_nominal_uncontrolled,
+        then.over_kick_limit,
+        then.worst_kick_vs_nominal_uncontrolled
+    );
+    assert!(
+        now.worst_tip_out_kick_vs_nominal_uncontrolled < 0.1,
+        "tip-out {:.3}",
+        now.worst_tip_out_kick_vs_nominal_uncontrolled
+    );
+}
+
 /// One corner of the design point's extended grid (seed 0, the default scenario), judged as
 /// `compare --robustness` judges it: stiffness, damping, inertia, mass factors, the actuators'
 /// time factor and the acceleration's delay in samples.
@@ -928,12 +975,16 @@ fn grid_corner(
 /// leaves a kick of over a third of the nominal uncontrolled one (0.99 and 0.41; at the copy's
 /// front gain, `front_damping_factor` = 1, 0.95 and 0.53), the angle term keeps it under a
 /// quarter (0.12 and 0.12; both with the 8 Hz observer through the tip too, `tip_trim_hz` = 0,
-/// where the angle loop was calibrated).
+/// and the copy's front damping of then, 1200, where the angle loop was calibrated).
 #[test]
 fn the_residual_angle_loop_takes_cds_slow_actuator_corners_under_a_quarter_kick() {
     assert_eq!(ControllerConfig::default().follow.twist_corner_hz, 3.0);
-    let default = cfg_with(|c| c.follow.tip_trim_hz = 0.0);
+    let default = cfg_with(|c| {
+        c.damping.front_nm_s_per_rad = FRONT_DAMPING_BEFORE;
+        c.follow.tip_trim_hz = 0.0;
+    });
     let speed_only = cfg_with(|c| {
+        c.damping.front_nm_s_per_rad = FRONT_DAMPING_BEFORE;
         c.follow.tip_trim_hz = 0.0;
         c.follow.twist_corner_hz = 0.0;
     });
@@ -953,13 +1004,15 @@ fn the_residual_angle_loop_takes_cds_slow_actuator_corners_under_a_quarter_kick(
 /// through the tip (`tip_trim_hz` = 0.1) and fades the 8 Hz observer in over 1.5 s after it:
 /// 0.244; a trim throughout (`q_cutoff_hz_by_mode` cd = 0.1) 0.17. (A trim throughout corrects
 /// an offset over seconds: README "Model following".) All three at the copy's own residual
-/// gains (`front_damping_factor` = 1), where the trim was calibrated: with the default's
-/// stronger front loop (1.5) this vehicle reads 0.262, just over the limit, while the design
-/// point's grid has half as many over it (README, "The residual loop's own front gain").
+/// gains (`front_damping_factor` = 1) and the copy's front damping of then (1200), where the
+/// trim was calibrated: with the default's stronger front loop (1.5) this vehicle reads 0.262,
+/// just over the limit, while the design point's grid has half as many over it (README, "The
+/// residual loop's own front gain").
 #[test]
 fn a_slow_trim_leaves_a_lighter_vehicles_first_peak_no_kick() {
     let at_copys_gain = |edit: &dyn Fn(&mut ControllerConfig)| {
         cfg_with(|c| {
+            c.damping.front_nm_s_per_rad = FRONT_DAMPING_BEFORE;
             c.follow.front_damping_factor = 1.0;
             edit(c);
         })
@@ -985,13 +1038,18 @@ fn a_slow_trim_leaves_a_lighter_vehicles_first_peak_no_kick() {
 /// design point's own actuators and delay it takes the cases over the kick limit from 20 to 9
 /// and the worst kick down (0.469 -> 0.410 of the nominal uncontrolled one); cs-series has no
 /// front machine, so nothing changes there. Measured, as then, with the trim from the tip's
-/// start (`tip_rise_fraction` = 0; with the rise's correction held, the default since, 13 -> 5).
+/// start (`tip_rise_fraction` = 0; with the rise's correction held, the default since, 13 -> 5)
+/// and the copy's front damping of then (1200).
 #[test]
 fn the_residual_loops_stronger_front_gain_halves_cds_design_point_kicks_over_the_limit() {
     assert_eq!(ControllerConfig::default().follow.front_damping_factor, 1.5);
     assert_eq!(ControllerConfig::default().follow.rear_damping_factor, 1.0);
-    let default = cfg_with(|c| c.follow.tip_rise_fraction = 0.0);
+    let default = cfg_with(|c| {
+        c.damping.front_nm_s_per_rad = FRONT_DAMPING_BEFORE;
+        c.follow.tip_rise_fraction = 0.0;
+    });
     let copys = cfg_with(|c| {
+        c.damping.front_nm_s_per_rad = FRONT_DAMPING_BEFORE;
         c.follow.tip_rise_fraction = 0.0;
         c.follow.front_damping_factor = 1.0;
     });

@@ -290,7 +290,8 @@ pub enum Cmd {
         controller: ControllerArg,
         #[command(flatten)]
         files: RunFiles,
-        /// Output directory for trace.csv and report.json.
+        /// Output directory for trace.csv and report.json; it holds this run's files only (the
+        /// previous run's, listed in .simulate-files, are removed first).
         #[arg(long, default_value = "out")]
         out: PathBuf,
         #[command(flatten)]
@@ -427,7 +428,8 @@ pub enum Cmd {
         seeds: u64,
         #[command(flatten)]
         files: RunFiles,
-        /// Output directory for compare.json and the traces.
+        /// Output directory for compare.json and the traces; it holds this run's files only (the
+        /// previous run's, listed in .compare-files, are removed first).
         #[arg(long, default_value = "out/compare")]
         out: PathBuf,
         #[command(flatten)]
@@ -456,7 +458,8 @@ pub enum Cmd {
         /// "python3 examples/external_controller.py").
         #[arg(long)]
         external_cmd: Option<String>,
-        /// Output directory: bench.json and the round-trip histogram ipc_rtt.hgrm.
+        /// Output directory: bench.json and the round-trip histogram ipc_rtt.hgrm (this run's
+        /// only: the previous run's, listed in .bench-files, are removed first).
         #[arg(long, default_value = "out/bench")]
         out: PathBuf,
         #[command(flatten)]

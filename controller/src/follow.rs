@@ -136,14 +136,15 @@ pub struct FollowSpec {
     /// held through the rest of the tip, the trim acting on top (0: the trim from the tip's
     /// start, as at a tip-out; within 0..=1). A lighter vehicle's lead over its copy grows during the rise: taken out while
     /// the acceleration still rises it only slows the rise, taken out after the first peak it
-    /// is a kick (README, "The rise's correction held"). Absent: 0.6 (the 8 Hz shaping's first
-    /// 40 ms, before the front lash's contact at about 53 ms).
+    /// is a kick (README, "The rise's correction held"). Absent: 0.7 (the 8 Hz shaping's first
+    /// 49 ms, just before the front lash's contact at about 53 ms; 0.6, its first 40 ms, until
+    /// 2026-12-24: README "The rise's share").
     #[serde(default = "tip_rise_fraction_default")]
     pub tip_rise_fraction: f64,
 }
 
 fn tip_rise_fraction_default() -> f64 {
-    0.6
+    0.7
 }
 
 /// The shaped reference's rate above which the follower takes it for a tip, m/s^3 (a tip-in

@@ -18,6 +18,17 @@ fn cfg_with(edit: impl Fn(&mut ControllerConfig)) -> ControllerConfig {
 /// what they measured then.
 const FRONT_DAMPING_BEFORE: f64 = 1200.0;
 
+/// The share of a tip-in's rise the fast residual observer acted through (`[follow]
+/// tip_rise_fraction`) before it became 0.7 (2026-12-24), the front damping's calibration's.
+const RISE_FRACTION_BEFORE: f64 = 0.6;
+
+/// The controller as the earlier calibrations measured it: the copy's front damping and the
+/// held rise of then (the tests of those calibrations measure what they measured then).
+fn as_calibrated_before(c: &mut ControllerConfig) {
+    c.damping.front_nm_s_per_rad = FRONT_DAMPING_BEFORE;
+    c.follow.tip_rise_fraction = RISE_FRACTION_BEFORE;
+}
+
 /// Closed loop of `Controller` and `Plant` for `steps`, pedal 40 % from step 100; returns
 /// (a_meas, a_model) where a_model is what the design promises, Q[a_ref].
 fn closed_loop(
@@ -804,16 +815,17 @@ fn with_a_noisy_accelerometer_every_plant_of_the_extended_grid_settles() {
 /// acts, its correction held after; cd's design-point grid has fewer vehicles over the kick
 /// limit and a smaller worst than with the trim from the tip's start (0, the earlier
 /// behaviour), the nominal cd keeps its kick target, and cs-parallel, which has no trim, is
-/// not touched (bit for bit). Measured at the copy's front damping of then (1200; with 1500,
-/// the default since, the tip-out's kick in the light, stiff corner is 0.070 held, 0.041 from
-/// the start: reported by the grid, README "The copy's front damping").
+/// not touched (bit for bit). Measured with the share of the rise and the copy's front damping
+/// of then (0.6 and 1200; with 1500 the tip-out's kick in the light, stiff corner is 0.070
+/// held, 0.041 from the start: reported by the grid, README "The copy's front damping"; 0.7,
+/// the default since, is the next test's).
 #[test]
 fn holding_the_rises_correction_takes_cds_lighter_vehicles_closer_to_the_limit() {
     use bench_server::compare::{GridExtent, GridSpec, robustness_with};
-    assert_eq!(ControllerConfig::default().follow.tip_rise_fraction, 0.6);
-    let default = cfg_with(|c| c.damping.front_nm_s_per_rad = FRONT_DAMPING_BEFORE);
+    assert_eq!(RISE_FRACTION_BEFORE, 0.6);
+    let default = cfg_with(as_calibrated_before);
     let from_start = cfg_with(|c| {
-        c.damping.front_nm_s_per_rad = FRONT_DAMPING_BEFORE;
+        as_calibrated_before(c);
         c.follow.tip_rise_fraction = 0.0;
     });
     let sc = Scenario::default_scenario();
@@ -907,39 +919,64 @@ fn holding_the_rises_correction_takes_cds_lighter_vehicles_closer_to_the_limit()
     }
 }
 
-/// The copy's front active damping (`[damping] front_nm_s_per_rad` = 1500, 1200 before): with
-/// the rise's correction held, a copy whose front axle is damped more (its 5.6 Hz mode at
-/// ζ 0.83 instead of 0.68) gives the vehicle a reference it follows better when it is lighter:
-/// on cd's extended grid (729 vehicles, seed 0) 72 -> 34 over the kick limit, every one
-/// settled. The cost is the tip-out's, reported and not judged: cd's worst tip-out kick 0.044 ->
-/// 0.072 of the nominal uncontrolled one (README, "The copy's front damping").
+/// The copy's front active damping (`[damping] front_nm_s_per_rad` = 1500, 1200 before) and
+/// then the share of a tip-in's rise the fast residual observer acts through (`[follow]
+/// tip_rise_fraction` = 0.7, 0.6 before), both calibrated on cd's extended grid (729 vehicles,
+/// seed 0; README "The copy's front damping", "The rise's share"). With the rise's correction
+/// held, a copy whose front axle is damped more (its 5.6 Hz mode at ζ 0.83 instead of 0.68)
+/// gives the vehicle a reference it follows better when it is lighter: 72 -> 34 over the kick
+/// limit; the fast observer acting through 0.7 of the rise instead of 0.6 corrects the lighter
+/// vehicle's lead further before it is held: 34 -> 24, and none of the 81 at the vehicle's own
+/// actuators and delay over (3 before). Every one settled; the cost of the damping is the
+/// tip-out's, reported and not judged (cd's worst 0.044 -> 0.072 -> 0.070 of the nominal
+/// uncontrolled one).
 #[test]
-fn the_copys_stronger_front_damping_halves_cds_extended_grid_kicks_over_the_limit() {
-    assert_eq!(
-        ControllerConfig::default().damping.front_nm_s_per_rad,
-        1500.0
-    );
-    let before = cfg_with(|c| c.damping.front_nm_s_per_rad = FRONT_DAMPING_BEFORE);
+fn the_copys_front_damping_and_the_rises_share_take_cds_extended_grid_from_72_to_24_over() {
+    let default = ControllerConfig::default();
+    assert_eq!(default.damping.front_nm_s_per_rad, 1500.0);
+    assert_eq!(default.follow.tip_rise_fraction, 0.7);
+    let rise_before = cfg_with(|c| c.follow.tip_rise_fraction = RISE_FRACTION_BEFORE);
+    let before = cfg_with(as_calibrated_before);
     let sc = Scenario::default_scenario();
     let p = design_point(0);
     let grid = |cfg: &ControllerConfig| {
         bench_server::compare::robustness(&p, Mode::ChargeDepleting, &sc, cfg, 0.2).unwrap()
     };
-    let (now, then) = (grid(&ControllerConfig::default()), grid(&before));
-    assert_eq!((now.cases, then.cases), (729, 729));
-    assert!(now.all_stable && then.all_stable);
+    let [now, damped, then] = [&default, &rise_before, &before].map(grid);
+    for g in [&now, &damped, &then] {
+        assert_eq!(g.cases, 729);
+        assert!(g.all_stable, "{:?}", g.unsettled);
+        assert!(
+            g.worst_tip_out_kick_vs_nominal_uncontrolled < 0.1,
+            "tip-out {:.3}",
+            g.worst_tip_out_kick_vs_nominal_uncontrolled
+        );
+    }
+    let over = |g: &bench_server::compare::Robustness| {
+        format!(
+            "{} over (worst {:.3}, at the design point {})",
+            g.over_kick_limit,
+            g.worst_kick_vs_nominal_uncontrolled,
+            g.design_point
+                .as_ref()
+                .map_or(usize::MAX, |d| d.over_kick_limit)
+        )
+    };
     assert!(
-        2 * now.over_kick_limit <= then.over_kick_limit,
-        "1500: {} over (worst {:.3}); 1200: {} ({:.3})",
-        now.over_kick_limit,
-        now.worst_kick_vs_nominal_uncontrolled,
-        then.over_kick_limit,
-        then.worst_kick_vs_nominal_uncontrolled
+        2 * damped.over_kick_limit <= then.over_kick_limit,
+        "1500: {}; 1200: {}",
+        over(&damped),
+        over(&then)
     );
+    let dp = now
+        .design_point
+        .as_ref()
+        .expect("an extended grid judges its design point");
     assert!(
-        now.worst_tip_out_kick_vs_nominal_uncontrolled < 0.1,
-        "tip-out {:.3}",
-        now.worst_tip_out_kick_vs_nominal_uncontrolled
+        now.over_kick_limit < damped.over_kick_limit && dp.pass && dp.over_kick_limit == 0,
+        "0.7: {}; 0.6: {}",
+        over(&now),
+        over(&damped)
     );
 }
 
@@ -980,11 +1017,11 @@ fn grid_corner(
 fn the_residual_angle_loop_takes_cds_slow_actuator_corners_under_a_quarter_kick() {
     assert_eq!(ControllerConfig::default().follow.twist_corner_hz, 3.0);
     let default = cfg_with(|c| {
-        c.damping.front_nm_s_per_rad = FRONT_DAMPING_BEFORE;
+        as_calibrated_before(c);
         c.follow.tip_trim_hz = 0.0;
     });
     let speed_only = cfg_with(|c| {
-        c.damping.front_nm_s_per_rad = FRONT_DAMPING_BEFORE;
+        as_calibrated_before(c);
         c.follow.tip_trim_hz = 0.0;
         c.follow.twist_corner_hz = 0.0;
     });
@@ -1012,7 +1049,7 @@ fn the_residual_angle_loop_takes_cds_slow_actuator_corners_under_a_quarter_kick(
 fn a_slow_trim_leaves_a_lighter_vehicles_first_peak_no_kick() {
     let at_copys_gain = |edit: &dyn Fn(&mut ControllerConfig)| {
         cfg_with(|c| {
-            c.damping.front_nm_s_per_rad = FRONT_DAMPING_BEFORE;
+            as_calibrated_before(c);
             c.follow.front_damping_factor = 1.0;
             edit(c);
         })
@@ -1045,11 +1082,11 @@ fn the_residual_loops_stronger_front_gain_halves_cds_design_point_kicks_over_the
     assert_eq!(ControllerConfig::default().follow.front_damping_factor, 1.5);
     assert_eq!(ControllerConfig::default().follow.rear_damping_factor, 1.0);
     let default = cfg_with(|c| {
-        c.damping.front_nm_s_per_rad = FRONT_DAMPING_BEFORE;
+        as_calibrated_before(c);
         c.follow.tip_rise_fraction = 0.0;
     });
     let copys = cfg_with(|c| {
-        c.damping.front_nm_s_per_rad = FRONT_DAMPING_BEFORE;
+        as_calibrated_before(c);
         c.follow.tip_rise_fraction = 0.0;
         c.follow.front_damping_factor = 1.0;
     });

@@ -95,6 +95,7 @@ residual_speed_limit_rad_s = 2.0  # a larger residual machine-to-wheel speed dif
 twist_forget_hz = 0.0  # the residual angle forgets with this corner (what a sensor's fault put in it; 0: never; 0.5 with a slow trim)
 tip_trim_hz = 0.1      # through a tip the residual observer is a slow trim of this cutoff (a fast one takes a lighter vehicle's lead out after its first peak: a kick; 0: none)
 tip_release_s = 1.5    # after the tip the fast observer fades in over this
+tip_release_lead_s = 3.0  # the same while it would take torque away (the vehicle leads its copy: its decline is a kick; 1.5 until 2026-12-25, cd's extended grid 24 -> 17 of 729 over)
 tip_rise_fraction = 0.7  # with a trim: through a tip-in the fast observer still acts until the shaped reference has covered this much of the step, its correction then held (0.6 until 2026-12-24; cd's extended grid 34 -> 24 of 729 over the kick limit, its design point 3 -> 0 of 81; 0: the trim from the start, as at a tip-out)
 
 [follow.q_cutoff_hz_by_mode]  # a mode's own residual observer cutoff (this table replaces the default one; modes not named: q_cutoff_hz)

@@ -130,6 +130,13 @@ pub struct FollowSpec {
     /// How long the fast observer takes to fade in after a tip, s (> 0). Absent: 1.5.
     #[serde(default = "tip_release_default")]
     pub tip_release_s: f64,
+    /// The same while the fast observer asks for less torque than the trim (the vehicle leads
+    /// its copy: a lighter one), s (> 0). Taking a lead out lowers the acceleration after its
+    /// first peak, a decline the kick counts; making up a shortfall (a heavier vehicle, a
+    /// grade) raises it, no kick, and stays at `tip_release_s`. Absent: 3 (README, "The
+    /// lead's slower fade").
+    #[serde(default = "tip_release_lead_default")]
+    pub tip_release_lead_s: f64,
     /// With a trim through the tip: through a tip-in (a step up) the fast observer still acts
     /// while the copy's shaped reference has covered less than this fraction of the step (from
     /// where it was at the tip's start to the pedal map's demand), and what it asks for then is
@@ -166,6 +173,10 @@ fn tip_trim_by_mode_default() -> ModeCutoffsHz {
 
 fn tip_release_default() -> f64 {
     1.5
+}
+
+fn tip_release_lead_default() -> f64 {
+    3.0
 }
 
 fn residual_speed_limit_default() -> f64 {
@@ -266,6 +277,7 @@ impl Default for FollowSpec {
             tip_trim_hz: tip_trim_default(),
             tip_trim_hz_by_mode: tip_trim_by_mode_default(),
             tip_release_s: tip_release_default(),
+            tip_release_lead_s: tip_release_lead_default(),
             tip_rise_fraction: tip_rise_fraction_default(),
         }
     }
@@ -312,10 +324,14 @@ pub struct Follower {
     qf: Cascade,
     meas: MeasModel,
     // The trim through a tip (`tip_trim_hz`): its Q and Q/Gn_des; the fast observer's weight
-    // (1: steady), its rise per step, the copy's last shaped reference.
+    // (1: steady), its rise per step (`tip_release_s`, and `tip_release_lead_s` while the
+    // vehicle leads: `leads`, the fast observer asking for less than the trim last step), the
+    // copy's last shaped reference.
     trim: Option<(Cascade, Cascade)>,
     fast_weight: f64,
     release_per_step: f64,
+    release_lead_per_step: f64,
+    leads: bool,
     last_ref: f64,
     // `tip_rise_fraction`; where the copy's shaped reference stood when the tip began, the
     // fraction of the tip's step it has covered, and the fast observer's output held when it
@@ -460,10 +476,14 @@ impl Follower {
             )));
         }
         let rel = cfg.follow.tip_release_s;
-        if !(rel.is_finite() && rel > 0.0) {
-            return Err(DesignError::Config(format!(
-                "follow.tip_release_s must be > 0 (got {rel})"
-            )));
+        let rel_lead = cfg.follow.tip_release_lead_s;
+        for (key, v) in [
+            ("follow.tip_release_s", rel),
+            ("follow.tip_release_lead_s", rel_lead),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(DesignError::Config(format!("{key} must be > 0 (got {v})")));
+            }
         }
         let trim = match tt {
             f if f > 0.0 => {
@@ -477,6 +497,8 @@ impl Follower {
             trim,
             fast_weight: 1.0,
             release_per_step: (dt_s / rel).min(1.0),
+            release_lead_per_step: (dt_s / rel_lead).min(1.0),
+            leads: false,
             last_ref: 0.0,
             rise_fraction: rf,
             tip_start_ref: 0.0,
@@ -527,6 +549,7 @@ impl Follower {
         self.clear_residual();
         self.last_sent = PerSource::default();
         self.fast_weight = 1.0;
+        self.leads = false;
         self.last_ref = 0.0;
     }
 
@@ -680,7 +703,11 @@ impl Follower {
                 };
                 0.0
             } else {
-                (self.fast_weight + self.release_per_step).min(1.0)
+                let rise = match self.leads {
+                    true => self.release_lead_per_step,
+                    false => self.release_per_step,
+                };
+                (self.fast_weight + rise).min(1.0)
             };
         }
 
@@ -719,6 +746,9 @@ impl Follower {
                         self.held = fast;
                         fast
                     } else {
+                        // The vehicle leads its copy when the fast observer would take
+                        // torque away from what the trim (and the rise's hold) gives.
+                        self.leads = fast < slow + self.held;
                         w * fast + (1.0 - w) * (slow + self.held)
                     }
                 }

@@ -22,11 +22,23 @@ const FRONT_DAMPING_BEFORE: f64 = 1200.0;
 /// tip_rise_fraction`) before it became 0.7 (2026-12-24), the front damping's calibration's.
 const RISE_FRACTION_BEFORE: f64 = 0.6;
 
-/// The controller as the earlier calibrations measured it: the copy's front damping and the
-/// held rise of then (the tests of those calibrations measure what they measured then).
+/// How long the fast residual observer took to fade in after a tip while the vehicle leads its
+/// copy (`[follow] tip_release_lead_s`) before it became 3 s (2026-12-25): `tip_release_s`'s
+/// 1.5, every calibration before it measured at that.
+const LEAD_RELEASE_BEFORE: f64 = 1.5;
+
+/// The lead's fade as the calibrations before it measured it.
+fn lead_fade_before(c: &mut ControllerConfig) {
+    c.follow.tip_release_lead_s = LEAD_RELEASE_BEFORE;
+}
+
+/// The controller as the earlier calibrations measured it: the copy's front damping, the held
+/// rise and the lead's fade of then (the tests of those calibrations measure what they measured
+/// then).
 fn as_calibrated_before(c: &mut ControllerConfig) {
     c.damping.front_nm_s_per_rad = FRONT_DAMPING_BEFORE;
     c.follow.tip_rise_fraction = RISE_FRACTION_BEFORE;
+    lead_fade_before(c);
 }
 
 /// Closed loop of `Controller` and `Plant` for `steps`, pedal 40 % from step 100; returns
@@ -269,6 +281,16 @@ fn bad_controller_config_is_rejected_with_the_key() {
         Mode::CsSeries,
     );
     assert!(e.contains("follow.tip_release_s"), "{e}");
+    let e = follow_error(
+        &file.replace(
+            "
+tip_release_lead_s = 3.0",
+            "
+tip_release_lead_s = -1.0",
+        ),
+        Mode::ChargeDepleting,
+    );
+    assert!(e.contains("follow.tip_release_lead_s"), "{e}");
     // The residual angle's corner: negative and NaN are refused with the key.
     for bad in ["-1.0", "nan"] {
         let toml = file.replace(
@@ -929,21 +951,28 @@ fn holding_the_rises_correction_takes_cds_lighter_vehicles_closer_to_the_limit()
 /// vehicle's lead further before it is held: 34 -> 24, and none of the 81 at the vehicle's own
 /// actuators and delay over (3 before). Every one settled; the cost of the damping is the
 /// tip-out's, reported and not judged (cd's worst 0.044 -> 0.072 -> 0.070 of the nominal
-/// uncontrolled one).
+/// uncontrolled one). Then the lead's slower fade (`tip_release_lead_s` 3 s instead of 1.5):
+/// 24 -> 17, the design point still passing (README "The lead's slower fade"). All measured
+/// at the fade of their time.
 #[test]
 fn the_copys_front_damping_and_the_rises_share_take_cds_extended_grid_from_72_to_24_over() {
     let default = ControllerConfig::default();
     assert_eq!(default.damping.front_nm_s_per_rad, 1500.0);
     assert_eq!(default.follow.tip_rise_fraction, 0.7);
-    let rise_before = cfg_with(|c| c.follow.tip_rise_fraction = RISE_FRACTION_BEFORE);
+    assert_eq!(default.follow.tip_release_lead_s, 3.0);
+    let faded = cfg_with(lead_fade_before);
+    let rise_before = cfg_with(|c| {
+        c.follow.tip_rise_fraction = RISE_FRACTION_BEFORE;
+        lead_fade_before(c);
+    });
     let before = cfg_with(as_calibrated_before);
     let sc = Scenario::default_scenario();
     let p = design_point(0);
     let grid = |cfg: &ControllerConfig| {
         bench_server::compare::robustness(&p, Mode::ChargeDepleting, &sc, cfg, 0.2).unwrap()
     };
-    let [now, damped, then] = [&default, &rise_before, &before].map(grid);
-    for g in [&now, &damped, &then] {
+    let [lead, now, damped, then] = [&default, &faded, &rise_before, &before].map(grid);
+    for g in [&lead, &now, &damped, &then] {
         assert_eq!(g.cases, 729);
         assert!(g.all_stable, "{:?}", g.unsettled);
         assert!(
@@ -977,6 +1006,39 @@ fn the_copys_front_damping_and_the_rises_share_take_cds_extended_grid_from_72_to
         "0.7: {}; 0.6: {}",
         over(&now),
         over(&damped)
+    );
+    let dp = lead
+        .design_point
+        .as_ref()
+        .expect("an extended grid judges its design point");
+    assert!(
+        lead.over_kick_limit + 5 <= now.over_kick_limit && dp.pass,
+        "the lead's fade 3 s: {}; 1.5 s: {}",
+        over(&lead),
+        over(&now)
+    );
+}
+
+/// The lead's slower fade (`[follow] tip_release_lead_s` = 3 s, `tip_release_s` 1.5 s):
+/// after a tip-in a lighter vehicle leads its copy, and the fast observer that fades in takes
+/// the lead out, a decline after the first peak the kick counts. Faded in over 3 s while it
+/// takes torque away, the lighter vehicle's drop is a sixth smaller (cd, 20 % lighter with 20 %
+/// less inertia, fast actuators, two samples' delay: 0.271 -> 0.225 of the nominal uncontrolled
+/// kick, over the limit before), while a heavier one (its fast observer adding torque) is corrected as fast as
+/// before (`the_follower_takes_the_vehicle_to_its_copy`, controller/tests/follow.rs).
+#[test]
+fn the_leads_slower_fade_takes_a_lighter_vehicles_decline_below_the_kick_limit() {
+    let lighter = [1.0, 1.0, 0.8, 0.8];
+    let [now, before] = [ControllerConfig::default(), cfg_with(lead_fade_before)]
+        .map(|c| grid_corner(Mode::ChargeDepleting, &c, lighter, 0.5, 2));
+    for c in [&now, &before] {
+        assert!(c.stable, "{c:?}");
+    }
+    assert!(before.kick_vs_nominal_uncontrolled > 0.25, "{before:?}");
+    assert!(
+        now.kick_vs_nominal_uncontrolled < 0.25
+            && now.kick_vs_nominal_uncontrolled + 0.04 < before.kick_vs_nominal_uncontrolled,
+        "3 s: {now:?}; 1.5 s: {before:?}"
     );
 }
 

@@ -423,7 +423,9 @@ pub enum Cmd {
         jobs: usize,
         /// With sensor noise (`[sensors] accel_noise_rms_mps2` in the parameter file): compare
         /// each mode with this many noise seeds from the file's `seed` on; every target must hold
-        /// on every seed, and the worst seed's runs are the ones reported and drawn.
+        /// on every seed, and the worst seed's runs are the ones reported and drawn. With
+        /// --robustness the grid too: each seed's grid run and judged (`grid-MODE-seed-S.csv`),
+        /// the worst seed's reported (`grid-MODE.csv`, the worst case's traces).
         #[arg(long, default_value_t = 1, conflicts_with = "transitions")]
         seeds: u64,
         #[command(flatten)]

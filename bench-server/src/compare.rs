@@ -1146,6 +1146,133 @@ pub fn robustness_with(
     })
 }
 
+/// One noise seed of a robustness grid (`compare --robustness --seeds N`): its verdict and how
+/// far from it, the whole grid's and its design point's.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct GridSeed {
+    /// The sensors' noise seed.
+    pub seed: u64,
+    /// Cases run.
+    pub cases: usize,
+    /// Every case settled.
+    pub all_stable: bool,
+    /// Cases whose kick over the nominal uncontrolled one is not below [`GRID_KICK_LIMIT`].
+    pub over_kick_limit: usize,
+    /// Largest controlled kick over the nominal uncontrolled kick.
+    pub worst_kick_vs_nominal_uncontrolled: f64,
+    /// Smallest jerk ratio.
+    pub worst_jerk_ratio: f64,
+    /// The grid's targets met on this seed.
+    pub pass: bool,
+    /// The same at the vehicle's own actuators and acceleration delay (the controller issue's
+    /// 81 vehicles).
+    pub design_point: Option<DesignPointGrid>,
+}
+
+impl GridSeed {
+    fn of(seed: u64, r: &Robustness) -> Self {
+        GridSeed {
+            seed,
+            cases: r.cases,
+            all_stable: r.all_stable,
+            over_kick_limit: r.over_kick_limit,
+            worst_kick_vs_nominal_uncontrolled: r.worst_kick_vs_nominal_uncontrolled,
+            worst_jerk_ratio: r.worst_jerk_ratio,
+            pass: r.pass,
+            design_point: r.design_point.clone(),
+        }
+    }
+}
+
+/// A mode's robustness grid over noise seeds: a grid's target holds only if it holds on every
+/// seed (with a noisy accelerometer one seed is one sample of each closed loop, and a kick
+/// near the limit goes over on some seeds and not on others).
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct GridSeedSweep {
+    /// Mode.
+    pub mode: Mode,
+    /// The seed whose grid is reported (`Robustness`, `grid-MODE.csv`, the worst case's traces):
+    /// failed before passed, then the design point failed, then the most cases over the kick
+    /// limit, then the largest worst kick.
+    pub worst_seed: u64,
+    /// Seeds on which the whole grid met its targets.
+    pub passed: usize,
+    /// Seeds on which the design point's 81 met them.
+    pub design_point_passed: usize,
+    /// Every seed, in order.
+    pub seeds: Vec<GridSeed>,
+}
+
+/// A robustness grid run on several noise seeds ([`robustness_seeds`]).
+#[derive(Debug, Clone)]
+pub struct GridSeeds {
+    /// Every seed's grid, in seed order.
+    pub grids: Vec<(u64, Robustness)>,
+    /// Their verdicts.
+    pub sweep: GridSeedSweep,
+    /// Where the worst seed's grid is in `grids` ([`GridSeedSweep::worst_seed`]).
+    pub worst: usize,
+}
+
+/// [`robustness_with`] with the sensors' seed `first`, `first + 1`, ... (`n` seeds, one after
+/// the other, each grid on `spec.jobs` threads). `progress(done, of)` counts cases over all
+/// seeds.
+pub fn robustness_seeds(
+    params: &Params,
+    mode: Mode,
+    scenario: &Scenario,
+    cfg: &ControllerConfig,
+    spec: &GridSpec,
+    (first, n): (u64, u64),
+    progress: &mut dyn FnMut(usize, usize),
+) -> Result<GridSeeds, RunError> {
+    let n = n.max(1);
+    let mut grids = Vec::new();
+    for seed in first..first + n {
+        let mut p = params.clone();
+        p.sensors.seed = seed;
+        let before = grids.len();
+        let r = robustness_with(&p, mode, scenario, cfg, spec, &mut |done, of| {
+            progress(before * of + done, n as usize * of)
+        })?;
+        grids.push((seed, r));
+    }
+    let seeds: Vec<GridSeed> = grids.iter().map(|(s, r)| GridSeed::of(*s, r)).collect();
+    let dp_fails = |g: &GridSeed| g.design_point.as_ref().is_some_and(|d| !d.pass);
+    let worst = seeds
+        .iter()
+        .enumerate()
+        .max_by(|(_, a), (_, b)| {
+            (!a.pass)
+                .cmp(&!b.pass)
+                .then(dp_fails(a).cmp(&dp_fails(b)))
+                .then(a.over_kick_limit.cmp(&b.over_kick_limit))
+                .then(
+                    a.worst_kick_vs_nominal_uncontrolled
+                        .total_cmp(&b.worst_kick_vs_nominal_uncontrolled),
+                )
+                // The first of equals (max_by takes the last).
+                .then(b.seed.cmp(&a.seed))
+        })
+        .map(|(i, _)| i)
+        .expect("at least one seed");
+    let sweep = GridSeedSweep {
+        mode,
+        worst_seed: seeds[worst].seed,
+        passed: seeds.iter().filter(|s| s.pass).count(),
+        design_point_passed: seeds
+            .iter()
+            .filter(|s| s.design_point.as_ref().is_some_and(|d| d.pass))
+            .count(),
+        seeds,
+    };
+    Ok(GridSeeds {
+        grids,
+        sweep,
+        worst,
+    })
+}
+
 /// Writes the comparison figure of one mode (like the paper's Figs. 17-18): tip-in and tip-out
 /// acceleration (reference, uncontrolled, controlled, and the measured one of a run with sensors), the controller's torque components at the
 /// tip-in, and the machine torques of both runs at the tip-in and the tip-out. Legends name the

@@ -1152,6 +1152,150 @@ fn compare_grid_design_point_runs_the_81_alone_and_says_so() {
     );
 }
 
+/// `compare --robustness --seeds N` (the embedded defaults' cd, its design point): every seed's
+/// grid judged and each written as `grid-MODE-seed-S.csv`, the one reported (compare.json's
+/// `robustness`, `grid-MODE.csv`, the worst case's traces) the worst seed's, each seed's grid the
+/// same bit for bit as a run with that seed alone, and the exit code met only if every seed met
+/// the grid's targets (a kick near the limit is over on some seeds, not on others).
+#[test]
+fn compare_robustness_over_noise_seeds_judges_every_seeds_grid() {
+    let d = scratch("compare-grid-seeds");
+    let out = bin()
+        .args([
+            "compare",
+            "--json",
+            "--robustness",
+            "--grid",
+            "design-point",
+            "--mode",
+            "cd",
+            "--seeds",
+            "2",
+            "--out",
+        ])
+        .arg(d.join("sweep"))
+        .output()
+        .unwrap();
+    let v: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let sweep = &v["robustness_seeds"][0];
+    assert_eq!(sweep["mode"], "cd", "{v}");
+    let seeds = sweep["seeds"].as_array().unwrap();
+    let numbers: Vec<u64> = seeds.iter().map(|s| s["seed"].as_u64().unwrap()).collect();
+    assert_eq!(numbers, [0, 1], "from the file's seed on");
+    let grid_of = |f: &Path| -> Vec<bench_server::compare::GridRow> {
+        csv::Reader::from_path(f)
+            .unwrap()
+            .deserialize()
+            .collect::<Result<_, _>>()
+            .unwrap()
+    };
+    let worst_kick = |rows: &[bench_server::compare::GridRow]| {
+        rows.iter()
+            .map(|r| r.kick_vs_nominal_uncontrolled)
+            .fold(f64::MIN, f64::max)
+    };
+    for s in seeds {
+        assert_eq!(s["cases"], 81, "{s}");
+        let rows = grid_of(
+            &d.join("sweep")
+                .join(format!("grid-cd-seed-{}.csv", s["seed"])),
+        );
+        assert_eq!(rows.len(), 81);
+        let over = rows
+            .iter()
+            .filter(|r| r.kick_vs_nominal_uncontrolled >= 0.25)
+            .count();
+        assert_eq!(s["over_kick_limit"], over, "{s}");
+        assert_eq!(
+            s["worst_kick_vs_nominal_uncontrolled"]
+                .as_f64()
+                .unwrap()
+                .to_bits(),
+            worst_kick(&rows).to_bits(),
+            "{s}"
+        );
+        assert_eq!(s["pass"], over == 0 && rows.iter().all(|r| r.stable), "{s}");
+    }
+    // Noise is a sample: the seeds' grids differ.
+    assert_ne!(
+        seeds[0]["worst_kick_vs_nominal_uncontrolled"],
+        seeds[1]["worst_kick_vs_nominal_uncontrolled"]
+    );
+    let passed = seeds.iter().filter(|s| s["pass"] == true).count();
+    assert_eq!(sweep["passed"], passed);
+    assert_eq!(
+        sweep["design_point_passed"], passed,
+        "the grid is its design point"
+    );
+    // The worst seed is reported: a failed one before a passed one, then the most over, then
+    // the largest kick.
+    let worst = sweep["worst_seed"].as_u64().unwrap();
+    let w = &seeds[worst as usize];
+    let rank = |s: &Value| {
+        (
+            s["pass"] == false,
+            s["over_kick_limit"].as_u64().unwrap(),
+            s["worst_kick_vs_nominal_uncontrolled"].as_f64().unwrap(),
+        )
+    };
+    let other = &seeds[1 - worst as usize];
+    assert!(rank(w) >= rank(other), "{sweep}");
+    let r = &v["robustness"][0];
+    assert_eq!(
+        r["worst_kick_vs_nominal_uncontrolled"], w["worst_kick_vs_nominal_uncontrolled"],
+        "{r}"
+    );
+    assert_eq!(r["pass"], w["pass"]);
+    assert_eq!(
+        std::fs::read(d.join("sweep").join("grid-cd.csv")).unwrap(),
+        std::fs::read(d.join("sweep").join(format!("grid-cd-seed-{worst}.csv"))).unwrap(),
+        "grid-cd.csv is the worst seed's"
+    );
+    // The worst case's traces are of the seed it was judged on: their kick is the verdict's.
+    let m: Value = serde_json::from_str(&run_ok(
+        bin()
+            .args(["metrics", "--json", "--t0", "1", "--t-end", "6", "--trace"])
+            .arg(d.join("sweep").join("trace-cd-on-worst.csv")),
+    ))
+    .unwrap();
+    assert_eq!(
+        m["tip_in"]["kick_mps2"].as_f64().unwrap().to_bits(),
+        r["worst_kick_case"]["kick_mps2"]
+            .as_f64()
+            .unwrap()
+            .to_bits(),
+        "{r}"
+    );
+    // Every seed's verdict decides the exit code.
+    assert_eq!(v["all_targets_met"] == true, passed == 2, "{v}");
+    assert_eq!(out.status.success(), passed == 2);
+    // Seed 1 alone (the file's seed): the sweep's second grid, to the bit.
+    let params = run_ok(bin().args(["defaults", "params"]));
+    assert!(params.contains("\nseed = 0 "), "the defaults' seed line");
+    let one = d.join("seed1.toml");
+    std::fs::write(&one, params.replacen("\nseed = 0 ", "\nseed = 1 ", 1)).unwrap();
+    let _ = bin()
+        .args([
+            "compare",
+            "--robustness",
+            "--grid",
+            "design-point",
+            "--mode",
+            "cd",
+            "--params",
+        ])
+        .arg(&one)
+        .arg("--out")
+        .arg(d.join("alone"))
+        .output()
+        .unwrap();
+    assert_eq!(
+        std::fs::read(d.join("alone").join("grid-cd.csv")).unwrap(),
+        std::fs::read(d.join("sweep").join("grid-cd-seed-1.csv")).unwrap(),
+        "seed 1's grid in the sweep is a run with seed 1"
+    );
+}
+
 /// `compare` reuses its directory: a run that writes fewer files than the one before it leaves
 /// none of the earlier run's beside its report, a user's own file survives, and a second
 /// `compare` into a directory another one is writing is refused before it touches anything.

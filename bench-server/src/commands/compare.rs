@@ -24,6 +24,9 @@ struct CompareReport<'a> {
     /// With `--seeds N` (N > 1): every seed's result per mode (ideal actuators; with
     /// `--actuators` the real ones' follow), the worst seed's comparison being `modes`'.
     seeds: Option<&'a Vec<bench_server::compare::SeedSweep>>,
+    /// With `--robustness --seeds N` (N > 1): every seed's grid verdict per mode, the worst
+    /// seed's grid being `robustness`' (a grid's target holds only if it holds on every seed).
+    robustness_seeds: Option<&'a Vec<bench_server::compare::GridSeedSweep>>,
     /// With `--actuators`: the same comparison with real actuators.
     real_actuators: Option<RealActuators<'a>>,
     /// With `--case`: that vehicle of the grid, per mode.
@@ -145,13 +148,15 @@ pub fn run(opt: Options, files: &RunFiles, out: &Path, json: bool) -> Result<()>
     let sets = 1 + real.is_some() as usize;
     let bar = super::run::progress_bar(
         json,
-        (modes.len() * (sets * seeds as usize + cases)) as u64,
+        (modes.len() * (sets * seeds as usize + cases * if robust { seeds as usize } else { 1 }))
+            as u64,
         "runs",
     );
     let mut results = Vec::new();
     let mut robust_results = Vec::new();
     let mut real_results = Vec::new();
     let mut sweeps = Vec::new();
+    let mut grid_sweeps = Vec::new();
     let mut case_results = Vec::new();
     for &m in &modes {
         let mut one = |p: &plant::Params, suffix: &str| -> Result<_> {
@@ -178,27 +183,52 @@ pub fn run(opt: Options, files: &RunFiles, out: &Path, json: bool) -> Result<()>
             real_results.push(one(rp, "-real")?);
         }
         if robust {
-            let r = compare::robustness_with(
-                &params,
-                m,
-                &scenario,
-                &cfg,
-                &compare::GridSpec {
-                    spread,
-                    design,
-                    extent,
-                    jobs,
-                },
-                &mut |_, _| {
-                    if let Some(b) = &bar {
-                        b.inc(1);
-                        b.set_message(format!("robustness {m}"));
-                    }
-                },
-            )
-            .with_context(|| format!("robustness, mode {m}"))?;
+            let spec = compare::GridSpec {
+                spread,
+                design,
+                extent,
+                jobs,
+            };
+            let mut tick = |_: usize, _: usize| {
+                if let Some(b) = &bar {
+                    b.inc(1);
+                    b.set_message(format!("robustness {m}"));
+                }
+            };
+            // With noise seeds every seed's grid: each seed's cases in grid-MODE-seed-S.csv,
+            // the worst seed's grid the one judged and written as with one seed.
+            let (seed, r) = if seeds > 1 {
+                let compare::GridSeeds {
+                    mut grids,
+                    sweep,
+                    worst,
+                } = compare::robustness_seeds(
+                    &params,
+                    m,
+                    &scenario,
+                    &cfg,
+                    &spec,
+                    (params.sensors.seed, seeds),
+                    &mut tick,
+                )
+                .with_context(|| format!("robustness, mode {m}, {seeds} seeds"))?;
+                for (s, g) in &grids {
+                    let mut csv = Vec::new();
+                    compare::write_grid_csv(&mut csv, &g.grid).context("the grid as CSV")?;
+                    out.write(&format!("grid-{m}-seed-{s}.csv"), &csv)?;
+                }
+                grid_sweeps.push(sweep);
+                grids.swap_remove(worst)
+            } else {
+                let r = compare::robustness_with(&params, m, &scenario, &cfg, &spec, &mut tick)
+                    .with_context(|| format!("robustness, mode {m}"))?;
+                (params.sensors.seed, r)
+            };
+            // The worst case again on the seed it was judged on: its traces give its kick.
+            let mut at = params.clone();
+            at.sensors.seed = seed;
             write_case(
-                &params,
+                &at,
                 (m, &scenario, &cfg),
                 (&r.worst_kick_case, design),
                 &mut *out,
@@ -247,6 +277,7 @@ pub fn run(opt: Options, files: &RunFiles, out: &Path, json: bool) -> Result<()>
         modes: &results,
         robustness: robust.then_some(&robust_results),
         seeds: (seeds > 1).then_some(&sweeps),
+        robustness_seeds: (robust && seeds > 1).then_some(&grid_sweeps),
         real_actuators: real.as_ref().map(|(p, source)| RealActuators {
             source,
             ice: p.ice.actuator(),
@@ -282,6 +313,7 @@ pub fn run(opt: Options, files: &RunFiles, out: &Path, json: bool) -> Result<()>
     }
     print_seeds(&sweeps);
     print_robustness(&robust_results);
+    print_grid_seeds(&grid_sweeps);
     print_cases(&case_results);
     println!(
         "report {}, figures {}/compare-MODE{}.png{}",
@@ -289,7 +321,15 @@ pub fn run(opt: Options, files: &RunFiles, out: &Path, json: bool) -> Result<()>
         out.display(),
         if real.is_some() { "[-real]" } else { "" },
         if robust {
-            format!(", every grid case {}/grid-MODE.csv", out.display())
+            format!(
+                ", every grid case {}/grid-MODE.csv{}",
+                out.display(),
+                if seeds > 1 {
+                    " (the worst seed's; each seed's grid-MODE-seed-S.csv)"
+                } else {
+                    ""
+                }
+            )
         } else if at.is_some() {
             format!(
                 ", the case's {}/compare-MODE-case.png and trace-MODE-{{off,on}}-case.csv",
@@ -630,6 +670,57 @@ fn print_robustness(robust_results: &[bench_server::compare::Robustness]) {
                 "robustness {:<12} the vehicle's own acceleration delay is not on the grid: no design-point figures",
                 r.mode.as_str()
             ),
+        }
+    }
+}
+
+/// Per mode, the grid's verdict on each noise seed (`--robustness --seeds N`).
+fn print_grid_seeds(sweeps: &[bench_server::compare::GridSeedSweep]) {
+    for s in sweeps {
+        let (first, last) = (s.seeds[0].seed, s.seeds[s.seeds.len() - 1].seed);
+        let over: Vec<String> = s
+            .seeds
+            .iter()
+            .map(|g| g.over_kick_limit.to_string())
+            .collect();
+        let worst: Vec<String> = s
+            .seeds
+            .iter()
+            .map(|g| format!("{:.3}", g.worst_kick_vs_nominal_uncontrolled))
+            .collect();
+        println!(
+            "robustness {:<12} seeds {first}-{last}: targets met on {} of {} (cases over the kick limit {}; worst kick {}); reported: seed {} (the worst)",
+            s.mode.as_str(),
+            s.passed,
+            s.seeds.len(),
+            over.join(" "),
+            worst.join(" "),
+            s.worst_seed,
+        );
+        let dp: Vec<&bench_server::compare::DesignPointGrid> = s
+            .seeds
+            .iter()
+            .filter_map(|g| g.design_point.as_ref())
+            .collect();
+        if let Some(d0) = dp
+            .first()
+            .filter(|d| dp.len() == s.seeds.len() && d.cases < s.seeds[0].cases)
+        {
+            let over: Vec<String> = dp.iter().map(|d| d.over_kick_limit.to_string()).collect();
+            let worst: Vec<String> = dp
+                .iter()
+                .map(|d| format!("{:.3}", d.worst_kick_vs_nominal_uncontrolled))
+                .collect();
+            println!(
+                "robustness {:<12} of which at the vehicle's actuators (x{}) and delay ({} samples): met on {} of {} seeds (over {}; worst kick {})",
+                s.mode.as_str(),
+                d0.actuator_time_factor,
+                d0.sensor_delay_samples,
+                s.design_point_passed,
+                s.seeds.len(),
+                over.join(" "),
+                worst.join(" "),
+            );
         }
     }
 }

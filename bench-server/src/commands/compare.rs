@@ -678,23 +678,18 @@ fn print_robustness(robust_results: &[bench_server::compare::Robustness]) {
 fn print_grid_seeds(sweeps: &[bench_server::compare::GridSeedSweep]) {
     for s in sweeps {
         let (first, last) = (s.seeds[0].seed, s.seeds[s.seeds.len() - 1].seed);
-        let over: Vec<String> = s
-            .seeds
-            .iter()
-            .map(|g| g.over_kick_limit.to_string())
-            .collect();
-        let worst: Vec<String> = s
-            .seeds
-            .iter()
-            .map(|g| format!("{:.3}", g.worst_kick_vs_nominal_uncontrolled))
-            .collect();
+        let (over, worst) = per_seed(
+            s.seeds
+                .iter()
+                .map(|g| (g.over_kick_limit, g.worst_kick_vs_nominal_uncontrolled)),
+        );
         println!(
             "robustness {:<12} seeds {first}-{last}: targets met on {} of {} (cases over the kick limit {}; worst kick {}); reported: seed {} (the worst)",
             s.mode.as_str(),
             s.passed,
             s.seeds.len(),
-            over.join(" "),
-            worst.join(" "),
+            over,
+            worst,
             s.worst_seed,
         );
         let dp: Vec<&bench_server::compare::DesignPointGrid> = s
@@ -706,11 +701,10 @@ fn print_grid_seeds(sweeps: &[bench_server::compare::GridSeedSweep]) {
             .first()
             .filter(|d| dp.len() == s.seeds.len() && d.cases < s.seeds[0].cases)
         {
-            let over: Vec<String> = dp.iter().map(|d| d.over_kick_limit.to_string()).collect();
-            let worst: Vec<String> = dp
-                .iter()
-                .map(|d| format!("{:.3}", d.worst_kick_vs_nominal_uncontrolled))
-                .collect();
+            let (over, worst) = per_seed(
+                dp.iter()
+                    .map(|d| (d.over_kick_limit, d.worst_kick_vs_nominal_uncontrolled)),
+            );
             println!(
                 "robustness {:<12} of which at the vehicle's actuators (x{}) and delay ({} samples): met on {} of {} seeds (over {}; worst kick {})",
                 s.mode.as_str(),
@@ -718,11 +712,19 @@ fn print_grid_seeds(sweeps: &[bench_server::compare::GridSeedSweep]) {
                 d0.sensor_delay_samples,
                 s.design_point_passed,
                 s.seeds.len(),
-                over.join(" "),
-                worst.join(" "),
+                over,
+                worst,
             );
         }
     }
+}
+
+/// Each seed's cases over the kick limit and worst kick, as two space-separated lists.
+fn per_seed(seeds: impl Iterator<Item = (usize, f64)>) -> (String, String) {
+    let (over, worst): (Vec<String>, Vec<String>) = seeds
+        .map(|(o, w)| (o.to_string(), format!("{w:.3}")))
+        .unzip();
+    (over.join(" "), worst.join(" "))
 }
 
 /// compare exits non-zero when a target fails.

@@ -404,8 +404,14 @@ fn write_case(
     compare::write_figure_titled(
         &fig,
         &format!(
-            "{m}: {what}, {} (controller designed on {design}): uncontrolled (off) vs controlled (on)",
-            case(c)
+            "{m}: {what}, {}{} (controller designed on {design}): uncontrolled (off) vs controlled (on)",
+            case(c),
+            // With noise the case is a sample of its seed (`--seeds`: the worst seed's).
+            if params.sensors.accel_noise_rms_mps2 > 0.0 {
+                format!(", noise seed {}", params.sensors.seed)
+            } else {
+                String::new()
+            }
         ),
         scenario,
         &off,

@@ -147,6 +147,14 @@ fn controlled_kick_jerk(on: &Run, scenario: &Scenario) -> (Option<f64>, Option<f
     )
 }
 
+/// The largest drop of the controlled tip-in (a maximum to the following minimum, each found
+/// as the kick's), m/s^2: the kick is the first drop only, and a controller that moves a
+/// lash's impact after it (a machine joining late) passes the kick with a larger drop later;
+/// 0 when none is left at the default prominence (the kick's bound then stands for it).
+fn controlled_largest_drop(tip_in: Option<&TipMetrics>) -> f64 {
+    tip_in.map_or(0.0, |m| m.drops_mps2.iter().copied().fold(0.0, f64::max))
+}
+
 fn diff(a: Option<f64>, b: Option<f64>) -> Option<f64> {
     Some(a? - b?)
 }
@@ -440,6 +448,13 @@ pub struct RobustCase {
     pub tip_out_kick_mps2: f64,
     /// Controlled tip-out kick / the nominal vehicle's uncontrolled tip-out kick.
     pub tip_out_kick_vs_nominal_uncontrolled: f64,
+    /// The controlled tip-in's largest drop within its window, m/s^2, found as the kick is (the
+    /// kick is its first drop; at least the kick). Reported, not judged: the grid's target is
+    /// the paper's kick, and a drop larger than it later in the window (a lash closing after
+    /// the first peak) is what a driver feels as well.
+    pub largest_drop_mps2: f64,
+    /// That drop / nominal uncontrolled kick.
+    pub largest_drop_vs_nominal_uncontrolled: f64,
 }
 
 impl RobustCase {
@@ -482,6 +497,10 @@ pub struct GridRow {
     pub tip_out_kick_mps2: f64,
     /// Controlled tip-out kick / nominal uncontrolled tip-out kick.
     pub tip_out_kick_vs_nominal_uncontrolled: f64,
+    /// The controlled tip-in's largest drop, m/s^2 (reported, not judged).
+    pub largest_drop_mps2: f64,
+    /// That drop / nominal uncontrolled kick.
+    pub largest_drop_vs_nominal_uncontrolled: f64,
 }
 
 impl From<&RobustCase> for GridRow {
@@ -506,6 +525,8 @@ impl From<&RobustCase> for GridRow {
             stable: c.stable,
             tip_out_kick_mps2: c.tip_out_kick_mps2,
             tip_out_kick_vs_nominal_uncontrolled: c.tip_out_kick_vs_nominal_uncontrolled,
+            largest_drop_mps2: c.largest_drop_mps2,
+            largest_drop_vs_nominal_uncontrolled: c.largest_drop_vs_nominal_uncontrolled,
         }
     }
 }
@@ -618,6 +639,14 @@ pub struct Robustness {
     pub worst_tip_out_kick_vs_nominal_uncontrolled: f64,
     /// The case with that tip-out kick.
     pub worst_tip_out_case: RobustCase,
+    /// Largest drop of a controlled tip-in over the nominal uncontrolled kick: reported, not
+    /// judged ([`RobustCase::largest_drop_mps2`]).
+    pub worst_largest_drop_vs_nominal_uncontrolled: f64,
+    /// The case with that drop.
+    pub worst_largest_drop_case: RobustCase,
+    /// The cases within the kick limit whose largest drop is not: what the kick alone does
+    /// not see.
+    pub drop_over_kick_limit: usize,
     /// Both targets met and all stable.
     pub pass: bool,
     /// The same targets on the controller issue's grid alone (stiffness, damping, inertia,
@@ -892,6 +921,7 @@ fn grid_case(
     let jerk_on = jerk_on.unwrap_or(0.0);
     let jerk_off = off.tip_in.as_ref().and_then(|m| m.jerk_mps2).unwrap_or(0.0);
     let tip_out = controlled_tip_out_kick(&on, scenario);
+    let largest = controlled_largest_drop(on.tip_in.as_ref()).max(kick);
     Ok(RobustCase {
         factors,
         actuator_time_factor,
@@ -907,6 +937,8 @@ fn grid_case(
         stable: settled(&on, window),
         tip_out_kick_mps2: tip_out,
         tip_out_kick_vs_nominal_uncontrolled: tip_out / nominal_tip_out_kick,
+        largest_drop_mps2: largest,
+        largest_drop_vs_nominal_uncontrolled: largest / nominal_kick,
     })
 }
 
@@ -1123,6 +1155,14 @@ pub fn robustness_with(
     // The tip-out, reported: the largest over the nominal uncontrolled tip-out kick (a NaN, no
     // tip-out, the worst as for the tip-in).
     let worst_tip_out = largest_by(&all, |c| c.tip_out_kick_vs_nominal_uncontrolled).clone();
+    let worst_drop = largest_by(&all, |c| c.largest_drop_vs_nominal_uncontrolled).clone();
+    let drop_over_kick_limit = all
+        .iter()
+        .filter(|c| {
+            c.kick_vs_nominal_uncontrolled < GRID_KICK_LIMIT
+                && c.largest_drop_vs_nominal_uncontrolled >= GRID_KICK_LIMIT
+        })
+        .count();
     let unsettled = cases.iter().filter(|c| !c.stable).cloned().collect();
     let design_point = DesignPointGrid::of(&cases, 1.0, params.sensors.accel_delay_samples);
     Ok(Robustness {
@@ -1142,6 +1182,9 @@ pub fn robustness_with(
         worst_tip_out_kick_vs_nominal_uncontrolled: worst_tip_out
             .tip_out_kick_vs_nominal_uncontrolled,
         worst_tip_out_case: worst_tip_out,
+        worst_largest_drop_vs_nominal_uncontrolled: worst_drop.largest_drop_vs_nominal_uncontrolled,
+        worst_largest_drop_case: worst_drop,
+        drop_over_kick_limit,
         grid: cases,
     })
 }
@@ -1427,6 +1470,47 @@ mod tests {
         }
     }
 
+    /// A tip-in whose first drop (the kick) is small and a later one large: the largest drop is
+    /// the later one, the kick the first.
+    #[test]
+    fn the_largest_drop_is_the_later_one_the_kick_the_first() {
+        // Piecewise linear, 1 kHz: up to 1 at 0.1 s, 0.1 down by 0.13 s, back up to 1.2 by
+        // 0.2 s, then 0.4 down by 0.25 s, settled at 0.9.
+        let knots = [
+            (0.0, 0.0),
+            (0.1, 1.0),
+            (0.13, 0.9),
+            (0.2, 1.2),
+            (0.25, 0.8),
+            (0.3, 0.9),
+            (2.0, 0.9),
+        ];
+        let t: Vec<f64> = (0..2000).map(|k| k as f64 * 1e-3).collect();
+        let a: Vec<f64> = t
+            .iter()
+            .map(|&x| {
+                let i = knots.windows(2).position(|w| x <= w[1].0).unwrap();
+                let ((t0, a0), (t1, a1)) = (knots[i], knots[i + 1]);
+                a0 + (a1 - a0) * (x - t0) / (t1 - t0)
+            })
+            .collect();
+        let m = crate::metrics::tip_metrics(
+            &t,
+            &a,
+            0.0,
+            2.0,
+            crate::metrics::Tip::In,
+            &Default::default(),
+        )
+        .unwrap();
+        assert!((m.kick_mps2.unwrap() - 0.1).abs() < 1e-9, "{m:?}");
+        assert!(
+            (controlled_largest_drop(Some(&m)) - 0.4).abs() < 1e-9,
+            "{m:?}"
+        );
+        assert_eq!(controlled_largest_drop(None), 0.0);
+    }
+
     #[test]
     fn the_design_point_grid_judges_only_its_own_cases() {
         let case = |ka: f64, dl: u32, kick: f64, jerk: f64, stable: bool| RobustCase {
@@ -1440,6 +1524,8 @@ mod tests {
             stable,
             tip_out_kick_mps2: 0.01,
             tip_out_kick_vs_nominal_uncontrolled: 0.01,
+            largest_drop_mps2: kick,
+            largest_drop_vs_nominal_uncontrolled: kick,
         };
         // The extension fails everything; the design point (x1, 1 sample) only its own.
         let mut grid = vec![

@@ -1128,8 +1128,40 @@ fn compare_grid_design_point_runs_the_81_alone_and_says_so() {
         grid.lines()
             .next()
             .unwrap()
-            .ends_with(",tip_out_kick_mps2,tip_out_kick_vs_nominal_uncontrolled"),
+            .ends_with(",tip_out_kick_mps2,tip_out_kick_vs_nominal_uncontrolled,largest_drop_mps2,largest_drop_vs_nominal_uncontrolled"),
         "{grid}"
+    );
+    // The largest drop is at least the kick (its first drop) on every row, and the report's
+    // count of cases within the kick limit whose largest drop is not is the CSV's.
+    let header: Vec<&str> = grid.lines().next().unwrap().split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    let (kick, drop) = (
+        col("kick_vs_nominal_uncontrolled"),
+        col("largest_drop_vs_nominal_uncontrolled"),
+    );
+    let mut hidden = 0;
+    let mut worst_drop = 0.0_f64;
+    for line in grid.lines().skip(1) {
+        let f: Vec<f64> = line
+            .split(',')
+            .map(|x| x.parse().unwrap_or(f64::NAN))
+            .collect();
+        assert!(f[drop] >= f[kick], "{line}");
+        worst_drop = worst_drop.max(f[drop]);
+        hidden += usize::from(f[kick] < 0.25 && f[drop] >= 0.25);
+    }
+    assert_eq!(r["drop_over_kick_limit"], hidden, "{r}");
+    assert_eq!(
+        r["worst_largest_drop_vs_nominal_uncontrolled"]
+            .as_f64()
+            .unwrap()
+            .to_bits(),
+        worst_drop.to_bits(),
+        "{r}"
+    );
+    assert!(
+        text.contains("robustness cd           largest tip-in drop (reported, not judged"),
+        "{text}"
     );
     assert!(
         text.contains("robustness cd           tip-out (reported, not judged)"),

@@ -458,7 +458,7 @@ fn print_cases(cases: &[CaseVerdict]) {
     for c in cases {
         let r = &c.case;
         println!(
-            "case {:<12} {} (controller designed on {}): kick {:.4} m/s^2, {:.3} of the nominal uncontrolled kick (limit < {}), jerk ratio {:.2} (limit >= {}), settled: {}  {}; tip-out kick {:.4} m/s^2, {:.3} of the nominal uncontrolled one (reported)",
+            "case {:<12} {} (controller designed on {}): kick {:.4} m/s^2, {:.3} of the nominal uncontrolled kick (limit < {}), jerk ratio {:.2} (limit >= {}), settled: {}  {}; tip-out kick {:.4} m/s^2, {:.3} of the nominal uncontrolled one (reported); largest tip-in drop {:.4} m/s^2, {:.3} of the nominal uncontrolled kick (reported)",
             c.mode.to_string(),
             case(r),
             r.design,
@@ -471,6 +471,8 @@ fn print_cases(cases: &[CaseVerdict]) {
             verdict_word(c.meets_targets, c.binding),
             r.tip_out_kick_mps2,
             r.tip_out_kick_vs_nominal_uncontrolled,
+            r.largest_drop_mps2,
+            r.largest_drop_vs_nominal_uncontrolled,
         );
     }
 }
@@ -655,6 +657,14 @@ fn print_robustness(robust_results: &[bench_server::compare::Robustness]) {
             r.mode.as_str(),
             r.worst_tip_out_kick_vs_nominal_uncontrolled,
             case(&r.worst_tip_out_case),
+        );
+        println!(
+            "robustness {:<12} largest tip-in drop (reported, not judged; the kick is the first): worst / nominal uncontrolled kick {:.3} at {}, {} of the {} cases within the kick limit with a larger drop over it",
+            r.mode.as_str(),
+            r.worst_largest_drop_vs_nominal_uncontrolled,
+            case(&r.worst_largest_drop_case),
+            r.drop_over_kick_limit,
+            r.cases - r.over_kick_limit,
         );
         // The controller issue's grid at the vehicle's own actuators and delay, when the grid
         // is extended beyond it: how much of a failure is the extension's.

@@ -1205,6 +1205,11 @@ pub struct GridSeed {
     pub worst_kick_vs_nominal_uncontrolled: f64,
     /// Smallest jerk ratio.
     pub worst_jerk_ratio: f64,
+    /// Cases within the kick limit whose largest drop is not (reported, not judged:
+    /// [`RobustCase::largest_drop_mps2`]).
+    pub drop_over_kick_limit: usize,
+    /// Largest drop over the nominal uncontrolled kick (reported).
+    pub worst_largest_drop_vs_nominal_uncontrolled: f64,
     /// The grid's targets met on this seed.
     pub pass: bool,
     /// The same at the vehicle's own actuators and acceleration delay (the controller issue's
@@ -1221,6 +1226,9 @@ impl GridSeed {
             over_kick_limit: r.over_kick_limit,
             worst_kick_vs_nominal_uncontrolled: r.worst_kick_vs_nominal_uncontrolled,
             worst_jerk_ratio: r.worst_jerk_ratio,
+            drop_over_kick_limit: r.drop_over_kick_limit,
+            worst_largest_drop_vs_nominal_uncontrolled: r
+                .worst_largest_drop_vs_nominal_uncontrolled,
             pass: r.pass,
             design_point: r.design_point.clone(),
         }

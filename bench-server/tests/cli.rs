@@ -1247,6 +1247,28 @@ fn compare_robustness_over_noise_seeds_judges_every_seeds_grid() {
             "{s}"
         );
         assert_eq!(s["pass"], over == 0 && rows.iter().all(|r| r.stable), "{s}");
+        // The largest drop's figures, reported per seed, are that seed's grid's.
+        let hidden = rows
+            .iter()
+            .filter(|r| {
+                r.kick_vs_nominal_uncontrolled < 0.25
+                    && r.largest_drop_vs_nominal_uncontrolled >= 0.25
+            })
+            .count();
+        assert_eq!(s["drop_over_kick_limit"], hidden, "{s}");
+        let worst_drop = rows
+            .iter()
+            .map(|r| r.largest_drop_vs_nominal_uncontrolled)
+            .fold(f64::MIN, f64::max);
+        assert!(worst_drop >= worst_kick(&rows), "{s}");
+        assert_eq!(
+            s["worst_largest_drop_vs_nominal_uncontrolled"]
+                .as_f64()
+                .unwrap()
+                .to_bits(),
+            worst_drop.to_bits(),
+            "{s}"
+        );
     }
     // Noise is a sample: the seeds' grids differ.
     assert_ne!(

@@ -708,6 +708,16 @@ fn print_grid_seeds(sweeps: &[bench_server::compare::GridSeedSweep]) {
             worst,
             s.worst_seed,
         );
+        let (hidden, worst_drop) = per_seed(s.seeds.iter().map(|g| {
+            (
+                g.drop_over_kick_limit,
+                g.worst_largest_drop_vs_nominal_uncontrolled,
+            )
+        }));
+        println!(
+            "robustness {:<12} seeds {first}-{last}: largest tip-in drop (reported, not judged): cases within the kick limit with a larger drop over it {hidden}; worst drop {worst_drop}",
+            s.mode.as_str(),
+        );
         let dp: Vec<&bench_server::compare::DesignPointGrid> = s
             .seeds
             .iter()

@@ -759,13 +759,26 @@ fn judge(
     (over, all_stable, pass)
 }
 
+/// Below this peak-to-peak, m/s^2, over the last 0.5 s of the tip-in window a run has settled
+/// whatever the half-second before it did. What is left is the accelerometer's noise that the
+/// loops pass to the vehicle (about 0.005 m/s^2 RMS at the defaults' 0.03, a peak-to-peak of
+/// 0.02-0.03 that varies by 0.01 from one half-second to the next), not an oscillation: the
+/// tip-in excites every mode at about 1 m/s^2, and one that grows is far above this 4.5 s later.
+/// (Without it, noise seed 24 read 17 of cd's 81 design-point vehicles as unsettled.)
+pub const SETTLED_FLOOR_P2P_MPS2: f64 = 0.05;
+
 /// Stability of a (nonlinear, saturating) closed-loop run, judged on its trace: bounded, and the
 /// acceleration's peak-to-peak over the last 0.5 s of the tip-in window is small (< 0.1 m/s^2)
-/// and not larger than 0.5 s earlier: no sustained or growing oscillation. (A steady offset from
-/// a saturated machine is not instability.)
+/// and either below [`SETTLED_FLOOR_P2P_MPS2`] or not larger than 0.5 s earlier: no sustained or
+/// growing oscillation. (A steady offset from a saturated machine is not instability.)
 fn settled(r: &Run, window: (f64, f64)) -> bool {
     let t = r.trace.column("t_s").expect("own");
     let a = r.trace.column("accel_mps2").expect("own");
+    settled_trace(t, a, window)
+}
+
+/// [`settled`] on the columns.
+fn settled_trace(t: &[f64], a: &[f64], window: (f64, f64)) -> bool {
     let p2p = |lo: f64, hi: f64| {
         let v: Vec<f64> = t
             .iter()
@@ -778,7 +791,9 @@ fn settled(r: &Run, window: (f64, f64)) -> bool {
     let end = window.1;
     let late = p2p(end - 0.5, end);
     let earlier = p2p(end - 1.0, end - 0.5);
-    a.iter().all(|v| v.is_finite() && v.abs() < 50.0) && late < 0.1 && late <= earlier + 0.01
+    a.iter().all(|v| v.is_finite() && v.abs() < 50.0)
+        && late < 0.1
+        && (late < SETTLED_FLOOR_P2P_MPS2 || late <= earlier + 0.01)
 }
 
 /// One case of the robustness grid, uncontrolled and controlled: the plant perturbed by `factors`
@@ -1517,6 +1532,41 @@ mod tests {
             "{m:?}"
         );
         assert_eq!(controlled_largest_drop(None), 0.0);
+    }
+
+    /// Settled: the noise the loops pass is not an oscillation (below the floor a late
+    /// half-second noisier than the one before still settles); a growing oscillation above the
+    /// floor, one over 0.1 m/s^2 and one that does not end are not.
+    #[test]
+    fn a_run_has_settled_when_what_is_left_is_noise_not_when_an_oscillation_grows() {
+        let t: Vec<f64> = (0..6000).map(|k| k as f64 * 1e-3).collect();
+        let window = (1.0, 6.0);
+        let with = |f: &dyn Fn(f64) -> f64| t.iter().map(|&x| 1.8 + f(x)).collect::<Vec<f64>>();
+        // A deterministic stand-in for noise: a 97 Hz ripple whose amplitude steps from 0.008 to
+        // 0.014 at 5.5 s (peak-to-peak 0.016 -> 0.028: more than 0.01 larger).
+        let noise = |x: f64| {
+            let amp = if x < 5.5 { 0.008 } else { 0.014 };
+            amp * (2.0 * std::f64::consts::PI * 97.0 * x).sin()
+        };
+        assert!(settled_trace(&t, &with(&noise), window));
+        // The same step an order larger, 0.04 -> 0.07 peak-to-peak: above the floor, growing.
+        let larger = |x: f64| 2.5 * noise(x);
+        assert!(!settled_trace(&t, &with(&larger), window));
+        // An oscillation growing at 1/s (an unstable pole): 0.06 peak-to-peak by 5.5 s.
+        let growing =
+            |x: f64| 0.03 * (x - 5.5).exp() * (2.0 * std::f64::consts::PI * 8.0 * x).sin();
+        assert!(!settled_trace(&t, &with(&growing), window));
+        // Sustained above the band: 0.12 peak-to-peak throughout.
+        let sustained = |x: f64| 0.06 * (2.0 * std::f64::consts::PI * 8.0 * x).sin();
+        assert!(!settled_trace(&t, &with(&sustained), window));
+        // Sustained within it, not growing: settled (a steady limit cycle of 0.08 is judged by
+        // the kick, not here).
+        let small = |x: f64| 0.04 * (2.0 * std::f64::consts::PI * 8.0 * x).sin();
+        assert!(settled_trace(&t, &with(&small), window));
+        // Unbounded.
+        let mut nan = with(&noise);
+        nan[3000] = f64::NAN;
+        assert!(!settled_trace(&t, &nan, window));
     }
 
     #[test]

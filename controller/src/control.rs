@@ -90,7 +90,7 @@ damping = true         # the active damping also acts on the residual speed diff
 scheduled_q_cutoff_hz = 12.0  # a run with transitions does not follow: its observer's cutoff with a noisy accelerometer (no PD then)
 twist_corner_hz = 3.0  # the damping on the residual also on the residual machine-to-wheel angle: its gain x 2 pi x this (0: off)
 front_damping_factor = 1.5  # the residual loop's front gain over [damping]'s (the copy keeps [damping]'s; at front 1200, cd's design-point grid: 20 -> 9 of 81 over the kick limit)
-rear_damping_factor = 1.0   # the same, rear (0.8 / 1.25: no better)
+rear_damping_factor = 1.0   # the same, rear, in the modes [follow.rear_damping_factor_by_mode] does not name
 residual_speed_limit_rad_s = 2.0  # a larger residual machine-to-wheel speed difference is a speed sensor's fault, not the lashes: not taken (0: all taken)
 twist_forget_hz = 0.0  # the residual angle forgets with this corner (what a sensor's fault put in it; 0: never; 0.5 with a slow trim)
 tip_trim_hz = 0.1      # through a tip the residual observer is a slow trim of this cutoff (a fast one takes a lighter vehicle's lead out after its first peak: a kick; 0: none)
@@ -99,7 +99,11 @@ tip_release_lead_s = 3.0  # the same while it would take torque away (the vehicl
 tip_rise_fraction = 0.7  # with a trim: through a tip-in the fast observer still acts until the shaped reference has covered this much of the step, its correction then held (0.6 until 2026-12-24; cd's extended grid 34 -> 24 of 729 over the kick limit, its design point 3 -> 0 of 81; 0: the trim from the start, as at a tip-out)
 
 [follow.q_cutoff_hz_by_mode]  # a mode's own residual observer cutoff (this table replaces the default one; modes not named: q_cutoff_hz)
+cd = 10.0                     # faster than 8 for cd's design point on every noise seed (with the rear factor 1.15; 8 until 2026-12-25)
 cs-parallel = 10.0            # faster than 8 for cs-parallel's grid (0.22 -> 0.19 of its kick); 15 Hz leaves plants unsettled
+
+[follow.rear_damping_factor_by_mode]  # a mode's own rear factor (this table replaces the default one; modes not named: rear_damping_factor)
+cd = 1.15                     # 1.0 until 2026-12-25: with cd's observer at 10 Hz its design-point 81 meet the kick limit on 63 of 64 noise seeds, 10 of 16 before (README); cs-series keeps 1.0 (a stuck encoder's surge)
 
 [follow.tip_trim_hz_by_mode]  # a mode's own tip trim (this table replaces the default one; modes not named: tip_trim_hz)
 cs-parallel = 0.0             # none: its engine's lag needs the fast observer through the tip (6 grid plants over the limit with the trim)

@@ -98,9 +98,17 @@ pub struct FollowSpec {
     /// alike; > 0. Absent: 1.5 (README, "The residual loop's own front gain").
     #[serde(default = "front_damping_factor_default")]
     pub front_damping_factor: f64,
-    /// The same for the rear axle, over `[damping] rear_nm_s_per_rad`; > 0. Absent: 1.
+    /// The same for the rear axle, over `[damping] rear_nm_s_per_rad`, in every mode not named
+    /// in `rear_damping_factor_by_mode`; > 0. Absent: 1.
     #[serde(default = "rear_damping_factor_default")]
     pub rear_damping_factor: f64,
+    /// A mode's own rear factor (`[follow.rear_damping_factor_by_mode]`, keys the mode names; a
+    /// file's table replaces the whole default one). Absent: the default, cd at 1.15 (with its
+    /// observer at 10 Hz, README "The design point on every seed"); cs-series keeps 1: a
+    /// stronger rear loop there leaves twice the surge after a stuck encoder
+    /// (`bench-server/tests/faults.rs`).
+    #[serde(default = "rear_damping_factor_by_mode_default")]
+    pub rear_damping_factor_by_mode: ModeCutoffsHz,
     /// The largest residual machine-to-wheel speed difference taken as true, rad/s at the
     /// wheels: a larger one is a speed sensor's fault (a wheel-speed message off), not the
     /// lashes (on the extended grid they make at most 1.3), and is neither integrated into the
@@ -203,15 +211,27 @@ fn rear_damping_factor_default() -> f64 {
     1.0
 }
 
-/// Per-mode cutoffs, Hz; a mode without one takes the `[follow]` key's (`q_cutoff_hz`,
-/// `tip_trim_hz`).
+fn rear_damping_factor_by_mode_default() -> ModeCutoffsHz {
+    ModeCutoffsHz {
+        cs_series: None,
+        cd: Some(1.15),
+        cs_parallel: None,
+    }
+}
+
+/// Per-mode values (cutoffs, Hz, or the rear factor); a mode without one takes the `[follow]`
+/// key's (`q_cutoff_hz`, `tip_trim_hz`, `rear_damping_factor`).
 ///
-/// cs-parallel's default is faster than the others' 8 Hz: on the extended grid of the design
+/// cs-parallel's default is faster than `q_cutoff_hz`'s 8 Hz: on the extended grid of the design
 /// point (`compare --robustness`, with the residual angle loop at 3 Hz) its worst kick over
 /// the nominal uncontrolled one is 0.220 at 8 Hz, 0.191 at 10, 0.221 at 12, and at 15 Hz 73 of
 /// its 729 plants do not settle; the nominal vehicle meets its targets on every noise seed tried
-/// at 8, 10 and 12 Hz (README, "Model following"). cs-series and cd keep 8 Hz: cd fails seeds
-/// above it. With a slow trim elsewhere (`q_cutoff_hz` = 0.1) cs-parallel keeps 10 Hz: its
+/// at 8, 10 and 12 Hz (README, "Model following"). cd's is 10 Hz as well (since 2026-12-25, with
+/// its rear factor 1.15, `rear_damping_factor_by_mode`): its design-point 81 then meet the kick limit on 63 of 64 noise
+/// seeds (at 8 Hz 10 of 16), and its nominal vehicle its targets on 64 of 64 (it failed seeds
+/// above 8 Hz before the trim through the tip; README, "The design point on every seed").
+/// cs-series keeps 8 Hz. With
+/// a slow trim elsewhere (`q_cutoff_hz` = 0.1) cs-parallel keeps 10 Hz: its
 /// engine's lag needs a fast observer (0.271 with 6 plants over the limit at 0.1 Hz).
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -235,7 +255,7 @@ impl Default for ModeCutoffsHz {
     fn default() -> Self {
         ModeCutoffsHz {
             cs_series: None,
-            cd: None,
+            cd: Some(10.0),
             cs_parallel: Some(10.0),
         }
     }
@@ -272,6 +292,7 @@ impl Default for FollowSpec {
             twist_corner_hz: twist_corner_default(),
             front_damping_factor: front_damping_factor_default(),
             rear_damping_factor: rear_damping_factor_default(),
+            rear_damping_factor_by_mode: rear_damping_factor_by_mode_default(),
             residual_speed_limit_rad_s: residual_speed_limit_default(),
             twist_forget_hz: twist_forget_default(),
             tip_trim_hz: tip_trim_default(),
@@ -289,6 +310,13 @@ impl FollowSpec {
         self.q_cutoff_hz_by_mode
             .get(mode)
             .unwrap_or(self.q_cutoff_hz)
+    }
+
+    /// The residual loop's rear gain over `[damping]`'s in `mode`.
+    pub fn rear_damping_factor(&self, mode: Mode) -> f64 {
+        self.rear_damping_factor_by_mode
+            .get(mode)
+            .unwrap_or(self.rear_damping_factor)
     }
 
     /// The trim's cutoff through a tip in `mode`, Hz (0: none).
@@ -410,7 +438,12 @@ impl Follower {
                 "follow.front_damping_factor",
                 cfg.follow.front_damping_factor,
             ),
-            ("follow.rear_damping_factor", cfg.follow.rear_damping_factor),
+            (
+                &cfg.follow
+                    .rear_damping_factor_by_mode
+                    .key(mode, "rear_damping_factor"),
+                cfg.follow.rear_damping_factor(mode),
+            ),
         ] {
             if !(v.is_finite() && v > 0.0) {
                 return Err(DesignError::Config(format!("{key} must be > 0 (got {v})")));
@@ -784,7 +817,7 @@ impl Follower {
                 ),
                 (
                     Some(c.rear_machine),
-                    c.cfg.damping.rear_nm_s_per_rad * c.cfg.follow.rear_damping_factor,
+                    c.cfg.damping.rear_nm_s_per_rad * c.cfg.follow.rear_damping_factor(c.mode()),
                     &mut self.damp_rear,
                     &mut tw_rear,
                 ),

@@ -32,13 +32,22 @@ fn lead_fade_before(c: &mut ControllerConfig) {
     c.follow.tip_release_lead_s = LEAD_RELEASE_BEFORE;
 }
 
+/// cd's residual observer (`[follow.q_cutoff_hz_by_mode] cd`) and rear residual gain
+/// (`[follow.rear_damping_factor_by_mode] cd`) before they became 10 Hz and 1.15 (2026-12-25):
+/// `[follow]`'s 8 Hz and 1, every calibration before them measured at those.
+fn cd_observer_before(c: &mut ControllerConfig) {
+    c.follow.q_cutoff_hz_by_mode.cd = None;
+    c.follow.rear_damping_factor_by_mode.cd = None;
+}
+
 /// The controller as the earlier calibrations measured it: the copy's front damping, the held
-/// rise and the lead's fade of then (the tests of those calibrations measure what they measured
+/// rise, the lead's fade and cd's residual observer of then (the tests of those calibrations measure what they measured
 /// then).
 fn as_calibrated_before(c: &mut ControllerConfig) {
     c.damping.front_nm_s_per_rad = FRONT_DAMPING_BEFORE;
     c.follow.tip_rise_fraction = RISE_FRACTION_BEFORE;
     lead_fade_before(c);
+    cd_observer_before(c);
 }
 
 /// Closed loop of `Controller` and `Plant` for `steps`, pedal 40 % from step 100; returns
@@ -269,7 +278,7 @@ fn bad_controller_config_is_rejected_with_the_key() {
             .to_string()
     };
     let e = follow_error(
-        &file.replace("\ncs-parallel = 10.0", "\ncs-parallel = 10.0\ncd = 600.0"),
+        &file.replace("\ncd = 10.0", "\ncd = 600.0"),
         Mode::ChargeDepleting,
     );
     assert!(e.contains("follow.q_cutoff_hz_by_mode.cd"), "{e}");
@@ -300,19 +309,30 @@ tip_release_lead_s = -1.0",
         let e = follow_error(&toml, Mode::CsSeries);
         assert!(e.contains("follow.twist_corner_hz"), "{bad}: {e}");
     }
-    // The residual loop's own gains: zero, negative and NaN refused with the key.
-    for (line, key) in [
+    // The residual loop's own gains: zero, negative and NaN refused with the key (the file's
+    // rear factor in a mode its table does not name, the table's in one it names).
+    for (line, key, mode) in [
         (
             "\nfront_damping_factor = 1.5",
             "follow.front_damping_factor",
+            Mode::ChargeDepleting,
         ),
-        ("\nrear_damping_factor = 1.0", "follow.rear_damping_factor"),
+        (
+            "\nrear_damping_factor = 1.0",
+            "follow.rear_damping_factor",
+            Mode::CsSeries,
+        ),
+        (
+            "\ncd = 1.15",
+            "follow.rear_damping_factor_by_mode.cd",
+            Mode::ChargeDepleting,
+        ),
     ] {
         assert!(file.contains(line), "{line}");
         for bad in ["0.0", "-1.0", "nan"] {
-            let name = key.trim_start_matches("follow.");
+            let name = key.rsplit('.').next().unwrap();
             let toml = file.replace(line, &format!("\n{name} = {bad}"));
-            let e = follow_error(&toml, Mode::ChargeDepleting);
+            let e = follow_error(&toml, mode);
             assert!(e.contains(key), "{key} = {bad}: {e}");
         }
     }
@@ -960,10 +980,16 @@ fn the_copys_front_damping_and_the_rises_share_take_cds_extended_grid_from_72_to
     assert_eq!(default.damping.front_nm_s_per_rad, 1500.0);
     assert_eq!(default.follow.tip_rise_fraction, 0.7);
     assert_eq!(default.follow.tip_release_lead_s, 3.0);
-    let faded = cfg_with(lead_fade_before);
+    // Each at cd's residual observer of then (the step after these, below, is its own test).
+    let lead_fade = cfg_with(cd_observer_before);
+    let faded = cfg_with(|c| {
+        lead_fade_before(c);
+        cd_observer_before(c);
+    });
     let rise_before = cfg_with(|c| {
         c.follow.tip_rise_fraction = RISE_FRACTION_BEFORE;
         lead_fade_before(c);
+        cd_observer_before(c);
     });
     let before = cfg_with(as_calibrated_before);
     let sc = Scenario::default_scenario();
@@ -971,7 +997,7 @@ fn the_copys_front_damping_and_the_rises_share_take_cds_extended_grid_from_72_to
     let grid = |cfg: &ControllerConfig| {
         bench_server::compare::robustness(&p, Mode::ChargeDepleting, &sc, cfg, 0.2).unwrap()
     };
-    let [lead, now, damped, then] = [&default, &faded, &rise_before, &before].map(grid);
+    let [lead, now, damped, then] = [&lead_fade, &faded, &rise_before, &before].map(grid);
     for g in [&lead, &now, &damped, &then] {
         assert_eq!(g.cases, 729);
         assert!(g.all_stable, "{:?}", g.unsettled);
@@ -1029,8 +1055,16 @@ fn the_copys_front_damping_and_the_rises_share_take_cds_extended_grid_from_72_to
 #[test]
 fn the_leads_slower_fade_takes_a_lighter_vehicles_decline_below_the_kick_limit() {
     let lighter = [1.0, 1.0, 0.8, 0.8];
-    let [now, before] = [ControllerConfig::default(), cfg_with(lead_fade_before)]
-        .map(|c| grid_corner(Mode::ChargeDepleting, &c, lighter, 0.5, 2));
+    // At cd's residual observer of then (8 Hz, rear gain 1: the faster one and the stronger
+    // rear gain take this vehicle to 0.201 even with the fade of 1.5 s).
+    let [now, before] = [
+        cfg_with(cd_observer_before),
+        cfg_with(|c| {
+            lead_fade_before(c);
+            cd_observer_before(c);
+        }),
+    ]
+    .map(|c| grid_corner(Mode::ChargeDepleting, &c, lighter, 0.5, 2));
     for c in [&now, &before] {
         assert!(c.stable, "{c:?}");
     }
@@ -1040,6 +1074,71 @@ fn the_leads_slower_fade_takes_a_lighter_vehicles_decline_below_the_kick_limit()
             && now.kick_vs_nominal_uncontrolled + 0.04 < before.kick_vs_nominal_uncontrolled,
         "3 s: {now:?}; 1.5 s: {before:?}"
     );
+}
+
+/// cd's residual observer at 10 Hz with the residual loop's rear gain 1.15 (`[follow.q_cutoff_hz_by_mode]
+/// cd`, `[follow.rear_damping_factor_by_mode] cd`; 8 Hz and 1 before): the controller issue's 81 vehicles at
+/// the design point meet the quarter-kick limit on the noise seeds where the 8 Hz observer had
+/// one over it (seed 6: `1.2,0.8,1.2,0.8`, 0.266 of the nominal uncontrolled kick; seed 12,
+/// 0.255), the worst kick lower on each (README "The design point on every seed": 63 of 64 seeds
+/// against 10 of 16). On seed 24 both settle everywhere: the accelerometer's noise the loops
+/// pass makes a late half-second noisier than the one before, which is not an oscillation
+/// (`compare::SETTLED_FLOOR_P2P_MPS2`; 17 of the 81 read unsettled without it).
+#[test]
+fn cds_faster_observer_meets_the_design_point_on_the_seeds_the_8_hz_one_failed() {
+    use bench_server::compare::{GridExtent, GridSpec, robustness_with};
+    let default = ControllerConfig::default();
+    assert_eq!(default.follow.q_cutoff_hz(Mode::ChargeDepleting), 10.0);
+    assert_eq!(default.follow.q_cutoff_hz(Mode::CsSeries), 8.0);
+    assert_eq!(
+        default.follow.rear_damping_factor(Mode::ChargeDepleting),
+        1.15
+    );
+    assert_eq!(default.follow.rear_damping_factor(Mode::CsSeries), 1.0);
+    let before = cfg_with(cd_observer_before);
+    assert_eq!(before.follow.q_cutoff_hz(Mode::ChargeDepleting), 8.0);
+    assert_eq!(
+        before.follow.rear_damping_factor(Mode::ChargeDepleting),
+        1.0
+    );
+    let spec = GridSpec {
+        extent: GridExtent::DesignPoint,
+        ..GridSpec::new(0.2)
+    };
+    let sc = Scenario::default_scenario();
+    let grid = |seed: u64, cfg: &ControllerConfig| {
+        let g = robustness_with(
+            &design_point(seed),
+            Mode::ChargeDepleting,
+            &sc,
+            cfg,
+            &spec,
+            &mut |_, _| {},
+        )
+        .unwrap();
+        assert_eq!(g.cases, 81);
+        g
+    };
+    for seed in [6, 12] {
+        let [now, then] = [&default, &before].map(|c| grid(seed, c));
+        assert!(now.all_stable && then.all_stable, "seed {seed}");
+        assert!(
+            then.over_kick_limit >= 1 && now.over_kick_limit == 0 && now.pass,
+            "seed {seed}: 10 Hz {} over (worst {:.3}), 8 Hz {} ({:.3})",
+            now.over_kick_limit,
+            now.worst_kick_vs_nominal_uncontrolled,
+            then.over_kick_limit,
+            then.worst_kick_vs_nominal_uncontrolled
+        );
+        assert!(
+            now.worst_kick_vs_nominal_uncontrolled < then.worst_kick_vs_nominal_uncontrolled,
+            "seed {seed}"
+        );
+    }
+    for cfg in [&default, &before] {
+        let g = grid(24, cfg);
+        assert!(g.all_stable, "seed 24: {:?}", g.unsettled);
+    }
 }
 
 /// One corner of the design point's extended grid (seed 0, the default scenario), judged as
@@ -1200,7 +1299,9 @@ fn cs_parallels_faster_residual_observer_takes_its_8_hz_worst_grid_corner_down()
     let fast = grid_corner(Mode::CsParallel, &default, corner, 0.5, 2);
     // The file's table emptied: every mode at `[follow] q_cutoff_hz`.
     let eight = ControllerConfig::from_toml_str(
-        &controller::DEFAULT_CONTROLLER_TOML.replace("\ncs-parallel = 10.0", "\n"),
+        &controller::DEFAULT_CONTROLLER_TOML
+            .replace("\ncs-parallel = 10.0", "\n")
+            .replace("\ncd = 10.0", "\n"),
     )
     .unwrap();
     assert_eq!(eight.follow.q_cutoff_hz(Mode::CsParallel), 8.0);

@@ -440,8 +440,9 @@ pub struct RobustCase {
     pub kick_vs_nominal_uncontrolled: f64,
     /// Uncontrolled jerk of the same perturbed plant / controlled jerk.
     pub jerk_ratio: f64,
-    /// The controlled run settled: bounded and within 0.05 m/s^2 of its reference at the end of
-    /// the tip-in window, with no growing oscillation.
+    /// The controlled run settled: bounded, its acceleration over the last 0.5 s of the tip-in
+    /// window within 0.1 m/s^2 peak-to-peak, and either below [`SETTLED_FLOOR_P2P_MPS2`] or no
+    /// larger than the half-second before (no growing oscillation).
     pub stable: bool,
     /// Controlled tip-out kick, m/s^2, measured as the tip-in's (NaN: the scenario has no
     /// tip-out). Reported, not judged: the grid's targets are the tip-in's.

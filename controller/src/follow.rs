@@ -226,13 +226,13 @@ fn rear_damping_factor_by_mode_default() -> ModeCutoffsHz {
 /// point (`compare --robustness`, with the residual angle loop at 3 Hz) its worst kick over
 /// the nominal uncontrolled one is 0.220 at 8 Hz, 0.191 at 10, 0.221 at 12, and at 15 Hz 73 of
 /// its 729 plants do not settle; the nominal vehicle meets its targets on every noise seed tried
-/// at 8, 10 and 12 Hz (README, "Model following"). cd's is 10 Hz as well (since 2026-12-25, with
-/// its rear factor 1.15, `rear_damping_factor_by_mode`): its design-point 81 then meet the kick limit on 63 of 64 noise
-/// seeds (at 8 Hz 10 of 16), and its nominal vehicle its targets on 64 of 64 (it failed seeds
-/// above 8 Hz before the trim through the tip; README, "The design point on every seed").
-/// cs-series keeps 8 Hz. With
-/// a slow trim elsewhere (`q_cutoff_hz` = 0.1) cs-parallel keeps 10 Hz: its
-/// engine's lag needs a fast observer (0.271 with 6 plants over the limit at 0.1 Hz).
+/// at 8, 10 and 12 Hz (README, "Model following"). cd's is 10 Hz as well (since 2026-12-25,
+/// with its rear factor 1.15, `rear_damping_factor_by_mode`): its design-point 81 then meet the
+/// kick limit on 63 of 64 noise seeds (at 8 Hz 10 of 16), and its nominal vehicle its targets
+/// on 64 of 64 (it failed seeds above 8 Hz before the trim through the tip; README, "The design
+/// point on every seed"). cs-series keeps 8 Hz. With a slow trim elsewhere (`q_cutoff_hz` =
+/// 0.1) cs-parallel keeps 10 Hz: its engine's lag needs a fast observer (0.271 with 6 plants
+/// over the limit at 0.1 Hz).
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ModeCutoffsHz {

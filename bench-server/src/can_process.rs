@@ -607,6 +607,19 @@ pub fn bridge(a: BridgeArgs) -> Result<()> {
                     // An answer to an older step (late), or with a wrong counter.
                     _ => {
                         stats.stale_torque_requests += 1;
+                        // Realtime: passed on under the step it answers, which the plant has
+                        // left (it counts it stale and holds): it hears a slow ECU, late, where
+                        // dropping it here would make it a silent, dead one.
+                        if !lockstep && let (Some(p), Some((kp, _))) = (ports.as_mut(), *pending) {
+                            let behind = kp.wrapping_sub(t.counter) % modulus;
+                            p.send(TorqueCommand {
+                                k: kp.saturating_sub(behind.max(1)),
+                                t_ns: rt::monotonic_ns(),
+                                torque_nm: t.torque_nm,
+                                wheel_torque_req_nm: f64::NAN,
+                                ..Default::default()
+                            })?;
+                        }
                         no_answer(stats, pending, ports)?;
                     }
                 },
@@ -839,6 +852,7 @@ pub fn bridge(a: BridgeArgs) -> Result<()> {
 pub fn virtual_ecu(
     core: Option<usize>,
     fifo: Option<u8>,
+    answer_delay_us: u64,
     bus: &str,
     mode: &str,
     params: Option<&Path>,
@@ -948,6 +962,10 @@ pub fn virtual_ecu(
             next = bus.recv(Duration::ZERO)?;
         }
         if let Some(t) = answer {
+            let due = last + Duration::from_micros(answer_delay_us);
+            if let Some(wait) = due.checked_duration_since(Instant::now()) {
+                std::thread::sleep(wait);
+            }
             bus.send(&mapping.encode_torque(&t)?)?;
         }
         // Its identity at the message's cycle (100 ms), from the first answer on.

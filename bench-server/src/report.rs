@@ -187,7 +187,7 @@ pub enum FailureKind {
     SamplesLost,
     /// The trace on disk misses rows (a crash, a full disk).
     TraceIncomplete,
-    /// The external ECU never answered.
+    /// The external ECU never answered a step in time (silent, or each answer late).
     EcuSilent,
     /// The external ECU states another mode or vehicle configuration than the run's, or none.
     EcuMismatch,
@@ -322,12 +322,22 @@ impl RunVerdict {
                 }
             }
             if answered == 0 {
+                let late = can
+                    .bridge
+                    .as_ref()
+                    .map_or(0, |b| b.counters.stale_torque_requests);
                 fail(
                     FailureKind::EcuSilent,
-                    format!(
-                        "the ECU on {bus} never answered ({} steps, no torque request for any)",
-                        r.steps
-                    ),
+                    match late {
+                        0 => format!(
+                            "the ECU on {bus} never answered ({} steps, no torque request for any)",
+                            r.steps
+                        ),
+                        n => format!(
+                            "the ECU on {bus} never answered in time ({} steps; its {n} torque requests each came after its step's answer time, or for another step)",
+                            r.steps
+                        ),
+                    },
                 );
             }
         }

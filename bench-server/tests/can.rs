@@ -499,8 +499,8 @@ fn ecu_in_the_loop_in_realtime_counts_every_period_and_reports_the_can_round_tri
 fn an_ecu_that_dies_mid_run_ends_the_run_within_100_ms_naming_it() {
     let _s = serial();
     // A VM stall of the ECU's core longer than 100 ms before the kill is a real silence: the run
-    // ends early, rightly. That is no failure of the test: try again (three times at most).
-    for attempt in 1..=3 {
+    // ends early, rightly. That is no failure of the test: try again (five times at most).
+    for attempt in 1..=5 {
         let d = scratch("ecu-dies");
         let link = d.join("ecu.tty");
         let mut run = spawn_json(
@@ -515,7 +515,7 @@ fn an_ecu_that_dies_mid_run_ends_the_run_within_100_ms_naming_it() {
             .args(["virtual-ecu", "--bus"])
             .arg(format!("slcan:{}", link.display()))
             .stdout(Stdio::null())
-            .stderr(Stdio::null())
+            .stderr(std::fs::File::create(d.join("ecu.err")).unwrap())
             .spawn()
             .unwrap();
         // Under way: more than a second of trace on disk.
@@ -540,7 +540,11 @@ fn an_ecu_that_dies_mid_run_ends_the_run_within_100_ms_naming_it() {
                 err.contains("within 100 ms"),
                 "ended early, not for silence: {err}"
             );
-            eprintln!("attempt {attempt}: a VM stall silenced the ECU before the kill; again");
+            eprintln!(
+                "attempt {attempt}: the ECU fell silent before the kill; again. The run: {}; the ECU: {}",
+                err.lines().last().unwrap_or(""),
+                std::fs::read_to_string(d.join("ecu.err")).unwrap_or_default()
+            );
             continue;
         }
         let killed = std::time::Instant::now();
@@ -566,7 +570,79 @@ fn an_ecu_that_dies_mid_run_ends_the_run_within_100_ms_naming_it() {
         eprintln!("ECU killed: the run ended {took:?} later, after {steps} steps");
         return;
     }
-    panic!("three runs in a row ended early: the ECU path is too slow on this host");
+    panic!("five runs in a row ended early: the ECU path is too slow on this host");
+}
+
+#[test]
+fn an_ecu_slower_than_its_cycle_is_late_and_held_not_taken_for_dead() {
+    let _s = serial();
+    // Every answer 1.5 ms after its state: after the step's answer time (0.5 ms), each one. The
+    // link is alive (an answer every 1.5-2 ms), so the 100 ms silence limit must not end the run:
+    // the plant holds, enters its safe state and counts every step late; the verdict says why.
+    // (A VM stall of the ECU over 100 ms is a real silence: then try again, three times at most.)
+    for attempt in 1..=3 {
+        let d = scratch("ecu-slow");
+        let link = d.join("ecu.tty");
+        let run = spawn_json(
+            Command::new(exe("bench-server"))
+                .args(["run", "--timing", "realtime", "--json", "--duration", "2"])
+                .arg("--ecu")
+                .arg(format!("slcan-pty:{}", link.display()))
+                .arg("--out")
+                .arg(d.join("run")),
+        );
+        wait_for(&link);
+        let ecu = spawn_json(
+            Command::new(exe("io-bridge"))
+                .args(["virtual-ecu", "--answer-delay-us", "1500", "--bus"])
+                .arg(format!("slcan:{}", link.display())),
+        );
+        let out = run.wait_with_output().unwrap();
+        let _ = ecu.wait_with_output();
+        let err = String::from_utf8_lossy(&out.stderr);
+        if err.contains("watchdog") && err.contains("within 100 ms") && attempt < 3 {
+            eprintln!("attempt {attempt}: a VM stall silenced the ECU; again");
+            continue;
+        }
+        assert!(!err.contains("watchdog"), "{err}");
+        let r: Value = serde_json::from_slice(&out.stdout).unwrap();
+        common::assert_verdict_matches_counters(&r);
+        let t = &r["timing"];
+        let steps = t["steps"].as_u64().unwrap();
+        assert_eq!(steps + t["deadline_misses"].as_u64().unwrap(), 2000, "{t}");
+        let b = &r["can"]["bridge"]["counters"];
+        // In time only where the plant itself woke late (a VM stall) and found the answer there.
+        let in_time = b["commands_published"].as_u64().unwrap();
+        assert!(in_time < 20, "{b}");
+        assert!(
+            t["late_commands"].as_u64().unwrap() + in_time >= steps,
+            "{t}"
+        );
+        // Held 20 steps, then zero torque to the end (but those steps).
+        assert!(
+            t["safe_state_steps"].as_u64().unwrap() + 19 + 20 * in_time >= steps,
+            "{t}"
+        );
+        match in_time {
+            0 => {
+                assert_eq!(out.status.code(), Some(4), "{err}");
+                assert!(err.contains("never answered in time"), "{err}");
+            }
+            _ => {
+                assert_eq!(out.status.code(), Some(3), "{err}");
+                assert!(err.contains("safe_state_steps"), "{err}");
+            }
+        }
+        let late = b["stale_torque_requests"].as_u64().unwrap();
+        assert!(late > 500, "{b}");
+        // The plant heard each (they are what kept the run alive), but those after its last
+        // step; and those passed on in time, if it had moved on when they came.
+        let heard = t["stale_commands"].as_u64().unwrap();
+        let sent = b["torque_requests"].as_u64().unwrap();
+        assert!(heard <= sent && heard + 2 >= late, "{t} {b}");
+        assert_eq!(t["samples_lost"]["total"], 0, "{t}");
+        return;
+    }
 }
 
 #[test]

@@ -161,6 +161,9 @@ pub struct Realtime {
     stale: u64,
     /// `stale` at the last answer on time (answers that came too late since).
     stale_at_on_time: u64,
+    /// When the last answer came, on time or not, ns (0: none yet). A link that answers, each
+    /// answer too late, is alive: its steps are late (counted, safe state), not silent.
+    last_heard_ns: u64,
     // The previous step started late too: the same overrun event goes on.
     in_overrun: bool,
     /// Counters.
@@ -205,6 +208,7 @@ impl Realtime {
             consecutive_late: 0,
             stale: 0,
             stale_at_on_time: 0,
+            last_heard_ns: 0,
             in_overrun: false,
             timing: PlantTiming {
                 periods: n,
@@ -385,9 +389,11 @@ impl Pacer for Realtime {
                     self.returned_at = Some(t);
                     self.consecutive_late = 0;
                     self.stale_at_on_time = self.stale;
+                    self.last_heard_ns = t;
                     return Ok(Answer::OnTime(c));
                 }
                 self.stale += 1;
+                self.last_heard_ns = rt::monotonic_ns();
                 continue;
             }
             let t = rt::monotonic_ns();
@@ -402,11 +408,20 @@ impl Pacer for Realtime {
                     periods_skipped: 0,
                     stage: "controller",
                 });
-                if Duration::from_nanos(self.consecutive_late * self.period_ns) > self.timeout {
-                    // Answers that came, but each after its step's time, are not silence.
+                // Silence is no answer at all for the watchdog's time: answers that come, each
+                // after its step's time, are a slow peer (late commands, the safe state, a
+                // failed verdict), not a dead one. An ECU 1.5 ms slower than its cycle ended
+                // every run at step 100 as "dead" before (`virtual-ecu --answer-delay-us`).
+                let silent = Duration::from_nanos(t.saturating_sub(self.last_heard_ns));
+                if Duration::from_nanos(self.consecutive_late * self.period_ns) > self.timeout
+                    && silent > self.timeout
+                {
                     let came_late = match self.stale - self.stale_at_on_time {
                         0 => String::new(),
-                        n => format!("; {n} answers came, each after its step's answer time"),
+                        n => format!(
+                            "; {n} answers came since, each after its step's answer time, the last {} ms ago",
+                            silent.as_millis()
+                        ),
                     };
                     return Err(Stop::Failed(format!(
                         "watchdog: {} did not answer step {k} within {} ms (no answer in time since step {}{came_late})",

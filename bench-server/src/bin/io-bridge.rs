@@ -92,6 +92,11 @@ enum Cmd {
         /// path runs in the kernel's SCHED_OTHER workers).
         #[arg(long)]
         fifo: Option<u8>,
+        /// Answer each state this long after it came, µs: an ECU slower than its cycle (a
+        /// realtime run then counts its answers late, holds and enters its safe state, and
+        /// does not take it for a dead one).
+        #[arg(long, default_value_t = 0)]
+        answer_delay_us: u64,
     },
     /// Pedal frames from a scenario at the pedal message's cycle time.
     VirtualPedal {
@@ -222,9 +227,11 @@ fn dispatch(cli: Cli) -> Result<()> {
             timeout_ms,
             core,
             fifo,
+            answer_delay_us,
         } => virtual_ecu(
             core,
             fifo,
+            answer_delay_us,
             &bus,
             &mode,
             params.as_deref(),

@@ -404,6 +404,32 @@ fn cannelloni_udp_exchange_with_a_peer_written_from_the_spec() {
     }
 }
 
+/// `bench-server run ARGS --ecu slcan-pty:LINK` with `io-bridge virtual-ecu ECU_ARGS` on its link:
+/// the run's output (the ECU's is not looked at).
+fn run_beside_virtual_ecu(d: &Path, run: &[&str], ecu: &[&str]) -> std::process::Output {
+    let link = d.join("ecu.tty");
+    let child = spawn_json(
+        Command::new(exe("bench-server"))
+            .arg("run")
+            .args(run)
+            .arg("--ecu")
+            .arg(format!("slcan-pty:{}", link.display()))
+            .arg("--out")
+            .arg(d.join("run")),
+    );
+    wait_for(&link);
+    let ecu = spawn_json(
+        Command::new(exe("io-bridge"))
+            .arg("virtual-ecu")
+            .args(ecu)
+            .arg("--bus")
+            .arg(format!("slcan:{}", link.display())),
+    );
+    let out = child.wait_with_output().unwrap();
+    let _ = ecu.wait_with_output();
+    out
+}
+
 fn ecu_run(d: &Path, timing: &str) -> (Value, Value) {
     ecu_run_with(d, timing, &[])
 }
@@ -582,23 +608,11 @@ fn an_ecu_slower_than_its_cycle_is_late_and_held_not_taken_for_dead() {
     // (A VM stall of the ECU over 100 ms is a real silence: then try again, three times at most.)
     for attempt in 1..=3 {
         let d = scratch("ecu-slow");
-        let link = d.join("ecu.tty");
-        let run = spawn_json(
-            Command::new(exe("bench-server"))
-                .args(["run", "--timing", "realtime", "--json", "--duration", "2"])
-                .arg("--ecu")
-                .arg(format!("slcan-pty:{}", link.display()))
-                .arg("--out")
-                .arg(d.join("run")),
+        let out = run_beside_virtual_ecu(
+            &d,
+            &["--timing", "realtime", "--json", "--duration", "2"],
+            &["--answer-delay-us", "1500"],
         );
-        wait_for(&link);
-        let ecu = spawn_json(
-            Command::new(exe("io-bridge"))
-                .args(["virtual-ecu", "--answer-delay-us", "1500", "--bus"])
-                .arg(format!("slcan:{}", link.display())),
-        );
-        let out = run.wait_with_output().unwrap();
-        let _ = ecu.wait_with_output();
         let err = String::from_utf8_lossy(&out.stderr);
         if err.contains("watchdog") && err.contains("within 100 ms") && attempt < 3 {
             eprintln!("attempt {attempt}: a VM stall silenced the ECU; again");
@@ -649,30 +663,21 @@ fn an_ecu_slower_than_its_cycle_is_late_and_held_not_taken_for_dead() {
 fn an_ecu_designed_for_another_mode_makes_the_run_invalid() {
     let _s = serial();
     let d = scratch("ecu-mismatch");
-    let link = d.join("ecu.tty");
-    let run = spawn_json(
-        Command::new(exe("bench-server"))
-            .args([
-                "run",
-                "--timing",
-                "lockstep",
-                "--json",
-                "--mode",
-                "cs-series",
-            ])
-            .args(["--duration", "2", "--ecu-silence-ms", "2000", "--ecu"])
-            .arg(format!("slcan-pty:{}", link.display()))
-            .arg("--out")
-            .arg(d.join("run")),
+    let out = run_beside_virtual_ecu(
+        &d,
+        &[
+            "--timing",
+            "lockstep",
+            "--json",
+            "--mode",
+            "cs-series",
+            "--duration",
+            "2",
+            "--ecu-silence-ms",
+            "2000",
+        ],
+        &["--mode", "cd"],
     );
-    wait_for(&link);
-    let ecu = spawn_json(
-        Command::new(exe("io-bridge"))
-            .args(["virtual-ecu", "--mode", "cd", "--bus"])
-            .arg(format!("slcan:{}", link.display())),
-    );
-    let out = run.wait_with_output().unwrap();
-    let _ = ecu.wait_with_output();
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(4), "{err}");
     assert!(

@@ -422,9 +422,11 @@ fn a_realtime_stall_is_a_real_one_and_the_plant_recovers_from_it() {
 /// forgets (`twist_forget_hz` = 0.5). Four faults in one cs-series run, each followed by a
 /// window before the next: the REM's encoder stuck for 0.1 s (1.5 s), a wheel-speed message 1
 /// m/s off (2.7 s) and 0.3 m/s off (4.0 s) for 0.1 s, the REM derated to 30 % for 0.2 s (3.2
-/// s). With the trim, and on the defaults (8 Hz, trimming through the tip), the vehicle is
-/// within 0.1 m/s^2 of its copy in every window; the trim without the gate is 0.5 off after the 1 m/s fault, without the
-/// forgetting 0.3-0.45 after the stuck encoder and the 0.3 m/s fault.
+/// s). With the trim the vehicle is within 0.1 m/s^2 of its copy in every window; on the
+/// defaults (8 Hz, trimming through the tip) within 0.1 after the derating and the 0.3 m/s
+/// fault on six noise seeds, and within 0.25 / 0.15 in the stuck encoder's two windows (which
+/// count it sticks at decides: below); the trim without the gate is 0.5 off after the 1 m/s
+/// fault, without the forgetting 0.3-0.45 after the stuck encoder and the 0.3 m/s fault.
 #[test]
 fn after_a_sensor_fault_or_a_derating_the_follower_takes_the_vehicle_back_to_its_copy() {
     let sc = Scenario::from_toml_str(
@@ -438,9 +440,11 @@ fn after_a_sensor_fault_or_a_derating_the_follower_takes_the_vehicle_back_to_its
     .unwrap();
     // The windows: stuck encoder, 1 m/s, derating, 0.3 m/s.
     let windows = [(2.5, 2.7), (3.1, 3.2), (3.7, 4.0), (5.0, 5.5)];
-    let gaps = |cfg: controller::ControllerConfig| {
+    let gaps = |cfg: controller::ControllerConfig, seed: u64| {
+        let mut params = Params::default();
+        params.sensors.seed = seed;
         let r = run(&RunSpec {
-            params: Params::default(),
+            params,
             mode: Mode::CsSeries,
             scenario: sc.clone(),
             drive: Drive::Scenario(controller::ControllerSpec::Paper(cfg)),
@@ -464,16 +468,25 @@ fn after_a_sensor_fault_or_a_derating_the_follower_takes_the_vehicle_back_to_its
     let mut trim = default.clone();
     trim.follow.q_cutoff_hz_by_mode.cs_series = Some(0.1);
     trim.follow.twist_forget_hz = 0.5;
-    let (on, t, state) = gaps(trim.clone());
+    let (on, t, state) = gaps(trim.clone(), 0);
     for (i, g) in on.iter().enumerate() {
         assert!(*g < 0.1, "trim, window {i}: {g} m/s^2 off the copy {on:?}");
     }
-    let (fast, ..) = gaps(default);
-    for (i, g) in fast.iter().enumerate() {
-        assert!(
-            *g < 0.1,
-            "8 Hz, window {i}: {g} m/s^2 off the copy {fast:?}"
-        );
+    // On the defaults, over six noise seeds. The stuck encoder's surge, which lasts until the
+    // fast observer's fade after the tip, depends on the count the encoder sticks at (1.5
+    // rad/s a count): 1 s after it the vehicle is 0.09-0.11 or 0.19-0.24 m/s^2 off its copy
+    // by seed, with the rise's last sample held as before 2026-12-25 (seeds 0-5: 0.097 0.188
+    // 0.100 0.202 0.202 0.237) and with its trend (0.195 0.092 0.095 0.194 0.098 0.108); 0.1
+    // held on seed 0 only by that draw. So its windows are bounded by what every seed
+    // meets, the later faults' by 0.1.
+    for seed in 0..6 {
+        let (fast, ..) = gaps(default.clone(), seed);
+        for (i, (g, limit)) in fast.iter().zip([0.25, 0.15, 0.1, 0.1]).enumerate() {
+            assert!(
+                *g < limit,
+                "8 Hz, seed {seed}, window {i}: {g} m/s^2 off the copy {fast:?} (limit {limit})"
+            );
+        }
     }
     // The derating reported: on its steps only, and on most of them (where the request was cut).
     let derated: Vec<f64> = t
@@ -493,10 +506,10 @@ fn after_a_sensor_fault_or_a_derating_the_follower_takes_the_vehicle_back_to_its
     );
     let mut no_gate = trim.clone();
     no_gate.follow.residual_speed_limit_rad_s = 0.0;
-    let (g, ..) = gaps(no_gate);
+    let (g, ..) = gaps(no_gate, 0);
     assert!(g[1] > 0.3, "without the gate after 1 m/s: {g:?}");
     let mut no_forget = trim;
     no_forget.follow.twist_forget_hz = 0.0;
-    let (g, ..) = gaps(no_forget);
+    let (g, ..) = gaps(no_forget, 0);
     assert!(g[0] > 0.2 && g[3] > 0.2, "without forgetting: {g:?}");
 }

@@ -97,6 +97,7 @@ tip_trim_hz = 0.1      # through a tip the residual observer is a slow trim of t
 tip_release_s = 1.5    # after the tip the fast observer fades in over this
 tip_release_lead_s = 3.0  # the same while it would take torque away (the vehicle leads its copy: its decline is a kick; 1.5 until 2026-12-25, cd's extended grid 24 -> 17 of 729 over)
 tip_rise_fraction = 0.7  # with a trim: through a tip-in the fast observer still acts until the shaped reference has covered this much of the step, its correction then held (0.6 until 2026-12-24; cd's extended grid 34 -> 24 of 729 over the kick limit, its design point 3 -> 0 of 81; 0: the trim from the start, as at a tip-out)
+tip_hold_trend_hz = 20.0  # what the rise holds is the fast observer's trend at this corner (Brown's smoothing, no lag on a ramp), not its last noisy sample (0: the sample; cd's design point 125 -> 128 of 128 noise seeds, README "The held correction's trend")
 
 [follow.q_cutoff_hz_by_mode]  # a mode's own residual observer cutoff (this table replaces the default one; modes not named: q_cutoff_hz)
 cd = 10.0                     # faster than 8 for cd's design point on every noise seed (with the rear factor 1.15; 8 until 2026-12-25)

@@ -156,10 +156,27 @@ pub struct FollowSpec {
     /// 2026-12-24: README "The rise's share").
     #[serde(default = "tip_rise_fraction_default")]
     pub tip_rise_fraction: f64,
+    /// What is held at `tip_rise_fraction` is the fast observer's trend with this corner, Hz
+    /// (Brown's double exponential smoothing, `2 s1 - s2`: no lag on a ramp), not its last
+    /// sample. `Q/Gn` is biproper (the driveline's relative degree cancels `Q`'s roll-off), so
+    /// the fast observer passes the accelerometer's white noise to the torque at up to 1580
+    /// Nm per m/s^2 at the wheels (cd, 720 at DC); held, one sample's noise is a constant
+    /// torque for the seconds of the trim. On its own vehicle over eight seeds the held
+    /// correction spreads 17.5 Nm with the sample, 2.9 with the trend (cd; the vehicle 0.025
+    /// and 0.004 m/s^2: `controller/tests/follow.rs`); on cd's design point one vehicle's kick
+    /// over the nominal uncontrolled one moved with the seed from 0.144 to 0.256 (64 seeds,
+    /// the limit 0.25; README, "The held correction's trend"). 0: the last sample; below the
+    /// Nyquist frequency. Absent: 20.
+    #[serde(default = "tip_hold_trend_default")]
+    pub tip_hold_trend_hz: f64,
 }
 
 fn tip_rise_fraction_default() -> f64 {
     0.7
+}
+
+fn tip_hold_trend_default() -> f64 {
+    20.0
 }
 
 /// The shaped reference's rate above which the follower takes it for a tip, m/s^3 (a tip-in
@@ -300,6 +317,7 @@ impl Default for FollowSpec {
             tip_release_s: tip_release_default(),
             tip_release_lead_s: tip_release_lead_default(),
             tip_rise_fraction: tip_rise_fraction_default(),
+            tip_hold_trend_hz: tip_hold_trend_default(),
         }
     }
 }
@@ -368,6 +386,10 @@ pub struct Follower {
     tip_start_ref: f64,
     tip_covered: f64,
     held: f64,
+    // `tip_hold_trend_hz`: the fast observer's two exponential smoothings (Brown's s1, s2) and
+    // what each keeps per step (0: none, the last sample held).
+    trend: [f64; 2],
+    trend_keep: f64,
     damping: bool,
     damp_front: Cascade,
     damp_rear: Cascade,
@@ -508,6 +530,12 @@ impl Follower {
                 "follow.tip_rise_fraction must be within 0..=1 (got {rf})"
             )));
         }
+        let th = cfg.follow.tip_hold_trend_hz;
+        if !(th.is_finite() && th >= 0.0 && th < 0.5 / dt_s) {
+            return Err(DesignError::Config(format!(
+                "follow.tip_hold_trend_hz must be >= 0 and below the Nyquist frequency (got {th})"
+            )));
+        }
         let rel = cfg.follow.tip_release_s;
         let rel_lead = cfg.follow.tip_release_lead_s;
         for (key, v) in [
@@ -537,6 +565,12 @@ impl Follower {
             tip_start_ref: 0.0,
             tip_covered: 0.0,
             held: 0.0,
+            trend: [0.0; 2],
+            trend_keep: if th > 0.0 {
+                (-std::f64::consts::TAU * th * dt_s).exp()
+            } else {
+                0.0
+            },
             q: realise(&q)?,
             qf: realise(&qf)?,
             meas: MeasModel::new(&params.sensors, dt_s),
@@ -596,6 +630,7 @@ impl Follower {
             qf.reset();
         }
         self.held = 0.0;
+        self.trend = [0.0; 2];
     }
 
     fn clear_residual(&mut self) {
@@ -769,14 +804,21 @@ impl Follower {
         } else if r.is_finite() {
             let (seen, _) = self.meas.process(self.follow_prev, 0.0);
             let fast = self.q.process(seen) - self.qf.process(r);
+            if fast.is_finite() {
+                let k = self.trend_keep;
+                let [s1, s2] = self.trend;
+                let s1 = k * s1 + (1.0 - k) * fast;
+                self.trend = [s1, k * s2 + (1.0 - k) * s1];
+            }
             match &mut self.trim {
                 Some((qs, qfs)) => {
                     let slow = qs.process(seen) - qfs.process(r);
                     let w = self.fast_weight;
                     if w == 0.0 && self.tip_covered < self.rise_fraction {
-                        // The rise: the fast observer acts, and what it asks for is held
-                        // once the reference has covered `tip_rise_fraction`.
-                        self.held = fast;
+                        // The rise: the fast observer acts, and what it asks for (its
+                        // trend, not one noisy sample: `tip_hold_trend_hz`) is held once the
+                        // reference has covered `tip_rise_fraction`.
+                        self.held = 2.0 * self.trend[0] - self.trend[1];
                         fast
                     } else {
                         // The vehicle leads its copy when the fast observer would take

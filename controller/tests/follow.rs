@@ -246,3 +246,54 @@ fn a_reported_derating_leaves_the_copy_with_the_vehicle() {
         "unreported: only {silent} m/s^2 off the copy"
     );
 }
+
+/// What a tip-in's rise holds (`tip_rise_fraction`) is the fast observer's trend
+/// (`tip_hold_trend_hz`), not its last sample: on its own vehicle, where the only residual is
+/// the accelerometer's noise and the right correction is none, the torque held through the tip
+/// is that noise's. Over eight noise seeds the correction's mean in the 0.3 s after the rise
+/// (its hold, the slow trim and the damping) spreads at least twice as wide with the last
+/// sample held as with the trend, and the vehicle's acceleration with it.
+#[test]
+fn what_the_rise_holds_is_the_observers_trend_not_one_noisy_sample() {
+    for bad in [-1.0, 500.0, f64::NAN] {
+        let mut c = cfg(FollowWhen::On);
+        c.follow.tip_hold_trend_hz = bad;
+        let e = PaperController::new(&vehicle(0.03), Mode::ChargeDepleting, &c, 0.001)
+            .err()
+            .map(|e| e.to_string())
+            .unwrap_or_default();
+        assert!(e.contains("follow.tip_hold_trend_hz"), "{bad}: {e}");
+    }
+    for mode in [Mode::ChargeDepleting, Mode::CsSeries] {
+        let spread = |trend_hz: f64| {
+            let mut c = cfg(FollowWhen::On);
+            c.follow.tip_hold_trend_hz = trend_hz;
+            let (mut u, mut a) = (Vec::new(), Vec::new());
+            for seed in 1..=8 {
+                let mut p = vehicle(0.03);
+                p.sensors.seed = seed;
+                let run = closed_loop(&p, &p, mode, &c, 500, 0.0, |_, t| (t, None));
+                let tail = &run[200..500];
+                let n = tail.len() as f64;
+                // signals[8]: the correction, Nm; signals[9]: the copy's true acceleration.
+                u.push(tail.iter().map(|(_, s, _)| s[8]).sum::<f64>() / n);
+                a.push(tail.iter().map(|(_, s, a)| a - s[9]).sum::<f64>() / n);
+            }
+            let sd = |v: &[f64]| {
+                let m = v.iter().sum::<f64>() / v.len() as f64;
+                (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / v.len() as f64).sqrt()
+            };
+            (sd(&u), sd(&a))
+        };
+        let (u_sample, a_sample) = spread(0.0);
+        let (u_trend, a_trend) = spread(20.0);
+        eprintln!(
+            "{mode}: held sample {u_sample:.2} Nm {a_sample:.4} m/s^2, trend {u_trend:.2} Nm {a_trend:.4} m/s^2"
+        );
+        assert!(
+            u_trend < 0.5 * u_sample && a_trend < 0.5 * a_sample,
+            "{mode}: over the seeds the held correction spreads {u_trend} Nm with the trend, \
+             {u_sample} Nm with the sample ({a_trend} / {a_sample} m/s^2 at the vehicle)"
+        );
+    }
+}

@@ -40,14 +40,22 @@ fn cd_observer_before(c: &mut ControllerConfig) {
     c.follow.rear_damping_factor_by_mode.cd = None;
 }
 
+/// What the rise held before it held the fast observer's trend (`[follow] tip_hold_trend_hz`
+/// 20 since 2026-12-25, fifth session): its last sample, 0. The calibrations before it measure
+/// at that.
+fn hold_before(c: &mut ControllerConfig) {
+    c.follow.tip_hold_trend_hz = 0.0;
+}
+
 /// The controller as the earlier calibrations measured it: the copy's front damping, the held
-/// rise, the lead's fade and cd's residual observer of then (the tests of those calibrations measure what they measured
-/// then).
+/// rise, the lead's fade, cd's residual observer and the rise's hold of then (the tests of
+/// those calibrations measure what they measured then).
 fn as_calibrated_before(c: &mut ControllerConfig) {
     c.damping.front_nm_s_per_rad = FRONT_DAMPING_BEFORE;
     c.follow.tip_rise_fraction = RISE_FRACTION_BEFORE;
     lead_fade_before(c);
     cd_observer_before(c);
+    hold_before(c);
 }
 
 /// Closed loop of `Controller` and `Plant` for `steps`, pedal 40 % from step 100; returns
@@ -980,16 +988,22 @@ fn the_copys_front_damping_and_the_rises_share_take_cds_extended_grid_from_72_to
     assert_eq!(default.damping.front_nm_s_per_rad, 1500.0);
     assert_eq!(default.follow.tip_rise_fraction, 0.7);
     assert_eq!(default.follow.tip_release_lead_s, 3.0);
-    // Each at cd's residual observer of then (the step after these, below, is its own test).
-    let lead_fade = cfg_with(cd_observer_before);
+    // Each at cd's residual observer and the rise's hold of then (the step after these, below,
+    // is its own test).
+    let lead_fade = cfg_with(|c| {
+        cd_observer_before(c);
+        hold_before(c);
+    });
     let faded = cfg_with(|c| {
         lead_fade_before(c);
         cd_observer_before(c);
+        hold_before(c);
     });
     let rise_before = cfg_with(|c| {
         c.follow.tip_rise_fraction = RISE_FRACTION_BEFORE;
         lead_fade_before(c);
         cd_observer_before(c);
+        hold_before(c);
     });
     let before = cfg_with(as_calibrated_before);
     let sc = Scenario::default_scenario();
